@@ -1,0 +1,54 @@
+# Two commands are the contract: `make demo` (the main job) and `make test` (every test).
+# Each does its own set-up: a venv with the pinned requirements, then a colcon build of
+# the four ament_python packages into install/ (executables in install/lib/<pkg>/, ament
+# index markers in install/share/ament_index/, exactly where `ros2 run` looks).
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+PYTHON ?= python3.11
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+PKGS   := agv_msgs_py agv_hw_sim agv_slam agv_control
+SOURCES := $(shell find $(PKGS) -name '*.py' -o -name 'setup.cfg' -o -name 'package.xml' -o -name '*.yaml' | grep -v __pycache__)
+
+# DDS stays on this machine. ROS_DOMAIN_ID is reserved per run by the demo and the
+# tests (domain_coordinator); set it yourself to pick one.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export PYTHONUNBUFFERED := 1
+# Everything runs inside the venv and the colcon install space.
+ENV := source $(VENV)/bin/activate && source install/setup.bash &&
+
+.PHONY: all venv build test test-fast demo figure bench lint clean
+all: build
+
+$(VENV)/.stamp: requirements.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip==26.3
+	$(PY) -m pip install --quiet -r requirements.txt
+	touch $@
+venv: $(VENV)/.stamp
+
+install/.stamp: $(VENV)/.stamp $(SOURCES)
+	source $(VENV)/bin/activate && colcon --log-base log build --merge-install --symlink-install \
+	  --base-paths $(PKGS) --build-base build --install-base install --event-handlers console_cohesion- summary-
+	touch $@
+build: install/.stamp
+
+test: build
+	$(ENV) python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
+
+test-fast: build
+	$(ENV) python -m pytest -m "not integration and not slow" $(PYTEST_ARGS)
+
+demo: build
+	$(ENV) python bringup/demo.py $(DEMO_ARGS)
+
+bench: build
+	$(ENV) python bench/run_all.py $(BENCH_ARGS)
+
+lint: venv
+	$(VENV)/bin/ruff check $(PKGS) tests bringup bench
+	$(VENV)/bin/mypy --ignore-missing-imports --follow-imports=silent $(CORE_MODULES)
+
+clean:
+	rm -rf build install log out .pytest_cache

@@ -1,0 +1,1 @@
+"""Backstepping trajectory tracking controller for a differential-drive AGV."""

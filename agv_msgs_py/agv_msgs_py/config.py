@@ -1,0 +1,194 @@
+"""Frozen-dataclass configurations, declared once: pure Python, no rclpy.
+
+A core's configuration is a frozen dataclass whose fields are made with
+:func:`param`, carrying the ROS parameter's description and limits. The same
+metadata drives three things:
+
+* :func:`validate_fields` — per-field checks (type, finite, range, choices),
+  called from the dataclass's ``__post_init__`` before its cross-field checks;
+* :mod:`agv_msgs_py.parameters` — declares every field as a ROS parameter with a
+  ``ParameterDescriptor`` and loads the dataclass (the node side);
+* :func:`config_from_mapping` — builds the dataclass from a YAML section (the
+  offline tools, the benches and the tests).
+
+Example::
+
+    @dataclass(frozen=True)
+    class TrackerConfig:
+        k1: float = param(1.0, "Gain on e1 [1/s]", min=0.0)
+        rate_hz: float = param(50.0, "Command rate [Hz]", min=1.0, max=1000.0, read_only=True)
+
+        def __post_init__(self) -> None:
+            validate_fields(self)
+            if ...: raise ConfigError("rate_hz", "must be ...")
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any, Mapping, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; ``parameter`` names the offending parameter."""
+
+    def __init__(self, parameter: str, reason: str) -> None:
+        super().__init__(f"parameter '{parameter}': {reason}")
+        self.parameter = parameter
+        self.reason = reason
+
+
+def param(
+    default: Any,
+    description: str,
+    *,
+    min: float | None = None,  # noqa: A002 - mirrors the descriptor's wording
+    max: float | None = None,  # noqa: A002
+    choices: tuple[Any, ...] | None = None,
+    read_only: bool = False,
+    allow_nan: bool = False,
+) -> Any:
+    """A dataclass field that is also a ROS parameter.
+
+    ``min``/``max`` are inclusive; ``read_only`` parameters cannot change at run time;
+    list-valued parameters are tuples (frozen), checked element-wise against min/max.
+    """
+    meta = {
+        "description": description,
+        "min": min,
+        "max": max,
+        "choices": choices,
+        "read_only": read_only,
+        "allow_nan": allow_nan,
+    }
+    if isinstance(default, list):
+        default = tuple(default)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def field_types(cls: type) -> dict[str, Any]:
+    """Resolved type annotations of a dataclass (works with ``from __future__``)."""
+    return typing.get_type_hints(cls)
+
+
+def base_type(annotation: Any) -> tuple[type, bool]:
+    """(element type, is_sequence) of a field annotation: float, int, bool, str or tuple of one."""
+    origin = typing.get_origin(annotation)
+    if origin in (tuple, list):
+        args = [a for a in typing.get_args(annotation) if a is not Ellipsis]
+        return (args[0] if args else float), True
+    return annotation, False
+
+
+def coerce_value(name: str, annotation: Any, value: Any) -> Any:
+    """Convert a raw (YAML / ROS) value to the field's type or raise :class:`ConfigError`.
+
+    Ints are accepted for floats (YAML ``1`` for ``1.0``); nothing else is converted.
+    """
+    elem, is_seq = base_type(annotation)
+
+    def one(v: Any) -> Any:
+        if elem is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(name, f"expected a number, got {type(v).__name__} {v!r}")
+            return float(v)
+        if elem is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(name, f"expected an integer, got {type(v).__name__} {v!r}")
+            return int(v)
+        if elem is bool:
+            if not isinstance(v, bool):
+                raise ConfigError(name, f"expected true/false, got {type(v).__name__} {v!r}")
+            return v
+        if elem is str:
+            if not isinstance(v, str):
+                raise ConfigError(name, f"expected a string, got {type(v).__name__} {v!r}")
+            return v
+        return v
+
+    if is_seq:
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ConfigError(name, f"expected a list, got {type(value).__name__} {value!r}")
+        return tuple(one(v) for v in value)
+    return one(value)
+
+
+def validate_fields(obj: Any) -> None:
+    """Per-field checks from the :func:`param` metadata of a dataclass instance."""
+    types = field_types(type(obj))
+    for f in dataclasses.fields(obj):
+        meta = f.metadata
+        if "description" not in meta:
+            continue
+        value = getattr(obj, f.name)
+        elem, is_seq = base_type(types[f.name])
+        values = value if is_seq else (value,)
+        coerced = coerce_value(f.name, types[f.name], value)
+        if coerced != value or (is_seq and not isinstance(value, tuple)):
+            object.__setattr__(obj, f.name, coerced)
+            values = coerced if is_seq else (coerced,)
+        for v in values:
+            if elem in (float, int):
+                if isinstance(v, float) and not math.isfinite(v):
+                    if not (meta.get("allow_nan") and math.isnan(v)):
+                        raise ConfigError(f.name, f"must be finite, got {v}")
+                    continue
+                lo, hi = meta.get("min"), meta.get("max")
+                if lo is not None and v < lo:
+                    raise ConfigError(f.name, f"{v} is below the minimum {lo}")
+                if hi is not None and v > hi:
+                    raise ConfigError(f.name, f"{v} is above the maximum {hi}")
+        choices = meta.get("choices")
+        if choices is not None:
+            for v in values:
+                if v not in choices:
+                    raise ConfigError(f.name, f"{v!r} is not one of {list(choices)}")
+
+
+def config_from_mapping(cls: type[T], values: Mapping[str, Any] | None, *,
+                        strict: bool = True) -> T:
+    """Build a config dataclass from a mapping (e.g. a YAML ``ros__parameters`` section).
+
+    Unknown keys raise :class:`ConfigError` when ``strict`` (a typo must not pass silently).
+    """
+    values = dict(values or {})
+    types = field_types(cls)
+    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(values) - known - {"use_sim_time"})
+    if strict and unknown:
+        raise ConfigError(unknown[0], f"unknown parameter for {cls.__name__}")
+    kwargs = {k: coerce_value(k, types[k], v) for k, v in values.items() if k in known}
+    return cls(**kwargs)
+
+
+def ros_parameters_section(yaml_doc: Mapping[str, Any], node_name: str) -> dict[str, Any]:
+    """The ``ros__parameters`` mapping of ``node_name`` in a ROS params YAML document.
+
+    Accepts ``node_name:``, ``/node_name:`` and the ``/**:`` wildcard (merged, the
+    node's own section winning), as rcl does for the common cases.
+    """
+    out: dict[str, Any] = {}
+    for key in ("/**", "**"):
+        sec = yaml_doc.get(key)
+        if isinstance(sec, Mapping):
+            out.update(sec.get("ros__parameters", {}) or {})
+    for key in (node_name, "/" + node_name):
+        sec = yaml_doc.get(key)
+        if isinstance(sec, Mapping):
+            out.update(sec.get("ros__parameters", {}) or {})
+    return out
+
+
+def load_ros_parameters(path: str, node_name: str) -> dict[str, Any]:
+    """Read ``node_name``'s parameters from a ROS params YAML file."""
+    import yaml  # local import: only the offline tools need it
+
+    with open(path, encoding="utf-8") as fh:
+        doc = yaml.safe_load(fh) or {}
+    if not isinstance(doc, Mapping):
+        raise ConfigError("params_file", f"{path} is not a ROS parameters YAML mapping")
+    return ros_parameters_section(doc, node_name)

@@ -1,0 +1,389 @@
+"""Message ↔ numpy conversions: the only place that knows message layouts.
+
+Nodes call these functions and never index into a message's arrays themselves.
+Arrays are float64 unless stated; angles in radians, lengths in metres, stamps as
+``builtin_interfaces/Time`` ↔ int nanoseconds or float seconds.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry, Path
+from sensor_msgs.msg import JointState, LaserScan
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from agv_msgs_py.geometry import covariance_ellipse, quaternion_to_yaw, yaw_to_quaternion
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Indices of (x, y, yaw) in the 6×6 (x, y, z, roll, pitch, yaw) covariance.
+_POSE2D_IDX = (0, 1, 5)
+
+
+class ConversionError(ValueError):
+    """A message cannot be converted (missing joint, inconsistent arrays …)."""
+
+
+# --- time --------------------------------------------------------------------------
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` → int nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def stamp_to_sec(stamp: Time) -> float:
+    """``builtin_interfaces/Time`` → float seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Int nanoseconds → ``builtin_interfaces/Time`` (negative clamps to 0)."""
+    ns = max(int(ns), 0)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def sec_to_stamp(t: float) -> Time:
+    """Float seconds → ``builtin_interfaces/Time``."""
+    return ns_to_stamp(int(round(t * 1e9)))
+
+
+def make_header(stamp: Time | int, frame_id: str) -> Header:
+    """Header from a Time or int nanoseconds."""
+    if isinstance(stamp, int):
+        stamp = ns_to_stamp(stamp)
+    return Header(stamp=stamp, frame_id=frame_id)
+
+
+# --- poses ---------------------------------------------------------------------------
+def pose2d_to_pose(x: float, y: float, yaw: float) -> Pose:
+    """Planar pose → ``geometry_msgs/Pose`` (z = 0)."""
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = float(x), float(y), 0.0
+    qx, qy, qz, qw = yaw_to_quaternion(float(yaw))
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = qx, qy, qz, qw
+    return p
+
+
+def pose_to_pose2d(pose: Pose) -> FloatArray:
+    """``geometry_msgs/Pose`` → array (x, y, yaw)."""
+    q = pose.orientation
+    return np.array([pose.position.x, pose.position.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)])
+
+
+def make_pose_stamped(stamp: Time | int, frame_id: str, pose2d: npt.ArrayLike) -> PoseStamped:
+    """PoseStamped from (x, y, yaw)."""
+    x, y, yaw = np.asarray(pose2d, dtype=float)
+    return PoseStamped(header=make_header(stamp, frame_id), pose=pose2d_to_pose(x, y, yaw))
+
+
+def covariance3_to_6x6(cov3: npt.ArrayLike, unused_variance: float = 0.0) -> list[float]:
+    """3×3 (x, y, yaw) covariance → row-major 6×6 list (z, roll, pitch get ``unused_variance``)."""
+    c3 = np.asarray(cov3, dtype=float).reshape(3, 3)
+    c6 = np.zeros((6, 6))
+    for i in (2, 3, 4):
+        c6[i, i] = unused_variance
+    idx = np.array(_POSE2D_IDX)
+    c6[np.ix_(idx, idx)] = c3
+    return c6.reshape(-1).tolist()
+
+
+def covariance6x6_to_3(cov36: Sequence[float] | npt.ArrayLike) -> FloatArray:
+    """Row-major 6×6 covariance → 3×3 (x, y, yaw) block."""
+    c6 = np.asarray(cov36, dtype=float).reshape(6, 6)
+    idx = np.array(_POSE2D_IDX)
+    return c6[np.ix_(idx, idx)].copy()
+
+
+def make_odometry(
+    stamp: Time | int,
+    frame_id: str,
+    child_frame_id: str,
+    pose2d: npt.ArrayLike,
+    cov3: npt.ArrayLike | None = None,
+    linear_velocity: float = 0.0,
+    angular_velocity: float = 0.0,
+    twist_cov2: npt.ArrayLike | None = None,
+) -> Odometry:
+    """Planar Odometry: pose (x, y, yaw) + 3×3 covariance, twist (v [m/s], ω [rad/s]).
+
+    ``twist_cov2`` is the 2×2 covariance of (v, ω), placed at (vx, vx), (vx, wz) …
+    """
+    x, y, yaw = np.asarray(pose2d, dtype=float)
+    msg = Odometry(header=make_header(stamp, frame_id), child_frame_id=child_frame_id)
+    msg.pose.pose = pose2d_to_pose(x, y, yaw)
+    if cov3 is not None:
+        msg.pose.covariance = covariance3_to_6x6(cov3)
+    msg.twist.twist.linear.x = float(linear_velocity)
+    msg.twist.twist.angular.z = float(angular_velocity)
+    if twist_cov2 is not None:
+        t2 = np.asarray(twist_cov2, dtype=float).reshape(2, 2)
+        t6 = np.zeros((6, 6))
+        t6[np.ix_([0, 5], [0, 5])] = t2
+        msg.twist.covariance = t6.reshape(-1).tolist()
+    return msg
+
+
+@dataclass(frozen=True)
+class PlanarOdometry:
+    """Planar view of an Odometry message."""
+
+    stamp_ns: int
+    pose: FloatArray  # (x [m], y [m], yaw [rad])
+    covariance: FloatArray  # 3×3 over (x, y, yaw)
+    linear_velocity: float  # [m/s]
+    angular_velocity: float  # [rad/s]
+
+
+def odometry_to_planar(msg: Odometry) -> PlanarOdometry:
+    """Odometry → :class:`PlanarOdometry` (pose, 3×3 covariance, v, ω)."""
+    return PlanarOdometry(
+        stamp_ns=stamp_to_ns(msg.header.stamp),
+        pose=pose_to_pose2d(msg.pose.pose),
+        covariance=covariance6x6_to_3(msg.pose.covariance),
+        linear_velocity=float(msg.twist.twist.linear.x),
+        angular_velocity=float(msg.twist.twist.angular.z),
+    )
+
+
+def make_path(stamp: Time | int, frame_id: str, poses2d: npt.ArrayLike,
+              stamps_ns: Sequence[int] | None = None) -> Path:
+    """nav_msgs/Path from an (N, 3) array of (x, y, yaw)."""
+    arr = np.asarray(poses2d, dtype=float).reshape(-1, 3)
+    header = make_header(stamp, frame_id)
+    path = Path(header=header)
+    path.poses = [
+        make_pose_stamped(header.stamp if stamps_ns is None else int(stamps_ns[i]), frame_id, p)
+        for i, p in enumerate(arr)
+    ]
+    return path
+
+
+def path_to_array(msg: Path) -> FloatArray:
+    """nav_msgs/Path → (N, 3) array of (x, y, yaw)."""
+    if not msg.poses:
+        return np.zeros((0, 3))
+    return np.array([pose_to_pose2d(p.pose) for p in msg.poses])
+
+
+# --- velocity commands -----------------------------------------------------------------
+def make_twist(linear_velocity: float, angular_velocity: float) -> Twist:
+    """Twist with linear.x = v [m/s], angular.z = ω [rad/s]."""
+    t = Twist()
+    t.linear.x = float(linear_velocity)
+    t.angular.z = float(angular_velocity)
+    return t
+
+
+def make_twist_stamped(stamp: Time | int, frame_id: str, linear_velocity: float,
+                       angular_velocity: float) -> TwistStamped:
+    """TwistStamped (as Jazzy's diff_drive_controller takes it)."""
+    return TwistStamped(header=make_header(stamp, frame_id),
+                        twist=make_twist(linear_velocity, angular_velocity))
+
+
+def twist_to_unicycle(msg: Twist | TwistStamped) -> tuple[float, float]:
+    """Twist or TwistStamped → (v [m/s], ω [rad/s]); other components are ignored."""
+    t = msg.twist if isinstance(msg, TwistStamped) else msg
+    return float(t.linear.x), float(t.angular.z)
+
+
+def make_vector3_stamped(stamp: Time | int, frame_id: str, xyz: npt.ArrayLike) -> Vector3Stamped:
+    """Vector3Stamped from three floats (used for /tracking_error: e1, e2, e3)."""
+    x, y, z = np.asarray(xyz, dtype=float)
+    m = Vector3Stamped(header=make_header(stamp, frame_id))
+    m.vector.x, m.vector.y, m.vector.z = float(x), float(y), float(z)
+    return m
+
+
+# --- laser scans -----------------------------------------------------------------------
+def scan_ranges(msg: LaserScan) -> npt.NDArray[np.float32]:
+    """Zero-copy float32 view of ``msg.ranges`` (rclpy stores it as ``array.array('f')``).
+
+    The view shares memory with the message: do not modify it.
+    """
+    r = msg.ranges
+    if isinstance(r, array.array):
+        return np.frombuffer(r, dtype=np.float32)
+    return np.asarray(r, dtype=np.float32)
+
+
+def scan_angles(msg: LaserScan) -> FloatArray:
+    """Beam angles [rad] in the scan frame: angle_min + i · angle_increment."""
+    n = len(msg.ranges)
+    return msg.angle_min + msg.angle_increment * np.arange(n, dtype=np.float64)
+
+
+def expected_beam_count(angle_min: float, angle_max: float, angle_increment: float) -> int:
+    """Number of beams a scan with these angles should carry (inclusive ends)."""
+    if not (angle_increment > 0.0) or not math.isfinite(angle_increment):
+        raise ConversionError(f"angle_increment must be finite and > 0, got {angle_increment}")
+    return int(round((angle_max - angle_min) / angle_increment)) + 1
+
+
+def float32_array(values: npt.ArrayLike) -> array.array:
+    """numpy → ``array.array('f')`` with one memcpy (no Python list)."""
+    out = array.array("f")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float32).tobytes())
+    return out
+
+
+def float64_array(values: npt.ArrayLike) -> array.array:
+    """numpy → ``array.array('d')`` with one memcpy (no Python list)."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
+def make_scan(
+    stamp: Time | int,
+    frame_id: str,
+    ranges: npt.ArrayLike,
+    angle_min: float,
+    angle_increment: float,
+    range_min: float,
+    range_max: float,
+    scan_time: float = 0.0,
+    time_increment: float = 0.0,
+) -> LaserScan:
+    """LaserScan from a numpy range array (+inf = no return, REP 117)."""
+    r = np.asarray(ranges)
+    msg = LaserScan(header=make_header(stamp, frame_id))
+    msg.angle_min = float(angle_min)
+    msg.angle_increment = float(angle_increment)
+    msg.angle_max = float(angle_min + angle_increment * (r.size - 1))
+    msg.range_min = float(range_min)
+    msg.range_max = float(range_max)
+    msg.scan_time = float(scan_time)
+    msg.time_increment = float(time_increment)
+    msg.ranges = float32_array(r)
+    return msg
+
+
+# --- joint states ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class WheelState:
+    """Left/right wheel angles [rad] and rates [rad/s] (rates NaN if absent)."""
+
+    stamp_ns: int
+    left_position: float
+    right_position: float
+    left_velocity: float
+    right_velocity: float
+
+
+def wheel_state(msg: JointState, left_joint: str, right_joint: str) -> WheelState:
+    """Pick the two wheel joints out of a JointState by name.
+
+    Raises :class:`ConversionError` when a joint is missing or the position array
+    is shorter than the names.
+    """
+    names = list(msg.name)
+    try:
+        il, ir = names.index(left_joint), names.index(right_joint)
+    except ValueError:
+        raise ConversionError(
+            f"joint_states lacks '{left_joint}' or '{right_joint}' (has {names})") from None
+    pos = msg.position
+    if len(pos) < len(names) or max(il, ir) >= len(pos):
+        raise ConversionError(
+            f"joint_states has {len(names)} names but {len(pos)} positions")
+    vel = msg.velocity
+    has_vel = len(vel) > max(il, ir)
+    return WheelState(
+        stamp_ns=stamp_to_ns(msg.header.stamp),
+        left_position=float(pos[il]),
+        right_position=float(pos[ir]),
+        left_velocity=float(vel[il]) if has_vel else math.nan,
+        right_velocity=float(vel[ir]) if has_vel else math.nan,
+    )
+
+
+def make_joint_state(stamp: Time | int, names: Sequence[str], positions: npt.ArrayLike,
+                     velocities: npt.ArrayLike | None = None) -> JointState:
+    """JointState (frame_id empty, as joint_state_broadcaster publishes)."""
+    msg = JointState(header=make_header(stamp, ""))
+    msg.name = list(names)
+    msg.position = float64_array(positions)
+    if velocities is not None:
+        msg.velocity = float64_array(velocities)
+    return msg
+
+
+# --- landmarks -------------------------------------------------------------------------
+def make_landmark_array(header: Header, points_xy: npt.ArrayLike) -> PoseArray:
+    """PoseArray of landmark centres (identity orientation) with the given header.
+
+    Convention: detections on /landmarks carry the scan's header (laser frame,
+    scan stamp); one pose per rod, position = rod centre in that frame.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    msg = PoseArray(header=header)
+    poses = []
+    for x, y in pts:
+        p = Pose()
+        p.position.x, p.position.y = float(x), float(y)
+        p.orientation.w = 1.0
+        poses.append(p)
+    msg.poses = poses
+    return msg
+
+
+def landmark_array_to_points(msg: PoseArray) -> FloatArray:
+    """PoseArray → (N, 2) array of landmark positions in ``msg.header.frame_id``."""
+    if not msg.poses:
+        return np.zeros((0, 2))
+    return np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float)
+
+
+# --- visualization ---------------------------------------------------------------------
+def _color(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
+    return ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
+
+
+def make_landmark_markers(
+    stamp: Time | int,
+    frame_id: str,
+    points_xy: npt.ArrayLike,
+    covariances: npt.ArrayLike | None = None,
+    n_sigma: float = 2.0,
+    namespace: str = "landmarks",
+    rod_diameter_m: float = 0.05,
+) -> MarkerArray:
+    """MarkerArray: a cylinder per landmark and (with covariances) its n-σ ellipse.
+
+    Starts with a DELETEALL marker so landmarks that vanished disappear in RViz/Foxglove.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    header = make_header(stamp, frame_id)
+    out = MarkerArray()
+    clear = Marker(header=header, ns=namespace, action=Marker.DELETEALL)
+    markers = [clear]
+    covs = None if covariances is None else np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+    for i, (x, y) in enumerate(pts):
+        rod = Marker(header=header, ns=namespace, id=2 * i, type=Marker.CYLINDER, action=Marker.ADD)
+        rod.pose = pose2d_to_pose(x, y, 0.0)
+        rod.pose.position.z = 0.4
+        rod.scale.x = rod.scale.y = float(rod_diameter_m)
+        rod.scale.z = 0.8
+        rod.color = _color(0.2, 0.4, 1.0)
+        markers.append(rod)
+        if covs is not None:
+            a, b, ang = covariance_ellipse(covs[i], n_sigma)
+            ell = Marker(header=header, ns=namespace + "_cov", id=2 * i + 1,
+                         type=Marker.CYLINDER, action=Marker.ADD)
+            ell.pose = pose2d_to_pose(x, y, ang)
+            ell.scale.x = max(2.0 * a, 1e-3)
+            ell.scale.y = max(2.0 * b, 1e-3)
+            ell.scale.z = 0.01
+            ell.color = _color(1.0, 0.6, 0.0, 0.5)
+            markers.append(ell)
+    out.markers = markers
+    return out

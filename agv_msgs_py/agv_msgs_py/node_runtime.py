@@ -1,0 +1,108 @@
+"""What every node's ``main`` shares: --help, the Jazzy spin idiom, clean refusal.
+
+``run_node`` prints the node's parameters for ``--help`` without touching DDS,
+refuses to start with a one-line message naming a bad parameter (exit code 2), and
+otherwise spins until Ctrl-C / SIGTERM / external shutdown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from agv_msgs_py.config import ConfigError, field_types
+
+EXIT_BAD_PARAMETER = 2
+
+
+def parameter_help(configs: Sequence[type], prefix: str = "") -> str:
+    """A table of the parameters a node declares, from its config dataclasses."""
+    lines = []
+    for cls in configs:
+        types = field_types(cls)
+        for f in dataclasses.fields(cls):
+            meta = f.metadata
+            if "description" not in meta:
+                continue
+            t = types[f.name]
+            tname = getattr(t, "__name__", str(t))
+            rng = ""
+            if meta.get("min") is not None or meta.get("max") is not None:
+                rng = f" range [{meta.get('min')}, {meta.get('max')}]"
+            if meta.get("choices"):
+                rng += f" choices {list(meta['choices'])}"
+            ro = " (read-only)" if meta.get("read_only") else ""
+            lines.append(f"  {prefix}{f.name} ({tname}, default {f.default!r}){rng}{ro}\n"
+                         f"      {meta['description']}")
+    return "\n".join(lines)
+
+
+def wants_help(argv: Sequence[str]) -> bool:
+    """True for ``-h``/``--help`` before any ``--ros-args``."""
+    args = list(argv[1:])
+    if "--ros-args" in args:
+        args = args[: args.index("--ros-args")]
+    return "-h" in args or "--help" in args
+
+
+def run_node(make_node: Callable[[], Node], *, executable: str, description: str,
+             configs: Sequence[type] = (), usage_extra: str = "",
+             argv: Sequence[str] | None = None) -> int:
+    """Run a node with the Jazzy idiom; returns the process exit code."""
+    argv = list(sys.argv if argv is None else argv)
+    if wants_help(argv):
+        print(f"usage: {executable} [--ros-args -p name:=value | --params-file FILE | -r from:=to]\n")
+        print(description.strip() + "\n")
+        if usage_extra:
+            print(usage_extra.strip() + "\n")
+        if configs:
+            print("parameters:")
+            print(parameter_help(configs))
+        return 0
+    rclpy.init(args=argv)
+    node: Node | None = None
+    try:
+        try:
+            node = make_node()
+        except ConfigError as exc:
+            print(f"[{executable}] refusing to start: {exc}", file=sys.stderr)
+            return EXIT_BAD_PARAMETER
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+class ThrottledWarner:
+    """Warn once per cause, then at most every ``period_s`` per cause (wall clock).
+
+    rclpy's ``throttle_duration_sec`` throttles per call site; a node that can fail
+    for many reasons wants one line per cause instead.
+    """
+
+    def __init__(self, node: Node, period_s: float = 5.0) -> None:
+        self._node = node
+        self._period_s = period_s
+        self._last: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+
+    def warn(self, cause: str, message: str) -> None:
+        """Log ``message`` under ``cause`` unless that cause was logged recently."""
+        self.counts[cause] = self.counts.get(cause, 0) + 1
+        now = time.monotonic()
+        last = self._last.get(cause)
+        if last is None or now - last >= self._period_s:
+            n = self.counts[cause]
+            suffix = f" (x{n} so far)" if n > 1 else ""
+            self._node.get_logger().warning(f"[{cause}] {message}{suffix}")
+            self._last[cause] = now

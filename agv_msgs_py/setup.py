@@ -1,0 +1,27 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "agv_msgs_py"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="AGV stack maintainers",
+    maintainer_email="agv-stack@example.org",
+    description="Conventions (topics, frames, QoS), message<->numpy conversions, parameter handling and MCAP I/O for the AGV stack. No nodes.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'ros2_run = agv_msgs_py.ros_run:main',
+        ],
+    },
+)

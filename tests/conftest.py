@@ -1,0 +1,75 @@
+"""Fixtures for topic-level tests: a reserved ROS domain, a probe node, node processes."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import pytest
+
+# Loopback only, for this process and every process it starts (set before rclpy.init).
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from domain_coordinator import domain_id as reserve_domain_id  # noqa: E402
+from ros_harness import NodeProcess, TopicProbe  # noqa: E402
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def ros_domain() -> Iterator[int]:
+    """A ROS_DOMAIN_ID reserved for this test (domain_coordinator), exported to children."""
+    with reserve_domain_id() as did:
+        old = os.environ.get("ROS_DOMAIN_ID")
+        os.environ["ROS_DOMAIN_ID"] = str(did)
+        try:
+            yield did
+        finally:
+            if old is None:
+                os.environ.pop("ROS_DOMAIN_ID", None)
+            else:
+                os.environ["ROS_DOMAIN_ID"] = old
+
+
+@pytest.fixture
+def probe(ros_domain: int) -> Iterator[TopicProbe]:
+    """A recording rclpy node in the test's domain."""
+    p = TopicProbe(ros_domain)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+@pytest.fixture
+def launch(ros_domain: int, tmp_path: Path, request: pytest.FixtureRequest
+           ) -> Iterator[Callable[..., NodeProcess]]:
+    """Factory: ``launch(pkg, exe, params={...}, remaps={...})`` → NodeProcess.
+
+    Every process is stopped (SIGINT, then SIGKILL) at teardown; logs of a failed
+    test are printed.
+    """
+    procs: list[NodeProcess] = []
+
+    def _launch(package: str, executable: str, **kwargs: Any) -> NodeProcess:
+        p = NodeProcess(package, executable, domain_id=ros_domain, log_dir=tmp_path, **kwargs)
+        procs.append(p)
+        return p
+
+    yield _launch
+    for p in reversed(procs):
+        p.stop()
+    rep = getattr(request.node, "rep_call", None)
+    if rep is not None and rep.failed:
+        for p in procs:
+            print(f"----- log of {p.name} -----\n{p.log_text()[-4000:]}")
+
+
+@pytest.hookimpl(tryfirst=True, hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: Any) -> Iterator[None]:
+    outcome = yield
+    rep = outcome.get_result()
+    setattr(item, "rep_" + rep.when, rep)

@@ -1,0 +1,180 @@
+"""Topic-level test harness: real node processes, real DDS, loopback only.
+
+* :class:`NodeProcess` starts ``<pkg> <executable>`` resolved through ament_index
+  (as ``ros2 run`` does) in the test's ROS domain with
+  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, logs to a file, and stops with SIGINT
+  then SIGKILL.
+* :class:`TopicProbe` is an rclpy node in the test process (own context, same domain)
+  that records every message on the topics it watches, with receive times, and lets
+  a test wait for a condition with a deadline — never a sleep.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from agv_msgs_py.conventions import qos_for_topic
+from agv_msgs_py.ros_run import loopback_environment, resolve_executable
+
+
+def _param_literal(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_param_literal(v) for v in value) + "]"
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
+
+
+class NodeProcess:
+    """One node process started as ``ros2 run <pkg> <exe>`` would start it."""
+
+    def __init__(self, package: str, executable: str, *, domain_id: int, log_dir: Path,
+                 params: Mapping[str, Any] | None = None,
+                 params_file: str | os.PathLike[str] | None = None,
+                 remaps: Mapping[str, str] | None = None, name: str | None = None,
+                 extra_args: Sequence[str] = ()) -> None:
+        self.package, self.executable = package, executable
+        self.name = name or executable
+        path = resolve_executable(package, executable)
+        args = [path, *extra_args, "--ros-args"]
+        if name:
+            args += ["-r", f"__node:={name}"]
+        if params_file:
+            args += ["--params-file", str(params_file)]
+        for k, v in (params or {}).items():
+            args += ["-p", f"{k}:={_param_literal(v)}"]
+        for a, b in (remaps or {}).items():
+            args += ["-r", f"{a}:={b}"]
+        self.args = args
+        self.log_path = Path(log_dir) / f"{self.name}.log"
+        self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115
+        env = loopback_environment(domain_id=domain_id)
+        env["RCUTILS_CONSOLE_OUTPUT_FORMAT"] = "[{severity}] [{name}]: {message}"
+        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, env=env,
+                                     start_new_session=True)
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log_text(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(encoding="utf-8", errors="replace")
+
+    def stop(self, timeout_s: float = 5.0) -> int | None:
+        """SIGINT, then SIGKILL after ``timeout_s``; returns the exit code."""
+        if self.alive:
+            try:
+                self.proc.send_signal(signal.SIGINT)
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=timeout_s)
+        self._log.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """SIGKILL right now (fault injection)."""
+        if self.alive:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+
+
+@dataclass
+class Received:
+    """A message with its receive time (test-process monotonic clock [s])."""
+
+    t_recv: float
+    msg: Any
+
+
+@dataclass
+class _Channel:
+    msg_type: Any
+    items: list[Received] = field(default_factory=list)
+
+
+class TopicProbe:
+    """Records messages on watched topics from a background-spinning test node."""
+
+    def __init__(self, domain_id: int, name: str = "test_probe") -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node(name, context=self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._cond = threading.Condition()
+        self._channels: dict[str, _Channel] = {}
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._running = True
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self._running and self.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                if not self._running:
+                    return
+                raise
+
+    def watch(self, topic: str, msg_type: Any, qos: QoSProfile | None = None) -> None:
+        """Start recording ``topic``."""
+        ch = _Channel(msg_type)
+        self._channels[topic] = ch
+
+        def cb(msg: Any, ch: _Channel = ch) -> None:
+            with self._cond:
+                ch.items.append(Received(time.monotonic(), msg))
+                self._cond.notify_all()
+
+        self.node.create_subscription(msg_type, topic, cb, qos or qos_for_topic(topic))
+
+    def messages(self, topic: str) -> list[Any]:
+        with self._cond:
+            return [r.msg for r in self._channels[topic].items]
+
+    def received(self, topic: str) -> list[Received]:
+        with self._cond:
+            return list(self._channels[topic].items)
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Block until ``predicate()`` holds; fail the test with ``what`` after the deadline."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not predicate():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise AssertionError(f"timed out after {timeout_s:.1f} s waiting for {what}")
+                self._cond.wait(timeout=min(remaining, 0.1))
+
+    def wait_for_count(self, topic: str, n: int, timeout_s: float) -> list[Any]:
+        """Wait until ``n`` messages arrived on ``topic``; return them."""
+        self.wait_for(lambda: len(self._channels[topic].items) >= n, timeout_s,
+                      f"{n} messages on {topic}")
+        return self.messages(topic)
+
+    def publisher(self, topic: str, msg_type: Any, qos: QoSProfile | None = None) -> Any:
+        return self.node.create_publisher(msg_type, topic, qos or qos_for_topic(topic))
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=2.0)
+        self._executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
