@@ -8,6 +8,9 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
+    # The built-in world ships inside the Python package so the pure cores find it
+    # without an install space (agv_hw_sim.world.default_world_path).
+    package_data={package_name: ["worlds/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -15,7 +15,15 @@ from typing import Sequence
 import numpy as np
 import numpy.typing as npt
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped, Twist, TwistStamped, Vector3Stamped
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseArray,
+    PoseStamped,
+    Twist,
+    TwistStamped,
+    Vector3Stamped,
+)
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import ColorRGBA, Header
@@ -387,3 +395,29 @@ def make_landmark_markers(
             markers.append(ell)
     out.markers = markers
     return out
+
+
+def make_segment_marker(
+    stamp: Time | int,
+    frame_id: str,
+    segments: npt.ArrayLike,
+    namespace: str = "walls",
+    marker_id: int = 0,
+    width_m: float = 0.05,
+    height_m: float = 0.0,
+) -> Marker:
+    """LINE_LIST marker of (M, 4) segments (x1, y1, x2, y2) [m], e.g. walls and boxes."""
+    segs = np.asarray(segments, dtype=float).reshape(-1, 4)
+    m = Marker(header=make_header(stamp, frame_id), ns=namespace, id=int(marker_id),
+               type=Marker.LINE_LIST, action=Marker.ADD)
+    m.pose.orientation.w = 1.0
+    m.scale.x = float(width_m)
+    m.color = _color(0.6, 0.6, 0.6)
+    pts = []
+    for x1, y1, x2, y2 in segs:
+        for x, y in ((x1, y1), (x2, y2)):
+            p = Point()
+            p.x, p.y, p.z = float(x), float(y), float(height_m)
+            pts.append(p)
+    m.points = pts
+    return m

@@ -1,0 +1,148 @@
+"""Backstepping trajectory-tracking law of the paper (Sec. 2.2): pure numpy, no rclpy.
+
+Error (Eq. 3): the reference pose expressed in the AGV frame,
+``e = R(θ_A)ᵀ·(x_r − X_A, y_r − Y_A)`` and ``e3 = θ_r − θ_A`` wrapped to (−π, π].
+
+Control (Eq. 6)::
+
+    V_A = V_r·cos e3 + k1·e1
+    ω_A = ω_r + k2·V_r·e2 + k3·sin e3
+
+Lyapunov function (Eq. 4): ``V0 = ½e1² + ½e2² + (1 − cos e3)/k2`` (k2 > 0). Along the
+closed loop, Eq. (5) gives ``V̇0 = −k1·e1² − (k3/k2)·sin² e3 ≤ 0`` for any reference
+that obeys the unicycle kinematics — of either sign of V_r, so reversing references
+(V_r < 0) are *handled*, not rejected (the trajectory library itself only drives
+forward).
+
+Tuning (linearization about e = 0 at constant V_r, ω_r = 0): the lateral/heading
+errors form ``ë2 + k3·ė2 + k2·V_r²·e2 = 0``, i.e. ``ω_n = |V_r|·√k2`` and
+``ζ = k3 / (2·|V_r|·√k2)``; e1 decays with rate k1. Defaults (k1 = 2.0 1/s,
+k2 = 9.0 1/m², k3 = 2.4 1/s) give ω_n = 1.5 rad/s, ζ = 0.8 at V_r = 0.5 m/s and
+k1 ≈ 2ζω_n (a common choice: e1 as fast as the lateral mode). Raise k2 for a
+stiffer lateral response (watch wheel saturation at large initial errors); keep
+ζ in 0.7…1 by scaling k3 with |V_r|·√k2.
+
+At V_r = 0 (pure rotation, or the end of a trajectory) the law reduces to
+``V = k1·e1``, ``ω = ω_r + k3·sin e3``: e3 converges and e1² + e2² never grows
+(its rate is −2·k1·e1²). e2 is not corrected directly (non-holonomic): while the AGV
+rotates (ω_r ≠ 0) the rotation turns e2 into e1, which k1 removes (slowly, rate ≈ ω²/k1);
+at V_r = ω_r = 0 a pure lateral offset stays. The tracker brakes to zero at the end of a
+trajectory instead of servoing on such an offset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from agv_msgs_py.geometry import wrap_angle
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class ControlError(ValueError):
+    """Invalid controller input (non-finite error, k2 ≤ 0 …)."""
+
+
+@dataclass(frozen=True)
+class Gains:
+    """k1 [1/s], k2 [1/m²], k3 [1/s] of Eq. (6)."""
+
+    k1: float = 2.0
+    k2: float = 9.0
+    k3: float = 2.4
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2", "k3"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ControlError(f"gain {name} must be finite and >= 0, got {v}")
+        if self.k2 <= 0.0:
+            raise ControlError(f"gain k2 must be > 0 (Eq. 4 divides by k2), got {self.k2}")
+
+
+def _gains(gains: Gains | Sequence[float]) -> tuple[float, float, float]:
+    if isinstance(gains, Gains):
+        return gains.k1, gains.k2, gains.k3
+    k1, k2, k3 = (float(g) for g in gains)
+    return k1, k2, k3
+
+
+def _ref_pose(ref: Any) -> tuple[float, float, float]:
+    if hasattr(ref, "theta"):
+        return float(ref.x), float(ref.y), float(ref.theta)
+    r = np.asarray(ref, dtype=float).reshape(-1)
+    return float(r[0]), float(r[1]), float(r[2])
+
+
+def tracking_error(pose: npt.ArrayLike, ref: Any) -> FloatArray:
+    """Eq. (3): (e1, e2, e3) of reference ``ref`` (ReferenceState or (x, y, θ, …)) seen from ``pose``.
+
+    e1 is along the AGV's heading, e2 to its left [m]; e3 = θ_r − θ_A wrapped to (−π, π].
+    """
+    xa, ya, tha = (float(v) for v in np.asarray(pose, dtype=float).reshape(-1)[:3])
+    xr, yr, thr = _ref_pose(ref)
+    dx, dy = xr - xa, yr - ya
+    c, s = math.cos(tha), math.sin(tha)
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(thr - tha)])
+
+
+def control_law(e: npt.ArrayLike, v_r: float, w_r: float,
+                gains: Gains | Sequence[float]) -> tuple[float, float]:
+    """Eq. (6): (V_A [m/s], ω_A [rad/s]) from the error ``e`` and the reference inputs."""
+    e1, e2, e3 = (float(v) for v in np.asarray(e, dtype=float).reshape(3))
+    k1, k2, k3 = _gains(gains)
+    if not all(math.isfinite(v) for v in (e1, e2, e3, v_r, w_r)):
+        raise ControlError(f"non-finite controller input e={[e1, e2, e3]}, v_r={v_r}, w_r={w_r}")
+    v = v_r * math.cos(e3) + k1 * e1
+    w = w_r + k2 * v_r * e2 + k3 * math.sin(e3)
+    return v, w
+
+
+def lyapunov(e: npt.ArrayLike, k2: float) -> float:
+    """Eq. (4): V0 = ½e1² + ½e2² + (1 − cos e3)/k2 (k2 > 0)."""
+    if not k2 > 0.0:
+        raise ControlError(f"k2 must be > 0 for Eq. (4), got {k2}")
+    e1, e2, e3 = (float(v) for v in np.asarray(e, dtype=float).reshape(3))
+    return 0.5 * e1 * e1 + 0.5 * e2 * e2 + (1.0 - math.cos(e3)) / k2
+
+
+def error_rate(e: npt.ArrayLike, v_r: float, w_r: float, v: float, w: float) -> FloatArray:
+    """Eq. (3), right part: ė for reference inputs (V_r, ω_r) and AGV inputs (V_A, ω_A)."""
+    e1, e2, e3 = (float(x) for x in np.asarray(e, dtype=float).reshape(3))
+    return np.array([
+        v_r * math.cos(e3) - v + e2 * w,
+        v_r * math.sin(e3) - e1 * w,
+        w_r - w,
+    ])
+
+
+def lyapunov_rate(e: npt.ArrayLike, v_r: float, w_r: float, v: float, w: float,
+                  k2: float) -> float:
+    """Eq. (5): V̇0 = e1(−V_A + V_r cos e3) + sin(e3)/k2 · (ω_r − ω_A + k2·e2·V_r)."""
+    e1, e2, e3 = (float(x) for x in np.asarray(e, dtype=float).reshape(3))
+    return e1 * (-v + v_r * math.cos(e3)) + math.sin(e3) / k2 * (w_r - w + k2 * e2 * v_r)
+
+
+def natural_frequency(v_r: float, k2: float) -> float:
+    """ω_n = |V_r|·√k2 [rad/s] of the linearized lateral error dynamics."""
+    return abs(v_r) * math.sqrt(k2)
+
+
+def damping_ratio(v_r: float, k2: float, k3: float) -> float:
+    """ζ = k3 / (2·|V_r|·√k2) (inf at V_r = 0)."""
+    den = 2.0 * abs(v_r) * math.sqrt(k2)
+    return math.inf if den == 0.0 else k3 / den
+
+
+def gains_for(v_r: float, omega_n: float, zeta: float) -> Gains:
+    """Gains placing the linearized poles at (ω_n, ζ) for cruise speed V_r; k1 = 2ζω_n."""
+    if not (abs(v_r) > 0.0 and omega_n > 0.0 and zeta > 0.0):
+        raise ControlError("gains_for needs V_r != 0, omega_n > 0 and zeta > 0")
+    k2 = (omega_n / v_r) ** 2
+    k3 = 2.0 * zeta * omega_n
+    return Gains(k1=2.0 * zeta * omega_n, k2=k2, k3=k3)

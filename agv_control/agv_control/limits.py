@@ -1,0 +1,65 @@
+"""Command saturation for a differential drive: pure numpy, no rclpy.
+
+Wheel speeds from (V, ω) by the inverse of paper Eq. (1) — with the 1/s in the ω row
+that the printed equation omits: ``φ̇_R = (V + s·ω)/r``, ``φ̇_L = (V − s·ω)/r`` with ``s``
+half the wheel separation. (Written here rather than imported from agv_hw_sim so the
+controller does not depend on the simulator.)
+
+* :func:`saturate_wheel_speeds` scales V and ω by one factor so that both wheel
+  speeds are within the limit: the curvature ω/V — the path the AGV drives — is kept.
+* :func:`limit_acceleration` moves from the previous command towards the target with
+  one factor on (ΔV, Δω) so that |ΔV| ≤ a·dt and |Δω| ≤ α·dt. The feasible set of the
+  wheel-speed limit is convex (a diamond in (V, ω)), so a limited step between two
+  feasible commands stays feasible.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class LimitError(ValueError):
+    """Invalid limit (non-positive, non-finite)."""
+
+
+def wheel_speeds(v: float, w: float, wheel_radius_m: float,
+                 half_separation_m: float) -> tuple[float, float]:
+    """(φ̇_R, φ̇_L) [rad/s] for body velocities V [m/s], ω [rad/s] (inverse of Eq. 1)."""
+    return (v + half_separation_m * w) / wheel_radius_m, (v - half_separation_m * w) / wheel_radius_m
+
+
+def max_wheel_speed(v: float, w: float, wheel_radius_m: float, half_separation_m: float) -> float:
+    """max(|φ̇_R|, |φ̇_L|) = (|V| + s·|ω|)/r [rad/s]."""
+    return (abs(v) + half_separation_m * abs(w)) / wheel_radius_m
+
+
+def saturate_wheel_speeds(v: float, w: float, max_wheel_speed_rad_s: float,
+                          wheel_radius_m: float, half_separation_m: float
+                          ) -> tuple[float, float, float]:
+    """Scale (V, ω) so both wheels stay within ±max; returns (V, ω, scale ∈ (0, 1])."""
+    if not (max_wheel_speed_rad_s > 0.0 and math.isfinite(max_wheel_speed_rad_s)):
+        raise LimitError(f"max wheel speed must be > 0, got {max_wheel_speed_rad_s}")
+    peak = max_wheel_speed(v, w, wheel_radius_m, half_separation_m)
+    if peak <= max_wheel_speed_rad_s:
+        return v, w, 1.0
+    k = max_wheel_speed_rad_s / peak
+    return v * k, w * k, k
+
+
+def limit_acceleration(v: float, w: float, v_prev: float, w_prev: float, dt: float,
+                       max_linear_accel_m_s2: float, max_angular_accel_rad_s2: float
+                       ) -> tuple[float, float]:
+    """Step from (V_prev, ω_prev) towards (V, ω) within |ΔV| ≤ a·dt and |Δω| ≤ α·dt.
+
+    One factor on both increments (the command moves on the straight line between
+    the two commands). ``dt`` ≤ 0 returns the previous command.
+    """
+    if dt <= 0.0:
+        return v_prev, w_prev
+    dv, dw = v - v_prev, w - w_prev
+    f = 1.0
+    if abs(dv) > max_linear_accel_m_s2 * dt:
+        f = min(f, max_linear_accel_m_s2 * dt / abs(dv))
+    if abs(dw) > max_angular_accel_rad_s2 * dt:
+        f = min(f, max_angular_accel_rad_s2 * dt / abs(dw))
+    return v_prev + f * dv, w_prev + f * dw

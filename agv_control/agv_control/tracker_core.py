@@ -1,0 +1,367 @@
+"""The tracker's state machine, independent of ROS: pure numpy, no rclpy.
+
+Per control tick (``step(now_s)``) the core decides between
+
+* ``waiting``   — no valid pose yet: zero command;
+* ``start_delay`` — first valid pose seen, ``start_delay_s`` not yet over: zero;
+* ``tracking``  — fresh, finite, confident pose: Eq. (3) error, Eq. (6) law, wheel
+  saturation (curvature kept), acceleration limits;
+* ``stale`` / ``invalid`` / ``lost`` — pose older than ``pose_timeout_s``, non-finite,
+  or covariance trace above ``max_pose_covariance_trace``: zero at once (safety stop;
+  the drive's own acceleration limit decelerates). **Trajectory time pauses** while
+  not tracking, so when the pose is good again the AGV resumes from the reference
+  where it stopped (no jump ahead, no lurch beyond the acceleration limits);
+* ``finished``  — trajectory time reached ``duration_s``: brake to zero within the
+  acceleration limits, then hold zero (published continuously).
+
+Trajectory time starts at the first valid pose (+ ``start_delay_s``) and advances by the
+clock difference between ticks (node clock: wall or sim time).
+
+Latency compensation: the pose is older than the command; it is propagated to the
+command time along an exact unicycle arc with its own twist (V, ω), over at most
+``pose_timeout_s``.
+
+Discrete feedforward: the command is held for one control period, so Eq. (6) gets
+V_r, ω_r of the middle of that interval (t + ½/rate_hz, + ``feedforward_lead_s``), while
+the error uses the reference pose at t. Without it a zero-order hold lags the reference by
+half a period (≈ a·dt/(2·k1) ≈ 1.3 mm of e1 while ramping at 0.25 m/s², 50 Hz).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
+
+from agv_control.backstepping import Gains, control_law, lyapunov, tracking_error
+from agv_control.limits import (
+    limit_acceleration,
+    max_wheel_speed,
+    saturate_wheel_speeds,
+)
+from agv_control.trajectories import (
+    KINDS,
+    PathTrajectory,
+    ReferenceState,
+    make_trajectory,
+)
+from agv_control.trajectories import trajectory_parameter_names as _traj_names
+from agv_msgs_py import robot
+from agv_msgs_py.config import ConfigError, param, validate_fields
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Parameters of ``backstepping_tracker`` (tuning guidance: agv_control.backstepping)."""
+
+    # --- I/O and timing ---
+    pose_topic: str = param(TOPIC_SLAM_ODOM, "nav_msgs/Odometry pose source (/ground_truth for "
+                            "a perfect-pose run)", read_only=True)
+    rate_hz: float = param(50.0, "Control (and /cmd_vel) rate [Hz]", min=1.0, max=1000.0,
+                           read_only=True)
+    cmd_vel_stamped: bool = param(False, "Publish geometry_msgs/TwistStamped instead of Twist",
+                                  read_only=True)
+    start_delay_s: float = param(0.0, "Wait after the first valid pose before the trajectory "
+                                 "starts [s]", min=0.0, max=3600.0, read_only=True)
+    pose_timeout_s: float = param(0.25, "Pose older than this -> zero command, trajectory time "
+                                  "paused [s]", min=0.001, max=10.0)
+    max_pose_covariance_trace: float = param(1.0, "Pose covariance trace (x, y, yaw: m^2 + rad^2)"
+                                             " above this means lost -> zero command", min=0.0)
+    latency_compensation: bool = param(True, "Propagate the pose to the command time with its "
+                                       "own twist (bounded by pose_timeout_s)")
+    feedforward_lead_s: float = param(0.0, "Extra lead of the (V_r, w_r) feedforward beyond "
+                                      "half a control period (e.g. the drive's lag) [s]",
+                                      min=0.0, max=1.0)
+    # --- gains, Eq. (6) ---
+    k1: float = param(2.0, "Gain on e1 [1/s] (about 2*zeta*omega_n)", min=0.0, max=100.0)
+    k2: float = param(9.0, "Gain on V_r*e2 [1/m^2] (omega_n = V_r*sqrt(k2)), > 0", min=0.0,
+                      max=1000.0)
+    k3: float = param(2.4, "Gain on sin(e3) [1/s] (zeta = k3/(2*V_r*sqrt(k2)))", min=0.0,
+                      max=100.0)
+    # --- robot and command limits ---
+    wheel_radius_m: float = param(robot.WHEEL_RADIUS_M, "Wheel radius r [m]", min=0.001,
+                                  max=10.0, read_only=True)
+    wheel_separation_m: float = param(robot.WHEEL_SEPARATION_M, "Distance between the wheels "
+                                      "2s [m]", min=0.01, max=10.0, read_only=True)
+    max_wheel_speed_rad_s: float = param(robot.MAX_WHEEL_SPEED_RAD_S, "Wheel speed limit "
+                                         "(V and w scaled together) [rad/s]", min=0.01)
+    max_linear_accel_m_s2: float = param(1.0, "Command linear acceleration limit [m/s^2]",
+                                         min=0.001)
+    max_angular_accel_rad_s2: float = param(4.0, "Command angular acceleration limit "
+                                            "[rad/s^2]", min=0.001)
+    # --- trajectory (agv_control.trajectories) ---
+    trajectory: str = param("rounded_rectangle", "Reference trajectory kind", choices=KINDS,
+                            read_only=True)
+    cruise_speed_m_s: float = param(0.5, "Cruise (max) speed of the trajectory [m/s]",
+                                    min=0.001, max=10.0, read_only=True)
+    ramp_accel_m_s2: float = param(0.25, "Peak acceleration of the start/stop speed ramps "
+                                   "[m/s^2]", min=0.001, max=10.0, read_only=True)
+    laps: int = param(1, "Laps of a closed trajectory", min=1, max=1000, read_only=True)
+    clockwise: bool = param(False, "Mirror the shape (drive it clockwise)", read_only=True)
+    origin_x_m: float = param(0.0, "Trajectory frame x in the map [m]", read_only=True)
+    origin_y_m: float = param(0.0, "Trajectory frame y in the map [m]", read_only=True)
+    origin_yaw_rad: float = param(0.0, "Trajectory frame yaw in the map [rad]", read_only=True)
+    length_m: float = param(12.0, "line length / rounded_rectangle and figure_eight x extent [m]",
+                            min=0.01, read_only=True)
+    width_m: float = param(6.0, "rounded_rectangle and figure_eight y extent [m]", min=0.01,
+                           read_only=True)
+    corner_radius_m: float = param(1.5, "rounded_rectangle corner radius [m]", min=0.01,
+                                   read_only=True)
+    radius_m: float = param(3.0, "circle radius [m]", min=0.01, read_only=True)
+    waypoints: tuple[float, ...] = param((), "waypoints as flat [x0, y0, x1, y1, ...] [m]",
+                                         read_only=True)
+    waypoints_file: str = param("", "CSV/YAML waypoint file (overrides waypoints)",
+                                read_only=True)
+    waypoints_closed: bool = param(False, "Close the waypoint loop (periodic spline)",
+                                   read_only=True)
+    max_lateral_accel_m_s2: float = param(0.3, "waypoints: lateral acceleration limit "
+                                          "V^2*kappa [m/s^2]", min=0.001, read_only=True)
+    path_step_m: float = param(0.05, "Spacing of /reference_path poses and of the waypoint "
+                               "speed grid [m]", min=0.001, max=10.0, read_only=True)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        if not self.k2 > 0.0:
+            raise ConfigError("k2", f"must be > 0 (Lyapunov function Eq. 4 divides by k2), "
+                                    f"got {self.k2}")
+        check_feasible(self, build_trajectory(self))
+
+    @property
+    def gains(self) -> Gains:
+        return Gains(self.k1, self.k2, self.k3)
+
+    @property
+    def half_separation_m(self) -> float:
+        return 0.5 * self.wheel_separation_m
+
+
+def build_trajectory(cfg: TrackerConfig) -> PathTrajectory:
+    """The configured trajectory (raises TrajectoryError/ConfigError naming the parameter)."""
+    names = _traj_names(cfg.trajectory)
+    return make_trajectory(cfg.trajectory, **{n: getattr(cfg, n) for n in names})
+
+
+def required_wheel_speed(traj: PathTrajectory, wheel_radius_m: float, half_separation_m: float,
+                         dt: float = 0.01) -> float:
+    """Peak |φ̇| [rad/s] the reference feedforward (V_r, ω_r) asks of a wheel."""
+    ts = np.arange(0.0, traj.duration_s + dt, dt)
+    ref = traj.sample_many(ts)
+    return float(np.max((np.abs(ref[:, 3]) + half_separation_m * np.abs(ref[:, 4]))
+                        / wheel_radius_m))
+
+
+def check_feasible(cfg: TrackerConfig, traj: PathTrajectory) -> None:
+    """Refuse limits that contradict the trajectory (raises ConfigError naming the limit)."""
+    need = required_wheel_speed(traj, cfg.wheel_radius_m, cfg.half_separation_m)
+    if need > cfg.max_wheel_speed_rad_s:
+        raise ConfigError("max_wheel_speed_rad_s",
+                          f"{cfg.max_wheel_speed_rad_s} rad/s is below the {need:.2f} rad/s the "
+                          f"'{cfg.trajectory}' trajectory needs at cruise_speed_m_s="
+                          f"{cfg.cruise_speed_m_s}")
+    ts = np.arange(0.0, traj.duration_s, 0.01)
+    acc, _ = traj.acceleration_many(ts)
+    peak_acc = float(np.max(np.abs(acc))) if acc.size else 0.0
+    if peak_acc > cfg.max_linear_accel_m_s2 * (1.0 + 1e-9):
+        raise ConfigError("max_linear_accel_m_s2",
+                          f"{cfg.max_linear_accel_m_s2} m/s^2 is below the trajectory's "
+                          f"{peak_acc:.3f} m/s^2 (ramp_accel_m_s2)")
+
+
+class Status(str, Enum):
+    WAITING = "waiting"
+    START_DELAY = "start_delay"
+    TRACKING = "tracking"
+    STALE = "stale"
+    INVALID = "invalid"
+    LOST = "lost"
+    FINISHED = "finished"
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """A pose measurement: stamp [s], (x, y, θ), 3×3 covariance, twist (V, ω)."""
+
+    stamp_s: float
+    pose: FloatArray
+    covariance: FloatArray
+    v: float
+    w: float
+
+
+@dataclass(frozen=True)
+class TrackerOutput:
+    """One tick: the command, why, and the diagnostics to publish."""
+
+    v: float  # [m/s]
+    w: float  # [rad/s]
+    status: Status
+    trajectory_time_s: float
+    reference: ReferenceState
+    error: FloatArray | None  # (e1, e2, e3) when tracking
+    lyapunov: float | None
+    saturation_scale: float
+    pose_age_s: float | None
+
+
+def propagate_unicycle(pose: FloatArray, v: float, w: float, dt: float) -> FloatArray:
+    """Exact arc of the unicycle (paper Eq. 1) with constant (V, ω) over ``dt``."""
+    x, y, th = (float(p) for p in pose)
+    dth = w * dt
+    if abs(dth) < 1e-9:
+        mid = th + 0.5 * dth
+        return np.array([x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), th + dth])
+    r = v / w
+    return np.array([x + r * (math.sin(th + dth) - math.sin(th)),
+                     y - r * (math.cos(th + dth) - math.cos(th)), th + dth])
+
+
+class TrackerCore:
+    """Backstepping tracker state machine (see module docstring)."""
+
+    def __init__(self, config: TrackerConfig, trajectory: PathTrajectory | None = None) -> None:
+        self.config = config
+        self.trajectory = trajectory if trajectory is not None else build_trajectory(config)
+        self._pose: PoseSample | None = None
+        self._pose_problem: Status | None = None
+        self._start_at_s: float | None = None
+        self._last_step_s: float | None = None
+        self._tau = 0.0
+        self._cmd = (0.0, 0.0)
+
+    # --- inputs ---
+    def update_config(self, config: TrackerConfig) -> None:
+        """Run-time parameter change (gains, limits, timeouts; the trajectory is read-only)."""
+        self.config = config
+
+    def on_pose(self, sample: PoseSample) -> Status:
+        """Store a pose measurement; returns TRACKING if usable, else INVALID/LOST."""
+        finite = (math.isfinite(sample.stamp_s) and bool(np.all(np.isfinite(sample.pose)))
+                  and math.isfinite(sample.v) and math.isfinite(sample.w))
+        if not finite:
+            self._pose_problem = Status.INVALID
+            return Status.INVALID
+        cov = np.asarray(sample.covariance, dtype=float)
+        trace = float(np.trace(cov)) if cov.size else 0.0
+        if not math.isfinite(trace) or trace > self.config.max_pose_covariance_trace:
+            self._pose_problem = Status.LOST
+            return Status.LOST
+        self._pose = sample
+        self._pose_problem = None
+        return Status.TRACKING
+
+    @property
+    def pose_problem(self) -> Status | None:
+        return self._pose_problem
+
+    def reset(self) -> None:
+        """Forget the pose and restart the trajectory (e.g. after the clock jumped back)."""
+        self._pose = None
+        self._pose_problem = None
+        self._start_at_s = None
+        self._last_step_s = None
+        self._tau = 0.0
+        self._cmd = (0.0, 0.0)
+
+    # --- tick ---
+    def _pose_status(self, now_s: float) -> tuple[Status, float | None]:
+        if self._pose_problem is not None:
+            return self._pose_problem, None
+        if self._pose is None:
+            return Status.WAITING, None
+        age = now_s - self._pose.stamp_s
+        if age > self.config.pose_timeout_s:
+            return Status.STALE, age
+        return Status.TRACKING, age
+
+    def step(self, now_s: float) -> TrackerOutput | None:
+        """Compute the command for time ``now_s`` [s]; None when the clock did not advance."""
+        cfg = self.config
+        dt = 0.0 if self._last_step_s is None else now_s - self._last_step_s
+        if self._last_step_s is not None and dt <= 1e-9:
+            return None
+        self._last_step_s = now_s
+        dt_lim = min(dt, 2.0 / cfg.rate_hz)  # accel limiter: ignore clock jumps
+        pose_status, age = self._pose_status(now_s)
+        if pose_status is Status.TRACKING and self._start_at_s is None:
+            self._start_at_s = now_s + cfg.start_delay_s
+        duration = self.trajectory.duration_s
+
+        if self._tau >= duration and self._start_at_s is not None:
+            return self._brake(Status.FINISHED, dt_lim, age)
+        if pose_status is not Status.TRACKING:
+            status = Status.WAITING if self._start_at_s is None else pose_status
+            self._cmd = (0.0, 0.0)
+            return self._output(0.0, 0.0, status, None, 1.0, age)
+        assert self._start_at_s is not None
+        if now_s < self._start_at_s:
+            self._cmd = (0.0, 0.0)
+            return self._output(0.0, 0.0, Status.START_DELAY, None, 1.0, age)
+        self._tau = min(duration, self._tau + min(dt, now_s - self._start_at_s))
+        if self._tau >= duration:
+            return self._brake(Status.FINISHED, dt_lim, age)
+
+        assert self._pose is not None and age is not None
+        pose = self._pose.pose
+        if cfg.latency_compensation and age > 0.0:
+            pose = propagate_unicycle(pose, self._pose.v, self._pose.w,
+                                      min(age, cfg.pose_timeout_s))
+        ref = self.trajectory.sample(self._tau)
+        e = tracking_error(pose, ref)
+        # The command is held for one period: feed forward (V_r, w_r) of the middle of the
+        # hold interval (removes the half-period lag of the zero-order hold), plus a lead.
+        t_ff = min(duration, self._tau + 0.5 / cfg.rate_hz + cfg.feedforward_lead_s)
+        ff = self.trajectory.sample(t_ff)
+        v, w = control_law(e, ff.v, ff.w, cfg.gains)
+        v, w, scale = saturate_wheel_speeds(v, w, cfg.max_wheel_speed_rad_s, cfg.wheel_radius_m,
+                                            cfg.half_separation_m)
+        v, w = limit_acceleration(v, w, self._cmd[0], self._cmd[1], dt_lim,
+                                  cfg.max_linear_accel_m_s2, cfg.max_angular_accel_rad_s2)
+        self._cmd = (v, w)
+        return TrackerOutput(v, w, Status.TRACKING, self._tau, ref, e, lyapunov(e, cfg.k2),
+                             scale, age)
+
+    def _brake(self, status: Status, dt: float, age: float | None) -> TrackerOutput:
+        cfg = self.config
+        v, w = limit_acceleration(0.0, 0.0, self._cmd[0], self._cmd[1], dt,
+                                  cfg.max_linear_accel_m_s2, cfg.max_angular_accel_rad_s2)
+        if abs(v) < 1e-9 and abs(w) < 1e-9:
+            v = w = 0.0
+        self._cmd = (v, w)
+        return self._output(v, w, status, None, 1.0, age)
+
+    def _output(self, v: float, w: float, status: Status, e: FloatArray | None, scale: float,
+                age: float | None) -> TrackerOutput:
+        return TrackerOutput(v, w, status, self._tau, self.trajectory.sample(self._tau), e,
+                             None, scale, age)
+
+    @property
+    def command(self) -> tuple[float, float]:
+        """Last command (V, ω)."""
+        return self._cmd
+
+    def wheel_speed_peak(self) -> float:
+        """max |φ̇| [rad/s] of the last command."""
+        return max_wheel_speed(self._cmd[0], self._cmd[1], self.config.wheel_radius_m,
+                               self.config.half_separation_m)
+
+
+def config_summary(cfg: TrackerConfig, traj: PathTrajectory) -> dict[str, Any]:
+    """Numbers worth a log line at start-up."""
+    from agv_control.backstepping import damping_ratio, natural_frequency
+
+    return {
+        "trajectory": cfg.trajectory,
+        "duration_s": round(traj.duration_s, 3),
+        "length_m": round(traj.length_m, 3),
+        "omega_n_rad_s": round(natural_frequency(cfg.cruise_speed_m_s, cfg.k2), 3),
+        "zeta": round(damping_ratio(cfg.cruise_speed_m_s, cfg.k2, cfg.k3), 3),
+        "peak_wheel_speed_rad_s": round(required_wheel_speed(traj, cfg.wheel_radius_m,
+                                                             cfg.half_separation_m), 3),
+    }

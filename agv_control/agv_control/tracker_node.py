@@ -1,0 +1,170 @@
+"""``backstepping_tracker``: the paper's backstepping tracker (Sec. 2.2) as a ROS 2 node.
+
+Subscribes
+    ``pose_topic`` (nav_msgs/Odometry, default /slam/odom; /ground_truth for a perfect-pose
+    run) — best-effort subscription, so it matches reliable and best-effort sources.
+Publishes (on a timer at ``rate_hz``, default 50 Hz, on the node clock)
+    /cmd_vel (geometry_msgs/Twist, or TwistStamped when ``cmd_vel_stamped``) — published
+    every tick, zero whenever the AGV must not move (so a drive with a command timeout
+    stays stopped);
+    /reference_pose (geometry_msgs/PoseStamped, map frame) — the reference at the stamp of
+    each command;
+    /tracking_error (geometry_msgs/Vector3Stamped: x = e1, y = e2, z = e3 of Eq. 3) — while
+    tracking;
+    /reference_path (nav_msgs/Path, transient-local) — the whole trajectory, once.
+
+Time: everything runs on the node clock, so ``use_sim_time`` with /clock from the
+simulator or a bag works; ticks where the clock did not advance are skipped, a clock
+that jumps back restarts the trajectory. Trajectory time starts at the first valid pose
+(+ ``start_delay_s``) and **pauses** while the pose is stale (older than
+``pose_timeout_s``), non-finite, or lost (covariance trace above
+``max_pose_covariance_trace``): the AGV gets zero at once and, when the pose is good
+again, resumes from the reference where it stopped. After the trajectory the command
+brakes to zero within the acceleration limits and stays zero.
+
+Gains k1, k2, k3 and the limits can be changed at run time (negative or non-finite
+values are rejected with the reason); the trajectory parameters are read-only. Limits
+that contradict the trajectory (e.g. a wheel speed limit below what cruise needs) make
+the node refuse to start, naming the parameter. Tuning: agv_control.backstepping.
+"""
+
+from __future__ import annotations
+
+import math
+
+from agv_msgs_py.conventions import (
+    FRAME_BASE_LINK,
+    FRAME_MAP,
+    LATCHED_QOS,
+    RELIABLE_QOS,
+    SENSOR_QOS,
+    TOPIC_CMD_VEL,
+    TOPIC_REFERENCE_PATH,
+    TOPIC_REFERENCE_POSE,
+    TOPIC_TRACKING_ERROR,
+)
+from agv_msgs_py.conversions import (
+    make_path,
+    make_pose_stamped,
+    make_twist,
+    make_twist_stamped,
+    make_vector3_stamped,
+    odometry_to_planar,
+)
+from agv_msgs_py.node_runtime import ThrottledWarner, run_node
+from agv_msgs_py.parameters import ConfigBinding
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+
+from agv_control.tracker_core import (
+    PoseSample,
+    Status,
+    TrackerConfig,
+    TrackerCore,
+    TrackerOutput,
+    config_summary,
+)
+
+NODE_NAME = "backstepping_tracker"
+
+
+class BacksteppingTrackerNode(Node):
+    """Thin ROS wrapper around :class:`agv_control.tracker_core.TrackerCore`."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._binding = ConfigBinding(self, TrackerConfig, on_change=self._on_config)
+        cfg = self._binding.config
+        self._core = TrackerCore(cfg)
+        self._warn = ThrottledWarner(self)
+        self._last_status: Status | None = None
+        self._last_now_ns: int | None = None
+        twist_type = TwistStamped if cfg.cmd_vel_stamped else Twist
+        self._cmd_pub = self.create_publisher(twist_type, TOPIC_CMD_VEL, RELIABLE_QOS)
+        self._ref_pub = self.create_publisher(PoseStamped, TOPIC_REFERENCE_POSE, RELIABLE_QOS)
+        self._err_pub = self.create_publisher(Vector3Stamped, TOPIC_TRACKING_ERROR, RELIABLE_QOS)
+        self._path_pub = self.create_publisher(Path, TOPIC_REFERENCE_PATH, LATCHED_QOS)
+        self.create_subscription(Odometry, cfg.pose_topic, self._on_pose, SENSOR_QOS)
+        self._publish_path()
+        self.create_timer(1.0 / cfg.rate_hz, self._on_timer)
+        summary = ", ".join(f"{k}={v}" for k, v in config_summary(cfg, self._core.trajectory).items())
+        self.get_logger().info(f"tracking '{cfg.pose_topic}' at {cfg.rate_hz:g} Hz: {summary}")
+
+    def _on_config(self, cfg: TrackerConfig) -> None:
+        self._core.update_config(cfg)
+        self.get_logger().info(f"parameters updated: k1={cfg.k1} k2={cfg.k2} k3={cfg.k3}")
+
+    def _publish_path(self) -> None:
+        poses = self._core.trajectory.sample_path(self._binding.config.path_step_m)
+        self._path_pub.publish(make_path(self.get_clock().now().nanoseconds, FRAME_MAP, poses))
+
+    def _on_pose(self, msg: Odometry) -> None:
+        odom = odometry_to_planar(msg)
+        status = self._core.on_pose(PoseSample(odom.stamp_ns * 1e-9, odom.pose, odom.covariance,
+                                               odom.linear_velocity, odom.angular_velocity))
+        if status is Status.INVALID:
+            self._warn.warn("invalid_pose", "non-finite pose: commanding zero")
+        elif status is Status.LOST:
+            self._warn.warn("lost_pose", "pose covariance trace above max_pose_covariance_trace:"
+                                         " commanding zero")
+
+    def _on_timer(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns == 0:
+            return  # use_sim_time and no /clock yet
+        if self._last_now_ns is not None and now_ns < self._last_now_ns:
+            self._warn.warn("clock_jump", "clock jumped back: restarting the trajectory")
+            self._core.reset()
+        self._last_now_ns = now_ns
+        try:
+            out = self._core.step(now_ns * 1e-9)
+        except ValueError as exc:  # ControlError and friends: never drive blind
+            self._warn.warn("control_error", f"{exc}: commanding zero")
+            self._publish_cmd(now_ns, 0.0, 0.0)
+            return
+        if out is None:
+            return
+        self._publish(now_ns, out)
+
+    def _publish_cmd(self, now_ns: int, v: float, w: float) -> None:
+        if self._binding.config.cmd_vel_stamped:
+            self._cmd_pub.publish(make_twist_stamped(now_ns, FRAME_BASE_LINK, v, w))
+        else:
+            self._cmd_pub.publish(make_twist(v, w))
+
+    def _publish(self, now_ns: int, out: TrackerOutput) -> None:
+        self._publish_cmd(now_ns, out.v, out.w)
+        ref = out.reference
+        self._ref_pub.publish(make_pose_stamped(now_ns, FRAME_MAP, (ref.x, ref.y, ref.theta)))
+        if out.error is not None:
+            self._err_pub.publish(make_vector3_stamped(now_ns, FRAME_BASE_LINK, out.error))
+        self._report(out)
+
+    def _report(self, out: TrackerOutput) -> None:
+        status = out.status
+        if status is Status.STALE:
+            age = out.pose_age_s if out.pose_age_s is not None else math.nan
+            self._warn.warn("stale_pose", f"pose is {age:.3f} s old (> pose_timeout_s): "
+                                          f"commanding zero, trajectory time paused at "
+                                          f"{out.trajectory_time_s:.2f} s")
+        if out.saturation_scale < 1.0:
+            self._warn.warn("saturation", f"wheel speed limit: command scaled by "
+                                          f"{out.saturation_scale:.3f}")
+        if status is not self._last_status:
+            if status is Status.FINISHED:
+                self.get_logger().info(f"trajectory finished after {out.trajectory_time_s:.2f} s:"
+                                       " braking, holding zero")
+            elif status is Status.TRACKING and self._last_status is not None:
+                self.get_logger().info(f"tracking from trajectory time "
+                                       f"{out.trajectory_time_s:.2f} s")
+            self._last_status = status
+
+
+def main() -> int:
+    return run_node(BacksteppingTrackerNode, executable=NODE_NAME, description=__doc__ or "",
+                    configs=[TrackerConfig])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

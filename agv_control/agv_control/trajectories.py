@@ -1,0 +1,462 @@
+"""Reference trajectories for the tracker: pure numpy, no rclpy.
+
+A trajectory is a geometric path parametrized by arc length ``s`` (position, heading
+θ_r(s) = tangent direction, curvature κ(s), all closed-form or from closed-form
+derivatives) combined with a speed profile ``s(t)``, ``V_r(t) = ds/dt``. The paper's
+reference inputs (Sec. 2.2) follow analytically: ``ω_r = κ(s(t)) · V_r(t)``. No finite
+differences anywhere, so the feedforward of Eq. (6) is noise-free.
+
+Kinds (``make_trajectory(kind, **params)``; every kind starts and ends at rest):
+
+* ``line`` — straight line of ``length_m`` from the origin along +x.
+* ``circle`` — radius ``radius_m`` about the origin, starting at (0, −R) heading +x.
+* ``figure_eight`` — the 1:2 Lissajous lemniscate x = L/2·sin u, y = W/2·sin 2u
+  (``length_m`` × ``width_m``), starting at the crossing point.
+* ``rounded_rectangle`` — ``length_m`` × ``width_m`` centred at the origin with corner
+  radius ``corner_radius_m``, starting at (0, −W/2) heading +x (the demo loop).
+* ``waypoints`` — a C² cubic spline through (x, y) points (curvature-continuous), with
+  a time parametrization respecting max speed, max acceleration and max lateral
+  acceleration (see :mod:`agv_control.waypoints`).
+
+Common parameters: ``cruise_speed_m_s``, ``ramp_accel_m_s2`` (peak acceleration of the
+speed ramps), ``laps`` (closed shapes only), ``clockwise`` (mirror the shape about the
+x axis), ``origin_x_m``/``origin_y_m``/``origin_yaw_rad`` (pose of the shape's frame in
+the map frame). Closed shapes, line and circle use a raised-cosine speed ramp
+``V(t) = V/2·(1 − cos(πt/T))`` whose peak acceleration is ``ramp_accel_m_s2``.
+
+The library produces forward motion only (V_r ≥ 0); the controller itself also
+handles V_r < 0 (see :mod:`agv_control.backstepping`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+from agv_msgs_py.geometry import wrap_angles
+
+from agv_msgs_py.config import ConfigError
+
+FloatArray = npt.NDArray[np.float64]
+
+KINDS = ("line", "circle", "figure_eight", "rounded_rectangle", "waypoints")
+
+
+class TrajectoryError(ConfigError):
+    """A trajectory cannot be built from its parameters (names the parameter)."""
+
+
+@dataclass(frozen=True)
+class ReferenceState:
+    """Reference of paper Sec. 2.2 at time ``t``: (x_r, y_r, θ_r) [m, m, rad], V_r [m/s], ω_r [rad/s]."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    t: float = 0.0
+
+    @property
+    def pose(self) -> FloatArray:
+        """(x_r, y_r, θ_r) as an array."""
+        return np.array([self.x, self.y, self.theta])
+
+
+class Trajectory(Protocol):
+    """What the tracker and the tools need from a trajectory."""
+
+    duration_s: float
+
+    def sample(self, t: float) -> ReferenceState:
+        """Reference at trajectory time ``t`` [s] (clamped to [0, duration_s])."""
+        ...
+
+    def sample_many(self, ts: npt.ArrayLike) -> FloatArray:
+        """(N, 5) array of (x, y, θ, V, ω) at the times ``ts`` [s]."""
+        ...
+
+
+# --- speed profiles ----------------------------------------------------------------------
+class SpeedProfile(Protocol):
+    length_m: float
+    duration_s: float
+
+    def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(s [m], ds/dt [m/s], d²s/dt² [m/s²]) at times ``t`` (clamped to the profile)."""
+        ...
+
+
+class RaisedCosineProfile:
+    """Rest → cruise → rest along ``length_m`` with raised-cosine ramps.
+
+    Ramp: ``V(t) = V_c/2·(1 − cos(πt/T))`` with ``T = π·V_c / (2·a_max)`` so that the peak
+    acceleration is ``a_max``; each ramp covers ``V_c·T/2``. When the path is too short
+    to reach ``V_c`` the peak speed is lowered to ``sqrt(2·a_max·L/π)``.
+    """
+
+    def __init__(self, length_m: float, cruise_speed_m_s: float, max_accel_m_s2: float) -> None:
+        if not (length_m > 0.0 and math.isfinite(length_m)):
+            raise TrajectoryError("length_m", f"path length must be > 0, got {length_m}")
+        if not (cruise_speed_m_s > 0.0 and math.isfinite(cruise_speed_m_s)):
+            raise TrajectoryError("cruise_speed_m_s", f"must be > 0, got {cruise_speed_m_s}")
+        if not (max_accel_m_s2 > 0.0 and math.isfinite(max_accel_m_s2)):
+            raise TrajectoryError("ramp_accel_m_s2", f"must be > 0, got {max_accel_m_s2}")
+        self.length_m = float(length_m)
+        v = float(cruise_speed_m_s)
+        ramp_dist = math.pi * v * v / (4.0 * max_accel_m_s2)
+        if 2.0 * ramp_dist > self.length_m:
+            v = math.sqrt(2.0 * max_accel_m_s2 * self.length_m / math.pi)
+            ramp_dist = 0.5 * self.length_m
+        self.peak_speed_m_s = v
+        self.ramp_s = math.pi * v / (2.0 * max_accel_m_s2)
+        self.ramp_dist_m = ramp_dist
+        self.cruise_s = (self.length_m - 2.0 * ramp_dist) / v
+        self.duration_s = 2.0 * self.ramp_s + self.cruise_s
+
+    def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration_s)
+        v_c, tr, d_r = self.peak_speed_m_s, self.ramp_s, self.ramp_dist_m
+        k = math.pi / tr
+        s = np.empty_like(t)
+        v = np.empty_like(t)
+        a = np.empty_like(t)
+        up = t < tr
+        down = t > tr + self.cruise_s
+        mid = ~(up | down)
+        tu = t[up]
+        s[up] = 0.5 * v_c * (tu - np.sin(k * tu) / k)
+        v[up] = 0.5 * v_c * (1.0 - np.cos(k * tu))
+        a[up] = 0.5 * v_c * k * np.sin(k * tu)
+        s[mid] = d_r + v_c * (t[mid] - tr)
+        v[mid] = v_c
+        a[mid] = 0.0
+        td = t[down] - (tr + self.cruise_s)
+        s[down] = d_r + v_c * self.cruise_s + v_c * td - 0.5 * v_c * (td - np.sin(k * td) / k)
+        v[down] = 0.5 * v_c * (1.0 + np.cos(k * td))
+        a[down] = -0.5 * v_c * k * np.sin(k * td)
+        end = t >= self.duration_s
+        s[end] = self.length_m
+        v[end] = 0.0
+        a[end] = 0.0
+        return s, v, a
+
+
+# --- geometric paths (arc-length parametrized) -------------------------------------------
+class Path(Protocol):
+    length_m: float
+    closed: bool
+
+    def evaluate(self, s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(x, y, θ, κ) at arc lengths ``s`` ∈ [0, length_m] (θ unwrapped, κ [1/m])."""
+        ...
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Constant-curvature piece: start pose (x0, y0, θ0), ``length_m``, ``curvature`` [1/m]."""
+
+    x0: float
+    y0: float
+    theta0: float
+    length_m: float
+    curvature: float
+
+    def end(self) -> tuple[float, float, float]:
+        x, y, th, _ = self.evaluate(np.array([self.length_m]))
+        return float(x[0]), float(y[0]), float(th[0])
+
+    def evaluate(self, s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        k = self.curvature
+        th = self.theta0 + k * s
+        if abs(k) < 1e-12:
+            x = self.x0 + s * math.cos(self.theta0)
+            y = self.y0 + s * math.sin(self.theta0)
+        else:
+            x = self.x0 + (np.sin(th) - math.sin(self.theta0)) / k
+            y = self.y0 - (np.cos(th) - math.cos(self.theta0)) / k
+        return x, y, th, np.full_like(s, k)
+
+
+class SegmentPath:
+    """A chain of constant-curvature segments (lines and arcs), G¹ by construction."""
+
+    def __init__(self, segments: Sequence[Segment], closed: bool) -> None:
+        self.segments = list(segments)
+        self.closed = closed
+        lengths = np.array([seg.length_m for seg in self.segments])
+        self._starts = np.concatenate([[0.0], np.cumsum(lengths)])
+        self.length_m = float(self._starts[-1])
+
+    @staticmethod
+    def chain(x0: float, y0: float, theta0: float, pieces: Sequence[tuple[float, float]],
+              closed: bool) -> SegmentPath:
+        """Build from (length, curvature) pieces starting at (x0, y0, θ0)."""
+        segs: list[Segment] = []
+        x, y, th = x0, y0, theta0
+        for length, k in pieces:
+            if length <= 0.0:
+                continue
+            seg = Segment(x, y, th, length, k)
+            segs.append(seg)
+            x, y, th = seg.end()
+        return SegmentPath(segs, closed)
+
+    def evaluate(self, s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length_m)
+        idx = np.clip(np.searchsorted(self._starts, s, side="right") - 1, 0, len(self.segments) - 1)
+        out = [np.empty_like(s) for _ in range(4)]
+        for i in np.unique(idx):
+            m = idx == i
+            vals = self.segments[i].evaluate(s[m] - self._starts[i])
+            for o, val in zip(out, vals):
+                o[m] = val
+        return out[0], out[1], out[2], out[3]
+
+
+CurveFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
+
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(8)
+
+
+class ParametricPath:
+    """Arc-length view of a regular curve p(u), u ∈ [u0, u1], given p, p′, p″ in closed form.
+
+    Arc length S(u) = ∫|p′| is tabulated with 8-point Gauss–Legendre per cell; s → u is
+    inverted with Newton steps on the exact integrand, so positions, heading
+    θ = atan2(y′, x′) and curvature κ = (x′y″ − y′x″)/|p′|³ are exact to round-off.
+    """
+
+    def __init__(self, p: CurveFn, dp: CurveFn, ddp: CurveFn, u0: float, u1: float,
+                 closed: bool, cells: int = 4000) -> None:
+        self._p, self._dp, self._ddp = p, dp, ddp
+        self.closed = closed
+        self._u = np.linspace(u0, u1, cells + 1)
+        seg = self._gauss(self._u[:-1], self._u[1:])
+        self._s = np.concatenate([[0.0], np.cumsum(seg)])
+        self.length_m = float(self._s[-1])
+        if not self.length_m > 0.0:
+            raise TrajectoryError("waypoints", "path has zero length")
+
+    def _speed(self, u: FloatArray) -> FloatArray:
+        dx, dy = self._dp(u)
+        return np.hypot(dx, dy)
+
+    def _gauss(self, a: FloatArray, b: FloatArray) -> FloatArray:
+        half = 0.5 * (b - a)
+        mid = 0.5 * (b + a)
+        nodes = mid[..., None] + half[..., None] * _GAUSS_X
+        return (self._speed(nodes) @ _GAUSS_W) * half
+
+    def u_of_s(self, s: FloatArray) -> FloatArray:
+        """Curve parameter at arc length ``s`` (Newton on S(u) − s = 0)."""
+        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length_m)
+        u = np.interp(s, self._s, self._u)
+        for _ in range(6):
+            j = np.clip(np.searchsorted(self._u, u, side="right") - 1, 0, len(self._u) - 2)
+            s_u = self._s[j] + self._gauss(self._u[j], u)
+            step = (s_u - s) / np.maximum(self._speed(u), 1e-12)
+            u = np.clip(u - step, self._u[0], self._u[-1])
+            if float(np.max(np.abs(step), initial=0.0)) < 1e-13 * (1.0 + abs(self._u[-1])):
+                break
+        return u
+
+    def evaluate(self, s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        u = self.u_of_s(s)
+        x, y = self._p(u)
+        dx, dy = self._dp(u)
+        ddx, ddy = self._ddp(u)
+        sp = np.hypot(dx, dy)
+        kappa = (dx * ddy - dy * ddx) / np.maximum(sp, 1e-12) ** 3
+        return x, y, np.arctan2(dy, dx), kappa
+
+
+# --- the trajectory -------------------------------------------------------------------------
+class PathTrajectory:
+    """Path × speed profile, placed in the map frame by ``origin`` (x, y, yaw).
+
+    ``laps`` > 1 repeats a closed path (``s`` modulo the path length).
+    """
+
+    def __init__(self, kind: str, path: Path, profile: SpeedProfile, laps: int = 1,
+                 origin: Sequence[float] = (0.0, 0.0, 0.0), mirror: bool = False) -> None:
+        self.kind = kind
+        self.path = path
+        self.profile = profile
+        self.laps = int(laps)
+        self.origin = np.asarray(origin, dtype=float)
+        self.mirror = mirror
+        self.duration_s = float(profile.duration_s)
+        self.length_m = float(profile.length_m)
+
+    def _geometry(self, s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        if self.laps > 1:
+            lap_len = self.path.length_m
+            s_lap = np.where(s >= self.length_m, lap_len, np.mod(s, lap_len))
+        else:
+            s_lap = s
+        x, y, th, k = self.path.evaluate(s_lap)
+        if self.mirror:
+            y, th, k = -y, -th, -k
+        ox, oy, oth = self.origin
+        c, sn = math.cos(oth), math.sin(oth)
+        return ox + c * x - sn * y, oy + sn * x + c * y, wrap_angles(th + oth), k
+
+    def sample_many(self, ts: npt.ArrayLike) -> FloatArray:
+        t = np.atleast_1d(np.asarray(ts, dtype=float))
+        s, v, _ = self.profile.evaluate(t)
+        x, y, th, k = self._geometry(s)
+        return np.column_stack([x, y, th, v, k * v])
+
+    def sample(self, t: float) -> ReferenceState:
+        row = self.sample_many([t])[0]
+        return ReferenceState(float(row[0]), float(row[1]), float(row[2]), float(row[3]),
+                              float(row[4]), float(t))
+
+    def acceleration_many(self, ts: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(dV_r/dt [m/s²], κ [1/m]) at the times ``ts``."""
+        t = np.atleast_1d(np.asarray(ts, dtype=float))
+        s, _, a = self.profile.evaluate(t)
+        _, _, _, k = self._geometry(s)
+        return a, k
+
+    def sample_path(self, step_m: float = 0.05) -> FloatArray:
+        """(N, 3) poses (x, y, θ) along one pass of the path, every ``step_m`` [m]."""
+        total = self.path.length_m if self.laps > 1 else self.length_m
+        n = max(2, math.ceil(total / max(step_m, 1e-3)) + 1)
+        x, y, th, _ = self._geometry(np.linspace(0.0, total, n))
+        return np.column_stack([x, y, th])
+
+    def start_pose(self) -> FloatArray:
+        """(x, y, θ) at t = 0 (where the AGV should be placed)."""
+        return self.sample(0.0).pose
+
+
+# --- shapes ------------------------------------------------------------------------------------
+def _positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (v > 0.0 and math.isfinite(v)):
+        raise TrajectoryError(name, f"must be a finite number > 0, got {value}")
+    return v
+
+
+def line_path(length_m: float) -> SegmentPath:
+    """Straight line from the origin along +x."""
+    return SegmentPath.chain(0.0, 0.0, 0.0, [(_positive("length_m", length_m), 0.0)], closed=False)
+
+
+def circle_path(radius_m: float) -> SegmentPath:
+    """Counter-clockwise circle about the origin starting at (0, −R) heading +x."""
+    r = _positive("radius_m", radius_m)
+    return SegmentPath.chain(0.0, -r, 0.0, [(2.0 * math.pi * r, 1.0 / r)], closed=True)
+
+
+def rounded_rectangle_path(length_m: float, width_m: float, corner_radius_m: float) -> SegmentPath:
+    """Counter-clockwise rounded rectangle centred at the origin, starting at (0, −W/2) heading +x."""
+    length = _positive("length_m", length_m)
+    width = _positive("width_m", width_m)
+    rc = _positive("corner_radius_m", corner_radius_m)
+    if 2.0 * rc > min(length, width) + 1e-12:
+        raise TrajectoryError("corner_radius_m",
+                              f"{rc} m does not fit a {length} x {width} m rectangle "
+                              f"(at most {0.5 * min(length, width)} m)")
+    arc = (0.5 * math.pi * rc, 1.0 / rc)
+    sx, sy = length - 2.0 * rc, width - 2.0 * rc
+    pieces = [(0.5 * sx, 0.0), arc, (sy, 0.0), arc, (sx, 0.0), arc, (sy, 0.0), arc, (0.5 * sx, 0.0)]
+    return SegmentPath.chain(0.0, -0.5 * width, 0.0, pieces, closed=True)
+
+
+def figure_eight_path(length_m: float, width_m: float) -> ParametricPath:
+    """Lemniscate (1:2 Lissajous) x = L/2·sin u, y = W/2·sin 2u, one loop u ∈ [0, 2π]."""
+    a = 0.5 * _positive("length_m", length_m)
+    b = 0.5 * _positive("width_m", width_m)
+
+    def p(u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return a * np.sin(u), b * np.sin(2.0 * u)
+
+    def dp(u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return a * np.cos(u), 2.0 * b * np.cos(2.0 * u)
+
+    def ddp(u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return -a * np.sin(u), -4.0 * b * np.sin(2.0 * u)
+
+    return ParametricPath(p, dp, ddp, 0.0, 2.0 * math.pi, closed=True)
+
+
+_COMMON = {
+    "cruise_speed_m_s": 0.5,
+    "ramp_accel_m_s2": 0.25,
+    "laps": 1,
+    "clockwise": False,
+    "origin_x_m": 0.0,
+    "origin_y_m": 0.0,
+    "origin_yaw_rad": 0.0,
+}
+_SHAPE_PARAMS: dict[str, dict[str, Any]] = {
+    "line": {"length_m": 10.0},
+    "circle": {"radius_m": 3.0},
+    "figure_eight": {"length_m": 12.0, "width_m": 6.0},
+    "rounded_rectangle": {"length_m": 12.0, "width_m": 6.0, "corner_radius_m": 1.5},
+    "waypoints": {"waypoints": (), "waypoints_file": "", "waypoints_closed": False,
+                  "max_lateral_accel_m_s2": 0.3, "path_step_m": 0.05},
+}
+
+
+def trajectory_parameter_names(kind: str) -> tuple[str, ...]:
+    """Names of the keyword parameters ``make_trajectory(kind, ...)`` accepts."""
+    if kind not in _SHAPE_PARAMS:
+        raise TrajectoryError("trajectory", f"unknown kind {kind!r}, expected one of {list(KINDS)}")
+    return tuple(_COMMON) + tuple(_SHAPE_PARAMS[kind])
+
+
+def make_trajectory(kind: str, **params: Any) -> PathTrajectory:
+    """Build a trajectory of ``kind`` (see the module docstring for the parameters).
+
+    Raises :class:`TrajectoryError` naming the parameter on unknown kinds/keywords or
+    impossible values (e.g. a corner radius that does not fit).
+    """
+    names = trajectory_parameter_names(kind)
+    unknown = sorted(set(params) - set(names))
+    if unknown:
+        raise TrajectoryError(unknown[0], f"not a parameter of a {kind!r} trajectory")
+    p: dict[str, Any] = {**_COMMON, **_SHAPE_PARAMS[kind], **params}
+    laps = p["laps"]
+    if isinstance(laps, bool) or not isinstance(laps, (int, np.integer)) or laps < 1:
+        raise TrajectoryError("laps", f"must be an integer >= 1, got {laps!r}")
+    origin = (float(p["origin_x_m"]), float(p["origin_y_m"]), float(p["origin_yaw_rad"]))
+    if not all(math.isfinite(o) for o in origin):
+        raise TrajectoryError("origin_x_m", f"origin must be finite, got {origin}")
+    v_c = _positive("cruise_speed_m_s", p["cruise_speed_m_s"])
+    acc = _positive("ramp_accel_m_s2", p["ramp_accel_m_s2"])
+    path: Path
+    if kind == "waypoints":
+        from agv_control.waypoints import waypoint_trajectory
+
+        return waypoint_trajectory(p, origin, int(laps))
+    if kind == "line":
+        path = line_path(p["length_m"])
+    elif kind == "circle":
+        path = circle_path(p["radius_m"])
+    elif kind == "figure_eight":
+        path = figure_eight_path(p["length_m"], p["width_m"])
+    else:
+        path = rounded_rectangle_path(p["length_m"], p["width_m"], p["corner_radius_m"])
+    if laps > 1 and not path.closed:
+        raise TrajectoryError("laps", f"a {kind!r} path is open: laps must be 1, got {laps}")
+    profile = RaisedCosineProfile(laps * path.length_m, v_c, acc)
+    return PathTrajectory(kind, path, profile, int(laps), origin, mirror=bool(p["clockwise"]))
+
+
+def trajectory_from_parameters(params: Mapping[str, Any]) -> PathTrajectory:
+    """The tracker's trajectory from its flat ROS parameters (a ``ros__parameters`` mapping).
+
+    Keys of other kinds and non-trajectory parameters are ignored, so the supervisor can
+    pass the tracker's YAML section as is (e.g. to get ``duration_s``).
+    """
+    kind = str(params.get("trajectory", "rounded_rectangle"))
+    names = trajectory_parameter_names(kind)
+    return make_trajectory(kind, **{k: params[k] for k in names if k in params})

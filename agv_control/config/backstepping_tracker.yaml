@@ -1,0 +1,61 @@
+# backstepping_tracker — shipped defaults (every parameter; `backstepping_tracker --help` lists them).
+#
+# Control law (paper Eq. 6):  V = V_r cos e3 + k1 e1,   w = w_r + k2 V_r e2 + k3 sin e3
+# Tuning from the linearized error dynamics at cruise speed V_r:
+#   omega_n = V_r * sqrt(k2)          zeta = k3 / (2 * V_r * sqrt(k2))          k1 ~ 2 zeta omega_n
+# Defaults at V_r = 0.5 m/s: omega_n = 1.5 rad/s, zeta = 0.8, k1 = 2.0.
+# Raise k2 for a stiffer lateral response (more wheel saturation at large initial errors), keep
+# zeta in 0.7..1 by scaling k3 with V_r sqrt(k2). Gains and limits may be changed at run time;
+# negative or non-finite values are rejected with the reason, k2 must be > 0 (Eq. 4).
+#
+# Time: node clock (set use_sim_time: true with /clock from agv_sim or a bag). Trajectory time
+# starts at the first valid pose (+ start_delay_s) and PAUSES while the pose is stale
+# (> pose_timeout_s), non-finite or lost (covariance trace > max_pose_covariance_trace): the AGV
+# gets zero at once and resumes from the reference where it stopped, without a jump ahead.
+# After the trajectory: brake to zero within the acceleration limits, then publish zero.
+# Reversing references (V_r < 0) are handled by the law (Lyapunov argument is sign-free); the
+# trajectory library generates forward motion only.
+backstepping_tracker:
+  ros__parameters:
+    pose_topic: /slam/odom          # nav_msgs/Odometry; /ground_truth for a perfect-pose run
+    rate_hz: 50.0                   # /cmd_vel rate [Hz]
+    cmd_vel_stamped: false          # TwistStamped instead of Twist
+    start_delay_s: 0.0              # [s] after the first valid pose
+    pose_timeout_s: 0.25            # [s] older pose -> zero, trajectory time paused
+    max_pose_covariance_trace: 1.0  # [m^2 + rad^2] above -> lost -> zero
+    latency_compensation: true      # propagate the pose to the command time with its own twist
+    feedforward_lead_s: 0.0         # [s] extra (V_r, w_r) lead beyond half a period (drive lag)
+
+    k1: 2.0                         # [1/s]
+    k2: 9.0                         # [1/m^2]
+    k3: 2.4                         # [1/s]
+
+    wheel_radius_m: 0.1             # r (agv_msgs_py.robot)
+    wheel_separation_m: 0.5         # 2 s
+    max_wheel_speed_rad_s: 12.0     # V and w scaled together (curvature kept) above this
+    max_linear_accel_m_s2: 1.0      # command acceleration limits
+    max_angular_accel_rad_s2: 4.0
+
+    # Trajectory: line | circle | figure_eight | rounded_rectangle | waypoints (read-only).
+    # Default: the demo loop, 12 m x 6 m centred at (0, 0), corner radius 1.5 m, counter-clockwise
+    # from (0, -3) heading +x, 0.5 m/s cruise with raised-cosine ramps from and to rest.
+    trajectory: rounded_rectangle
+    cruise_speed_m_s: 0.5
+    ramp_accel_m_s2: 0.25           # peak acceleration of the start/stop ramps
+    laps: 1                         # closed shapes only
+    clockwise: false
+    origin_x_m: 0.0                 # pose of the shape's frame in the map
+    origin_y_m: 0.0
+    origin_yaw_rad: 0.0
+    length_m: 12.0                  # line length; rectangle / figure-eight x extent
+    width_m: 6.0                    # rectangle / figure-eight y extent
+    corner_radius_m: 1.5            # rounded_rectangle
+    radius_m: 3.0                   # circle (starts at (0, -R) heading +x)
+    # waypoints: flat [x0, y0, x1, y1, ...] or a file (CSV "x, y" lines, or YAML
+    # "waypoints: [[x, y], ...]"); C2 spline, timed within cruise speed, ramp_accel_m_s2 and
+    # max_lateral_accel_m_s2, from rest to rest.
+    # waypoints: [0.0, 0.0, 4.0, 0.0, 6.0, 2.0]   (default: none; rcl cannot parse an empty list)
+    waypoints_file: ''
+    waypoints_closed: false
+    max_lateral_accel_m_s2: 0.3
+    path_step_m: 0.05               # /reference_path spacing and waypoint timing grid [m]

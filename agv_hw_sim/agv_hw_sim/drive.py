@@ -1,0 +1,110 @@
+"""Drive train: (V, ω) command → wheel rates with speed/acceleration limits and motor lag.
+
+Pure numpy. Per step of ``dt`` [s]:
+
+1. target wheel rates from the inverse of paper Eq. (1)
+   (:func:`agv_hw_sim.kinematics.twist_to_wheel_rates`);
+2. speed saturation: if a wheel exceeds ``max_wheel_speed_rad_s`` both targets are
+   scaled by the same factor, which preserves the curvature ω/V of the command;
+3. first-order motor lag, τ·φ̈ = φ̇_target − φ̇, discretized exactly
+   (Δφ̇ = (φ̇_target − φ̇)·(1 − e^(−dt/τ)));
+4. acceleration limit: if a wheel's change exceeds ``max_wheel_accel_rad_s2``·dt both
+   changes are scaled by the same factor.
+
+The wheel angle advances by the trapezoidal integral of the rate over the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agv_hw_sim.kinematics import twist_to_wheel_rates, wheel_rates_to_twist
+from agv_msgs_py import robot
+from agv_msgs_py.config import param, validate_fields
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Drive parameters (ROS parameters under the ``drive.`` prefix in the sim node)."""
+
+    wheel_radius_m: float = param(robot.WHEEL_RADIUS_M, "Wheel radius r [m] (paper Eq. 1)",
+                                  min=0.01, max=1.0, read_only=True)
+    wheel_separation_m: float = param(robot.WHEEL_SEPARATION_M,
+                                      "Distance between the wheels, 2s [m] (paper Eq. 1)",
+                                      min=0.05, max=5.0, read_only=True)
+    max_wheel_speed_rad_s: float = param(robot.MAX_WHEEL_SPEED_RAD_S, "Wheel speed limit [rad/s]",
+                                         min=0.1, max=1000.0)
+    max_wheel_accel_rad_s2: float = param(robot.MAX_WHEEL_ACCEL_RAD_S2,
+                                          "Wheel acceleration limit [rad/s^2]",
+                                          min=0.1, max=10000.0)
+    motor_time_constant_s: float = param(robot.MOTOR_TIME_CONSTANT_S,
+                                         "First-order motor lag tau [s] (0 = none)",
+                                         min=0.0, max=5.0)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+
+    @property
+    def half_separation_m(self) -> float:
+        """s of paper Eq. (1): wheel-to-centre distance [m]."""
+        return 0.5 * self.wheel_separation_m
+
+
+def saturate_wheel_rates(phidot_r: float, phidot_l: float, max_rate: float
+                         ) -> tuple[float, float]:
+    """Scale both wheel rates by one factor so that neither exceeds ``max_rate`` [rad/s]."""
+    peak = max(abs(phidot_r), abs(phidot_l))
+    if peak <= max_rate or peak == 0.0:
+        return phidot_r, phidot_l
+    k = max_rate / peak
+    return phidot_r * k, phidot_l * k
+
+
+class DifferentialDrive:
+    """Wheel-rate state of the two motors; :meth:`step` returns the wheel increments."""
+
+    def __init__(self, config: DriveConfig) -> None:
+        self.config = config
+        self._rates = np.zeros(2)  # (right, left) [rad/s]
+
+    def reset(self) -> None:
+        """Stop both wheels immediately."""
+        self._rates[:] = 0.0
+
+    @property
+    def wheel_rates(self) -> tuple[float, float]:
+        """Current (φ̇_R, φ̇_L) [rad/s]."""
+        return float(self._rates[0]), float(self._rates[1])
+
+    def twist(self) -> tuple[float, float]:
+        """Current true (V [m/s], ω [rad/s]) from the wheel rates (paper Eq. 1)."""
+        return wheel_rates_to_twist(self._rates[0], self._rates[1], self.config.wheel_radius_m,
+                                    self.config.half_separation_m)
+
+    def target_wheel_rates(self, v_cmd: float, w_cmd: float) -> tuple[float, float]:
+        """Commanded (V, ω) → speed-saturated target (φ̇_R, φ̇_L) [rad/s]."""
+        cfg = self.config
+        r, l_ = twist_to_wheel_rates(v_cmd, w_cmd, cfg.wheel_radius_m, cfg.half_separation_m)
+        return saturate_wheel_rates(r, l_, cfg.max_wheel_speed_rad_s)
+
+    def step(self, dt: float, v_cmd: float, w_cmd: float) -> tuple[float, float]:
+        """Advance by ``dt`` [s] towards the command; returns (Δφ_R, Δφ_L) [rad]."""
+        if not dt > 0.0:
+            return 0.0, 0.0
+        cfg = self.config
+        target = np.array(self.target_wheel_rates(v_cmd, w_cmd))
+        tau = cfg.motor_time_constant_s
+        gain = 1.0 if tau <= 0.0 else -math.expm1(-dt / tau)
+        delta = (target - self._rates) * gain
+        peak = float(np.max(np.abs(delta)))
+        limit = cfg.max_wheel_accel_rad_s2 * dt
+        if peak > limit:
+            delta *= limit / peak
+        old = self._rates.copy()
+        self._rates = old + delta
+        d_phi = 0.5 * (old + self._rates) * dt
+        return float(d_phi[0]), float(d_phi[1])
+

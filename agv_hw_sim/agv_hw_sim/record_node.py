@@ -1,0 +1,177 @@
+"""``record``: raw subscriptions written to a rosbag2-compatible MCAP file.
+
+Subscribes with ``raw=True`` (CDR bytes, no deserialization) to the ``topics``
+parameter or, if empty, to every topic it discovers (graph polled every
+``discovery_period_s``), and writes them with :class:`agv_msgs_py.mcap_io.McapWriter`.
+
+* QoS: the stack's profile for the topic (``conventions.qos_for_topic``), adapted to the
+  publishers on the graph as rosbag2 does: best-effort if any publisher is best-effort,
+  transient-local (latched topics such as /reference_path, /world/markers) when every
+  publisher offers it, so the latched message is still received; queue depth 100. The
+  publishers' offered profiles go into the channel's ``offered_qos_profiles``.
+* ``log_time`` = receive time on this node's ROS clock (sim time with
+  ``use_sim_time:=true``), ``publish_time`` = header stamp where there is one.
+* SIGINT / SIGTERM finish the file (last chunk, indexes, summary, footer) in
+  ``destroy_node``. After a SIGKILL every finished chunk is on disk and readable; the
+  chunk being built is lost: at most ``chunk_size_bytes`` (uncompressed) or
+  ``flush_period_s`` worth of messages, whichever comes first.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import sys
+import time
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from agv_hw_sim.record_core import RECORD_QUEUE_DEPTH, RecordConfig, output_path, topics_to_record
+from agv_msgs_py.conventions import qos_for_topic
+from agv_msgs_py.mcap_io import McapError, McapWriter, message_class, qos_profiles_yaml
+from agv_msgs_py.node_runtime import ThrottledWarner, run_node
+from agv_msgs_py.parameters import ConfigBinding
+
+
+def subscription_qos(topic: str, offered: list[QoSProfile]) -> QoSProfile:
+    """The recorder's QoS for ``topic`` given the publishers' offered profiles."""
+    base = qos_for_topic(topic)
+    reliability = base.reliability
+    if any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
+        reliability = ReliabilityPolicy.BEST_EFFORT
+    durability = DurabilityPolicy.VOLATILE
+    if offered and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
+        durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(base.depth, RECORD_QUEUE_DEPTH),
+                      reliability=reliability, durability=durability)
+
+
+class RecordNode(Node):
+    """Records topics to one MCAP file until shut down."""
+
+    def __init__(self) -> None:
+        super().__init__("record")
+        self._binding = ConfigBinding(self, RecordConfig)
+        cfg = self._binding.config
+        self.cfg = cfg
+        self._warn = ThrottledWarner(self)
+        self.path = output_path(cfg.output, _dt.datetime.now())
+        parent = os.path.dirname(self.path)
+        if parent:
+            os.makedirs(parent, exist_ok=True)
+        self._writer: McapWriter | None = McapWriter(self.path, chunk_size=cfg.chunk_size_bytes,
+                                                     compression=cfg.compression)
+        self._wanted = tuple(self.resolve_topic_name(t) for t in cfg.topics)
+        self._subs: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._counts: dict[str, int] = {}
+        self._last_flush = time.monotonic()
+        self._discover()
+        self._timer = self.create_timer(cfg.discovery_period_s, self._on_timer)
+        what = ", ".join(self._wanted) if self._wanted else "every discovered topic"
+        self.get_logger().info(f"recording {what} to {self.path}")
+
+    # --- discovery -------------------------------------------------------------
+    def _on_timer(self) -> None:
+        self._discover()
+        self._maybe_flush()
+
+    def _discover(self) -> None:
+        if self._writer is None:
+            return
+        graph = self.get_topic_names_and_types()
+        new = topics_to_record(graph, self._wanted, self.cfg.exclude_topics,
+                               set(self._subs) | self._skipped)
+        for topic, type_name in new:
+            self._subscribe(topic, type_name)
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        assert self._writer is not None
+        try:
+            cls = message_class(type_name)
+        except McapError as exc:
+            self._skipped.add(topic)
+            self._warn.warn("unknown_type", f"not recording {topic}: {exc}")
+            return
+        offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+        qos = subscription_qos(topic, offered)
+        try:
+            self._writer.add_topic(topic, type_name,
+                                   qos_profiles_yaml(offered or [qos_for_topic(topic)]))
+        except McapError as exc:
+            self._skipped.add(topic)
+            self._warn.warn("add_topic", f"not recording {topic}: {exc}")
+            return
+        self._counts[topic] = 0
+        self._subs[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+        self.get_logger().info(
+            f"recording {topic} [{type_name}] ({qos.reliability.name.lower()}, "
+            f"{qos.durability.name.lower()})")
+
+    # --- data ------------------------------------------------------------------
+    def _on_message(self, topic: str, data: bytes) -> None:
+        if self._writer is None:
+            return
+        log_time_ns = self.get_clock().now().nanoseconds
+        try:
+            self._writer.write_serialized(topic, data, log_time_ns)
+        except (OSError, McapError) as exc:
+            self._warn.warn("write", f"cannot write a message on {topic}: {exc}")
+            return
+        self._counts[topic] += 1
+        self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        if self._writer is None or self.cfg.flush_period_s <= 0.0:
+            return
+        now = time.monotonic()
+        if now - self._last_flush >= self.cfg.flush_period_s:
+            self._last_flush = now
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self._warn.warn("write", f"cannot flush {self.path}: {exc}")
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return dict(self._counts)
+
+    def close(self) -> None:
+        """Finish the MCAP file (idempotent)."""
+        writer, self._writer = self._writer, None
+        if writer is None:
+            return
+        try:
+            writer.close()
+        except OSError as exc:
+            print(f"[record] could not finish {self.path}: {exc}", file=sys.stderr)
+            return
+        total = sum(self._counts.values())
+        line = (f"[record] closed {self.path}: {total} messages on {len(self._counts)} topics "
+                f"({os.path.getsize(self.path)} bytes)")
+        # After SIGINT the context is shut down; rcutils logging may be gone: print.
+        print(line, file=sys.stderr, flush=True)
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run agv_hw_sim record``."""
+    try:
+        rc = run_node(
+            RecordNode, executable="record", configs=[RecordConfig], argv=argv,
+            description="Record topics (raw CDR) to a rosbag2-compatible MCAP file; "
+                        "SIGINT/SIGTERM finish the file.",
+            usage_extra="example: record --ros-args -p output:=out/run.mcap "
+                        "-p topics:=[/scan,/joint_states]\n"
+                        "inspect: python -m agv_msgs_py.mcap_io summary out/run.mcap")
+    except McapError as exc:
+        print(f"[record] error: {exc}", file=sys.stderr)
+        rc = 1
+    sys.exit(rc)

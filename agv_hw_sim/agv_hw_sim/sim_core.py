@@ -1,0 +1,195 @@
+"""The simulated AGV: drive, kinematics, encoders and LMS stepped in sim time.
+
+Pure numpy (no rclpy): the ``agv_sim`` node only feeds commands, calls
+:meth:`AgvSimulator.step` at the physics rate and converts the state to messages.
+
+Ground truth integrates the true (rolling) wheel increments with the exact arc of
+paper Eq. (1)/(2) (:func:`agv_hw_sim.kinematics.integrate_pose`); the encoders count
+the same increments (plus optional slip) and quantize them to ticks, so dead
+reckoning of the encoder angles reproduces ground truth up to quantization.
+Noise is reproducible: one seed, independent streams for the LMS and the encoders.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agv_hw_sim.drive import DifferentialDrive, DriveConfig
+from agv_hw_sim.encoders import EncoderConfig, WheelEncoders
+from agv_hw_sim.kinematics import integrate_pose
+from agv_hw_sim.lidar import LidarConfig, simulate_scan
+from agv_hw_sim.world import World
+from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_msgs_py.conventions import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class SimulationError(ValueError):
+    """An invalid input to the simulator (non-finite command, bad time step)."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """All simulator parameters.
+
+    Flat fields are ROS parameters of ``agv_sim`` as named; the sub-configurations are
+    declared with the prefixes ``drive.``, ``encoder.`` and ``laser.``.
+    """
+
+    physics_rate_hz: float = param(200.0, "Physics step rate in sim time [Hz]",
+                                   min=10.0, max=5000.0, read_only=True)
+    joint_states_rate_hz: float = param(50.0, "/joint_states and /ground_truth rate [Hz]",
+                                        min=1.0, max=1000.0, read_only=True)
+    cmd_timeout_s: float = param(0.5, "Brake to zero when no command for this long [s] "
+                                 "(sim time)", min=0.01, max=60.0)
+    real_time_factor: float = param(1.0, "Sim seconds per wall second", min=0.01, max=100.0,
+                                    read_only=True)
+    publish_clock: bool = param(True, "Publish /clock and drive sim time (stamps start at 0); "
+                                "false: stamps follow the system clock", read_only=True)
+    use_twist_stamped: bool = param(False, "Subscribe geometry_msgs/TwistStamped instead of "
+                                    "Twist on /cmd_vel", read_only=True)
+    left_joint_name: str = param(LEFT_WHEEL_JOINT, "Left wheel joint name", read_only=True)
+    right_joint_name: str = param(RIGHT_WHEEL_JOINT, "Right wheel joint name", read_only=True)
+    initial_x_m: float = param(0.0, "Initial x in map [m]", min=-1e4, max=1e4, read_only=True)
+    initial_y_m: float = param(-3.0, "Initial y in map [m] (demo loop start)", min=-1e4,
+                               max=1e4, read_only=True)
+    initial_yaw_rad: float = param(0.0, "Initial yaw in map [rad]", min=-math.pi, max=math.pi,
+                                   read_only=True)
+    seed: int = param(0, "Seed of the noise generators", min=0, max=2**31 - 1, read_only=True)
+    world_file: str = param("", "World YAML file ('' = built-in default hall)", read_only=True)
+    drive: DriveConfig = dataclasses.field(default_factory=DriveConfig)
+    encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
+    laser: LidarConfig = dataclasses.field(default_factory=LidarConfig)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        if self.joint_states_rate_hz > self.physics_rate_hz:
+            raise ConfigError("joint_states_rate_hz",
+                              f"must not exceed physics_rate_hz ({self.physics_rate_hz})")
+        if self.laser.rate_hz > self.physics_rate_hz:
+            raise ConfigError("laser.rate_hz",
+                              f"must not exceed physics_rate_hz ({self.physics_rate_hz})")
+        if self.left_joint_name == self.right_joint_name or not self.left_joint_name:
+            raise ConfigError("left_joint_name", "joint names must be distinct and non-empty")
+
+    @property
+    def physics_dt_s(self) -> float:
+        """Physics step [s]."""
+        return 1.0 / self.physics_rate_hz
+
+    @property
+    def initial_pose(self) -> FloatArray:
+        """(x, y, yaw) at start."""
+        return np.array([self.initial_x_m, self.initial_y_m, self.initial_yaw_rad])
+
+
+class CommandGate:
+    """Latest velocity command with a timeout: non-finite commands are rejected.
+
+    Times are sim time [s]. Before the first command, or ``timeout_s`` after the last
+    accepted one, the command is (0, 0) — the drive then brakes at its limits.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self._v = 0.0
+        self._w = 0.0
+        self._t: float | None = None
+
+    def offer(self, v: float, w: float, now_s: float) -> bool:
+        """Store (v [m/s], ω [rad/s]) received at ``now_s``; False (ignored) if non-finite."""
+        if not (math.isfinite(v) and math.isfinite(w)):
+            return False
+        self._v, self._w, self._t = float(v), float(w), float(now_s)
+        return True
+
+    def is_fresh(self, now_s: float) -> bool:
+        """True when the last accepted command is younger than the timeout."""
+        return self._t is not None and now_s - self._t <= self.timeout_s
+
+    def command(self, now_s: float) -> tuple[float, float]:
+        """The command in force at ``now_s``: the last one, or (0, 0) if stale."""
+        return (self._v, self._w) if self.is_fresh(now_s) else (0.0, 0.0)
+
+
+class AgvSimulator:
+    """Pure-core simulated AGV: call :meth:`step` at the physics rate."""
+
+    def __init__(self, config: SimConfig, world: World) -> None:
+        self.config = config
+        self.world = world
+        scan_seed, enc_seed = np.random.SeedSequence(config.seed).spawn(2)
+        self.scan_rng = np.random.default_rng(scan_seed)
+        self.drive = DifferentialDrive(config.drive)
+        self.encoders = WheelEncoders(config.encoder, np.random.default_rng(enc_seed))
+        self._pose = config.initial_pose.copy()
+        self._wheel = np.zeros(2)  # true (left, right) cumulative wheel angles [rad]
+        self._time_ns = 0
+
+    def reconfigure(self, config: SimConfig) -> None:
+        """Apply run-time changeable parameters (noise, limits, timeout) without a reset."""
+        self.config = config
+        self.drive.config = config.drive
+        self.encoders.config = config.encoder
+
+    @property
+    def time_ns(self) -> int:
+        """Sim time since start [ns] (integer: no drift over long runs)."""
+        return self._time_ns
+
+    @property
+    def time_s(self) -> float:
+        """Sim time since start [s]."""
+        return 1e-9 * self._time_ns
+
+    @property
+    def pose(self) -> FloatArray:
+        """True pose (x [m], y [m], θ [rad]) in the map frame."""
+        return self._pose.copy()
+
+    @property
+    def wheel_angles(self) -> FloatArray:
+        """True cumulative (left, right) wheel angles [rad]."""
+        return self._wheel.copy()
+
+    def encoder_angles(self) -> FloatArray:
+        """Quantized (left, right) encoder angles [rad] (with slip if configured)."""
+        return self.encoders.angles()
+
+    @property
+    def wheel_rates(self) -> FloatArray:
+        """True (left, right) wheel rates [rad/s]."""
+        r, l_ = self.drive.wheel_rates
+        return np.array([l_, r])
+
+    @property
+    def twist(self) -> tuple[float, float]:
+        """True (V [m/s], ω [rad/s])."""
+        return self.drive.twist()
+
+    def step(self, dt: float, v_cmd: float, w_cmd: float) -> None:
+        """Advance by ``dt`` [s] under the command (V [m/s], ω [rad/s]); dt ≤ 0 is a no-op."""
+        if not (math.isfinite(v_cmd) and math.isfinite(w_cmd)):
+            raise SimulationError(f"non-finite command v={v_cmd}, w={w_cmd}")
+        if not math.isfinite(dt):
+            raise SimulationError(f"non-finite time step {dt}")
+        dt_ns = int(round(dt * 1e9))
+        if dt_ns <= 0:
+            return
+        d_r, d_l = self.drive.step(dt_ns * 1e-9, v_cmd, w_cmd)
+        drv = self.config.drive
+        self._pose = integrate_pose(self._pose, d_r, d_l, drv.wheel_radius_m,
+                                    drv.half_separation_m, "exact")
+        self._wheel += (d_l, d_r)
+        self.encoders.advance(d_l, d_r)
+        self._time_ns += dt_ns
+
+    def scan(self) -> FloatArray:
+        """A noisy LMS scan at the current pose (REP 117 ranges, laser frame)."""
+        return simulate_scan(self.world, self._pose, self.config.laser, self.scan_rng)

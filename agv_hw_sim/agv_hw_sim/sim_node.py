@@ -1,0 +1,235 @@
+"""``agv_sim``: the simulated AGV hardware on ROS 2 topics.
+
+Subscribes ``/cmd_vel`` (Twist, or TwistStamped with ``use_twist_stamped``); publishes
+``/scan`` (frame ``laser``), ``/joint_states`` (encoder-quantized wheel angles, true
+wheel rates), ``/ground_truth`` (Odometry map → base_link, twist = true V, ω) at the
+joint-states rate, the world as a latched MarkerArray and, with ``publish_clock``,
+``/clock``. The node is the time source then: a wall timer advances sim time by
+``real_time_factor`` × elapsed wall time in fixed physics steps; every stamp is the sim
+time of the step that produced the message. The node itself never uses sim time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, LaserScan
+from visualization_msgs.msg import MarkerArray
+
+from agv_hw_sim.drive import DriveConfig
+from agv_hw_sim.encoders import EncoderConfig
+from agv_hw_sim.kinematics import twist_to_wheel_rates
+from agv_hw_sim.lidar import LidarConfig
+from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig
+from agv_hw_sim.world import World, WorldError, default_world, load_world
+from agv_msgs_py import conventions as cv
+from agv_msgs_py.config import ConfigError
+from agv_msgs_py.conversions import (
+    make_joint_state,
+    make_landmark_markers,
+    make_odometry,
+    make_scan,
+    make_segment_marker,
+    ns_to_stamp,
+    twist_to_unicycle,
+)
+from agv_msgs_py.node_runtime import ThrottledWarner, parameter_help, run_node
+from agv_msgs_py.parameters import ConfigBinding
+
+NODE_NAME = "agv_sim"
+#: Sub-configurations and their parameter prefixes.
+SUB_CONFIGS: tuple[tuple[str, str, type], ...] = (
+    ("drive", "drive.", DriveConfig),
+    ("encoder", "encoder.", EncoderConfig),
+    ("laser", "laser.", LidarConfig),
+)
+#: Shortest wall period of the stepping timer [s]; faster steps are batched per tick.
+MIN_TICK_S = 0.005
+#: Most wall time one tick may catch up [s]; beyond it the node drops time and warns.
+MAX_CATCH_UP_WALL_S = 0.25
+
+
+def load_world_for(config: SimConfig) -> World:
+    """The world named by ``world_file`` ('' = built-in); ConfigError naming it otherwise."""
+    try:
+        return load_world(config.world_file) if config.world_file else default_world()
+    except WorldError as exc:
+        raise ConfigError("world_file", str(exc)) from exc
+
+
+class AgvSimNode(Node):
+    """Thin ROS wrapper around :class:`agv_hw_sim.sim_core.AgvSimulator`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        if self.get_parameter("use_sim_time").value:
+            raise ConfigError("use_sim_time", "agv_sim is the time source; it cannot use sim time")
+        self._warner = ThrottledWarner(self)
+        self._bindings: dict[str, ConfigBinding[Any]] = {}
+        self._sim_binding = ConfigBinding(self, SimConfig, on_change=lambda _c: self._reconfigure())
+        for attr, prefix, cls in SUB_CONFIGS:
+            self._bindings[attr] = ConfigBinding(self, cls, prefix,
+                                                 on_change=lambda _c: self._reconfigure())
+        cfg = self._combined_config()
+        self.sim = AgvSimulator(cfg, load_world_for(cfg))
+        self._gate = CommandGate(cfg.cmd_timeout_s)
+        self._dt_ns = int(round(1e9 / cfg.physics_rate_hz))
+        self._js_period_ns = int(round(1e9 / cfg.joint_states_rate_hz))
+        self._scan_period_ns = int(round(1e9 / cfg.laser.rate_hz))
+        self._next_js_ns = 0
+        self._next_scan_ns = self._scan_period_ns
+        # Stamps: sim time from 0 when this node publishes /clock, else the system clock.
+        self._epoch_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
+
+        self._pub_scan = self.create_publisher(LaserScan, cv.TOPIC_SCAN, cv.SENSOR_QOS)
+        self._pub_js = self.create_publisher(JointState, cv.TOPIC_JOINT_STATES, cv.RELIABLE_QOS)
+        self._pub_gt = self.create_publisher(Odometry, cv.TOPIC_GROUND_TRUTH, cv.RELIABLE_QOS)
+        self._pub_clock = (self.create_publisher(Clock, cv.TOPIC_CLOCK, cv.CLOCK_QOS)
+                           if cfg.publish_clock else None)
+        self._pub_world = self.create_publisher(MarkerArray, cv.TOPIC_WORLD_MARKERS,
+                                                cv.LATCHED_QOS)
+        cmd_type = TwistStamped if cfg.use_twist_stamped else Twist
+        self.create_subscription(cmd_type, cv.TOPIC_CMD_VEL, self._on_cmd,
+                                 cv.qos_for_topic(cv.TOPIC_CMD_VEL))
+
+        self._pub_world.publish(self._world_markers())
+        self._wall_anchor: float | None = None  # set on the first tick
+        self._steps_since_anchor = 0
+        tick_s = max(cfg.physics_dt_s / cfg.real_time_factor, MIN_TICK_S)
+        self._publish_clock()
+        self._publish_state(self._stamp_ns())
+        self._next_js_ns += self._js_period_ns
+        self.create_timer(tick_s, self._on_tick)
+        if not cfg.publish_clock and cfg.real_time_factor != 1.0:
+            self.get_logger().warning("publish_clock is false: stamps follow the system clock, "
+                                      "so real_time_factor != 1 makes them run ahead/behind")
+        self.get_logger().info(
+            f"agv_sim: world '{self.sim.world.name}' ({len(self.sim.world.rods)} rods, "
+            f"{len(self.sim.world.segments)} segments), physics {cfg.physics_rate_hz:g} Hz, "
+            f"real-time factor {cfg.real_time_factor:g}, clock "
+            f"{'published' if cfg.publish_clock else 'system'}")
+
+    # --- configuration ---------------------------------------------------------------
+    def _combined_config(self) -> SimConfig:
+        subs = {attr: b.config for attr, b in self._bindings.items()}
+        return dataclasses.replace(self._sim_binding.config, **subs)
+
+    def _reconfigure(self) -> None:
+        if not hasattr(self, "sim"):
+            return  # still declaring
+        cfg = self._combined_config()
+        self.sim.reconfigure(cfg)
+        self._gate.timeout_s = cfg.cmd_timeout_s
+
+    # --- inputs ------------------------------------------------------------------------
+    def _on_cmd(self, msg: Twist | TwistStamped) -> None:
+        v, w = twist_to_unicycle(msg)
+        if not self._gate.offer(v, w, self.sim.time_s):
+            self._warner.warn("non_finite_cmd", f"ignoring non-finite /cmd_vel v={v}, w={w}")
+            return
+        drv = self.sim.config.drive
+        r, l_ = twist_to_wheel_rates(v, w, drv.wheel_radius_m, drv.half_separation_m)
+        if max(abs(r), abs(l_)) > drv.max_wheel_speed_rad_s:
+            self._warner.warn("cmd_saturated", f"/cmd_vel v={v:.3g}, w={w:.3g} exceeds the wheel "
+                              f"speed limit {drv.max_wheel_speed_rad_s:g} rad/s: scaled down "
+                              "(curvature kept)")
+
+    # --- stepping ----------------------------------------------------------------------
+    def _stamp_ns(self) -> int:
+        return self._epoch_ns + self.sim.time_ns
+
+    def _on_tick(self) -> None:
+        cfg = self.sim.config
+        now = time.monotonic()
+        if self._wall_anchor is None:
+            self._wall_anchor = now
+        elapsed = now - self._wall_anchor
+        due = int(elapsed * cfg.real_time_factor * 1e9) // self._dt_ns - self._steps_since_anchor
+        max_steps = max(1, int(MAX_CATCH_UP_WALL_S * cfg.real_time_factor * 1e9) // self._dt_ns)
+        if due > max_steps:
+            self._warner.warn("behind_real_time", f"cannot keep real_time_factor "
+                              f"{cfg.real_time_factor:g}: dropping {due - max_steps} steps")
+            self._wall_anchor = now
+            self._steps_since_anchor = 0
+            due = max_steps
+        else:
+            self._steps_since_anchor += max(due, 0)
+        dt_s = self._dt_ns * 1e-9
+        outbox: list[tuple[Any, Any]] = []
+        for _ in range(max(due, 0)):
+            v, w = self._gate.command(self.sim.time_s)
+            self.sim.step(dt_s, v, w)
+            t = self.sim.time_ns
+            if t >= self._next_js_ns:
+                self._next_js_ns += self._js_period_ns
+                outbox.extend(self._state_messages(self._stamp_ns()))
+            if t >= self._next_scan_ns:
+                self._next_scan_ns += self._scan_period_ns
+                outbox.append((self._pub_scan, self._scan_message(self._stamp_ns())))
+        if due > 0:
+            self._publish_clock()  # first, so receivers' clocks are at or past the stamps
+        for pub, msg in outbox:
+            pub.publish(msg)
+
+    # --- outputs -----------------------------------------------------------------------
+    def _publish_clock(self) -> None:
+        if self._pub_clock is not None:
+            self._pub_clock.publish(Clock(clock=ns_to_stamp(self._stamp_ns())))
+
+    def _state_messages(self, stamp_ns: int) -> list[tuple[Any, Any]]:
+        cfg = self.sim.config
+        v, w = self.sim.twist
+        js = make_joint_state(stamp_ns, [cfg.left_joint_name, cfg.right_joint_name],
+                              self.sim.encoder_angles(), self.sim.wheel_rates)
+        gt = make_odometry(stamp_ns, cv.FRAME_MAP, cv.FRAME_BASE_LINK, self.sim.pose,
+                           linear_velocity=v, angular_velocity=w)
+        return [(self._pub_js, js), (self._pub_gt, gt)]
+
+    def _publish_state(self, stamp_ns: int) -> None:
+        for pub, msg in self._state_messages(stamp_ns):
+            pub.publish(msg)
+
+    def _scan_message(self, stamp_ns: int) -> LaserScan:
+        lc = self.sim.config.laser
+        return make_scan(stamp_ns, cv.FRAME_LASER, self.sim.scan(), lc.angle_min_rad,
+                         lc.resolution_rad, lc.min_range_m, lc.max_range_m,
+                         scan_time=1.0 / lc.rate_hz, time_increment=0.0)
+
+    def _world_markers(self) -> MarkerArray:
+        world = self.sim.world
+        stamp = self._stamp_ns()
+        diameter = float(world.rods[:, 2].max()) if len(world.rods) else 0.05
+        markers = make_landmark_markers(stamp, cv.FRAME_MAP, world.rod_positions,
+                                        namespace="world_rods", rod_diameter_m=diameter)
+        markers.markers.append(make_segment_marker(stamp, cv.FRAME_MAP, world.segments,
+                                                   namespace="world_walls"))
+        return markers
+
+
+def _sub_config_help() -> str:
+    parts = []
+    for _attr, prefix, cls in SUB_CONFIGS:
+        parts.append(f"{prefix[:-1]} parameters:\n" + parameter_help([cls], prefix))
+    return "\n\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run agv_hw_sim agv_sim``."""
+    return run_node(
+        AgvSimNode,
+        executable="agv_sim",
+        description=__doc__ or "",
+        configs=[SimConfig],
+        usage_extra=_sub_config_help(),
+        argv=argv,
+    )
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,11 @@
+# Defaults of the `play` node (agv_hw_sim/play_node.py); `input` must be given.
+play:
+  ros__parameters:
+    input: ""                  # the MCAP file to play (required)
+    rate: 1.0
+    loop: false
+    topics: []                 # empty = every topic in the bag
+    publish_clock: true        # /clock from the bag's log times (other nodes: use_sim_time)
+    clock_rate_hz: 100.0
+    start_delay_s: 1.0         # discovery time before the first message
+    wait_for_subscribers: false

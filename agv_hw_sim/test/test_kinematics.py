@@ -1,0 +1,131 @@
+"""Paper Eq. (1)/(2) with the 1/s fix: hand-derived values and the exact-vs-paper step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agv_hw_sim.kinematics import (
+    KinematicsError,
+    integrate_pose,
+    integrate_wheel_angles,
+    twist_to_wheel_rates,
+    wheel_increments_to_motion,
+    wheel_rates_to_twist,
+)
+
+R = 0.1  # wheel radius [m]
+S = 0.25  # half separation [m]
+
+
+def test_wheel_rates_to_twist_hand_values() -> None:
+    # V = r/2 (10 + 6) = 0.8 m/s; ω = r/(2s) (10 - 6) = 0.05 · 4 / 0.25 = 0.8 rad/s.
+    v, w = wheel_rates_to_twist(10.0, 6.0, R, S)
+    assert v == pytest.approx(0.8)
+    assert w == pytest.approx(0.8)
+
+
+def test_omega_row_carries_one_over_s() -> None:
+    # Spinning in place: φ̇_R = -φ̇_L = 5 rad/s → rim speed 0.5 m/s, ω = 0.5 / s = 2 rad/s
+    # (the printed r/2 would give 0.5 rad/s).
+    v, w = wheel_rates_to_twist(5.0, -5.0, R, S)
+    assert v == pytest.approx(0.0)
+    assert w == pytest.approx(2.0)
+
+
+def test_twist_wheel_rates_round_trip() -> None:
+    rng = np.random.default_rng(1)
+    for v, w in rng.uniform(-2.0, 2.0, size=(20, 2)):
+        pr, pl = twist_to_wheel_rates(v, w, R, S)
+        assert wheel_rates_to_twist(pr, pl, R, S) == pytest.approx((v, w))
+
+
+def test_wheel_increments_to_motion_hand_values() -> None:
+    # Δs = 0.05 (2 + 1) = 0.15 m; Δθ = 0.05 (2 - 1) / 0.25 = 0.2 rad.
+    ds, dth = wheel_increments_to_motion(2.0, 1.0, R, S)
+    assert ds == pytest.approx(0.15)
+    assert dth == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("method", ["exact", "paper"])
+def test_straight_line_is_the_same_for_both_methods(method: str) -> None:
+    pose = integrate_pose([1.0, 2.0, 0.3], 4.0, 4.0, R, S, method)
+    # Δs = 0.4 m along θ = 0.3.
+    assert pose == pytest.approx([1.0 + 0.4 * math.cos(0.3), 2.0 + 0.4 * math.sin(0.3), 0.3])
+
+
+def test_exact_step_lands_on_the_circle() -> None:
+    # One quarter turn in a single step on a circle of radius V/ω = 1 m, from the origin
+    # heading +x: the end point is (R sin θ, R (1 - cos θ)) = (1, 1).
+    dth = math.pi / 2
+    ds = 1.0 * dth
+    # Δs = r/2 (φr + φl), Δθ = r/(2s) (φr - φl)  →  solve for the wheel increments.
+    phr = (ds + S * dth) / R
+    phl = (ds - S * dth) / R
+    pose = integrate_pose([0.0, 0.0, 0.0], phr, phl, R, S, "exact")
+    assert pose == pytest.approx([1.0, 1.0, math.pi / 2], abs=1e-12)
+
+
+def test_exact_versus_paper_on_a_circle() -> None:
+    """Drive a full circle (R = 1 m) in N steps with both methods.
+
+    Exact: every pose is on the circle centred at (0, 1). Paper (cos(θ+Δθ)): each step
+    is the exact chord rotated by Δθ/2 and stretched by ρ = (Δθ/2)/sin(Δθ/2), so the
+    displacement after k steps is the exact one rotated by Δθ/2 and scaled by ρ.
+    """
+    n = 40
+    dth = 2.0 * math.pi / n
+    ds = 1.0 * dth
+    phr, phl = (ds + S * dth) / R, (ds - S * dth) / R
+    exact = [np.zeros(3)]
+    paper = [np.zeros(3)]
+    for _ in range(n):
+        exact.append(integrate_pose(exact[-1], phr, phl, R, S, "exact"))
+        paper.append(integrate_pose(paper[-1], phr, phl, R, S, "paper"))
+    ex, pa = np.array(exact), np.array(paper)
+    assert np.hypot(ex[:, 0], ex[:, 1] - 1.0) == pytest.approx(np.ones(n + 1), abs=1e-12)
+    rho = (dth / 2) / math.sin(dth / 2)
+    c, s = math.cos(dth / 2), math.sin(dth / 2)
+    predicted = rho * np.column_stack([c * ex[:, 0] - s * ex[:, 1], s * ex[:, 0] + c * ex[:, 1]])
+    assert pa[:, :2] == pytest.approx(predicted, abs=1e-12)
+    # The paper's update leaves the circle: a quarter turn ends ~Δθ/2 · |d| off (d = (1, 1)).
+    err = np.hypot(*(pa[n // 4, :2] - ex[n // 4, :2]))
+    assert err == pytest.approx(math.sqrt(2) * abs(rho * complex(c, s) - 1.0), rel=1e-9)
+    assert err > 0.1  # 40 steps per turn: Δθ = 9°, error ≈ 0.11 m
+    # Headings are identical (Δθ is the same in both).
+    assert pa[:, 2] == pytest.approx(ex[:, 2], abs=1e-12)
+
+
+def test_tiny_turn_matches_straight_line_limit() -> None:
+    a = integrate_pose([0.0, 0.0, 0.7], 3.0, 3.0 + 1e-12, R, S)
+    b = integrate_pose([0.0, 0.0, 0.7], 3.0, 3.0, R, S)
+    assert a[:2] == pytest.approx(b[:2], abs=1e-12)
+
+
+def test_integrate_wheel_angles_equals_stepwise_integration() -> None:
+    rng = np.random.default_rng(3)
+    phr = np.cumsum(rng.uniform(0.0, 0.5, 30))
+    phl = np.cumsum(rng.uniform(0.0, 0.5, 30))
+    poses = integrate_wheel_angles([1.0, -1.0, 0.2], phr, phl, R, S)
+    p = np.array([1.0, -1.0, 0.2])
+    for k in range(1, 30):
+        p = integrate_pose(p, phr[k] - phr[k - 1], phl[k] - phl[k - 1], R, S)
+        assert poses[k] == pytest.approx(p)
+
+
+def test_heading_is_wrapped() -> None:
+    pose = integrate_pose([0.0, 0.0, 3.0], 10.0, -10.0, R, S)  # Δθ = 0.2 · 20 = 4 rad
+    assert pose[2] == pytest.approx(3.0 + 4.0 - 2.0 * math.pi)
+
+
+def test_invalid_inputs_raise() -> None:
+    with pytest.raises(KinematicsError, match="unknown integration method"):
+        integrate_pose([0.0, 0.0, 0.0], 1.0, 1.0, R, S, method="euler")
+    with pytest.raises(KinematicsError, match="wheel_radius_m"):
+        wheel_rates_to_twist(1.0, 1.0, 0.0, S)
+    with pytest.raises(KinematicsError, match="half_separation_m"):
+        twist_to_wheel_rates(1.0, 1.0, R, -0.1)
+    with pytest.raises(KinematicsError, match="differ in length"):
+        integrate_wheel_angles([0, 0, 0], [0.0, 1.0], [0.0], R, S)

@@ -1,0 +1,164 @@
+"""LMS ray casting against hand-computed distances, noise, dropouts, speed."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from agv_hw_sim.lidar import (
+    LidarConfig,
+    beam_angles,
+    raycast,
+    sensor_pose_in_map,
+    simulate_scan,
+)
+from agv_hw_sim.world import World, box_segments, default_world
+from agv_msgs_py.config import ConfigError
+
+ROD = 0.05  # diameter [m]
+NOISELESS = LidarConfig(range_sigma_m=0.0)
+
+
+def rod_world(*xy: tuple[float, float]) -> World:
+    return World(rods=np.array([[x, y, ROD] for x, y in xy]), name="rods")
+
+
+def test_beam_angles_default_361_over_180_degrees() -> None:
+    a = beam_angles(LidarConfig())
+    assert a.size == 361
+    assert a[0] == pytest.approx(-math.pi / 2)
+    assert a[-1] == pytest.approx(math.pi / 2)
+    assert np.diff(a) == pytest.approx(np.full(360, math.radians(0.5)))
+    assert a[180] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_rod_straight_ahead() -> None:
+    r = raycast(rod_world((5.0, 0.0)), [0.0, 0.0, 0.0], [0.0], 20.0)
+    assert r[0] == pytest.approx(5.0 - ROD / 2, abs=1e-12)
+
+
+def test_rod_hit_off_centre() -> None:
+    # A beam at angle a meets the circle |p - (5, 0)| = R at t = 5 cos a - √(R² - 25 sin² a).
+    a = 0.003  # 15 mm lateral offset at 5 m, inside the 25 mm radius
+    r = raycast(rod_world((5.0, 0.0)), [0.0, 0.0, 0.0], [a], 20.0)
+    expected = 5.0 * math.cos(a) - math.sqrt((ROD / 2) ** 2 - 25.0 * math.sin(a) ** 2)
+    assert r[0] == pytest.approx(expected, abs=1e-12)
+    # ... and a beam passing 5 m · sin(0.006) = 30 mm from the centre misses.
+    assert math.isinf(raycast(rod_world((5.0, 0.0)), [0.0, 0.0, 0.0], [0.006], 20.0)[0])
+
+
+def test_wall_at_an_angle() -> None:
+    # Wall on the line x + y = 4; a beam at angle a from the origin hits it at
+    # t = 4 / (cos a + sin a).
+    world = World(segments=np.array([[4.0 + 10.0, -10.0, 4.0 - 10.0, 10.0]]), name="wall")
+    angles = np.array([-0.6, -0.2, 0.0, 0.3, 0.785, 1.2])
+    r = raycast(world, [0.0, 0.0, 0.0], angles, 20.0)
+    assert r == pytest.approx(4.0 / (np.cos(angles) + np.sin(angles)), abs=1e-12)
+
+
+def test_sensor_yaw_rotates_the_beams() -> None:
+    # Sensor at (1, 1) facing +y (yaw π/2); a wall y = 4 is 3 m ahead, at beam angle b
+    # the range is 3 / cos b.
+    world = World(segments=np.array([[-20.0, 4.0, 20.0, 4.0]]), name="wall")
+    b = np.array([-1.0, 0.0, 0.5])
+    r = raycast(world, [1.0, 1.0, math.pi / 2], b, 20.0)
+    assert r == pytest.approx(3.0 / np.cos(b), abs=1e-12)
+
+
+def test_no_return_is_inf_and_beyond_max_range_is_inf() -> None:
+    empty = World(name="empty")
+    assert np.all(np.isposinf(raycast(empty, [0, 0, 0], beam_angles(LidarConfig()), 20.0)))
+    far = rod_world((25.0, 0.0))
+    assert math.isinf(raycast(far, [0, 0, 0], [0.0], 20.0)[0])
+    assert raycast(far, [0, 0, 0], [0.0], 30.0)[0] == pytest.approx(25.0 - ROD / 2)
+
+
+def test_beam_behind_or_beside_segment_misses() -> None:
+    world = World(segments=np.array([[2.0, 1.0, 2.0, 3.0]]), name="short wall")
+    r = raycast(world, [0.0, 0.0, 0.0], [0.0, math.atan2(2.0, 2.0), math.pi], 20.0)
+    assert math.isinf(r[0])  # passes below the segment
+    assert r[1] == pytest.approx(math.hypot(2.0, 2.0))
+    assert math.isinf(r[2])  # pointing away
+
+
+def test_nearest_object_occludes() -> None:
+    world = World(rods=np.array([[3.0, 0.0, ROD]]), segments=np.array([[6.0, -5.0, 6.0, 5.0]]),
+                  name="rod before wall")
+    r = raycast(world, [0.0, 0.0, 0.0], [0.0, 0.2], 20.0)
+    assert r[0] == pytest.approx(3.0 - ROD / 2)
+    assert r[1] == pytest.approx(6.0 / math.cos(0.2))
+
+
+def test_box_faces() -> None:
+    world = World(segments=box_segments(5.0, 0.0, 2.0, 1.0), name="box")
+    r = raycast(world, [0.0, 0.0, 0.0], [0.0], 20.0)
+    assert r[0] == pytest.approx(4.0)  # near face at x = 4
+
+
+def test_mount_offset_is_applied() -> None:
+    # Robot at (1, 2) facing +y; laser 0.45 m ahead → at (1, 2.45); rod at (1, 6).
+    cfg = LidarConfig(range_sigma_m=0.0, mount_x_m=0.45)
+    robot_pose = [1.0, 2.0, math.pi / 2]
+    assert sensor_pose_in_map(robot_pose, cfg) == pytest.approx([1.0, 2.45, math.pi / 2])
+    r = simulate_scan(rod_world((1.0, 6.0)), robot_pose, cfg, np.random.default_rng(0))
+    assert r[180] == pytest.approx(6.0 - 2.45 - ROD / 2, abs=1e-12)
+    # A mount yaw of +90° puts the rod at beam angle -90° (index 0).
+    cfg_yaw = LidarConfig(range_sigma_m=0.0, mount_x_m=0.0, mount_yaw_rad=math.pi / 2)
+    r2 = simulate_scan(rod_world((1.0, 6.0)), [1.0, 2.0, 0.0], cfg_yaw, np.random.default_rng(0))
+    assert r2[180] == pytest.approx(4.0 - ROD / 2, abs=1e-12)
+
+
+def test_too_close_is_negative_inf() -> None:
+    cfg = LidarConfig(range_sigma_m=0.0, mount_x_m=0.0, min_range_m=0.1)
+    r = simulate_scan(rod_world((0.08, 0.0)), [0.0, 0.0, 0.0], cfg, np.random.default_rng(0))
+    assert np.isneginf(r[180])
+
+
+def test_gaussian_noise_statistics() -> None:
+    world = World(segments=np.array([[-30.0, 5.0, 30.0, 5.0]]), name="wall")
+    cfg = LidarConfig(mount_x_m=0.0, range_sigma_m=0.01)
+    pose = [0.0, 0.0, math.pi / 2]
+    truth = raycast(world, pose, beam_angles(cfg), cfg.max_range_m)
+    rng = np.random.default_rng(42)
+    hit = np.isfinite(truth)
+    err = np.concatenate([simulate_scan(world, pose, cfg, rng)[hit] - truth[hit]
+                          for _ in range(30)])
+    assert err.size > 5000
+    assert abs(err.mean()) < 5e-4
+    assert err.std() == pytest.approx(0.01, rel=0.05)
+
+
+def test_dropouts_are_inf() -> None:
+    world = World(segments=np.array([[-30.0, 5.0, 30.0, 5.0]]), name="wall")
+    cfg = LidarConfig(mount_x_m=0.0, range_sigma_m=0.0, dropout_probability=0.3)
+    rng = np.random.default_rng(7)
+    scans = np.array([simulate_scan(world, [0.0, 0.0, math.pi / 2], cfg, rng) for _ in range(20)])
+    truth = raycast(world, [0.0, 0.0, math.pi / 2], beam_angles(cfg), cfg.max_range_m)
+    hit = np.isfinite(truth)
+    dropped = np.isposinf(scans[:, hit]).mean()
+    assert dropped == pytest.approx(0.3, abs=0.03)
+    returned = scans[:, hit]
+    kept = np.isfinite(returned)
+    assert np.array_equal(returned[kept], np.broadcast_to(truth[hit], returned.shape)[kept])
+
+
+def test_default_world_scan_is_fast() -> None:
+    world = default_world()
+    angles = beam_angles(LidarConfig())
+    raycast(world, [0.0, -3.0, 0.0], angles, 20.0)
+    times = []
+    for k in range(50):
+        t0 = time.perf_counter()
+        raycast(world, [0.1 * k, -3.0, 0.01 * k], angles, 20.0)
+        times.append(time.perf_counter() - t0)
+    assert float(np.median(times)) < 1e-3  # typically ~0.2 ms
+
+
+def test_config_cross_checks() -> None:
+    with pytest.raises(ConfigError, match="min_range_m"):
+        LidarConfig(min_range_m=5.0, max_range_m=4.0)
+    with pytest.raises(ConfigError, match="dropout_probability"):
+        LidarConfig(dropout_probability=1.5)

@@ -1,0 +1,160 @@
+"""The pure simulator: determinism, encoder dead reckoning vs ground truth, command gate."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from agv_hw_sim.drive import DriveConfig
+from agv_hw_sim.encoders import EncoderConfig
+from agv_hw_sim.kinematics import integrate_wheel_angles
+from agv_hw_sim.lidar import LidarConfig, beam_angles, raycast, sensor_pose_in_map
+from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig, SimulationError
+from agv_hw_sim.world import default_world
+from agv_msgs_py.config import ConfigError, config_from_mapping
+
+DT = 0.005
+#: A scripted (duration [s], v [m/s], ω [rad/s]) sequence with a saturating segment.
+SCRIPT = [(2.0, 0.5, 0.0), (3.0, 0.4, 0.4), (2.0, 0.3, -0.5), (1.0, 0.0, 0.8),
+          (1.0, 3.0, 1.0), (1.0, 0.0, 0.0)]
+
+
+def drive_script(sim: AgvSimulator, every: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Run SCRIPT; every ``every`` steps record (pose, encoder angles)."""
+    samples = [(sim.pose, sim.encoder_angles())]
+    k = 0
+    for duration, v, w in SCRIPT:
+        for _ in range(int(round(duration / DT))):
+            sim.step(DT, v, w)
+            k += 1
+            if every and k % every == 0:
+                samples.append((sim.pose, sim.encoder_angles()))
+    return samples
+
+
+def test_starts_at_the_configured_pose() -> None:
+    sim = AgvSimulator(SimConfig(initial_x_m=1.0, initial_y_m=2.0, initial_yaw_rad=0.5),
+                       default_world())
+    assert sim.pose == pytest.approx([1.0, 2.0, 0.5])
+    assert sim.time_s == 0.0
+    assert sim.wheel_angles == pytest.approx([0.0, 0.0])
+
+
+def test_time_is_integer_nanoseconds() -> None:
+    sim = AgvSimulator(SimConfig(), default_world())
+    for _ in range(2000):
+        sim.step(DT, 0.0, 0.0)
+    assert sim.time_ns == 10_000_000_000
+
+
+def test_same_seed_same_run_different_seed_different_noise() -> None:
+    cfg = SimConfig(seed=5, encoder=EncoderConfig(slip_sigma=0.01),
+                    laser=LidarConfig(dropout_probability=0.05))
+    runs = []
+    for seed in (5, 5, 6):
+        sim = AgvSimulator(dataclasses.replace(cfg, seed=seed), default_world())
+        scans = []
+        for _ in range(50):
+            sim.step(DT, 0.4, 0.2)
+            scans.append(sim.scan())
+        runs.append((sim.pose, sim.encoder_angles(), np.array(scans)))
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert np.array_equal(runs[0][1], runs[1][1])
+    assert np.array_equal(runs[0][2], runs[1][2])
+    assert not np.array_equal(runs[0][2], runs[2][2])
+    assert not np.array_equal(runs[0][1], runs[2][1])
+    # Ground truth does not depend on the noise.
+    assert runs[0][0] == pytest.approx(runs[2][0], abs=1e-12)
+
+
+def test_constant_twist_drives_a_circle() -> None:
+    # v = 0.5 m/s, ω = 0.25 rad/s → radius 2 m around (0, -3 + 2) from (0, -3) heading +x.
+    sim = AgvSimulator(SimConfig(), default_world())
+    for _ in range(int(round(20.0 / DT))):
+        sim.step(DT, 0.5, 0.25)
+    x, y, _ = sim.pose
+    assert math.hypot(x - 0.0, y - (-1.0)) == pytest.approx(2.0, abs=2e-3)
+    assert sim.twist == pytest.approx((0.5, 0.25), abs=1e-9)
+
+
+def test_encoder_dead_reckoning_reproduces_ground_truth() -> None:
+    """Integrating the quantized encoder angles (at 50 Hz) tracks ground truth.
+
+    Heading is linear in the wheel angles, so its error is bounded by the quantization
+    alone: |Δθ| ≤ r/(2s) · 2 · tick. Position errors accumulate at most as path length
+    × that heading bound, plus r · tick per wheel.
+    """
+    cfg = SimConfig()
+    sim = AgvSimulator(cfg, default_world())
+    samples = drive_script(sim, every=4)  # 200 Hz / 4 = 50 Hz, like /joint_states
+    truth = np.array([p for p, _ in samples])
+    enc = np.array([e for _, e in samples])
+    dr = integrate_wheel_angles(truth[0], enc[:, 1], enc[:, 0], cfg.drive.wheel_radius_m,
+                                cfg.drive.half_separation_m)
+    tick = cfg.encoder.tick_rad
+    r, s = cfg.drive.wheel_radius_m, cfg.drive.half_separation_m
+    heading_bound = r / (2 * s) * 2 * tick
+    dtheta = np.arctan2(np.sin(dr[:, 2] - truth[:, 2]), np.cos(dr[:, 2] - truth[:, 2]))
+    assert np.abs(dtheta).max() <= heading_bound + 1e-12
+    path = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(truth[:, :2], axis=0).T))])
+    pos_err = np.hypot(*(dr[:, :2] - truth[:, :2]).T)
+    assert path[-1] > 3.5  # the script really moves (3.9 m)
+    assert np.all(pos_err <= path * heading_bound + 2 * r * tick + 1e-4)
+    assert pos_err.max() < 5e-3
+
+
+def test_scan_is_taken_from_the_laser_pose() -> None:
+    cfg = SimConfig(laser=LidarConfig(range_sigma_m=0.0))
+    world = default_world()
+    sim = AgvSimulator(cfg, world)
+    sim.step(DT, 0.5, 0.1)
+    expected = raycast(world, sensor_pose_in_map(sim.pose, cfg.laser), beam_angles(cfg.laser),
+                       cfg.laser.max_range_m)
+    assert np.array_equal(sim.scan(), expected)
+    assert sim.scan().shape == (361,)
+
+
+def test_non_finite_command_raises_and_zero_dt_is_a_no_op() -> None:
+    sim = AgvSimulator(SimConfig(), default_world())
+    with pytest.raises(SimulationError, match="non-finite command"):
+        sim.step(DT, math.nan, 0.0)
+    with pytest.raises(SimulationError, match="non-finite time step"):
+        sim.step(math.inf, 0.0, 0.0)
+    sim.step(0.0, 1.0, 0.0)
+    assert sim.time_ns == 0 and sim.twist == (0.0, 0.0)
+
+
+def test_command_gate_timeout_and_non_finite() -> None:
+    gate = CommandGate(timeout_s=0.5)
+    assert gate.command(0.0) == (0.0, 0.0)  # nothing received yet
+    assert gate.offer(0.3, 0.1, now_s=1.0)
+    assert gate.command(1.5) == (0.3, 0.1)
+    assert gate.command(1.5001) == (0.0, 0.0)
+    assert not gate.offer(math.nan, 0.0, now_s=1.2)
+    assert not gate.offer(0.2, math.inf, now_s=1.2)
+    assert gate.command(1.4) == (0.3, 0.1)  # the ignored commands changed nothing
+    assert not gate.is_fresh(2.0)  # and did not refresh the timeout
+
+
+def test_reconfigure_changes_live_parameters() -> None:
+    sim = AgvSimulator(SimConfig(), default_world())
+    slow = SimConfig(drive=config_from_mapping(DriveConfig,
+                                               {"max_wheel_speed_rad_s": 2.0}))
+    sim.reconfigure(slow)
+    for _ in range(400):
+        sim.step(DT, 1.0, 0.0)
+    assert sim.twist[0] == pytest.approx(0.2)  # 2 rad/s · 0.1 m
+
+
+def test_config_cross_checks() -> None:
+    with pytest.raises(ConfigError, match="joint_states_rate_hz"):
+        SimConfig(physics_rate_hz=20.0, joint_states_rate_hz=50.0)
+    with pytest.raises(ConfigError, match=r"laser\.rate_hz"):
+        SimConfig(physics_rate_hz=20.0, joint_states_rate_hz=10.0)
+    with pytest.raises(ConfigError, match="left_joint_name"):
+        SimConfig(left_joint_name="wheel", right_joint_name="wheel")
+    with pytest.raises(ConfigError, match="real_time_factor"):
+        SimConfig(real_time_factor=0.0)

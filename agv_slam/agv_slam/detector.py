@@ -1,0 +1,420 @@
+"""Pole-landmark detection in one 2D laser scan: pure numpy, no rclpy.
+
+The paper (Sec. 2.3, Fig. 2a) finds its landmarks — 5 cm metal rods — in the LMS
+scan with the *spike* algorithm before every EKF update (Eq. 7–8). Two detectors
+share one signature and one configuration:
+
+* :func:`detect_spike` — the paper's algorithm after Riisgaard & Blas ("SLAM for
+  Dummies"), with the fixes listed in its docstring;
+* :func:`detect_cluster` (the default) — adaptive-breakpoint segmentation plus shape
+  tests that reject walls, wall ends and box corners.
+
+Beam classes (REP 117): a *hit* is finite with ``min_range_m <= r <= max_range_m``;
+a *far* beam is ``+inf`` or beyond ``max_range_m`` (no return: nothing up to the
+limit, so it lies behind any hit); every other beam (NaN, ``-inf``, negative, below
+``min_range_m``) is *unknown* and ignored. Output points are rod centres [m] in the
+scan (laser) frame, ordered by bearing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from agv_msgs_py.conventions import FRAME_LASER
+from agv_msgs_py.robot import LASER_MIN_RANGE_M, ROD_DIAMETER_M
+
+from agv_msgs_py.config import ConfigError, param, validate_fields
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+#: Largest scan span accepted [rad] (a full turn plus rounding).
+MAX_SCAN_SPAN_RAD = 2.0 * math.pi + 1e-6
+
+
+class ScanError(ValueError):
+    """A scan is inconsistent (angles vs ranges, bad increment ...).
+
+    ``cause`` is a short stable key (for per-cause throttled warnings).
+    """
+
+    def __init__(self, cause: str, message: str) -> None:
+        super().__init__(message)
+        self.cause = cause
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Parameters of the ``landmark_detector`` node and of the offline replay."""
+
+    method: str = param("cluster", "Detector: 'cluster' (segments, shape tests) or 'spike' "
+                        "(the paper's range-spike rule)", choices=("cluster", "spike"))
+    rod_diameter_m: float = param(ROD_DIAMETER_M, "Diameter of the landmark rods [m]",
+                                  min=0.005, max=1.0)
+    min_range_m: float = param(LASER_MIN_RANGE_M, "Beams shorter than this are ignored [m]",
+                               min=0.0, max=100.0)
+    max_range_m: float = param(8.0, "Beams longer than this count as no return [m] "
+                               "(rods beyond it are not reported)", min=0.1, max=100.0)
+    laser_frame: str = param(FRAME_LASER, "frame_id expected on /scan; scans in another frame "
+                             "are skipped with a warning ('' accepts any frame)")
+    width_tolerance_m: float = param(0.015, "Tolerance on the rod width seen in the scan [m] "
+                                     "(both methods)", min=0.0, max=1.0)
+    spike_threshold_m: float = param(0.5, "spike: (r[i-1]-r[i]) + (r[i+1]-r[i]) above this "
+                                     "marks beam i [m]", min=0.0, max=100.0)
+    spike_one_side_threshold_m: float = param(0.3, "spike: one side alone above this marks "
+                                              "beam i [m]", min=0.0, max=100.0)
+    spike_merge_gap_m: float = param(0.1, "spike: adjacent beams closer in range than this "
+                                     "belong to the same object [m]", min=0.0, max=10.0)
+    cluster_gap_m: float = param(0.05, "cluster: range-independent part of the segmentation "
+                                 "gap (noise allowance, ~3·sqrt(2)·sigma) [m]", min=0.0, max=10.0)
+    cluster_breakpoint_angle_rad: float = param(
+        math.radians(10.0), "cluster: adaptive breakpoint angle lambda; the gap grows as "
+        "r·sin(inc)/sin(lambda-inc), so surfaces seen at more than lambda stay one segment "
+        "[rad]", min=0.02, max=1.5)
+    cluster_max_skipped_beams: int = param(1, "cluster: unknown (NaN, below min) beams bridged "
+                                           "inside a segment and between a segment and its "
+                                           "neighbour", min=0, max=10)
+    cluster_line_tolerance_m: float = param(0.03, "cluster: a candidate whose point continues "
+                                            "the line of the next two points within this is a "
+                                            "wall end, not a rod [m] (0 disables)",
+                                            min=0.0, max=1.0)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        if self.min_range_m >= self.max_range_m:
+            raise ConfigError("min_range_m", f"must be below max_range_m ({self.max_range_m})")
+        if self.spike_one_side_threshold_m > self.spike_threshold_m:
+            raise ConfigError("spike_one_side_threshold_m",
+                              f"must not exceed spike_threshold_m ({self.spike_threshold_m})")
+        if 2.0 * self.spike_merge_gap_m >= self.spike_threshold_m or \
+                self.spike_merge_gap_m >= self.spike_one_side_threshold_m:
+            raise ConfigError("spike_merge_gap_m", "must be below spike_one_side_threshold_m "
+                              "and half of spike_threshold_m (a rod's own beams must not spike)")
+
+    @property
+    def rod_radius_m(self) -> float:
+        """Rod radius R [m]."""
+        return 0.5 * self.rod_diameter_m
+
+
+# --- input checks ----------------------------------------------------------------------
+def validate_scan(n_ranges: int, angle_min: float, angle_max: float,
+                  angle_increment: float) -> None:
+    """Check a scan's angle fields against its number of ranges; raise :class:`ScanError`.
+
+    ROS ``LaserScan``: beam i is at ``angle_min + i·angle_increment`` and the last one at
+    ``angle_max``, so ``n = (angle_max - angle_min)/angle_increment + 1`` (±0.5 beam for
+    float32 rounding).
+    """
+    if not (math.isfinite(angle_min) and math.isfinite(angle_max)):
+        raise ScanError("bad_angles", f"non-finite angle_min/angle_max ({angle_min}, {angle_max})")
+    check_increment(angle_increment, n_ranges)
+    if n_ranges == 0:
+        raise ScanError("empty_scan", "scan has no ranges")
+    steps = (angle_max - angle_min) / angle_increment
+    if abs(steps - (n_ranges - 1)) > 0.5:
+        raise ScanError("beam_count_mismatch",
+                        f"{n_ranges} ranges but angle_min/max/increment imply "
+                        f"{int(round(steps)) + 1} beams")
+
+
+def check_increment(angle_increment: float, n_ranges: int) -> None:
+    """Raise :class:`ScanError` unless the increment is finite, > 0 and the span ≤ 2π."""
+    if not (math.isfinite(angle_increment) and angle_increment > 0.0):
+        raise ScanError("bad_increment", f"angle_increment must be finite and > 0, "
+                        f"got {angle_increment}")
+    if (n_ranges - 1) * angle_increment > MAX_SCAN_SPAN_RAD:
+        raise ScanError("bad_increment", f"{n_ranges} beams of {angle_increment} rad span more "
+                        "than a full turn")
+
+
+#: Stand-in for +inf in range arithmetic (keeps inf - inf out of the hot path) [m].
+_FAR_M = 1e9
+
+
+def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+             cfg: DetectorConfig, scan_range_min: float | None, scan_range_max: float | None
+             ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """float64 ranges, hit mask and far mask (see the module docstring)."""
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim != 1:
+        raise ScanError("bad_ranges", f"ranges must be one-dimensional, got shape {r.shape}")
+    if not math.isfinite(angle_min):
+        raise ScanError("bad_angles", f"non-finite angle_min {angle_min}")
+    check_increment(angle_increment, r.size)
+    lo, hi = cfg.min_range_m, cfg.max_range_m
+    if scan_range_min is not None and math.isfinite(scan_range_min):
+        lo = max(lo, scan_range_min)
+    if scan_range_max is not None and math.isfinite(scan_range_max) and scan_range_max > lo:
+        hi = min(hi, scan_range_max)
+    far = r > hi  # +inf included, NaN excluded
+    hit = r >= lo
+    hit &= ~far
+    return r, hit, far
+
+
+def _half_angle(r_front: FloatArray, radius: float) -> FloatArray:
+    """Half the angle [rad] a rod of radius R subtends, its front surface at range r."""
+    return np.arcsin(np.minimum(radius / (r_front + radius), 1.0))
+
+
+def _rod_centres(r_mean: FloatArray, n_beams: IntArray, bearing: FloatArray,
+                 spacing_rad: FloatArray, radius: float) -> FloatArray:
+    """Rod centres (k, 2) [m] from the mean range and bearing of the beams that hit them.
+
+    The centre lies along the mean bearing (the middle of the first and last beam: the
+    rod's edges lie symmetrically beyond them), at the mean range plus the mean depth
+    from the hit surface to the centre. A beam at lateral offset d meets the surface
+    sqrt(R² - d²) in front of the centre; over a random rod position the offsets of the
+    beams that hit are uniform on [-R, R], giving the mean depth πR/4 (plain
+    "mean range + R" overestimates the range by 0.21·R). A lone beam's neighbours missed
+    the rod, so its offset is uniform on [-m, m] with m = min(R, s - R), s the beam
+    spacing there, and the mean depth is (m·sqrt(R²-m²) + R²·asin(m/R)) / (2m).
+    The radius is known: a free circle fit is unstable on 1–6 points.
+    """
+    depth = np.full(r_mean.size, 0.25 * math.pi * radius)
+    single = n_beams == 1
+    if single.any():
+        m = np.clip(r_mean[single] * spacing_rad[single] - radius, 1e-9, radius)
+        depth[single] = (m * np.sqrt(np.maximum(radius * radius - m * m, 0.0))
+                         + radius * radius * np.arcsin(m / radius)) / (2.0 * m)
+    rc = r_mean + depth
+    out = np.empty((r_mean.size, 2))
+    out[:, 0] = rc * np.cos(bearing)
+    out[:, 1] = rc * np.sin(bearing)
+    return out
+
+
+def _segment_means(values: FloatArray, first: IntArray, last: IntArray) -> FloatArray:
+    """Mean of ``values[first[j]:last[j] + 1]`` per j (ascending, non-overlapping runs)."""
+    if last[-1] + 1 < values.size:
+        bounds = np.empty(2 * first.size, dtype=np.intp)
+        bounds[0::2] = first
+        bounds[1::2] = last + 1
+        sums = np.add.reduceat(values, bounds)[0::2]
+    else:  # the last run ends the array: reduceat cannot take its end index
+        csum = np.cumsum(values)
+        sums = csum[last] - csum[first] + values[first]
+    return sums / (last - first + 1)
+
+
+# --- spike (the paper's detector) ------------------------------------------------------
+def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+                 cfg: DetectorConfig, *, scan_range_min: float | None = None,
+                 scan_range_max: float | None = None) -> FloatArray:
+    """Rod centres [m] (N, 2) by the spike rule (paper Sec. 2.3, after Riisgaard & Blas).
+
+    Beam i is a spike when ``(r[i-1]-r[i]) + (r[i+1]-r[i]) > spike_threshold_m`` or one
+    of the two differences alone exceeds ``spike_one_side_threshold_m``.
+    What the textbook version gets wrong, and what is done here instead:
+
+    * it reports the *surface* point hit by the beam; here the landmark is the rod
+      centre (range + depth to the centre along the bearing, see :func:`_rod_centres`),
+      so the EKF sees the same point from every side;
+    * a rod wider than one beam yields one one-sided spike at *each* edge (two
+      landmarks); here beams linked by range steps below ``spike_merge_gap_m`` form an
+      object, and an object no wider than the rod (``width_tolerance_m``) containing a
+      spike gives one landmark over all its beams;
+    * a no-return neighbour (+inf, or beyond the range limit) made the difference
+      undefined or depended on the driver's filler value; here it counts as +inf
+      (behind anything), and unknown neighbours (NaN, below min range) never fire.
+
+    Left as in the paper (so the cluster method is the default): a one-sided spike
+    at any depth step — wall ends, box corners, door frames — is a landmark too.
+    """
+    r, hit, far = _prepare(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                           scan_range_max)
+    n = r.size
+    if n < 2 or not hit.any():
+        return np.zeros((0, 2))
+    rr = np.where(hit, r, np.nan)
+    rr[far] = _FAR_M
+    step = rr[1:] - rr[:-1]  # r[i+1] - r[i]; NaN next to unknown beams (never fires)
+    t1 = cfg.spike_one_side_threshold_m
+    spike = np.zeros(n, dtype=bool)
+    spike[:-1] = step > t1  # right side
+    spike[1:] |= step < -t1  # left side
+    spike[1:-1] |= step[1:] - step[:-1] > cfg.spike_threshold_m  # both sides
+    spike &= hit
+    f = np.flatnonzero(spike)
+    if f.size == 0:
+        return np.zeros((0, 2))
+    link = np.abs(step) <= cfg.spike_merge_gap_m  # NaN -> False; far-far is not a hit
+    link &= hit[1:]
+    link &= hit[:-1]
+    brk = np.flatnonzero(~link)
+    run_start = np.concatenate(([0], brk + 1))
+    run_end = np.concatenate((brk, [n - 1]))
+    j = np.searchsorted(run_start, f, side="right") - 1
+    a, b = run_start[j], run_end[j]
+    hit_r = np.where(hit, r, 0.0)
+    r_mean = _segment_means(hit_r, a, b)
+    span = (b - a) * angle_increment
+    fits = span <= 2.0 * _half_angle(r_mean, cfg.rod_radius_m) + cfg.width_tolerance_m / r_mean
+    first = np.where(fits, a, f)
+    last = np.where(fits, b, f)
+    if first.size > 1:
+        keep = np.ones(first.size, dtype=bool)
+        keep[1:] = (first[1:] != first[:-1]) | (last[1:] != last[:-1])
+        first, last = first[keep], last[keep]
+    r_mean = _segment_means(hit_r, first, last)
+    bearing = angle_min + (0.5 * angle_increment) * (first + last)
+    spacing = np.full(first.size, angle_increment)
+    return _rod_centres(r_mean, last - first + 1, bearing, spacing, cfg.rod_radius_m)
+
+
+# --- cluster (default) -----------------------------------------------------------------
+def breakpoint_ratio(angle_increment: float, breakpoint_angle_rad: float) -> float:
+    """Adaptive breakpoint gap per metre of range, sin(Δφ)/sin(λ − Δφ) (Borges & Aldon 2004)."""
+    if breakpoint_angle_rad <= angle_increment:
+        raise ScanError("bad_increment", f"angle_increment {angle_increment} rad is not below "
+                        f"the breakpoint angle {breakpoint_angle_rad} rad")
+    return math.sin(angle_increment) / math.sin(breakpoint_angle_rad - angle_increment)
+
+
+def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+                   cfg: DetectorConfig, *, scan_range_min: float | None = None,
+                   scan_range_max: float | None = None) -> FloatArray:
+    """Rod centres [m] (N, 2) by segmentation and shape tests (the default method).
+
+    1. Unknown beams are dropped; hits i, j adjacent among the rest (at most
+       ``cluster_max_skipped_beams`` unknown beams between) are one segment when
+       ``|r_i - r_j| <= cluster_gap_m + min(r_i, r_j)·sin(Δφ)/sin(λ - Δφ)`` — a gap
+       proportional to range (adaptive breakpoint, λ = ``cluster_breakpoint_angle_rad``).
+    2. A segment must stand in front of both neighbouring beams: each neighbour is a
+       far (no-return) beam or a hit farther away. A segment at the scan edge, or whose
+       neighbour is hidden by too many unknown beams, is rejected (its extent is unknown).
+    3. Width: the rod's angular diameter 2·asin(R/(r+R)) must cover the segment's first
+       to last beam and fit between its two neighbours, within ``width_tolerance_m``.
+    4. Wall ends: a surface seen below λ breaks into one-beam segments whose nearest one
+       stands in front of both neighbours; a candidate whose edge point p0 and the next
+       two hits p1, p2 on a side are collinear (within ``cluster_line_tolerance_m``, p1
+       between, spacing |p0p1| <= 2·|p1p2|) continues a line and is rejected.
+    5. Centre at the mean bearing, mean range + depth to the centre (:func:`_rod_centres`;
+       known radius — a free circle fit is unstable on 1–6 points).
+    """
+    r, hit, far = _prepare(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                           scan_range_max)
+    ratio = breakpoint_ratio(angle_increment, cfg.cluster_breakpoint_angle_rad)
+    known = hit | far
+    n = r.size
+    m = int(np.count_nonzero(known))
+    if m < 3 or not hit.any():
+        return np.zeros((0, 2))
+    # Compressed, padded arrays: index 1..m are the known beams; the pads at 0 and m+1
+    # are "nearer than anything", so a segment at the scan edge fails the front test.
+    kp = np.empty(m + 2, dtype=np.intp)
+    rp = np.empty(m + 2)
+    hp = np.zeros(m + 2, dtype=bool)
+    if m == n:  # no unknown beams (the usual case)
+        kp[1:-1] = np.arange(n)
+        np.minimum(r, _FAR_M, out=rp[1:-1])
+        hp[1:-1] = hit
+    else:
+        kidx = np.flatnonzero(known)
+        kp[1:-1] = kidx
+        np.minimum(r[kidx], _FAR_M, out=rp[1:-1])
+        hp[1:-1] = hit[kidx]
+    kp[0], kp[-1] = kp[1] - 1, kp[-2] + 1
+    rp[0] = rp[-1] = -1.0
+    # 1. segmentation (pair j joins padded beams j and j+1)
+    step = rp[1:] - rp[:-1]
+    gap = np.minimum(rp[1:], rp[:-1])
+    gap *= ratio
+    gap += cfg.cluster_gap_m
+    cut = np.abs(step) > gap
+    cut |= ~hp[1:]
+    cut |= ~hp[:-1]
+    if m < n:
+        cut |= (kp[1:] - kp[:-1]) > cfg.cluster_max_skipped_beams + 1
+    s = np.flatnonzero(hp[1:-1] & cut[:-1]) + 1  # segment starts (padded indices)
+    e = np.flatnonzero(hp[1:-1] & cut[1:]) + 1  # segment ends
+    # 2. in front of both neighbours (a hit neighbour in another segment is > gap away)
+    ok = step[s - 1] < 0.0
+    ok &= step[e] > 0.0
+    if m < n:  # the neighbour must not hide behind too many unknown beams
+        ok &= (kp[s] - kp[s - 1] <= cfg.cluster_max_skipped_beams + 1)
+        ok &= (kp[e + 1] - kp[e] <= cfg.cluster_max_skipped_beams + 1)
+    s, e = s[ok], e[ok]
+    if s.size == 0:
+        return np.zeros((0, 2))
+    # 3. width (angles are exact, so compare angles; ranges only scale the tolerance)
+    r_front = rp[s]
+    rod = 2.0 * _half_angle(r_front, cfg.rod_radius_m)
+    tol = cfg.width_tolerance_m / r_front
+    ks, ke = kp[s], kp[e]
+    outer = kp[e + 1] - kp[s - 1]
+    ok = (ke - ks) * angle_increment <= rod + tol
+    ok &= outer * angle_increment >= rod - tol
+    # 4. wall ends (only short segments can be the near end of a grazing surface)
+    if cfg.cluster_line_tolerance_m > 0.0:
+        short = ok & (ke - ks <= 1)
+        right = np.flatnonzero(short & hp[e + 1])
+        left = np.flatnonzero(short & hp[s - 1])
+        if right.size or left.size:
+            ok[_continues_line(rp, hp, kp, angle_min, angle_increment,
+                               np.concatenate((right, left)),
+                               np.concatenate((e[right], s[left])), right.size,
+                               cfg.cluster_line_tolerance_m)] = False
+    if not ok.all():
+        s, e, ks, ke, outer = s[ok], e[ok], ks[ok], ke[ok], outer[ok]
+        if s.size == 0:
+            return np.zeros((0, 2))
+    # 5. centres; spacing at a lone beam: half its neighbours' span (unknown beams skipped)
+    return _rod_centres(_segment_means(rp, s, e), e - s + 1,
+                        angle_min + (0.5 * angle_increment) * (ks + ke),
+                        (0.5 * angle_increment) * outer, cfg.rod_radius_m)
+
+
+def _continues_line(rk: FloatArray, hk: npt.NDArray[np.bool_], kidx: IntArray,
+                    angle_min: float, angle_increment: float, label: IntArray,
+                    edge: IntArray, n_right: int, tol_m: float) -> list[int]:
+    """Labels of the edges whose point p0 and the next two hits p1, p2 outwards form a line.
+
+    The first ``n_right`` edges look towards higher indices, the others lower. Indices
+    are into rk, hk (compressed, padded); ``kidx`` maps them to beams. p1 lies between
+    p0 and p2 whenever it is near their line (its bearing is between theirs), so the
+    test is: distance(p1, line p0p2) <= tol and |p0p1| <= 2·|p1p2| (evenly spaced
+    points, not a rod standing in front of a wall). A plain loop: there are only a few
+    candidates per scan, and scalar math beats numpy call overhead on them.
+    """
+    walls = []
+    last = rk.size - 1
+    tol2 = tol_m * tol_m
+    for j, (lab, i0) in enumerate(zip(label.tolist(), edge.tolist())):
+        side = 1 if j < n_right else -1
+        i1, i2 = i0 + side, i0 + 2 * side
+        if i2 < 0 or i2 > last or not hk[i2]:
+            continue
+        pts = []
+        for i in (i0, i1, i2):
+            th = angle_min + angle_increment * float(kidx[i])
+            ri = float(rk[i])
+            pts.append((ri * math.cos(th), ri * math.sin(th)))
+        (x0, y0), (x1, y1), (x2, y2) = pts
+        ux, uy, vx, vy = x2 - x0, y2 - y0, x1 - x0, y1 - y0
+        cross = ux * vy - uy * vx
+        if (cross * cross <= tol2 * (ux * ux + uy * uy)
+                and vx * vx + vy * vy <= 4.0 * ((x2 - x1) ** 2 + (y2 - y1) ** 2)):
+            walls.append(lab)
+    return walls
+
+
+Detector = Callable[..., FloatArray]
+METHODS: dict[str, Detector] = {"cluster": detect_cluster, "spike": detect_spike}
+
+
+def detect_landmarks(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+                     cfg: DetectorConfig, *, scan_range_min: float | None = None,
+                     scan_range_max: float | None = None) -> FloatArray:
+    """Rod centres (N, 2) [m] in the scan frame with ``cfg.method``.
+
+    ``scan_range_min/max`` (the message's limits, optional) narrow the configured ones.
+    Raises :class:`ScanError` for an unusable scan (non-1-D ranges, bad increment).
+    """
+    return METHODS[cfg.method](ranges, angle_min, angle_increment, cfg,
+                               scan_range_min=scan_range_min, scan_range_max=scan_range_max)

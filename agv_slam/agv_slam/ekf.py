@@ -1,0 +1,540 @@
+"""EKF-SLAM with point (pole) landmarks, paper Sec. 2.3, Eq. (7)-(8): pure numpy, no rclpy.
+
+State ``x = [X, Y, θ | X1, Y1, …, Xn, Yn]`` in the map frame [m, rad], covariance ``P``.
+
+* **Prediction** (Eq. 7-8) from the wheel-angle increments ``u = (Δφ_r, Δφ_l)``:
+  ``Δs = r/2·(Δφ_r + Δφ_l)``, ``Δθ = r/(2s)·(Δφ_r − Δφ_l)`` (the paper prints ``r/2``
+  in the Δθ row; the ``1/s`` is needed, as in ``agv_hw_sim.kinematics``). The pose moves
+  along the exact arc (chord ``Δs·sin(Δθ/2)/(Δθ/2)`` at heading ``θ + Δθ/2``; Eq. 2 as
+  printed uses ``θ + Δθ``, a first-order approximation of it). ``A_k = I + Fxᵀ A_x Fx``
+  only touches the robot block, so ``P_RR ← A_x P_RR A_xᵀ + W Q Wᵀ`` and
+  ``P_RL ← A_x P_RL``: O(n). ``Q = diag(q_r, q_l)`` with ``q = c·|Δφ| + σ_floor²`` —
+  the variance grows with the angle turned (a random walk, independent of the
+  joint-state rate) on top of a floor (quantization).
+* **Observation**: range and bearing of a landmark from the laser mount pose
+  ``(x_m, y_m, ψ_m)`` in ``base_link``: ``z = [‖L − S‖, atan2(L − S) − θ − ψ_m]`` with
+  ``S`` the laser position in the map. Its Jacobian is sparse: ``H_R`` (2×3) on the
+  robot and ``H_L`` (2×2) on one landmark.
+* **Update**, one observation at a time: ``PHᵀ = P[:, R] H_Rᵀ + P[:, L] H_Lᵀ`` (n×2),
+  ``S = H P Hᵀ + R = L Lᵀ``, ``K = PHᵀ S⁻¹`` and ``P ← P − F Fᵀ`` with ``F = PHᵀ L⁻ᵀ``
+  — or, with ``joseph_update``, the Joseph form ``(I − KH) P (I − KH)ᵀ + K R Kᵀ``
+  written as ``P + E Eᵀ − F Fᵀ`` (see :meth:`EkfSlam.update`). Both are symmetric
+  rank-2 products, so P stays exactly symmetric; O(n²) per observation, no n×n product
+  of dense Jacobians is ever formed, no n×n temporary is allocated.
+* **Landmark initialization** from one observation ``z`` at the current estimate:
+  ``L = g(x_R, z)``, ``P_LL = G_R P_RR G_Rᵀ + G_z R G_zᵀ``, ``P_Lx = G_R P_Rx`` (cross terms
+  with the robot and every other landmark).
+* **Storage**: ``x`` and ``P`` live in preallocated buffers whose landmark capacity
+  doubles when full (amortized O(1) growth instead of ``np.block`` per landmark).
+
+Known inconsistency that remains: the filter linearizes the heading at its estimate
+(``A_x`` and ``H_R`` depend on θ̂), so the Jacobians are evaluated at different
+linearization points over time and the filter gains spurious information about the
+heading along directions that the true system cannot observe (the global rotation
+of map + robot) — the classic EKF-SLAM over-confidence (Huang, Mourikis & Roumeliotis,
+"Observability-based rules for designing consistent EKF SLAM estimators"). It grows
+with heading uncertainty and trajectory length; the unit tests measure the robot's
+NEES over Monte Carlo laps and require it inside the 95 % χ² band anyway.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from agv_msgs_py.geometry import wrap_angle, wrap_angles
+
+from agv_slam.association import (
+    Association,
+    TentativeLandmarks,
+    associate_nearest_neighbour,
+    mahalanobis_table,
+)
+from agv_slam.slam_config import SlamConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Landmarks closer than this to the laser cannot be observed (range-bearing singular) [m].
+_MIN_RANGE_M = 1e-3
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    """Fast vectorized angle wrap to [−π, π) (for innovations, where the end is irrelevant)."""
+    return np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
+
+
+class SlamError(Exception):
+    """An EKF-SLAM operation failed; ``context`` holds the values involved."""
+
+    def __init__(self, message: str, **context: Any) -> None:
+        detail = ", ".join(f"{k}={v!r}" for k, v in context.items())
+        super().__init__(f"{message} ({detail})" if detail else message)
+        self.context = context
+
+
+@dataclass(frozen=True)
+class ObservationReport:
+    """What :meth:`EkfSlam.observe` did with one set of detections."""
+
+    n_detections: int
+    updated: tuple[int, ...]  # landmark index per applied update
+    initialized: tuple[int, ...]  # landmark indices added to the state
+    tentative: int  # detections that fed the tentative list
+    ambiguous: int  # detections discarded (between gate and new threshold, or too close)
+    refused: int  # invalid detections (non-finite, too close) or state full
+    nis: tuple[float, ...]  # normalized innovation squared of each update
+
+
+def range_bearing_from_points(points_xy: npt.ArrayLike) -> FloatArray:
+    """(N, 2) laser-frame points → (N, 2) (range [m], bearing [rad])."""
+    p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    return np.column_stack([np.hypot(p[:, 0], p[:, 1]), np.arctan2(p[:, 1], p[:, 0])])
+
+
+def wheel_increment_variance(d_phi: float, var_per_rad: float, floor_rad: float) -> float:
+    """Variance of a wheel-angle increment [rad²]: ``var_per_rad·|Δφ| + floor²``."""
+    return var_per_rad * abs(d_phi) + floor_rad * floor_rad
+
+
+def motion_model(theta: float, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,
+                 half_separation_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Pose change and Jacobians of Eq. (7)-(8) from heading θ and increments [rad].
+
+    Returns ``Δx_v`` (3,) along the exact arc, ``A_x = ∂x_v'/∂x_v`` (3×3) and
+    ``W = ∂x_v'/∂(Δφ_r, Δφ_l)`` (3×2).
+    """
+    r, s = wheel_radius_m, half_separation_m
+    ds = 0.5 * r * (d_phi_r + d_phi_l)
+    dth = 0.5 * r * (d_phi_r - d_phi_l) / s  # Eq. (8) with the 1/s fix
+    h = 0.5 * dth
+    if abs(h) < 1e-6:
+        sinc, dsinc = 1.0 - h * h / 6.0, -h / 3.0
+    else:
+        sinc = math.sin(h) / h
+        dsinc = (h * math.cos(h) - math.sin(h)) / (h * h)
+    chord = ds * sinc
+    heading = theta + h
+    c, sn = math.cos(heading), math.sin(heading)
+    delta = np.array([chord * c, chord * sn, dth])
+    A = np.array([[1.0, 0.0, -chord * sn], [0.0, 1.0, chord * c], [0.0, 0.0, 1.0]])
+    # ∂(ΔX, ΔY, Δθ)/∂(Δs, Δθ), then the chain rule through Eq. (8)'s wheel map.
+    dchord_ddth = 0.5 * ds * dsinc
+    J = np.array([[sinc * c, dchord_ddth * c - 0.5 * chord * sn],
+                  [sinc * sn, dchord_ddth * sn + 0.5 * chord * c],
+                  [0.0, 1.0]])
+    M = np.array([[0.5 * r, 0.5 * r], [0.5 * r / s, -0.5 * r / s]])
+    return delta, A, J @ M
+
+
+class EkfSlam:
+    """EKF-SLAM state, prediction (Eq. 7-8), range-bearing update and association."""
+
+    def __init__(self, config: SlamConfig) -> None:
+        self._cfg = config
+        self._cap = min(config.initial_landmark_capacity, config.max_landmarks)
+        size = 3 + 2 * self._cap
+        self._x = np.zeros(size)
+        self._P = np.zeros((size, size))
+        self._scratch = np.empty((size, size))  # reused by update(): no per-update allocation
+        self._pad = np.zeros((size, 2))  # zero-padded gain factor for row-wise updates
+        self._n = 0
+        self.tentatives = TentativeLandmarks(config.tentative_radius_m)
+        self.reset()
+
+    # --- configuration and state access ---------------------------------------------------
+    @property
+    def config(self) -> SlamConfig:
+        return self._cfg
+
+    def set_config(self, config: SlamConfig) -> None:
+        """Swap noise/gate/geometry parameters; the state is kept."""
+        self._cfg = config
+        self.tentatives.radius_m = config.tentative_radius_m
+
+    @property
+    def n_landmarks(self) -> int:
+        return self._n
+
+    @property
+    def dim(self) -> int:
+        return 3 + 2 * self._n
+
+    @property
+    def capacity(self) -> int:
+        """Landmark slots currently allocated."""
+        return self._cap
+
+    @property
+    def x(self) -> FloatArray:
+        """The state vector (a view: do not modify)."""
+        return self._x[: self.dim]
+
+    @property
+    def P(self) -> FloatArray:
+        """The covariance (a view: do not modify)."""
+        d = self.dim
+        return self._P[:d, :d]
+
+    def pose(self) -> FloatArray:
+        """Robot pose (X [m], Y [m], θ [rad]) in the map (a copy)."""
+        return self._x[:3].copy()
+
+    def pose_covariance(self) -> FloatArray:
+        """3×3 covariance of the robot pose (a copy)."""
+        return self._P[:3, :3].copy()
+
+    def landmarks(self) -> FloatArray:
+        """(n, 2) landmark positions in the map (a copy)."""
+        return self._x[3: self.dim].reshape(-1, 2).copy()
+
+    def landmark_covariances(self) -> FloatArray:
+        """(n, 2, 2) marginal covariances of the landmarks (a copy)."""
+        i = 3 + 2 * np.arange(self._n)
+        P = self._P
+        return np.stack([np.stack([P[i, i], P[i, i + 1]], -1),
+                         np.stack([P[i + 1, i], P[i + 1, i + 1]], -1)], -2)
+
+    def reset(self, pose: npt.ArrayLike | None = None,
+              covariance: npt.ArrayLike | None = None) -> None:
+        """Empty map, robot at ``pose`` (default: the initial-pose parameters)."""
+        c = self._cfg
+        d = self.dim
+        self._x[:d] = 0.0
+        self._P[:d, :d] = 0.0
+        self._n = 0
+        self.tentatives.clear()
+        if pose is None:
+            pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
+        if covariance is None:
+            covariance = np.diag([c.initial_sigma_xy_m ** 2, c.initial_sigma_xy_m ** 2,
+                                  c.initial_sigma_yaw_rad ** 2])
+        p = np.asarray(pose, dtype=float).reshape(3)
+        cov = np.asarray(covariance, dtype=float).reshape(3, 3)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
+            raise SlamError("initial pose or covariance is not finite", pose=p.tolist())
+        self._x[:3] = p
+        self._x[2] = wrap_angle(p[2])
+        self._P[:3, :3] = 0.5 * (cov + cov.T)
+
+    # --- prediction (Eq. 7-8) ---------------------------------------------------------------
+    def motion_jacobians(self, d_phi_r: float, d_phi_l: float
+                         ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(Δx_v, A_x, W) of Eq. (7)-(8) at the current heading (see :func:`motion_model`)."""
+        return motion_model(float(self._x[2]), d_phi_r, d_phi_l, self._cfg.wheel_radius_m,
+                            self._cfg.half_separation_m)
+
+    def wheel_noise(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
+        """Diagonal of Q (Eq. 7) for the increments: variances of (Δφ_r, Δφ_l) [rad²]."""
+        c = self._cfg
+        return np.array([
+            wheel_increment_variance(d_phi_r, c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad),
+            wheel_increment_variance(d_phi_l, c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad)])
+
+    def predict(self, d_phi_r: float, d_phi_l: float) -> None:
+        """Eq. (7): move the robot by wheel increments [rad]; O(n) in the landmark count."""
+        if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
+            raise SlamError("non-finite wheel increment", d_phi_r=d_phi_r, d_phi_l=d_phi_l)
+        delta, A, W = self.motion_jacobians(d_phi_r, d_phi_l)
+        q = self.wheel_noise(d_phi_r, d_phi_l)
+        self._x[:3] += delta
+        self._x[2] = wrap_angle(self._x[2])
+        d = self.dim
+        P = self._P
+        prr = A @ P[:3, :3] @ A.T + (W * q) @ W.T
+        P[:3, :3] = 0.5 * (prr + prr.T)
+        if d > 3:
+            prl = A @ P[:3, 3:d]
+            P[:3, 3:d] = prl
+            P[3:d, :3] = prl.T
+
+    def propagate_robot(self, increments: Iterable[tuple[float, float]]
+                        ) -> tuple[FloatArray, FloatArray]:
+        """Robot pose and 3×3 covariance after wheel increments, without changing the filter.
+
+        Exactly what :meth:`predict` would give for the robot marginal (prediction never
+        involves the landmarks).
+        """
+        c = self._cfg
+        pose = self._x[:3].copy()
+        cov = self._P[:3, :3].copy()
+        for d_r, d_l in increments:
+            delta, A, W = motion_model(float(pose[2]), d_r, d_l, c.wheel_radius_m,
+                                       c.half_separation_m)
+            pose += delta
+            pose[2] = wrap_angle(pose[2])
+            cov = A @ cov @ A.T + (W * self.wheel_noise(d_r, d_l)) @ W.T
+            cov = 0.5 * (cov + cov.T)
+        return pose, cov
+
+    # --- observation model --------------------------------------------------------------
+    def _sensor(self) -> tuple[float, float, float, float, float]:
+        """Laser position (sx, sy) in the map, ∂(sx, sy)/∂θ, laser yaw in the map."""
+        c = self._cfg
+        X, Y, th = self._x[:3]
+        ct, st = math.cos(th), math.sin(th)
+        mx, my = c.laser_mount_x_m, c.laser_mount_y_m
+        return (X + ct * mx - st * my, Y + st * mx + ct * my,
+                -(st * mx + ct * my), ct * mx - st * my, th + c.laser_mount_yaw_rad)
+
+    def predicted_observations(self, indices: npt.ArrayLike | None = None
+                               ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Predicted (range, bearing) and sparse Jacobians of landmarks (default: all).
+
+        Returns ``zhat`` (k, 2), ``H_R`` (k, 2, 3) and ``H_L`` (k, 2, 2); ``H_R`` is
+        ``[−H_L | h_θ]`` with ``h_θ = −H_L ∂S/∂θ − (0, 1)``.
+        """
+        idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
+        sx, sy, dsx, dsy, yaw = self._sensor()
+        lx = self._x[3 + 2 * idx]
+        ly = self._x[4 + 2 * idx]
+        dx, dy = lx - sx, ly - sy
+        q = dx * dx + dy * dy
+        rng = np.sqrt(q)
+        if np.any(rng < _MIN_RANGE_M):
+            j = int(idx[np.argmin(rng)])
+            raise SlamError("landmark coincides with the laser", landmark=j,
+                            range_m=float(rng.min()))
+        zhat = np.empty((idx.size, 2))
+        zhat[:, 0] = rng
+        zhat[:, 1] = _wrap(np.arctan2(dy, dx) - yaw)
+        HL = np.empty((idx.size, 2, 2))
+        HL[:, 0, 0], HL[:, 0, 1] = dx / rng, dy / rng
+        HL[:, 1, 0], HL[:, 1, 1] = -dy / q, dx / q
+        HR = np.empty((idx.size, 2, 3))
+        HR[:, :, :2] = -HL
+        # d = L − S, ∂d/∂θ = −∂S/∂θ; the bearing also loses θ directly.
+        HR[:, :, 2] = -(HL[:, :, 0] * dsx + HL[:, :, 1] * dsy)
+        HR[:, 1, 2] -= 1.0
+        return zhat, HR, HL
+
+    def measurement_covariance(self) -> FloatArray:
+        """R = diag(σ_r², σ_b²)."""
+        c = self._cfg
+        return np.diag([c.range_sigma_m ** 2, c.bearing_sigma_rad ** 2])
+
+    def innovation_covariances(self, HR: FloatArray, HL: FloatArray,
+                               indices: npt.ArrayLike | None = None) -> FloatArray:
+        """S_j = H_j P H_jᵀ + R for each landmark j, from the sparse blocks: O(n).
+
+        Uses ``H_j x = H_L (L_j − p) + h_θ θ`` (``H_R = [−H_L | h_θ]``): with
+        ``C = Cov(L_j − p)`` and ``c = Cov(L_j − p, θ)``,
+        ``S = H_L C H_Lᵀ + H_L c h_θᵀ + h_θ cᵀ H_Lᵀ + σ_θ² h_θ h_θᵀ + R``.
+        """
+        P = self._P
+        if indices is None:  # all landmarks: strided slices, no gathers
+            d = self.dim
+            diag = np.diagonal(P[3:d, 3:d])
+            p_aa, p_bb = diag[0::2], diag[1::2]
+            p_ab = np.diagonal(P[3:d, 4:d + 1])[0::2]
+            col = P[3:d, :3]
+            p_a0, p_a1, p_a2 = col[0::2, 0], col[0::2, 1], col[0::2, 2]
+            p_b0, p_b1, p_b2 = col[1::2, 0], col[1::2, 1], col[1::2, 2]
+        else:
+            a = 3 + 2 * np.asarray(indices, dtype=int)
+            b = a + 1
+            p_aa, p_bb, p_ab = P[a, a], P[b, b], P[a, b]
+            p_a0, p_a1, p_a2, p_b0, p_b1, p_b2 = P[a, 0], P[a, 1], P[a, 2], P[b, 0], P[b, 1], P[b, 2]
+        # C = P_LL − P_Lp − P_pL + P_pp (2×2 per landmark), c = P_Lθ − P_pθ
+        c00 = p_aa - 2.0 * p_a0 + P[0, 0]
+        c11 = p_bb - 2.0 * p_b1 + P[1, 1]
+        c01 = p_ab - p_a1 - p_b0 + P[0, 1]
+        g0 = p_a2 - P[0, 2]
+        g1 = p_b2 - P[1, 2]
+        vth = P[2, 2]
+        h00, h01, h10, h11 = HL[:, 0, 0], HL[:, 0, 1], HL[:, 1, 0], HL[:, 1, 1]
+        t0, t1 = HR[:, 0, 2], HR[:, 1, 2]
+        # M = H_L C (rows m0·, m1·), u = H_L c
+        m00, m01 = h00 * c00 + h01 * c01, h00 * c01 + h01 * c11
+        m10, m11 = h10 * c00 + h11 * c01, h10 * c01 + h11 * c11
+        u0, u1 = h00 * g0 + h01 * g1, h10 * g0 + h11 * g1
+        S = np.empty((HL.shape[0], 2, 2))
+        S[:, 0, 0] = m00 * h00 + m01 * h01 + 2.0 * u0 * t0 + vth * t0 * t0 \
+            + self._cfg.range_sigma_m ** 2
+        S[:, 1, 1] = m10 * h10 + m11 * h11 + 2.0 * u1 * t1 + vth * t1 * t1 \
+            + self._cfg.bearing_sigma_rad ** 2
+        s01 = m00 * h10 + m01 * h11 + u0 * t1 + t0 * u1 + vth * t0 * t1
+        S[:, 0, 1] = s01
+        S[:, 1, 0] = s01
+        return S
+
+    # --- update ----------------------------------------------------------------------------
+    def _observe_one(self, j: int) -> tuple[float, float, FloatArray, FloatArray]:
+        """Scalar fast path of :meth:`predicted_observations` for landmark ``j``."""
+        sx, sy, dsx, dsy, yaw = self._sensor()
+        a = 3 + 2 * j
+        dx, dy = float(self._x[a]) - sx, float(self._x[a + 1]) - sy
+        q = dx * dx + dy * dy
+        rng = math.sqrt(q)
+        if rng < _MIN_RANGE_M:
+            raise SlamError("landmark coincides with the laser", landmark=j, range_m=rng)
+        hl = np.array([[dx / rng, dy / rng], [-dy / q, dx / q]])
+        hr = np.array([[-hl[0, 0], -hl[0, 1], -(hl[0, 0] * dsx + hl[0, 1] * dsy)],
+                       [-hl[1, 0], -hl[1, 1], -(hl[1, 0] * dsx + hl[1, 1] * dsy) - 1.0]])
+        return rng, wrap_angle(math.atan2(dy, dx) - yaw), hr, hl
+
+    def update(self, j: int, z: npt.ArrayLike) -> float:
+        """EKF update with one (range [m], bearing [rad]) of landmark ``j``; returns the NIS.
+
+        With ``S = L Lᵀ`` (2×2 Cholesky) and ``F = PHᵀ L⁻ᵀ``: ``K = F L⁻¹`` and the
+        covariance downdate ``P ← P − F Fᵀ``; the Joseph form
+        (``joseph_update``) adds ``E Eᵀ`` with ``E = (K S − PHᵀ) L⁻ᵀ``, which equals
+        ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` exactly. Both are symmetric rank-2 products,
+        so ``P`` stays exactly symmetric without a symmetrization pass.
+        """
+        if not 0 <= j < self._n:
+            raise SlamError("no such landmark", landmark=j, n_landmarks=self._n)
+        z_r, z_b = (float(v) for v in np.asarray(z, dtype=float).reshape(2))
+        if not (math.isfinite(z_r) and math.isfinite(z_b)):
+            raise SlamError("non-finite observation", landmark=j, z=(z_r, z_b))
+        rng, brg, HR, HL = self._observe_one(j)
+        d = self.dim
+        a = 3 + 2 * j
+        P = self._P[:d, :d]
+        pht = P[:, :3] @ HR.T
+        pht += P[:, a:a + 2] @ HL.T  # (d, 2) = P Hᵀ, only robot and landmark columns
+        S = HR @ pht[:3] + HL @ pht[a:a + 2]
+        S[0, 0] += self._cfg.range_sigma_m ** 2
+        S[1, 1] += self._cfg.bearing_sigma_rad ** 2
+        s00, s01, s11 = S[0, 0], 0.5 * (S[0, 1] + S[1, 0]), S[1, 1]
+        if not (s00 > 0.0 and math.isfinite(s00)):
+            raise SlamError("innovation covariance not positive definite", landmark=j,
+                            S=S.tolist())
+        l11 = math.sqrt(s00)
+        l21 = s01 / l11
+        l22sq = s11 - l21 * l21
+        if not (l22sq > 0.0 and math.isfinite(l22sq)):
+            raise SlamError("innovation covariance not positive definite", landmark=j,
+                            S=S.tolist())
+        l22 = math.sqrt(l22sq)
+        # L⁻¹ of the lower-triangular Cholesky factor of S.
+        li = np.array([[1.0 / l11, 0.0], [-l21 / (l11 * l22), 1.0 / l22]])
+        nu = np.array([z_r - rng, wrap_angle(z_b - brg)])
+        w = li @ nu  # whitened innovation: NIS = wᵀw
+        F = pht @ li.T  # (d, 2)
+        self._x[:d] += F @ w  # K ν = F L⁻¹ ν
+        self._x[2] = wrap_angle(self._x[2])
+        # Work on whole rows P[:d, :] (contiguous in the buffer; the unused columns stay 0
+        # because the padded factor is 0 there): contiguous passes are several times faster
+        # than passes over the strided d×d block.
+        rows = self._P[:d]
+        scratch = self._scratch[:d]
+        pad = self._pad
+        if self._cfg.joseph_update:
+            K = F @ li
+            E = (K @ S - pht) @ li.T
+            pad[:d] = E
+            np.matmul(E, pad.T, out=scratch)
+            rows += scratch
+        pad[:d] = F
+        np.matmul(F, pad.T, out=scratch)
+        rows -= scratch
+        return float(w @ w)
+
+    # --- landmark initialization -------------------------------------------------------------
+    def _grow(self) -> None:
+        new_cap = min(2 * self._cap, self._cfg.max_landmarks)
+        d = self.dim
+        size = 3 + 2 * new_cap
+        x = np.zeros(size)
+        P = np.zeros((size, size))
+        x[:d] = self._x[:d]
+        P[:d, :d] = self._P[:d, :d]
+        self._x, self._P, self._cap = x, P, new_cap
+        self._scratch = np.empty((size, size))
+        self._pad = np.zeros((size, 2))
+
+    def add_landmark(self, z: npt.ArrayLike) -> int:
+        """Initialize a landmark from one (range, bearing) at the current estimate; its index."""
+        zz = np.asarray(z, dtype=float).reshape(2)
+        if not (np.all(np.isfinite(zz)) and zz[0] >= _MIN_RANGE_M):
+            raise SlamError("invalid observation for a new landmark", z=zz.tolist())
+        if self._n >= self._cfg.max_landmarks:
+            raise SlamError("landmark state is full", max_landmarks=self._cfg.max_landmarks)
+        if self._n >= self._cap:
+            self._grow()
+        rng, brg = zz
+        sx, sy, dsx, dsy, yaw = self._sensor()
+        phi = yaw + brg
+        cp, sp = math.cos(phi), math.sin(phi)
+        G_R = np.array([[1.0, 0.0, dsx - rng * sp], [0.0, 1.0, dsy + rng * cp]])
+        G_z = np.array([[cp, -rng * sp], [sp, rng * cp]])
+        d = self.dim
+        a = d
+        P = self._P
+        p_lx = G_R @ P[:3, :d]  # (2, d): cross terms with robot and every landmark
+        pll = G_R @ P[:3, :3] @ G_R.T + G_z @ self.measurement_covariance() @ G_z.T
+        self._x[a] = sx + rng * cp
+        self._x[a + 1] = sy + rng * sp
+        P[a:a + 2, :d] = p_lx
+        P[:d, a:a + 2] = p_lx.T
+        P[a:a + 2, a:a + 2] = 0.5 * (pll + pll.T)
+        self._n += 1
+        return self._n - 1
+
+    def observation_to_map(self, z: FloatArray) -> FloatArray:
+        """(k, 2) (range, bearing) → (k, 2) map points at the current estimate."""
+        sx, sy, _, _, yaw = self._sensor()
+        phi = yaw + z[:, 1]
+        return np.column_stack([sx + z[:, 0] * np.cos(phi), sy + z[:, 0] * np.sin(phi)])
+
+    # --- one set of detections ---------------------------------------------------------------
+    def associate(self, z: FloatArray) -> Association:
+        """Nearest-neighbour association of (m, 2) observations at the current estimate."""
+        c = self._cfg
+        if self._n == 0:
+            return associate_nearest_neighbour(np.zeros((z.shape[0], 0)),
+                                               c.association_gate_chi2, c.new_landmark_chi2)
+        zhat, HR, HL = self.predicted_observations()
+        S = self.innovation_covariances(HR, HL)
+        d2 = mahalanobis_table(z, zhat, S)
+        return associate_nearest_neighbour(d2, c.association_gate_chi2, c.new_landmark_chi2)
+
+    def observe(self, z: npt.ArrayLike, stamp_s: float) -> ObservationReport:
+        """Associate, update and map one set of (range, bearing) detections taken now.
+
+        Matches are applied one at a time (each re-linearized at the updated estimate);
+        new candidates go through the tentative list and enter the state after
+        ``min_sightings`` sightings, initialized from the latest one.
+        """
+        c = self._cfg
+        zz = np.asarray(z, dtype=float).reshape(-1, 2)
+        valid = np.all(np.isfinite(zz), axis=1) & (zz[:, 0] >= _MIN_RANGE_M)
+        refused = int(np.count_nonzero(~valid))
+        zz = zz[valid]
+        zz[:, 1] = wrap_angles(zz[:, 1])
+        self.tentatives.expire(stamp_s, c.tentative_timeout_s)
+        assoc = self.associate(zz)
+        updated, nis = [], []
+        for i, j in assoc.matches:
+            nis.append(self.update(j, zz[i]))
+            updated.append(j)
+        ambiguous = len(assoc.ambiguous)
+        initialized: list[int] = []
+        tentative = 0
+        if assoc.new:
+            cand = zz[list(assoc.new)]
+            pts = self.observation_to_map(cand)
+            lms = self.landmarks()
+            seen: set[int] = set()
+            for k in range(cand.shape[0]):
+                near = lms.shape[0] and float(np.min(np.hypot(*(lms - pts[k]).T)))
+                if lms.shape[0] and near < c.min_landmark_separation_m:
+                    ambiguous += 1
+                    continue
+                t_idx, count = self.tentatives.sight(pts[k], stamp_s, exclude=seen)
+                seen.add(t_idx)
+                tentative += 1
+                if count >= c.min_sightings:
+                    if self._n >= c.max_landmarks:
+                        refused += 1
+                        continue
+                    self.tentatives.remove(t_idx)
+                    seen = {s - 1 if s > t_idx else s for s in seen if s != t_idx}
+                    initialized.append(self.add_landmark(cand[k]))
+                    lms = self.landmarks()
+        return ObservationReport(int(valid.size), tuple(updated), tuple(initialized), tentative,
+                                 ambiguous, refused, tuple(nis))

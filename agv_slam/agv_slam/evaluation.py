@@ -1,0 +1,274 @@
+"""Ground-truth laps and SLAM accuracy metrics, for the tests and the benchmarks.
+
+Not used by the nodes. Two data sources over one lap of the demo loop (rounded
+rectangle centred at (0, 0), 12 × 6 m, corner radius 1.5 m, from (0, −3) heading +x,
+0.5 m/s; ``agv_control.trajectories``) in the default world (``agv_hw_sim.world``):
+
+* :func:`synthetic_lap` — kinematic truth, wheel increments corrupted exactly with the
+  EKF's noise model, range-bearing observations of the true rods with Gaussian noise
+  (no occlusion). The filter's model is then the truth's: the setting for NEES tests.
+* :func:`simulated_lap` — the ``agv_hw_sim`` core (drive dynamics, quantized encoders,
+  ray-cast noisy LMS) driven by the trajectory's (V_r, ω_r) feed-forward, landmarks
+  from the ``agv_slam.detector`` core on each scan: the setting for accuracy tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from agv_msgs_py.geometry import wrap_angles
+
+from agv_slam.ekf import wheel_increment_variance
+from agv_slam.slam_config import SlamConfig
+from agv_slam.slam_pipeline import SlamPipeline
+
+FloatArray = npt.NDArray[np.float64]
+
+LAP_START = (0.0, -3.0, 0.0)
+
+
+@dataclass
+class LapData:
+    """Time-stamped wheel angles and detections with ground truth."""
+
+    wheel_stamps_ns: npt.NDArray[np.int64]  # (K,)
+    left: FloatArray  # (K,) measured cumulative wheel angles [rad]
+    right: FloatArray
+    left_rate: FloatArray  # (K,) [rad/s] (NaN if unknown)
+    right_rate: FloatArray
+    true_poses: FloatArray  # (K, 3) at the wheel stamps
+    det_stamps_ns: npt.NDArray[np.int64]  # (M,)
+    detections: list[FloatArray]  # M arrays (k, 2) of laser-frame points [m]
+    rods: FloatArray  # (R, 2) true rod positions
+    scans: list[FloatArray] = field(default_factory=list)  # raw ranges (simulated_lap only)
+
+    @property
+    def duration_s(self) -> float:
+        return 1e-9 * float(self.wheel_stamps_ns[-1] - self.wheel_stamps_ns[0])
+
+
+def demo_trajectory(cruise_speed_m_s: float = 0.5):  # type: ignore[no-untyped-def]
+    """The demo loop of the default world (``agv_control.trajectories``)."""
+    from agv_control.trajectories import make_trajectory
+
+    return make_trajectory("rounded_rectangle", length_m=12.0, width_m=6.0,
+                           corner_radius_m=1.5, cruise_speed_m_s=cruise_speed_m_s)
+
+
+def default_rods() -> FloatArray:
+    """Rod centres of the default world."""
+    from agv_hw_sim.world import default_world
+
+    return default_world().rod_positions
+
+
+def lap_config(**overrides: object) -> SlamConfig:
+    """A :class:`SlamConfig` anchored at the lap's start pose (map frame = world frame)."""
+    base: dict[str, object] = {"initial_x_m": LAP_START[0], "initial_y_m": LAP_START[1],
+                               "initial_yaw_rad": LAP_START[2]}
+    base.update(overrides)
+    return SlamConfig(**base)  # type: ignore[arg-type]
+
+
+def synthetic_lap(cfg: SlamConfig, rng: np.random.Generator, *, wheel_rate_hz: float = 50.0,
+                  obs_rate_hz: float = 10.0, max_range_m: float = 8.0,
+                  fov_rad: float = math.pi, duration_s: float | None = None,
+                  sample_initial_pose: bool = True) -> LapData:
+    """Kinematic lap with noise drawn from exactly the filter's models (see module doc)."""
+    traj = demo_trajectory()
+    t_end = traj.duration_s if duration_s is None else duration_s
+    ts = np.arange(0.0, t_end + 1e-9, 1.0 / wheel_rate_hz)
+    s_arc = traj.profile.evaluate(ts)[0]
+    theta = np.unwrap(traj.sample_many(ts)[:, 2])
+    r, hs = cfg.wheel_radius_m, cfg.half_separation_m
+    d_s, d_th = np.diff(s_arc), np.diff(theta)
+    true_dr = (d_s + hs * d_th) / r
+    true_dl = (d_s - hs * d_th) / r
+    var_r = np.array([wheel_increment_variance(d, cfg.wheel_noise_var_per_rad,
+                                               cfg.wheel_noise_floor_rad) for d in true_dr])
+    var_l = np.array([wheel_increment_variance(d, cfg.wheel_noise_var_per_rad,
+                                               cfg.wheel_noise_floor_rad) for d in true_dl])
+    meas_dr = true_dr + rng.normal(0.0, 1.0, true_dr.size) * np.sqrt(var_r)
+    meas_dl = true_dl + rng.normal(0.0, 1.0, true_dl.size) * np.sqrt(var_l)
+    p0 = np.array([cfg.initial_x_m, cfg.initial_y_m, cfg.initial_yaw_rad])
+    if sample_initial_pose:
+        sig = np.array([cfg.initial_sigma_xy_m, cfg.initial_sigma_xy_m, cfg.initial_sigma_yaw_rad])
+        p0 = p0 + rng.normal(0.0, 1.0, 3) * sig
+    from agv_hw_sim.kinematics import integrate_pose
+
+    poses = np.empty((ts.size, 3))
+    poses[0] = p0
+    for k in range(1, ts.size):
+        poses[k] = integrate_pose(poses[k - 1], true_dr[k - 1], true_dl[k - 1], r, hs, "exact")
+    stamps = np.round(ts * 1e9).astype(np.int64)
+    rods = default_rods()
+    det_every = max(1, round(wheel_rate_hz / obs_rate_hz))
+    det_stamps, dets = [], []
+    mx, my, myaw = cfg.laser_mount_x_m, cfg.laser_mount_y_m, cfg.laser_mount_yaw_rad
+    for k in range(det_every, ts.size, det_every):
+        # Observe halfway between two wheel states: exercises the interpolation.
+        k0 = k - 1
+        f = 0.5
+        pose = _interp_pose(poses[k0], poses[k], f)
+        x, y, th = pose
+        sx = x + math.cos(th) * mx - math.sin(th) * my
+        sy = y + math.sin(th) * mx + math.cos(th) * my
+        d = rods - (sx, sy)
+        rng_true = np.hypot(d[:, 0], d[:, 1])
+        brg_true = wrap_angles(np.arctan2(d[:, 1], d[:, 0]) - th - myaw)
+        vis = (rng_true <= max_range_m) & (np.abs(brg_true) <= 0.5 * fov_rad)
+        zr = rng_true[vis] + rng.normal(0.0, cfg.range_sigma_m, int(vis.sum()))
+        zb = brg_true[vis] + rng.normal(0.0, cfg.bearing_sigma_rad, int(vis.sum()))
+        dets.append(np.column_stack([zr * np.cos(zb), zr * np.sin(zb)]))
+        det_stamps.append(int(stamps[k0] + round(f * (stamps[k] - stamps[k0]))))
+    left = np.concatenate([[0.0], np.cumsum(meas_dl)])
+    right = np.concatenate([[0.0], np.cumsum(meas_dr)])
+    nan = np.full(ts.size, np.nan)
+    return LapData(stamps, left, right, nan, nan.copy(), poses,
+                   np.array(det_stamps, dtype=np.int64), dets, rods)
+
+
+def _interp_pose(a: FloatArray, b: FloatArray, f: float) -> FloatArray:
+    d = b - a
+    d[2] = math.atan2(math.sin(d[2]), math.cos(d[2]))
+    return a + f * d
+
+
+def simulated_lap(seed: int = 0, *, keep_scans: bool = False,
+                  detector_method: str = "cluster") -> LapData:
+    """One lap of the ``agv_hw_sim`` core with the detector core on every scan."""
+    from agv_hw_sim.sim_core import AgvSimulator, SimConfig
+    from agv_hw_sim.world import default_world
+
+    from agv_slam.detector import DetectorConfig, detect_landmarks
+
+    world = default_world()
+    sim_cfg = SimConfig(seed=seed)
+    sim = AgvSimulator(sim_cfg, world)
+    det_cfg = DetectorConfig(method=detector_method)
+    traj = demo_trajectory()
+    phys_ns = round(1e9 / sim_cfg.physics_rate_hz)
+    js_every = round(sim_cfg.physics_rate_hz / sim_cfg.joint_states_rate_hz)
+    scan_every = round(sim_cfg.physics_rate_hz / sim_cfg.laser.rate_hz)
+    n_steps = math.ceil((traj.duration_s + 1.0) * sim_cfg.physics_rate_hz)
+    from agv_hw_sim.lidar import beam_angles
+
+    angles = beam_angles(sim_cfg.laser)
+    stamps, left, right, lr, rr, poses = [], [], [], [], [], []
+    det_stamps, dets, scans = [], [], []
+
+    def record() -> None:
+        enc = sim.encoder_angles()
+        rates = sim.wheel_rates
+        stamps.append(sim.time_ns)
+        left.append(enc[0])
+        right.append(enc[1])
+        lr.append(rates[0])
+        rr.append(rates[1])
+        poses.append(sim.pose)
+
+    record()
+    ref = traj.sample_many(np.arange(n_steps) * phys_ns * 1e-9)
+    for k in range(n_steps):
+        sim.step(phys_ns * 1e-9, float(ref[k, 3]), float(ref[k, 4]))
+        if (k + 1) % js_every == 0:
+            record()
+        if (k + 1) % scan_every == 0:
+            ranges = sim.scan()
+            pts = detect_landmarks(ranges, float(angles[0]), sim_cfg.laser.resolution_rad, det_cfg,
+                                   scan_range_min=sim_cfg.laser.min_range_m,
+                                   scan_range_max=sim_cfg.laser.max_range_m)
+            det_stamps.append(sim.time_ns)
+            dets.append(np.asarray(pts, dtype=float).reshape(-1, 2))
+            if keep_scans:
+                scans.append(ranges.astype(np.float32))
+    return LapData(np.array(stamps, dtype=np.int64), np.array(left), np.array(right),
+                   np.array(lr), np.array(rr), np.array(poses),
+                   np.array(det_stamps, dtype=np.int64), dets, world.rod_positions, scans)
+
+
+@dataclass
+class RunResult:
+    """Estimates of one pipeline run over a lap (aligned with the lap's wheel stamps)."""
+
+    poses: FloatArray  # (K, 3)
+    covariances: FloatArray  # (K, 3, 3)
+    landmarks: FloatArray  # (n, 2)
+    landmark_covariances: FloatArray  # (n, 2, 2)
+    pipeline: SlamPipeline
+
+
+def run_pipeline(lap: LapData, cfg: SlamConfig) -> RunResult:
+    """Feed a lap to a fresh :class:`SlamPipeline` in stamp order (detections first on ties)."""
+    pipe = SlamPipeline(cfg)
+    poses = np.full((lap.wheel_stamps_ns.size, 3), np.nan)
+    covs = np.full((lap.wheel_stamps_ns.size, 3, 3), np.nan)
+    j = 0
+    n_det = lap.det_stamps_ns.size
+    for k, t in enumerate(lap.wheel_stamps_ns):
+        while j < n_det and lap.det_stamps_ns[j] <= t:
+            pipe.on_landmarks(int(lap.det_stamps_ns[j]), lap.detections[j])
+            j += 1
+        est = pipe.on_wheel_state(int(t), float(lap.left[k]), float(lap.right[k]),
+                                  float(lap.left_rate[k]), float(lap.right_rate[k]))
+        if est is not None:
+            poses[k] = est.pose
+            covs[k] = est.covariance
+    lms, lcov = pipe.landmark_map()
+    return RunResult(poses, covs, lms, lcov, pipe)
+
+
+def pose_errors(est: FloatArray, truth: FloatArray) -> FloatArray:
+    """(K, 3) errors (x, y, yaw wrapped)."""
+    e = np.asarray(est, dtype=float) - np.asarray(truth, dtype=float)
+    e[:, 2] = wrap_angles(e[:, 2])
+    return e
+
+
+def position_rmse(est: FloatArray, truth: FloatArray) -> float:
+    """RMS of the position error [m]."""
+    e = pose_errors(est, truth)
+    return float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
+
+
+def pose_nees(est: FloatArray, cov: FloatArray, truth: FloatArray) -> FloatArray:
+    """(K,) normalized estimation error squared of the 3-dof pose."""
+    e = pose_errors(est, truth)
+    return np.einsum("ki,ki->k", e, np.linalg.solve(cov, e[..., None])[..., 0])
+
+
+def match_landmarks(est: FloatArray, rods: FloatArray, radius_m: float = 0.5
+                    ) -> tuple[FloatArray, npt.NDArray[np.intp]]:
+    """Distance from each estimated landmark to its nearest rod, and that rod's index."""
+    if est.shape[0] == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.intp)
+    d = np.hypot(est[:, None, 0] - rods[None, :, 0], est[:, None, 1] - rods[None, :, 1])
+    idx = np.argmin(d, axis=1)
+    return d[np.arange(est.shape[0]), idx], idx
+
+
+def chi2_cdf_even_dof(x: float, dof: int) -> float:
+    """CDF of χ² with an even number of degrees of freedom (closed form)."""
+    if dof % 2:
+        raise ValueError("dof must be even")
+    half = 0.5 * x
+    term, total = 1.0, 1.0
+    for i in range(1, dof // 2):
+        term *= half / i
+        total += term
+    return 1.0 - math.exp(-half) * total
+
+
+def chi2_quantile_even_dof(p: float, dof: int) -> float:
+    """Quantile of χ² with an even dof, by bisection on :func:`chi2_cdf_even_dof`."""
+    lo, hi = 0.0, dof + 20.0 * math.sqrt(2.0 * dof) + 20.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_cdf_even_dof(mid, dof) < p:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)

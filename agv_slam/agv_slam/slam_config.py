@@ -1,0 +1,126 @@
+"""Parameters of the ``ekf_slam`` node, shared by the EKF core, the pipeline and ``slam_offline``.
+
+Pure Python (no rclpy): the node declares every field as a ROS parameter through
+``agv_msgs_py.parameters.ConfigBinding``; ``slam_offline`` and the tests build it
+from the ``ekf_slam`` section of a ROS params YAML with ``config_from_mapping``.
+Shipped defaults: ``agv_slam/config/ekf_slam.yaml``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from agv_msgs_py.conventions import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
+
+from agv_msgs_py import robot
+from agv_msgs_py.config import ConfigError, param, validate_fields
+
+
+def chi2_2dof_quantile(probability: float) -> float:
+    """Quantile of the χ² distribution with 2 dof: −2·ln(1 − p) (closed form)."""
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f"probability must be in (0, 1), got {probability}")
+    return -2.0 * math.log1p(-probability)
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Everything ``ekf_slam`` can be told: geometry, noise, association, timing, outputs."""
+
+    # --- robot geometry (paper Eq. 1-2) --------------------------------------------------
+    wheel_radius_m: float = param(robot.WHEEL_RADIUS_M, "Wheel radius r [m]", min=1e-3, max=5.0)
+    wheel_separation_m: float = param(robot.WHEEL_SEPARATION_M,
+                                      "Distance between the wheels, 2s [m]", min=1e-2, max=10.0)
+    left_wheel_joint: str = param(LEFT_WHEEL_JOINT, "Left wheel joint in /joint_states",
+                                  read_only=True)
+    right_wheel_joint: str = param(RIGHT_WHEEL_JOINT, "Right wheel joint in /joint_states",
+                                   read_only=True)
+    laser_mount_x_m: float = param(robot.LASER_MOUNT_X_M, "Laser position x in base_link [m]",
+                                   min=-10.0, max=10.0)
+    laser_mount_y_m: float = param(robot.LASER_MOUNT_Y_M, "Laser position y in base_link [m]",
+                                   min=-10.0, max=10.0)
+    laser_mount_yaw_rad: float = param(robot.LASER_MOUNT_YAW_RAD,
+                                       "Laser yaw in base_link [rad]", min=-math.pi, max=math.pi)
+    # --- noise ---------------------------------------------------------------------------
+    wheel_noise_var_per_rad: float = param(
+        2.5e-4, "Variance of a wheel-angle increment per radian turned [rad^2/rad] "
+        "(random walk: independent of the joint-state rate)", min=0.0, max=1.0)
+    wheel_noise_floor_rad: float = param(
+        5e-4, "Standard deviation floor of every wheel-angle increment [rad]", min=0.0, max=1.0)
+    range_sigma_m: float = param(0.015, "Landmark range standard deviation [m]",
+                                 min=1e-5, max=10.0)
+    bearing_sigma_rad: float = param(0.005, "Landmark bearing standard deviation [rad]",
+                                     min=1e-6, max=1.0)
+    joseph_update: bool = param(
+        False, "Joseph-form covariance update (robust to gain errors, ~2x the cost of the "
+        "default symmetric downdate P - F F^T)")
+    # --- data association -------------------------------------------------------------------
+    association_gate_chi2: float = param(
+        chi2_2dof_quantile(0.99),
+        "Mahalanobis gate (chi^2, 2 dof) to associate a detection with a landmark",
+        min=0.1, max=1e4)
+    new_landmark_chi2: float = param(
+        30.0, "A detection farther than this (chi^2, 2 dof) from every landmark is a new "
+        "candidate; between the gate and this it is ambiguous and discarded", min=0.1, max=1e6)
+    min_landmark_separation_m: float = param(
+        0.1, "A new candidate closer than this to a landmark [m] is discarded (no duplicates)",
+        min=0.0, max=10.0)
+    min_sightings: int = param(3, "Sightings a tentative landmark needs to enter the state",
+                               min=1, max=1000)
+    tentative_radius_m: float = param(0.15, "Radius matching a detection to a tentative [m]",
+                                      min=1e-3, max=10.0)
+    tentative_timeout_s: float = param(2.0, "A tentative not seen for this long is dropped [s]",
+                                       min=0.0, max=1e4)
+    max_landmarks: int = param(1000, "Landmarks the state may hold (more are refused)",
+                               min=1, max=100000, read_only=True)
+    initial_landmark_capacity: int = param(32, "Preallocated landmark slots (grows x2)",
+                                           min=1, max=100000, read_only=True)
+    # --- initial pose (the map frame is anchored here) -------------------------------------
+    initial_x_m: float = param(0.0, "Initial x in map [m]", min=-1e6, max=1e6, read_only=True)
+    initial_y_m: float = param(0.0, "Initial y in map [m]", min=-1e6, max=1e6, read_only=True)
+    initial_yaw_rad: float = param(0.0, "Initial yaw in map [rad]", min=-math.pi, max=math.pi,
+                                   read_only=True)
+    initial_sigma_xy_m: float = param(1e-3, "Initial position standard deviation [m]",
+                                      min=0.0, max=1e3, read_only=True)
+    initial_sigma_yaw_rad: float = param(1e-3, "Initial yaw standard deviation [rad]",
+                                         min=0.0, max=math.pi, read_only=True)
+    # --- timing policy (see agv_slam.slam_pipeline) -----------------------------------------
+    detection_latency_s: float = param(
+        0.1, "The filter commits joint states this long after the newest one, so detections "
+        "arriving up to this late are still applied at their own stamp [s]", min=0.0, max=10.0,
+        read_only=True)
+    max_predict_step_s: float = param(0.1, "A longer joint-state gap is predicted in steps [s]",
+                                      min=1e-3, max=10.0)
+    max_plausible_wheel_speed_rad_s: float = param(
+        2.0 * robot.MAX_WHEEL_SPEED_RAD_S,
+        "A wheel increment faster than this is an encoder reset/jump: resync [rad/s]",
+        min=0.1, max=1e4)
+    time_jump_reset_s: float = param(
+        1.0, "A joint state older than the newest by more than this resets the filter "
+        "(bag loop); a smaller step back is dropped as late [s]", min=1e-3, max=1e6)
+    # --- outputs (node) ---------------------------------------------------------------------
+    path_max_length: int = param(2000, "Poses kept in /slam/path", min=2, max=1_000_000)
+    path_min_spacing_m: float = param(0.05, "Distance between stored path poses [m]",
+                                      min=0.0, max=100.0)
+    publish_rate_hz: float = param(2.0, "Rate of /slam/path and /slam/markers [Hz]",
+                                   min=0.1, max=100.0, read_only=True)
+    marker_n_sigma: float = param(2.0, "Landmark ellipses in /slam/markers [sigma]",
+                                  min=0.1, max=10.0)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        if self.new_landmark_chi2 <= self.association_gate_chi2:
+            raise ConfigError("new_landmark_chi2",
+                              f"{self.new_landmark_chi2} must exceed association_gate_chi2 "
+                              f"{self.association_gate_chi2}")
+        if self.left_wheel_joint == self.right_wheel_joint:
+            raise ConfigError("right_wheel_joint", "must differ from left_wheel_joint")
+        if self.initial_landmark_capacity > self.max_landmarks:
+            raise ConfigError("initial_landmark_capacity",
+                              f"exceeds max_landmarks {self.max_landmarks}")
+
+    @property
+    def half_separation_m(self) -> float:
+        """s in paper Eq. (1): distance from a wheel to the AGV centre [m]."""
+        return 0.5 * self.wheel_separation_m

@@ -1,0 +1,331 @@
+"""Event-driven EKF-SLAM: the one timing policy shared by ``ekf_slam`` and ``slam_offline``.
+
+Pure Python/numpy (no rclpy). Events in: wheel states (stamp, cumulative wheel angles,
+optional rates) and landmark sets (stamp, laser-frame points). Out: one
+:class:`PoseEstimate` per accepted wheel state, and the landmark map.
+
+Timing policy (stamps are the messages' header stamps, never arrival times):
+
+* **Predictions are driven by wheel states.** The filter *commits* a wheel state once
+  a newer one is ``detection_latency_s`` ahead of it. A detection stamped between two
+  committed wheel states is applied at its own stamp: the wheel angles are linearly
+  interpolated there, the filter predicts to it, updates, and predicts on. Detections
+  are buffered until the wheel state at/after their stamp is committed.
+* **The published estimate** for wheel state *t* is the committed filter propagated
+  (robot block only, exact for the robot marginal) through the not-yet-committed
+  wheel states up to *t*. It is therefore available at once (the tracker runs on it)
+  and depends only on stamps: live and offline replay give identical estimates as
+  long as no detection arrives later than ``detection_latency_s``.
+* **Late detections** (stamp before the last committed wheel state) are dropped and
+  counted; duplicate stamps (wheel state or detection) are ignored and counted.
+* **Out-of-order wheel states**: a step back of less than ``time_jump_reset_s`` is
+  dropped as late; a larger one (a bag loop, a restarted source) resets the filter
+  to the initial pose parameters, with a warning.
+* **Encoder reset/jump**: an increment faster than ``max_plausible_wheel_speed_rad_s``
+  over its interval resynchronizes the angle offset without moving the estimate.
+* **Long gaps** are predicted in steps of at most ``max_predict_step_s``.
+* Non-finite inputs are ignored and counted. Core errors (:class:`SlamError`) are
+  caught, counted and reported; the pipeline keeps running.
+
+Warnings are queued as (cause, message) for the caller to log (the node throttles them
+with ``ThrottledWarner``). A restarted node starts fresh: empty map, initial pose.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from agv_slam.ekf import EkfSlam, SlamError, range_bearing_from_points
+from agv_slam.slam_config import SlamConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Most sub-steps used to bridge one gap (the step grows beyond that).
+_MAX_SUBSTEPS = 1000
+#: Detections buffered at most (oldest dropped beyond).
+_MAX_PENDING_DETECTIONS = 256
+#: Angle slack added to the encoder plausibility bound (quantization, jitter) [rad].
+_ENCODER_SLACK_RAD = 0.02
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """Robot estimate at a wheel-state stamp."""
+
+    stamp_ns: int
+    pose: FloatArray  # (X [m], Y [m], θ [rad]) in map
+    covariance: FloatArray  # 3×3 over (X, Y, θ)
+    linear_velocity: float  # [m/s]
+    angular_velocity: float  # [rad/s]
+
+
+@dataclass
+class PipelineStats:
+    """Counters of everything the timing policy did (reported by node and offline tool)."""
+
+    wheel_states: int = 0
+    detections: int = 0
+    detections_applied: int = 0
+    observations_updated: int = 0
+    landmarks_initialized: int = 0
+    late_detections: int = 0
+    late_wheel_states: int = 0
+    duplicate_stamps: int = 0
+    encoder_resyncs: int = 0
+    resets: int = 0
+    nonfinite: int = 0
+    gap_substeps: int = 0
+    ambiguous: int = 0
+    errors: int = 0
+    dropped_pending: int = 0
+
+
+class _Wheel(NamedTuple):
+    stamp_ns: int
+    phi_r: float  # offset-corrected cumulative angles [rad]
+    phi_l: float
+
+
+@dataclass
+class _Detection:
+    stamp_ns: int
+    z: FloatArray  # (k, 2) range [m], bearing [rad]
+
+
+@dataclass
+class SlamPipeline:
+    """Timing policy + :class:`EkfSlam` (see the module docstring)."""
+
+    config: SlamConfig
+    stats: PipelineStats = field(default_factory=PipelineStats)
+
+    def __post_init__(self) -> None:
+        self.ekf = EkfSlam(self.config)
+        self.warnings: list[tuple[str, str]] = []
+        self.map_version = 0
+        self.map_stamp_ns = 0
+        self._clear()
+
+    def _clear(self) -> None:
+        self._committed: _Wheel | None = None
+        self._newest: _Wheel | None = None
+        self._raw_newest: tuple[float, float] = (0.0, 0.0)
+        self._offset = np.zeros(2)  # (right, left) angle offset after encoder resyncs
+        self._pending_wheels: deque[_Wheel] = deque()
+        self._pending_dets: list[_Detection] = []
+        self._pending_stamps: list[int] = []
+        self._twist = (0.0, 0.0)
+
+    # --- configuration -----------------------------------------------------------------
+    def set_config(self, config: SlamConfig) -> None:
+        """Apply changed live parameters (noise, gates, geometry); the state is kept."""
+        self.config = config
+        self.ekf.set_config(config)
+
+    def reset(self, reason: str) -> None:
+        """Start over: empty map, initial pose, no buffered events."""
+        self.ekf.reset()
+        self._clear()
+        self.stats.resets += 1
+        self.map_version += 1
+        self._warn("reset", f"filter reset: {reason}")
+
+    def drain_warnings(self) -> list[tuple[str, str]]:
+        """Queued (cause, message) warnings since the last call."""
+        out, self.warnings = self.warnings, []
+        return out
+
+    def _warn(self, cause: str, message: str) -> None:
+        self.warnings.append((cause, message))
+
+    # --- outputs -------------------------------------------------------------------------
+    def landmark_map(self) -> tuple[FloatArray, FloatArray]:
+        """Confirmed landmarks: (n, 2) positions and (n, 2, 2) covariances in map."""
+        return self.ekf.landmarks(), self.ekf.landmark_covariances()
+
+    @property
+    def committed_stamp_ns(self) -> int | None:
+        """Stamp up to which the full filter (map included) has been run."""
+        return None if self._committed is None else self._committed.stamp_ns
+
+    # --- events in ---------------------------------------------------------------------
+    def on_wheel_state(self, stamp_ns: int, left_position: float, right_position: float,
+                       left_velocity: float = math.nan, right_velocity: float = math.nan
+                       ) -> PoseEstimate | None:
+        """A wheel state (cumulative angles [rad], rates [rad/s] or NaN); the estimate or None."""
+        c = self.config
+        if not (math.isfinite(left_position) and math.isfinite(right_position)):
+            self.stats.nonfinite += 1
+            self._warn("nonfinite", "ignored a joint state with non-finite wheel angles")
+            return None
+        stamp_ns = int(stamp_ns)
+        if self._newest is not None:
+            back_ns = self._newest.stamp_ns - stamp_ns
+            if back_ns == 0:
+                self.stats.duplicate_stamps += 1
+                return None
+            if back_ns > 0:
+                if back_ns > c.time_jump_reset_s * 1e9:
+                    self.reset(f"time jumped back by {back_ns * 1e-9:.3f} s (bag loop or "
+                               "restarted source)")
+                else:
+                    self.stats.late_wheel_states += 1
+                    self._warn("late_joint_state",
+                               f"dropped a joint state {back_ns * 1e-9:.3f} s older than the "
+                               "newest one")
+                    return None
+        self.stats.wheel_states += 1
+        raw = (float(right_position), float(left_position))
+        if self._newest is None:
+            self._offset[:] = 0.0
+            w = _Wheel(stamp_ns, raw[0], raw[1])
+            self._newest = self._committed = w
+            self._raw_newest = raw
+            self._drop_detections_before(stamp_ns, inclusive=False)
+            self._twist = self._twist_from(right_velocity, left_velocity, 0.0, 0.0, 0.0)
+            return self._estimate()
+        dt = (stamp_ns - self._newest.stamp_ns) * 1e-9
+        d_r, d_l = raw[0] - self._raw_newest[0], raw[1] - self._raw_newest[1]
+        bound = c.max_plausible_wheel_speed_rad_s * dt + _ENCODER_SLACK_RAD
+        if max(abs(d_r), abs(d_l)) > bound:
+            self.stats.encoder_resyncs += 1
+            self._warn("encoder_jump",
+                       f"wheel increment ({d_r:.3f}, {d_l:.3f}) rad in {dt:.3f} s is implausible "
+                       "(encoder reset?): resynchronized without moving the estimate")
+            self._offset += (d_r, d_l)
+            d_r = d_l = 0.0
+        self._raw_newest = raw
+        w = _Wheel(stamp_ns, raw[0] - self._offset[0], raw[1] - self._offset[1])
+        self._newest = w
+        self._pending_wheels.append(w)
+        self._twist = self._twist_from(right_velocity, left_velocity, d_r, d_l, dt)
+        horizon = stamp_ns - round(c.detection_latency_s * 1e9)
+        while self._pending_wheels and self._pending_wheels[0].stamp_ns <= horizon:
+            self._commit(self._pending_wheels.popleft())
+        return self._estimate()
+
+    def on_landmarks(self, stamp_ns: int, points_laser: npt.ArrayLike) -> bool:
+        """Detections (N, 2) in the laser frame at ``stamp_ns``; False if dropped."""
+        stamp_ns = int(stamp_ns)
+        pts = np.asarray(points_laser, dtype=float).reshape(-1, 2)
+        finite = np.all(np.isfinite(pts), axis=1)
+        if not np.all(finite):
+            self.stats.nonfinite += int(np.count_nonzero(~finite))
+            self._warn("nonfinite", "ignored non-finite landmark detections")
+            pts = pts[finite]
+        self.stats.detections += 1
+        if self._committed is not None and stamp_ns < self._committed.stamp_ns:
+            self.stats.late_detections += 1
+            self._warn("late_detection",
+                       f"dropped landmarks {(self._committed.stamp_ns - stamp_ns) * 1e-9:.3f} s "
+                       "older than the filter (raise detection_latency_s?)")
+            return False
+        k = bisect.bisect_left(self._pending_stamps, stamp_ns)
+        if k < len(self._pending_stamps) and self._pending_stamps[k] == stamp_ns:
+            self.stats.duplicate_stamps += 1
+            return False
+        det = _Detection(stamp_ns, range_bearing_from_points(pts))
+        if self._committed is not None and stamp_ns == self._committed.stamp_ns:
+            self._apply_detection(det)  # taken exactly at the committed state
+            return True
+        self._pending_stamps.insert(k, stamp_ns)
+        self._pending_dets.insert(k, det)
+        if len(self._pending_dets) > _MAX_PENDING_DETECTIONS:
+            self._pending_stamps.pop(0)
+            self._pending_dets.pop(0)
+            self.stats.dropped_pending += 1
+            self._warn("pending_overflow", "too many buffered detections (no joint states?): "
+                       "dropped the oldest")
+        return True
+
+    # --- internals ------------------------------------------------------------------------
+    def _twist_from(self, wr: float, wl: float, d_r: float, d_l: float, dt: float
+                    ) -> tuple[float, float]:
+        c = self.config
+        if not (math.isfinite(wr) and math.isfinite(wl)):
+            if dt <= 0.0:
+                return (0.0, 0.0)
+            wr, wl = d_r / dt, d_l / dt
+        v = 0.5 * c.wheel_radius_m * (wr + wl)
+        w = 0.5 * c.wheel_radius_m * (wr - wl) / c.half_separation_m
+        return (v, w)
+
+    def _drop_detections_before(self, stamp_ns: int, inclusive: bool) -> None:
+        k = (bisect.bisect_right if inclusive else bisect.bisect_left)(self._pending_stamps,
+                                                                       stamp_ns)
+        if k:
+            self.stats.late_detections += k
+            del self._pending_stamps[:k]
+            del self._pending_dets[:k]
+
+    def _substeps(self, dt_s: float) -> int:
+        n = max(1, math.ceil(dt_s / self.config.max_predict_step_s - 1e-9))
+        return min(n, _MAX_SUBSTEPS)
+
+    def _advance(self, stamp_ns: int, phi_r: float, phi_l: float) -> None:
+        """Predict the committed filter to ``stamp_ns`` at angles (φ_r, φ_l)."""
+        assert self._committed is not None
+        c0 = self._committed
+        dt = (stamp_ns - c0.stamp_ns) * 1e-9
+        if dt > 0.0:
+            n = self._substeps(dt)
+            if n > 1:
+                self.stats.gap_substeps += n - 1
+            d_r, d_l = (phi_r - c0.phi_r) / n, (phi_l - c0.phi_l) / n
+            try:
+                for _ in range(n):
+                    self.ekf.predict(d_r, d_l)
+            except SlamError as exc:
+                self.stats.errors += 1
+                self._warn("prediction_error", str(exc))
+        self._committed = _Wheel(stamp_ns, phi_r, phi_l)
+
+    def _apply_detection(self, det: _Detection) -> None:
+        try:
+            rep = self.ekf.observe(det.z, det.stamp_ns * 1e-9)
+        except SlamError as exc:
+            self.stats.errors += 1
+            self._warn("update_error", str(exc))
+            return
+        self.stats.detections_applied += 1
+        self.stats.observations_updated += len(rep.updated)
+        self.stats.landmarks_initialized += len(rep.initialized)
+        self.stats.ambiguous += rep.ambiguous
+        if rep.updated or rep.initialized:
+            self.map_version += 1
+            self.map_stamp_ns = det.stamp_ns
+
+    def _commit(self, w: _Wheel) -> None:
+        assert self._committed is not None
+        c0 = self._committed
+        while self._pending_dets and self._pending_stamps[0] <= w.stamp_ns:
+            det = self._pending_dets.pop(0)
+            self._pending_stamps.pop(0)
+            if det.stamp_ns < c0.stamp_ns:  # cannot happen after the arrival check
+                self.stats.late_detections += 1
+                continue
+            span = w.stamp_ns - c0.stamp_ns
+            f = (det.stamp_ns - c0.stamp_ns) / span if span > 0 else 1.0
+            self._advance(det.stamp_ns, c0.phi_r + f * (w.phi_r - c0.phi_r),
+                          c0.phi_l + f * (w.phi_l - c0.phi_l))
+            self._apply_detection(det)
+        self._advance(w.stamp_ns, w.phi_r, w.phi_l)
+
+    def _estimate(self) -> PoseEstimate:
+        """The committed robot estimate propagated through the pending wheel states."""
+        assert self._committed is not None and self._newest is not None
+        increments: list[tuple[float, float]] = []
+        prev = self._committed
+        for w in self._pending_wheels:
+            n = self._substeps((w.stamp_ns - prev.stamp_ns) * 1e-9)
+            increments += [((w.phi_r - prev.phi_r) / n, (w.phi_l - prev.phi_l) / n)] * n
+            prev = w
+        pose, cov = self.ekf.propagate_robot(increments)
+        return PoseEstimate(self._newest.stamp_ns, pose, cov, self._twist[0], self._twist[1])

@@ -1,0 +1,17 @@
+# Shipped defaults of the landmark_detector node (agv_slam.detector.DetectorConfig);
+# slam_offline reads the same section. `landmark_detector --help` lists every parameter.
+landmark_detector:
+  ros__parameters:
+    method: cluster              # cluster (default) | spike (the paper's rule)
+    rod_diameter_m: 0.05         # paper Sec. 3: 5 cm metal rods
+    min_range_m: 0.05
+    max_range_m: 8.0             # beams beyond count as no return
+    laser_frame: laser           # '' accepts any frame_id
+    width_tolerance_m: 0.015
+    spike_threshold_m: 0.5
+    spike_one_side_threshold_m: 0.3
+    spike_merge_gap_m: 0.1
+    cluster_gap_m: 0.05
+    cluster_breakpoint_angle_rad: 0.17453292519943295   # 10 deg
+    cluster_max_skipped_beams: 1
+    cluster_line_tolerance_m: 0.03

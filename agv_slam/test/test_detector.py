@@ -1,0 +1,474 @@
+"""Landmark detector core on exact synthetic scans: hand-derived values, scenes, statistics.
+
+The scenes are ray-cast here (circles and segments, exact) so that every test controls
+its geometry: a rod in front of a wall, two rods 20 cm apart, a rod at the scan edge,
+box corners, wall ends, noise sigma = 1 cm.
+"""
+
+from __future__ import annotations
+
+import math
+import timeit
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from agv_msgs_py.config import ConfigError, config_from_mapping
+from agv_msgs_py.geometry import transform_points
+from agv_slam.detector import (
+    DetectorConfig,
+    ScanError,
+    detect_cluster,
+    detect_landmarks,
+    detect_spike,
+    validate_scan,
+)
+
+N_BEAMS = 361
+INC = math.pi / 360.0  # 0.5 deg
+ANGLE_MIN = -math.pi / 2.0
+ANGLES = ANGLE_MIN + INC * np.arange(N_BEAMS)
+ROD_D = 0.05
+METHODS = ("cluster", "spike")
+
+
+# --- exact synthetic scans -------------------------------------------------------------
+@dataclass
+class Scene:
+    """Rods (N, 3: x, y, diameter) and wall segments (M, 4: x1, y1, x2, y2) in the world."""
+
+    rods: list[tuple[float, float, float]] = field(default_factory=list)
+    segments: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+    def rod(self, x: float, y: float, d: float = ROD_D) -> Scene:
+        self.rods.append((x, y, d))
+        return self
+
+    def wall(self, x1: float, y1: float, x2: float, y2: float) -> Scene:
+        self.segments.append((x1, y1, x2, y2))
+        return self
+
+    def box(self, cx: float, cy: float, w: float, h: float, yaw: float = 0.0) -> Scene:
+        c, s = math.cos(yaw), math.sin(yaw)
+        pts = [(cx + c * dx - s * dy, cy + s * dx + c * dy)
+               for dx, dy in ((-w / 2, -h / 2), (w / 2, -h / 2), (w / 2, h / 2), (-w / 2, h / 2))]
+        for i in range(4):
+            self.wall(*pts[i], *pts[(i + 1) % 4])
+        return self
+
+    @property
+    def rod_xy(self) -> np.ndarray:
+        return np.array([(x, y) for x, y, _ in self.rods]).reshape(-1, 2)
+
+
+def cast(scene: Scene, pose=(0.0, 0.0, 0.0), angles=ANGLES, max_range: float = 30.0):
+    """Exact ranges and the id of what each beam hit (rod index, -1 wall, -2 nothing)."""
+    x, y, yaw = pose
+    a = yaw + np.asarray(angles, dtype=float)
+    ux, uy = np.cos(a), np.sin(a)
+    best = np.full(a.size, np.inf)
+    ids = np.full(a.size, -2)
+    for k, (cx, cy, d) in enumerate(scene.rods):
+        px, py = x - cx, y - cy
+        b = ux * px + uy * py
+        disc = b * b - (px * px + py * py - d * d / 4.0)
+        with np.errstate(invalid="ignore"):
+            t = -b - np.sqrt(disc)
+        t = np.where((disc >= 0.0) & (t > 0.0), t, np.inf)
+        closer = t < best
+        best[closer], ids[closer] = t[closer], k
+    for x1, y1, x2, y2 in scene.segments:
+        ex, ey = x2 - x1, y2 - y1
+        den = ux * ey - uy * ex
+        wx, wy = x1 - x, y1 - y
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (wx * ey - wy * ex) / den
+            s = (wx * uy - wy * ux) / den
+        t = np.where((np.abs(den) > 1e-12) & (t > 0.0) & (s >= 0.0) & (s <= 1.0), t, np.inf)
+        closer = t < best
+        best[closer], ids[closer] = t[closer], -1
+    far = best > max_range
+    best[far], ids[far] = np.inf, -2
+    return best, ids
+
+
+def noisy(ranges: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    out = ranges.copy()
+    hit = np.isfinite(out)
+    out[hit] += rng.normal(0.0, sigma, int(hit.sum()))
+    return out
+
+
+def detect(scene: Scene, method: str = "cluster", pose=(0.0, 0.0, 0.0), sigma: float = 0.0,
+           rng: np.random.Generator | None = None, **cfg_kw) -> np.ndarray:
+    """Detections in the world frame."""
+    r, _ = cast(scene, pose)
+    if sigma > 0.0:
+        r = noisy(r, sigma, rng or np.random.default_rng(0))
+    pts = detect_landmarks(r, ANGLE_MIN, INC, DetectorConfig(method=method, **cfg_kw))
+    return transform_points(pose, pts)
+
+
+def match(detections: np.ndarray, truth: np.ndarray, radius: float = 0.1,
+          matched: list[int] | None = None):
+    """Greedy nearest matching: (true positives, false positives, errors per matched rod).
+
+    ``matched`` (optional) receives the index of the rod each error belongs to.
+    """
+    errors, used = [], []
+    fp = 0
+    for p in detections:
+        if len(truth) == 0:
+            fp += 1
+            continue
+        d = np.hypot(*(truth - p).T)
+        k = int(np.argmin(d))
+        if d[k] <= radius and k not in used:
+            used.append(k)
+            errors.append(float(d[k]))
+        else:
+            fp += 1
+    if matched is not None:
+        matched.extend(used)
+    return len(used), fp, np.array(errors)
+
+
+# --- hand-derived values ---------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_single_beam_spike_centre_is_range_plus_mean_depth(method):
+    # 7 beams 0.1 rad apart; beam 3 (bearing 0.3 rad) hits at 2 m, the rest at 5 m.
+    # The beam spacing 2 m * 0.1 = 20 cm exceeds the rod diameter, so the beam's offset
+    # on the rod is uniform over [-R, R] and the mean depth to the centre is pi*R/4.
+    r = np.array([5.0, 5.0, 5.0, 2.0, 5.0, 5.0, 5.0])
+    cfg = DetectorConfig(method=method, cluster_breakpoint_angle_rad=0.5)
+    pts = detect_landmarks(r, 0.0, 0.1, cfg)
+    rc = 2.0 + math.pi * 0.025 / 4.0
+    np.testing.assert_allclose(pts, [[rc * math.cos(0.3), rc * math.sin(0.3)]], atol=1e-12)
+
+
+def test_spike_thresholds_two_sided_and_one_sided():
+    cfg = DetectorConfig(method="spike", spike_threshold_m=0.5, spike_one_side_threshold_m=0.3,
+                         spike_merge_gap_m=0.1)
+    base = np.full(9, 5.0)
+    # (5 - 4.76) + (5 - 4.76) = 0.48 <= 0.5 and each side 0.24 <= 0.3: no spike
+    r = base.copy()
+    r[4] = 4.76
+    assert detect_spike(r, 0.0, 0.1, cfg).shape == (0, 2)
+    # 0.26 + 0.26 = 0.52 > 0.5: a spike, though no side alone exceeds 0.3
+    r[4] = 4.74
+    assert detect_spike(r, 0.0, 0.1, cfg).shape == (1, 2)
+    # one side alone: a step of 0.35 m down to the end of the array of beams
+    r = base.copy()
+    r[5:] = 4.65
+    pts = detect_spike(r, 0.0, 0.1, cfg)
+    assert pts.shape == (1, 2)
+    assert math.atan2(pts[0, 1], pts[0, 0]) == pytest.approx(0.5)  # beam 5, the step's edge
+
+
+def test_spike_merges_the_edges_of_a_wide_rod_into_one_landmark():
+    # a rod at 1 m covers ~6 beams: the textbook rule fires at both edges
+    scene = Scene().rod(1.0, 0.0)
+    r, ids = cast(scene)
+    assert np.count_nonzero(ids == 0) >= 5
+    pts = detect_spike(r, ANGLE_MIN, INC, DetectorConfig(method="spike"))
+    assert pts.shape == (1, 2)
+    assert np.hypot(*(pts[0] - [1.0, 0.0])) < 0.005
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_noise_free_rods_in_the_open_are_found_to_millimetres(method):
+    scene = Scene()
+    for rng_m, bearing in ((0.6, -1.2), (1.5, -0.5), (3.0, 0.1), (4.5, 0.7), (7.0, 1.3)):
+        scene.rod(rng_m * math.cos(bearing), rng_m * math.sin(bearing))
+    pts = detect(scene, method)
+    tp, fp, err = match(pts, scene.rod_xy)
+    assert (tp, fp) == (5, 0)
+    # the residual is the bearing quantization (< half a beam spacing laterally)
+    assert err.max() < 0.5 * 7.0 * INC + 0.003
+
+
+def test_centre_bearing_is_the_mean_bearing_and_depth_removes_the_range_bias():
+    # symmetric case: the rod centred on beam 180 at 2 m is hit by beams 179..181
+    scene = Scene().rod(2.0, 0.0)
+    r, ids = cast(scene)
+    assert list(np.flatnonzero(ids == 0)) == [179, 180, 181]
+    pts = detect_cluster(r, ANGLE_MIN, INC, DetectorConfig())
+    assert pts[0, 1] == pytest.approx(0.0, abs=1e-12)
+    naive = r[179:182].mean() + 0.025  # "mean range + R"
+    assert abs(pts[0, 0] - 2.0) < 0.3 * abs(naive - 2.0)
+
+
+# --- scenes ----------------------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_rod_in_front_of_a_wall(method):
+    scene = Scene().rod(3.0, 0.3).wall(3.5, -3.0, 3.5, 3.0)
+    pts = detect(scene, method, sigma=0.01)
+    tp, fp, err = match(pts, scene.rod_xy)
+    assert tp == 1 and err[0] < 0.02
+    if method == "cluster":
+        assert fp == 0
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("distance", [1.5, 3.0, 5.0])
+def test_two_rods_20cm_apart_are_two_landmarks(method, distance):
+    scene = Scene().rod(distance, -0.1).rod(distance, 0.1)
+    pts = detect(scene, method)
+    tp, fp, err = match(pts, scene.rod_xy, radius=0.05)
+    assert (tp, fp) == (2, 0)
+    assert err.max() < 0.02
+
+
+def test_rod_at_the_scan_edge():
+    cfg = DetectorConfig()
+    # centre on the last beam's bearing (+90 deg): half the rod is outside the field of view
+    cut = Scene().rod(0.0, 2.0)
+    r, ids = cast(cut)
+    assert ids[-1] == 0
+    assert detect_cluster(r, ANGLE_MIN, INC, cfg).shape == (0, 2)
+    # a few beams inside the edge, with a no-return beam beyond it: fully seen, detected
+    b = math.pi / 2 - 4 * INC
+    inside = Scene().rod(2.0 * math.cos(b), 2.0 * math.sin(b))
+    r, ids = cast(inside)
+    assert list(np.flatnonzero(ids == 0)) == [N_BEAMS - 6, N_BEAMS - 5, N_BEAMS - 4]
+    tp, fp, err = match(detect(inside), inside.rod_xy)
+    assert (tp, fp) == (1, 0) and err[0] < 0.01
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.3, math.pi / 4, 1.0])
+@pytest.mark.parametrize("size", [(0.4, 0.4), (1.2, 0.8), (0.3, 0.15)])
+def test_box_corners_are_not_landmarks_in_cluster_mode(yaw, size):
+    scene = Scene()
+    for cx, cy in ((2.0, -1.5), (3.0, 1.0), (5.0, -3.0), (6.0, 3.0)):
+        scene.box(cx, cy, *size, yaw=yaw)
+    for seed in range(3):
+        assert detect(scene, sigma=0.01, rng=np.random.default_rng(seed)).shape == (0, 2)
+
+
+@pytest.mark.parametrize("offset", [0.3, 0.6, 1.0, 2.0])
+def test_wall_ends_are_not_landmarks_in_cluster_mode(offset):
+    # walls running away from the laser: their near ends are seen at grazing incidence
+    scene = (Scene().wall(2.0, offset, 7.5, offset).wall(1.0, -offset, 6.0, -offset)
+             .wall(3.0, 2.5 + offset, 3.0, 6.0))  # and one wall end seen edge-on
+    for seed in range(5):
+        pts = detect(scene, sigma=0.01, rng=np.random.default_rng(seed))
+        assert pts.shape == (0, 2), pts
+
+
+def test_the_textbook_spike_rule_reports_wall_ends():
+    # documented weakness of the paper's method (why cluster is the default)
+    scene = Scene().wall(2.0, 1.0, 2.0, 3.0)
+    assert detect(scene, "spike").shape[0] >= 1
+    assert detect(scene, "cluster").shape == (0, 2)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_invalid_beams_are_ignored(method):
+    scene = Scene().rod(2.0, 0.0).rod(3.0, 2.0).rod(4.0, -2.5)
+    r, ids = cast(scene)
+    clean = detect_landmarks(r, ANGLE_MIN, INC, DetectorConfig(method=method))
+    assert clean.shape == (3, 2)
+    bad = r.copy()
+    bad[10:15] = np.nan
+    bad[40] = -np.inf
+    bad[41] = -3.0
+    bad[42] = 0.0
+    bad[60:63] = 1e6  # over range: no return
+    bad[300] = 0.01  # below min range
+    inside = np.flatnonzero(ids == 0)
+    bad[inside[1]] = np.nan  # one unknown beam inside a rod
+    pts = detect_landmarks(bad, ANGLE_MIN, INC, DetectorConfig(method=method))
+    tp, fp, err = match(pts, scene.rod_xy)
+    assert (tp, fp) == (3, 0)
+    assert err.max() < 0.01
+
+
+def test_cluster_bridges_one_unknown_beam_but_not_a_hidden_neighbour():
+    cfg = DetectorConfig(cluster_max_skipped_beams=1)
+    scene = Scene().rod(2.0, 0.0).wall(4.0, -3.0, 4.0, 3.0)
+    r, ids = cast(scene)
+    hits = np.flatnonzero(ids == 0)
+    one = r.copy()
+    one[hits[-1] + 1] = np.nan  # neighbour hidden by one NaN: the next beam decides
+    assert detect_cluster(one, ANGLE_MIN, INC, cfg).shape == (1, 2)
+    many = r.copy()
+    many[hits[-1] + 1: hits[-1] + 6] = np.nan  # 5 unknown beams: extent unknown
+    assert detect_cluster(many, ANGLE_MIN, INC, cfg).shape == (0, 2)
+
+
+def test_scan_range_limits_narrow_the_configured_ones():
+    scene = Scene().rod(2.0, 0.0).rod(6.0, 1.0)
+    r, _ = cast(scene)
+    cfg = DetectorConfig(max_range_m=8.0)
+    assert detect_landmarks(r, ANGLE_MIN, INC, cfg).shape == (2, 2)
+    pts = detect_landmarks(r, ANGLE_MIN, INC, cfg, scan_range_max=5.0)
+    assert pts.shape == (1, 2) and pts[0, 0] == pytest.approx(2.0, abs=0.01)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_empty_and_all_invalid_scans_give_no_landmarks(method):
+    cfg = DetectorConfig(method=method)
+    for r in (np.zeros(0), np.full(361, np.inf), np.full(361, np.nan), np.full(361, -np.inf)):
+        assert detect_landmarks(r, ANGLE_MIN, INC, cfg).shape == (0, 2)
+
+
+# --- failure paths ---------------------------------------------------------------------
+@pytest.mark.parametrize("inc", [0.0, -0.01, math.nan, math.inf])
+def test_bad_increment_raises(inc):
+    with pytest.raises(ScanError, match="angle_increment") as info:
+        detect_landmarks(np.ones(10), 0.0, inc, DetectorConfig())
+    assert info.value.cause == "bad_increment"
+
+
+def test_bad_shapes_and_angles_raise():
+    with pytest.raises(ScanError, match="one-dimensional"):
+        detect_landmarks(np.ones((2, 5)), 0.0, 0.01, DetectorConfig())
+    with pytest.raises(ScanError, match="non-finite angle_min"):
+        detect_landmarks(np.ones(5), math.nan, 0.01, DetectorConfig())
+    with pytest.raises(ScanError, match="full turn"):
+        detect_landmarks(np.ones(1000), 0.0, 0.01, DetectorConfig())
+    with pytest.raises(ScanError, match="breakpoint angle"):
+        detect_cluster(np.ones(10), 0.0, 0.2, DetectorConfig(cluster_breakpoint_angle_rad=0.1))
+
+
+def test_validate_scan():
+    validate_scan(361, -math.pi / 2, math.pi / 2, math.pi / 360)  # consistent
+    # float32 rounding of the message fields is tolerated
+    validate_scan(361, float(np.float32(-math.pi / 2)), float(np.float32(math.pi / 2)),
+                  float(np.float32(math.pi / 360)))
+    with pytest.raises(ScanError, match="361 ranges but .* imply 721 beams") as info:
+        validate_scan(361, -math.pi / 2, math.pi / 2, math.pi / 720)
+    assert info.value.cause == "beam_count_mismatch"
+    with pytest.raises(ScanError, match="no ranges"):
+        validate_scan(0, 0.0, 0.0, 0.01)
+    with pytest.raises(ScanError, match="angle_increment"):
+        validate_scan(361, -1.0, 1.0, 0.0)
+    with pytest.raises(ScanError, match="non-finite"):
+        validate_scan(361, -1.0, math.inf, 0.01)
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError, match="min_range_m"):
+        DetectorConfig(min_range_m=5.0, max_range_m=4.0)
+    with pytest.raises(ConfigError, match="spike_one_side_threshold_m"):
+        DetectorConfig(spike_threshold_m=0.2, spike_one_side_threshold_m=0.3)
+    with pytest.raises(ConfigError, match="spike_merge_gap_m"):
+        DetectorConfig(spike_merge_gap_m=0.3)
+    with pytest.raises(ConfigError, match="'method'.*not one of"):
+        DetectorConfig(method="hough")
+    with pytest.raises(ConfigError, match="rod_diameter_m"):
+        DetectorConfig(rod_diameter_m=-0.05)
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        config_from_mapping(DetectorConfig, {"rod_diameter": 0.05})
+    cfg = config_from_mapping(DetectorConfig, {"method": "spike", "max_range_m": 10})
+    assert cfg.method == "spike" and cfg.max_range_m == 10.0
+
+
+def test_shipped_yaml_loads_and_matches_the_defaults():
+    from pathlib import Path
+
+    from agv_msgs_py.config import load_ros_parameters
+
+    path = Path(__file__).resolve().parents[1] / "config" / "landmark_detector.yaml"
+    cfg = config_from_mapping(DetectorConfig, load_ros_parameters(str(path), "landmark_detector"))
+    assert cfg == DetectorConfig()
+
+
+# --- statistics ------------------------------------------------------------------------
+def random_scene(rng: np.random.Generator, clutter: bool) -> tuple[Scene, list[int]]:
+    """Rods at 0.5-8 m in the field of view (optionally walls and boxes behind them).
+
+    Returns the scene and the indices of the rods that are detectable: hit by at least one
+    beam, fully inside the field of view, and with 0.5 m clear behind them on both sides
+    (a rod touching a wall is part of the wall for any scan-based detector).
+    """
+    scene = Scene()
+    bearings: list[float] = []
+    while len(scene.rods) < 8:
+        rho, b = rng.uniform(0.5, 8.0), rng.uniform(-1.45, 1.45)
+        if all(abs(b - o) > 0.08 for o in bearings):
+            bearings.append(b)
+            scene.rod(rho * math.cos(b), rho * math.sin(b))
+    if clutter:
+        scene.wall(9.0, -9.0, 9.0, 9.0).wall(-1.0, 8.5, 9.0, 8.5).wall(-1.0, -8.5, 9.0, -8.5)
+        for _ in range(3):
+            rho, b = rng.uniform(2.0, 7.0), rng.uniform(-1.3, 1.3)
+            scene.box(rho * math.cos(b), rho * math.sin(b), rng.uniform(0.3, 1.2),
+                      rng.uniform(0.3, 1.2), rng.uniform(0, math.pi))
+    r, ids = cast(scene)
+    detectable = []
+    for k in range(len(scene.rods)):
+        hits = np.flatnonzero(ids == k)
+        if hits.size == 0 or hits[0] < 2 or hits[-1] > N_BEAMS - 3:
+            continue
+        rod_r = r[hits].max()
+        if r[hits[0] - 1] > rod_r + 0.5 and r[hits[-1] + 1] > rod_r + 0.5:
+            detectable.append(k)
+    return scene, detectable
+
+
+def pr_stats(method: str, clutter: bool, n_scenes: int = 60, sigma: float = 0.01):
+    rng = np.random.default_rng(42)
+    cfg = DetectorConfig(method=method)
+    tp = fp = n_true = 0
+    errors, ranges = [], []
+    for _ in range(n_scenes):
+        scene, detectable = random_scene(rng, clutter)
+        r, _ = cast(scene)
+        pts = detect_landmarks(noisy(r, sigma, rng), ANGLE_MIN, INC, cfg)
+        truth = scene.rod_xy[detectable]
+        # detections of rods that are not detectable (occluded, touching a box) are neither
+        # true nor false positives
+        others = np.delete(scene.rod_xy, detectable, axis=0)
+        if len(others) and len(pts):
+            gaps = np.linalg.norm(pts[:, None, :] - others[None, :, :], axis=2)
+            pts = pts[gaps.min(axis=1) >= 0.1]
+        used: list[int] = []
+        t, f, err = match(pts, truth, matched=used)
+        tp, fp, n_true = tp + t, fp + f, n_true + len(truth)
+        errors.extend(err)
+        ranges.extend(np.hypot(*truth[used].T) if used else [])
+    return tp / max(tp + fp, 1), tp / n_true, np.array(errors), np.array(ranges)
+
+
+@pytest.mark.parametrize("clutter", [False, True], ids=["open", "clutter"])
+def test_precision_recall_and_centre_error_per_method(clutter):
+    results = {m: pr_stats(m, clutter) for m in METHODS}
+    prec_c, rec_c, err_c, rng_c = results["cluster"]
+    prec_s, rec_s, err_s, _ = results["spike"]
+    print(f"\n[{'clutter' if clutter else 'open'}] cluster P={prec_c:.3f} R={rec_c:.3f} "
+          f"err mean={err_c.mean() * 100:.2f} cm median={np.median(err_c) * 100:.2f} cm "
+          f"(<=5 m: {err_c[rng_c <= 5.0].mean() * 100:.2f} cm) | spike P={prec_s:.3f} "
+          f"R={rec_s:.3f} err mean={err_s.mean() * 100:.2f} cm")
+    assert rec_c >= 0.97
+    assert prec_c >= 0.98
+    assert rec_s >= 0.95
+    if clutter:  # wall ends and box corners: the spike rule's false positives
+        assert prec_s < prec_c
+    else:
+        assert prec_s >= 0.98
+    # centre error at sigma = 1 cm within 8 m: rods hit by two or more beams (<= 5 m) to
+    # well under a centimetre; a lone beam's lateral offset on the rod is unknown (+-R),
+    # which bounds the single-beam error to ~1.5 cm whatever the estimator
+    assert np.median(err_c) <= 0.01
+    assert err_c[rng_c <= 5.0].mean() <= 0.01
+    assert err_c.mean() <= 0.012
+    assert np.percentile(err_c, 95) <= 0.03
+
+
+# --- speed -----------------------------------------------------------------------------
+@pytest.mark.parametrize("method", METHODS)
+def test_vectorized_speed(method):
+    """Median time per 361-beam scan; the target is <= 100 us (bench/ measures it).
+
+    The bound here is loose for a loaded CI machine but still fails a per-beam Python loop.
+    """
+    rng = np.random.default_rng(3)
+    scene, _ = random_scene(rng, clutter=True)
+    r = noisy(cast(scene)[0], 0.01, rng).astype(np.float32)
+    cfg = DetectorConfig(method=method)
+    per = np.array(timeit.repeat(lambda: detect_landmarks(r, ANGLE_MIN, INC, cfg),
+                                 number=200, repeat=7)) / 200
+    print(f"\n{method}: median {np.median(per) * 1e6:.1f} us per scan")
+    assert np.median(per) < 400e-6

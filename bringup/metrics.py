@@ -1,0 +1,281 @@
+"""Accuracy metrics of a run: pure numpy, no rclpy (used by report.py, tested on synthetic data).
+
+Times are float seconds on one clock (the message stamps), poses ``(x [m], y [m], yaw [rad])``.
+
+* tracking: true pose (/ground_truth) vs reference (/reference_pose) — the position error
+  ``|p_true − p_ref|`` at the reference stamps, the true pose interpolated there; the
+  backstepping controller (paper Eq. 6) drives e = (e1, e2, e3) of Eq. (3) to zero, so the
+  Euclidean norm of (e1, e2) is this error.
+* SLAM pose: /slam/odom vs /ground_truth interpolated at the estimate's stamps (Eq. 7 state
+  x_v against truth).
+* landmarks: the last map (the y_i of the EKF state) vs the world's rods, nearest-neighbour
+  matched within a gate, with unmatched estimates and duplicates counted.
+* coverage: rods that came within ``max_range_m`` of the laser, inside its field of view (the
+  180° LMS of paper Sec. 3), optionally with line of sight through the world's segments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+class MetricsError(ValueError):
+    """Inputs cannot give a metric (shapes, unsorted times ...)."""
+
+
+def _times(t: npt.ArrayLike, what: str) -> FloatArray:
+    arr = np.asarray(t, dtype=float).reshape(-1)
+    if arr.size > 1 and np.any(np.diff(arr) < 0.0):
+        raise MetricsError(f"{what}: stamps must be non-decreasing")
+    return arr
+
+
+def _poses(p: npt.ArrayLike, n: int, what: str) -> FloatArray:
+    arr = np.asarray(p, dtype=float).reshape(-1, 3) if np.size(p) else np.zeros((0, 3))
+    if arr.shape[0] != n:
+        raise MetricsError(f"{what}: {arr.shape[0]} poses for {n} stamps")
+    return arr
+
+
+def wrap(angles: npt.ArrayLike) -> FloatArray:
+    """Angles wrapped to [−π, π) [rad]."""
+    a = np.asarray(angles, dtype=float)
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def interpolate_poses(t_query: npt.ArrayLike, t: npt.ArrayLike, poses: npt.ArrayLike) -> FloatArray:
+    """Poses at ``t_query``: linear in x, y and the unwrapped yaw; NaN outside [t[0], t[-1]]."""
+    tq = np.asarray(t_query, dtype=float).reshape(-1)
+    ts = _times(t, "interpolate_poses")
+    ps = _poses(poses, ts.size, "interpolate_poses")
+    out = np.full((tq.size, 3), np.nan)
+    if ts.size == 0:
+        return out
+    inside = (tq >= ts[0]) & (tq <= ts[-1])
+    yaw = np.unwrap(ps[:, 2])
+    for i, col in enumerate((ps[:, 0], ps[:, 1], yaw)):
+        out[inside, i] = np.interp(tq[inside], ts, col)
+    out[inside, 2] = wrap(out[inside, 2])
+    return out
+
+
+def rmse(values: npt.ArrayLike) -> float:
+    """Root mean square of the finite values (NaN when there are none)."""
+    v = np.asarray(values, dtype=float).reshape(-1)
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v * v))) if v.size else math.nan
+
+
+def finite_max(values: npt.ArrayLike) -> float:
+    """Largest finite absolute value (NaN when there are none)."""
+    v = np.abs(np.asarray(values, dtype=float).reshape(-1))
+    v = v[np.isfinite(v)]
+    return float(v.max()) if v.size else math.nan
+
+
+@dataclass(frozen=True)
+class PoseErrorSeries:
+    """Errors of estimated/reference poses against truth at the estimate's stamps."""
+
+    t: FloatArray  # [s]
+    position_m: FloatArray  # |p − p_true| [m]
+    yaw_rad: FloatArray  # wrap(yaw − yaw_true) [rad]
+
+    def summary(self) -> dict[str, float | int]:
+        return {
+            "rmse_m": rmse(self.position_m),
+            "max_m": finite_max(self.position_m),
+            "yaw_rmse_rad": rmse(self.yaw_rad),
+            "samples": int(np.isfinite(self.position_m).sum()),
+        }
+
+
+def pose_errors_vs_truth(t_est: npt.ArrayLike, est: npt.ArrayLike, t_true: npt.ArrayLike,
+                         true: npt.ArrayLike) -> PoseErrorSeries:
+    """Errors of ``est`` at its stamps against ``true`` interpolated there (NaN outside)."""
+    te = _times(t_est, "estimate")
+    pe = _poses(est, te.size, "estimate")
+    truth = interpolate_poses(te, t_true, true)
+    pos = np.hypot(pe[:, 0] - truth[:, 0], pe[:, 1] - truth[:, 1])
+    yaw = wrap(pe[:, 2] - truth[:, 2])
+    return PoseErrorSeries(te, pos, yaw)
+
+
+def tracking_errors(t_ref: npt.ArrayLike, ref: npt.ArrayLike, t_true: npt.ArrayLike,
+                    true: npt.ArrayLike, skip_s: float = 5.0,
+                    t_start: float | None = None) -> PoseErrorSeries:
+    """True pose vs reference at the reference stamps from ``t_start + skip_s`` on.
+
+    ``t_start`` defaults to the first reference stamp (the start of the trajectory).
+    """
+    tr = _times(t_ref, "reference")
+    pr = _poses(ref, tr.size, "reference")
+    if tr.size == 0:
+        return PoseErrorSeries(tr, np.zeros(0), np.zeros(0))
+    t0 = float(tr[0]) if t_start is None else float(t_start)
+    keep = tr >= t0 + skip_s
+    return pose_errors_vs_truth(tr[keep], pr[keep], t_true, true)
+
+
+@dataclass(frozen=True)
+class LandmarkMatch:
+    """One-to-one nearest-neighbour matching of estimated landmarks to world rods."""
+
+    rod_of_estimate: npt.NDArray[np.int64]  # rod index per estimate, −1 = nothing within gate
+    estimate_of_rod: npt.NDArray[np.int64]  # the closest estimate per rod, −1 = unmapped
+    errors_m: FloatArray  # per rod: distance to its matched estimate (NaN if unmapped)
+    duplicates: int  # estimates matched to a rod that already has a closer estimate
+    spurious: int  # estimates with no rod within the gate
+
+    @property
+    def mapped(self) -> BoolArray:
+        return self.estimate_of_rod >= 0
+
+    @property
+    def duplicate_rods(self) -> npt.NDArray[np.int64]:
+        """Rods claimed by more than one estimate."""
+        r = self.rod_of_estimate[self.rod_of_estimate >= 0]
+        ids, counts = np.unique(r, return_counts=True)
+        return ids[counts > 1]
+
+
+def match_landmarks(estimates: npt.ArrayLike, rods: npt.ArrayLike,
+                    gate_m: float = 0.5) -> LandmarkMatch:
+    """Assign every estimate to its nearest rod within ``gate_m``; the closest one per rod counts."""
+    est = np.asarray(estimates, dtype=float).reshape(-1, 2)
+    rod = np.asarray(rods, dtype=float).reshape(-1, 2)
+    n_e, n_r = est.shape[0], rod.shape[0]
+    rod_of_est = np.full(n_e, -1, dtype=np.int64)
+    est_of_rod = np.full(n_r, -1, dtype=np.int64)
+    errors = np.full(n_r, np.nan)
+    if n_e and n_r:
+        d = np.linalg.norm(est[:, None, :] - rod[None, :, :], axis=2)
+        nearest = np.argmin(d, axis=1)
+        ok = d[np.arange(n_e), nearest] <= gate_m
+        rod_of_est[ok] = nearest[ok]
+        for j in range(n_r):
+            mine = np.flatnonzero(rod_of_est == j)
+            if mine.size:
+                best = mine[np.argmin(d[mine, j])]
+                est_of_rod[j] = best
+                errors[j] = d[best, j]
+    matched = int((rod_of_est >= 0).sum())
+    return LandmarkMatch(rod_of_est, est_of_rod, errors,
+                         duplicates=matched - int((est_of_rod >= 0).sum()),
+                         spurious=n_e - matched)
+
+
+def _segments_block(origins: FloatArray, targets: FloatArray, segments: FloatArray) -> BoolArray:
+    """(P, R): the open sight line origin[p] → target[r] crosses any segment."""
+    if segments.size == 0:
+        return np.zeros((origins.shape[0], targets.shape[0]), dtype=bool)
+    o = origins[:, None, None, :]  # (P, 1, 1, 2)
+    d = targets[None, :, None, :] - o  # (P, R, 1, 2)
+    a, b = segments[None, None, :, :2], segments[None, None, :, 2:]  # (1, 1, S, 2)
+    e = b - a
+    denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
+    w = a - o
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / denom  # along the sight line
+        u = (w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]) / denom  # along the segment
+    hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t < 1.0 - 1e-9) & (u >= 0.0) & (u <= 1.0)
+    return np.asarray(hit.any(axis=2))
+
+
+def rods_in_view(poses: npt.ArrayLike, rods: npt.ArrayLike, *,
+                 laser_mount: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 max_range_m: float = 8.0, fov_rad: float = math.pi,
+                 segments: npt.ArrayLike | None = None, chunk: int = 256) -> BoolArray:
+    """Rods that were, at some pose, within ``max_range_m`` of the laser and inside its FOV.
+
+    ``laser_mount`` is the laser pose in base_link (x, y, yaw); with ``segments`` (M, 4)
+    a rod also needs a line of sight from the laser (walls and boxes occlude).
+    """
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)
+    r = np.asarray(rods, dtype=float).reshape(-1, 2)
+    segs = np.zeros((0, 4)) if segments is None else np.asarray(segments, dtype=float).reshape(-1, 4)
+    seen = np.zeros(r.shape[0], dtype=bool)
+    if p.size == 0 or r.size == 0:
+        return seen
+    mx, my, myaw = laser_mount
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    lx, ly = p[:, 0] + c * mx - s * my, p[:, 1] + s * mx + c * my
+    lyaw = p[:, 2] + myaw
+    for i in range(0, p.shape[0], chunk):
+        sl = slice(i, i + chunk)
+        dx = r[None, :, 0] - lx[sl, None]
+        dy = r[None, :, 1] - ly[sl, None]
+        rng = np.hypot(dx, dy)
+        bearing = wrap(np.arctan2(dy, dx) - lyaw[sl, None])
+        ok = (rng <= max_range_m) & (np.abs(bearing) <= 0.5 * fov_rad)
+        if segs.size and ok.any():
+            origins = np.stack([lx[sl], ly[sl]], axis=1)
+            ok &= ~_segments_block(origins, r, segs)
+        seen |= ok.any(axis=0)
+    return seen
+
+
+def landmark_summary(match: LandmarkMatch, passed: BoolArray | None = None) -> dict[str, object]:
+    """Landmark RMSE and counts; ``passed`` marks the rods the AGV came close enough to map."""
+    n_rods = int(match.estimate_of_rod.size)
+    out: dict[str, object] = {
+        "rmse_m": rmse(match.errors_m),
+        "max_m": finite_max(match.errors_m),
+        "estimated": int(match.rod_of_estimate.size),
+        "mapped": int(match.mapped.sum()),
+        "in_world": n_rods,
+        "duplicates": int(match.duplicates),
+        "duplicate_rods": [int(i) for i in match.duplicate_rods],
+        "spurious": int(match.spurious),
+        "unmapped_rods": [int(i) for i in np.flatnonzero(~match.mapped)],
+    }
+    if passed is not None:
+        passed = np.asarray(passed, dtype=bool)
+        out["passed_within_range"] = int(passed.sum())
+        out["passed_mapped"] = int((passed & match.mapped).sum())
+        out["passed_unmapped_rods"] = [int(i) for i in np.flatnonzero(passed & ~match.mapped)]
+        dup = np.zeros(n_rods, dtype=bool)
+        dup[match.duplicate_rods] = True
+        out["passed_mapped_exactly_once"] = bool(np.all(match.mapped[passed])
+                                                 and not dup[passed].any())
+    return out
+
+
+#: Accuracy targets of issue 5 (defaults, SLAM in the loop).
+TARGETS = {
+    "tracking_rmse_m": 0.03,
+    "tracking_max_m": 0.10,
+    "slam_rmse_m": 0.03,
+    "landmark_rmse_m": 0.03,
+}
+
+
+def check_targets(metrics: dict[str, object]) -> list[str]:
+    """Targets a metrics dict (report.py layout) misses, one line each; [] = all met."""
+    def get(*keys: str) -> float:
+        v: object = metrics
+        for k in keys:
+            v = v.get(k, math.nan) if isinstance(v, dict) else math.nan
+        return float(v) if isinstance(v, (int, float)) else math.nan
+
+    checks = [
+        ("tracking RMSE", get("tracking", "rmse_m"), TARGETS["tracking_rmse_m"]),
+        ("tracking max", get("tracking", "max_m"), TARGETS["tracking_max_m"]),
+        ("SLAM pose RMSE", get("slam_pose", "rmse_m"), TARGETS["slam_rmse_m"]),
+        ("landmark RMSE", get("landmarks", "rmse_m"), TARGETS["landmark_rmse_m"]),
+    ]
+    missed = [f"{name} {val * 100:.1f} cm > {lim * 100:.0f} cm" if math.isfinite(val)
+              else f"{name}: no data" for name, val, lim in checks
+              if not (math.isfinite(val) and val <= lim)]
+    lm = metrics.get("landmarks")
+    if isinstance(lm, dict) and lm.get("passed_mapped_exactly_once") is False:
+        missed.append(f"rods passed within range not mapped exactly once: unmapped "
+                      f"{lm.get('passed_unmapped_rods')}, duplicated {lm.get('duplicate_rods')}")
+    return missed

@@ -1,0 +1,211 @@
+"""Metrics (bringup/metrics.py) on hand-derived cases, and report.py on a synthetic bag."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bringup"))
+
+import metrics as mt  # noqa: E402
+
+
+def test_interpolate_poses_linear_with_yaw_across_pi_and_nan_outside() -> None:
+    t = [0.0, 1.0, 2.0]
+    poses = [[0.0, 0.0, math.pi - 0.1], [1.0, 2.0, -math.pi + 0.1], [4.0, 2.0, -math.pi + 0.1]]
+    out = mt.interpolate_poses([0.5, 1.5, 2.5, -0.1], t, poses)
+    assert out[0, :2] == pytest.approx([0.5, 1.0])
+    assert abs(out[0, 2]) == pytest.approx(math.pi)  # the short way through ±π, not through 0
+    assert out[1] == pytest.approx([2.5, 2.0, -math.pi + 0.1])
+    assert np.isnan(out[2:]).all()
+    with pytest.raises(mt.MetricsError, match="non-decreasing"):
+        mt.interpolate_poses([0.0], [1.0, 0.0], [[0, 0, 0], [0, 0, 0]])
+    with pytest.raises(mt.MetricsError, match="2 poses for 3 stamps"):
+        mt.interpolate_poses([0.0], [0.0, 1.0, 2.0], [[0, 0, 0], [0, 0, 0]])
+
+
+def test_tracking_errors_skip_the_first_seconds() -> None:
+    t_ref = np.arange(0.0, 10.5, 1.0)  # 0..10 s
+    ref = np.stack([t_ref, np.zeros_like(t_ref), np.zeros_like(t_ref)], axis=1)
+    t_true = np.arange(0.0, 10.25, 0.5)
+    # 1 m off before 5 s (excluded), then alternately 3 cm and 4 cm to the side.
+    lateral = np.where(t_true < 4.75, 1.0, np.where(np.round(t_true) % 2 == 0, 0.03, 0.04))
+    true = np.stack([t_true, lateral, np.full_like(t_true, 0.1)], axis=1)
+    err = mt.tracking_errors(t_ref, ref, t_true, true, skip_s=5.0)
+    np.testing.assert_array_equal(err.t, [5.0, 6.0, 7.0, 8.0, 9.0, 10.0])
+    s = err.summary()
+    assert s["samples"] == 6
+    assert s["rmse_m"] == pytest.approx(math.sqrt((0.03**2 + 0.04**2) / 2))
+    assert s["max_m"] == pytest.approx(0.04)
+    assert s["yaw_rmse_rad"] == pytest.approx(0.1)  # reference yaw 0 − true yaw 0.1
+    assert mt.tracking_errors(t_ref, ref, t_true, true, skip_s=0.0).summary()["max_m"] == 1.0
+
+
+def test_slam_pose_errors_interpolate_truth_between_its_stamps() -> None:
+    t_true = np.linspace(0.0, 4.0, 5)
+    true = np.stack([2.0 * t_true, np.zeros(5), np.zeros(5)], axis=1)
+    t_est = np.array([0.25, 1.5, 3.75, 9.0])  # the last is after the truth ends: ignored
+    est = np.stack([2.0 * t_est + 0.03, np.full(4, 0.04), np.full(4, 0.1)], axis=1)
+    err = mt.pose_errors_vs_truth(t_est, est, t_true, true)
+    assert err.position_m[:3] == pytest.approx([0.05, 0.05, 0.05])
+    assert np.isnan(err.position_m[3])
+    s = err.summary()
+    assert (s["rmse_m"], s["max_m"], s["samples"]) == (pytest.approx(0.05), pytest.approx(0.05), 3)
+    assert s["yaw_rmse_rad"] == pytest.approx(0.1)
+
+
+def test_rmse_and_max_ignore_nan_and_report_nan_when_empty() -> None:
+    assert mt.rmse([3.0, 4.0, np.nan]) == pytest.approx(math.sqrt(12.5))
+    assert math.isnan(mt.rmse([]))
+    assert mt.finite_max([-0.2, 0.1, np.inf]) == pytest.approx(0.2)
+    assert mt.wrap([math.pi, 3 * math.pi / 2]) == pytest.approx([-math.pi, -math.pi / 2])
+
+
+def test_match_landmarks_nearest_neighbour_duplicates_spurious_unmapped() -> None:
+    rods = [[0.0, 0.0], [5.0, 0.0], [0.0, 5.0]]
+    est = [[0.03, 0.04], [5.0, 0.1], [5.2, 0.0], [10.0, 10.0]]
+    m = mt.match_landmarks(est, rods, gate_m=0.5)
+    np.testing.assert_array_equal(m.rod_of_estimate, [0, 1, 1, -1])
+    np.testing.assert_array_equal(m.estimate_of_rod, [0, 1, -1])
+    assert (m.duplicates, m.spurious) == (1, 1)
+    np.testing.assert_array_equal(m.duplicate_rods, [1])
+    s = mt.landmark_summary(m, passed=np.array([True, True, False]))
+    assert s["rmse_m"] == pytest.approx(math.sqrt((0.05**2 + 0.1**2) / 2))
+    assert (s["mapped"], s["in_world"], s["estimated"]) == (2, 3, 4)
+    assert s["unmapped_rods"] == [2] and s["duplicate_rods"] == [1]
+    assert (s["passed_within_range"], s["passed_mapped"]) == (2, 2)
+    assert s["passed_mapped_exactly_once"] is False  # rod 1 is mapped twice
+    ok = mt.landmark_summary(mt.match_landmarks(est[:2], rods), passed=np.array([1, 1, 0], bool))
+    assert ok["passed_mapped_exactly_once"] is True and ok["duplicates"] == 0
+
+
+def test_rods_in_view_range_fov_and_occlusion() -> None:
+    pose = [[0.0, 0.0, 0.0]]
+    mount = (0.45, 0.0, 0.0)  # laser at x = 0.45
+    rods = [[8.4, 0.0],     # 7.95 m ahead: in
+            [8.5, 0.0],     # 8.05 m: out of range
+            [-1.0, 0.0],    # behind: out of the 180° view
+            [0.45, 3.0],    # exactly 90° left: on the edge, in
+            [0.0, -3.0]]    # 98.5° right: out
+    seen = mt.rods_in_view(pose, rods, laser_mount=mount, max_range_m=8.0, fov_rad=math.pi)
+    np.testing.assert_array_equal(seen, [True, False, False, True, False])
+    wall = [[4.0, -1.0, 4.0, 1.0]]  # hides the first rod
+    seen = mt.rods_in_view(pose, rods, laser_mount=mount, segments=wall)
+    np.testing.assert_array_equal(seen, [False, False, False, True, False])
+    # Turning around on the spot brings the rod behind into view (laser now at x = −0.45);
+    # (0, −3) is then at 180° − 81.5° = 98.5° to the right again: still out.
+    seen = mt.rods_in_view([[0, 0, 0], [0, 0, math.pi]], rods, laser_mount=mount)
+    np.testing.assert_array_equal(seen, [True, False, True, True, False])
+
+
+def test_check_targets_names_what_is_missed() -> None:
+    good = {"tracking": {"rmse_m": 0.01, "max_m": 0.05}, "slam_pose": {"rmse_m": 0.02},
+            "landmarks": {"rmse_m": 0.01, "passed_mapped_exactly_once": True}}
+    assert mt.check_targets(good) == []
+    bad = {"tracking": {"rmse_m": 0.035, "max_m": 0.05}, "slam_pose": {"rmse_m": float("nan")},
+           "landmarks": {"rmse_m": 0.01, "passed_mapped_exactly_once": False,
+                         "passed_unmapped_rods": [4], "duplicate_rods": []}}
+    missed = mt.check_targets(bad)
+    assert missed[0] == "tracking RMSE 3.5 cm > 3 cm"
+    assert missed[1] == "SLAM pose RMSE: no data"
+    assert missed[2].startswith("rods passed within range not mapped exactly once: unmapped [4]")
+
+
+# --- report.py on a synthetic bag ---------------------------------------------------------
+def _write_synthetic_bag(path: Path) -> np.ndarray:
+    """A 20 s straight run along y = −3 with known errors; returns the world rods used."""
+    from agv_msgs_py.conversions import (
+        make_header,
+        make_landmark_array,
+        make_landmark_markers,
+        make_odometry,
+        make_pose_stamped,
+        make_vector3_stamped,
+    )
+    from agv_msgs_py.mcap_io import McapWriter
+
+    from agv_hw_sim.world import default_world
+
+    rods = np.asarray(default_world().rod_positions)
+    with McapWriter(path) as w:
+        for k in range(0, 1001):  # ground truth at 50 Hz, x = 0.25 t
+            t_ns = k * 20_000_000
+            w.write_message("/ground_truth", make_odometry(t_ns, "map", "base_link",
+                                                           (0.25 * k * 0.02, -3.0, 0.0)), t_ns)
+        for k in range(0, 201):  # reference at 10 Hz from t = 0: 2 cm to the left of the truth
+            t_ns = k * 100_000_000
+            x = 0.25 * k * 0.1
+            w.write_message("/reference_pose", make_pose_stamped(t_ns, "map", (x, -2.98, 0.0)),
+                            t_ns)
+            w.write_message("/tracking_error",
+                            make_vector3_stamped(t_ns, "base_link", (0.0, 0.02, 0.0)), t_ns)
+        for k in range(1, 100):  # SLAM at 5 Hz, between truth stamps: 1 cm behind
+            t_ns = k * 200_000_000 + 10_000_000
+            x = 0.25 * t_ns * 1e-9 - 0.01
+            w.write_message("/slam/odom", make_odometry(t_ns, "map", "base_link", (x, -3.0, 0.0),
+                                                        cov3=np.diag([1e-4, 1e-4, 1e-4])), t_ns)
+        est = rods[:3] + np.array([[0.03, 0.04], [0.0, 0.0], [0.0, -0.05]])
+        header = make_header(19_000_000_000, "map")
+        w.write_message("/slam/landmarks", make_landmark_array(header, est), 19_000_000_000)
+        covs = np.array([np.diag([1e-4, 4e-4])] * 3)
+        w.write_message("/slam/markers", make_landmark_markers(19_000_000_000, "map", est, covs),
+                        19_000_000_000)
+    return rods
+
+
+def test_report_on_a_synthetic_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import report
+
+    bag = tmp_path / "run.mcap"
+    _write_synthetic_bag(bag)
+    run = report.load_run(bag)
+    assert (len(run.ground_truth), len(run.reference), len(run.slam)) == (1001, 201, 99)
+    # 2σ ellipse of diag(1e-4, 4e-4): full axes 4·2 cm and 4·1 cm, long axis along y.
+    assert run.ellipses.shape == (3, 5)
+    assert run.ellipses[0, 2:4] == pytest.approx([0.08, 0.04])
+    assert abs(math.cos(run.ellipses[0, 4])) == pytest.approx(0.0, abs=1e-9)
+
+    rc = report.main([str(bag), "--out", str(tmp_path / "rep"), "--wall-time", "12.5"])
+    assert rc == 0
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert m["tracking"]["rmse_m"] == pytest.approx(0.02)
+    assert m["tracking"]["max_m"] == pytest.approx(0.02)
+    assert m["tracking"]["samples"] == 151  # 5.0 … 20.0 s at 10 Hz
+    assert m["tracking"]["e2_rmse_m"] == pytest.approx(0.02)
+    assert m["slam_pose"]["rmse_m"] == pytest.approx(0.01)
+    assert m["slam_pose"]["samples"] == 99
+    lm = m["landmarks"]
+    assert lm["rmse_m"] == pytest.approx(math.sqrt((0.05**2 + 0 + 0.05**2) / 3))
+    assert (lm["mapped"], lm["in_world"], lm["duplicates"], lm["spurious"]) == (3, 16, 0, 0)
+    assert lm["passed_within_range"] >= 3  # driving x 0→5 m along y = −3 sees the bottom rods
+    assert m["wall_time_s"] == 12.5
+    assert m["sim_time_s"] == pytest.approx(20.0)
+    assert m["targets_missed"] == [
+        "landmark RMSE 4.1 cm > 3 cm",
+        f"rods passed within range not mapped exactly once: unmapped "
+        f"{lm['passed_unmapped_rods']}, duplicated []"]
+    png = (tmp_path / "rep" / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
+    out = capsys.readouterr().out
+    assert "tracking (true vs reference, after 5 s): RMSE 2.0 cm" in out
+    assert report.main([str(bag), "--out", str(tmp_path / "rep2"), "--check"]) == 3
+
+
+def test_report_refuses_a_bag_without_ground_truth(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from agv_msgs_py.conversions import make_pose_stamped
+    from agv_msgs_py.mcap_io import McapWriter
+
+    import report
+
+    bag = tmp_path / "noground.mcap"
+    with McapWriter(bag) as w:
+        w.write_message("/reference_pose", make_pose_stamped(0, "map", (0, 0, 0)), 0)
+    assert report.main([str(bag), "--out", str(tmp_path)]) == 1
+    assert "no /ground_truth messages" in capsys.readouterr().err
+    assert report.main([str(tmp_path / "missing.mcap"), "--out", str(tmp_path)]) == 1

@@ -1,0 +1,195 @@
+"""The bringup supervisor with tiny stand-in nodes: waits, dead nodes, missing topics, Ctrl-C."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT / "bringup"))
+
+from supervisor import (
+    NodeDied,
+    NodeSpec,
+    Supervisor,
+    TopicTimeout,
+    default_stack,
+    param_literal,
+)
+
+# A stand-in node: ``standin.py <topic|-> [marker_file]`` publishes std_msgs/String on
+# <topic> at 20 Hz (or nothing for "-"), and on SIGINT writes "SIGINT" to marker_file.
+STANDIN = textwrap.dedent("""
+    import sys
+    import rclpy
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    args = rclpy.utilities.remove_ros_args(sys.argv)
+    topic = args[1]
+    marker = args[2] if len(args) > 2 else None
+    rclpy.init(args=sys.argv)
+    node = Node("standin")
+    if topic != "-":
+        pub = node.create_publisher(String, topic, 10)
+        node.create_timer(0.05, lambda: pub.publish(String(data="hi")))
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        if marker:
+            with open(marker, "w") as fh:
+                fh.write("SIGINT")
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+""")
+
+
+@pytest.fixture
+def standin(tmp_path: Path) -> Path:
+    path = tmp_path / "standin.py"
+    path.write_text(STANDIN)
+    return path
+
+
+def spec(name: str, script: Path, topic: str = "-", publishes: tuple[str, ...] = (),
+         marker: Path | None = None) -> NodeSpec:
+    cmd = [sys.executable, str(script), topic] + ([str(marker)] if marker else [])
+    return NodeSpec(name, "standin", "standin", publishes=publishes, command=tuple(cmd))
+
+
+def test_command_is_ros2_run_with_stack_arguments(tmp_path: Path) -> None:
+    s = NodeSpec("ekf_slam", "agv_slam", "ekf_slam", params={"use_sim_time": True, "k": 1.5,
+                                                               "names": ["a", "b"]},
+                 remaps={"/odom": "/slam/odom"}, command=("/bin/ekf",))
+    sup = Supervisor([s], domain_id=161, log_dir=tmp_path, params_file=tmp_path / "stack.yaml")
+    assert sup.command_for(s) == [
+        "/bin/ekf", "--ros-args", "-r", "__node:=ekf_slam",
+        "--params-file", str(tmp_path / "stack.yaml"),
+        "-p", "use_sim_time:=true", "-p", "k:=1.5", "-p", "names:=[a,b]",
+        "-r", "/odom:=/slam/odom",
+    ]
+    assert param_literal("") == "''"
+    assert param_literal(3) == "3"
+
+
+def test_default_stack_order_and_duplicates(tmp_path: Path) -> None:
+    names = [s.name for s in default_stack()]
+    assert names == ["record", "agv_sim", "landmark_detector", "ekf_slam",
+                     "backstepping_tracker"]
+    with pytest.raises(ValueError, match="duplicate node names"):
+        Supervisor([NodeSpec("a", "p", "e"), NodeSpec("a", "p", "f")], domain_id=161,
+                   log_dir=tmp_path)
+
+
+@pytest.mark.integration
+def test_waits_for_topics_then_stops_cleanly(ros_domain: int, tmp_path: Path,
+                                             standin: Path) -> None:
+    specs = [spec("talker_a", standin, "/a", publishes=("/a",)),
+             spec("talker_b", standin, "/b", publishes=("/b",))]
+    with Supervisor(specs, domain_id=ros_domain, log_dir=tmp_path / "logs", params_file=None,
+                    start_timeout_s=30.0) as sup:
+        sup.start()
+        assert sup.probe is not None
+        assert sup.probe.has_publisher("/a") and sup.probe.has_publisher("/b")
+        assert {"talker_a", "talker_b"} <= sup.probe.node_names()
+        sup.wait_for_data(["/a", "/b"], timeout_s=20.0, min_count=3)
+        assert sup.probe.last("/b").data == "hi"
+        assert sup.probe.count("/a") >= 3
+    assert sup.exit_codes == {"talker_a": 0, "talker_b": 0}
+    assert sup.unclean_stops() == []
+    assert (tmp_path / "logs" / "talker_a.log").exists()
+
+
+@pytest.mark.integration
+def test_names_a_node_that_died(ros_domain: int, tmp_path: Path, standin: Path) -> None:
+    crasher = NodeSpec("crasher", "x", "x", publishes=("/never",), command=(
+        sys.executable, "-c", "import sys, time; print('boom'); time.sleep(0.3); sys.exit(3)"))
+    with Supervisor([spec("talker", standin, "/a", publishes=("/a",)), crasher],
+                    domain_id=ros_domain, log_dir=tmp_path, params_file=None) as sup:
+        with pytest.raises(NodeDied, match=r"node 'crasher' died \(exit code 3\)[\s\S]*boom"):
+            sup.start()
+        assert sup.processes["talker"].alive
+    assert sup.exit_codes["crasher"] == 3
+    assert not sup.processes["talker"].alive
+
+
+@pytest.mark.integration
+def test_names_a_topic_that_never_appeared(ros_domain: int, tmp_path: Path,
+                                           standin: Path) -> None:
+    s = spec("talker", standin, "/a", publishes=("/a", "/missing"))
+    with Supervisor([s], domain_id=ros_domain, log_dir=tmp_path, params_file=None,
+                    start_timeout_s=4.0) as sup:
+        with pytest.raises(TopicTimeout, match=r"talker start-up.*: /missing \(from talker\)$"):
+            sup.start()
+        with pytest.raises(TopicTimeout, match=r"scans.*/nothing$"):
+            sup.wait_for_data(["/a", "/nothing"], timeout_s=3.0, what="scans")
+        assert sup.probe is not None and sup.probe.count("/a") > 0
+
+
+DRIVER = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {bringup!r})
+    from supervisor import NodeSpec, Supervisor, sigterm_as_interrupt
+    specs = [NodeSpec(n, "s", "s", publishes=("/" + n,),
+                      command=(sys.executable, {standin!r}, "/" + n, {tmp!r} + "/" + n + ".sigint"))
+             for n in ("first", "second")]
+    try:
+        with sigterm_as_interrupt(), Supervisor(specs, domain_id={domain}, log_dir={tmp!r},
+                                                params_file=None) as sup:
+            sup.start()
+            print("UP", *[p.proc.pid for p in sup.processes.values()], flush=True)
+            sup.run_for(None)
+    except KeyboardInterrupt:
+        print("INTERRUPTED", sup.exit_codes, flush=True)
+        sys.exit(130)
+""")
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_forwards_ctrl_c_to_every_node(ros_domain: int, tmp_path: Path, standin: Path,
+                                       sig: signal.Signals) -> None:
+    code = DRIVER.format(bringup=str(REPO_ROOT / "bringup"), standin=str(standin),
+                         tmp=str(tmp_path), domain=ros_domain)
+    drv = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+    lines: queue.Queue[str] = queue.Queue()
+    assert drv.stdout is not None
+    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in drv.stdout], daemon=True)
+    reader.start()
+    seen: list[str] = []
+    try:
+        deadline = time.monotonic() + 45.0
+        while not (seen and seen[-1].startswith("UP")):
+            remaining = deadline - time.monotonic()
+            assert remaining > 0, f"stack never came up: {seen}"
+            with contextlib.suppress(queue.Empty):
+                seen.append(lines.get(timeout=min(remaining, 0.5)))
+        pids = [int(p) for p in seen[-1].split()[1:]]
+        drv.send_signal(sig)
+        drv.wait(timeout=30.0)
+    finally:
+        if drv.poll() is None:
+            drv.kill()
+    reader.join(timeout=5.0)
+    while not lines.empty():
+        seen.append(lines.get())
+    rest = "".join(seen)
+    assert drv.returncode == 130, rest
+    assert "INTERRUPTED {'second': 0, 'first': 0}" in rest
+    for n in ("first", "second"):
+        assert (tmp_path / f"{n}.sigint").read_text() == "SIGINT"
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
