@@ -17,9 +17,10 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +29,7 @@ BRINGUP_DIR = Path(__file__).resolve().parent
 if str(BRINGUP_DIR) not in sys.path:
     sys.path.insert(0, str(BRINGUP_DIR))
 
-import metrics as mt  # noqa: E402
+import metrics as mt
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -153,17 +154,22 @@ class SensorSetup:
 
     @classmethod
     def from_params_file(cls, path: str | None) -> SensorSetup:
-        from agv_msgs_py import robot
+        from agv_msgs_py.robot import (
+            LASER_FOV_RAD,
+            LASER_MOUNT_X_M,
+            LASER_MOUNT_Y_M,
+            LASER_MOUNT_YAW_RAD,
+        )
 
         p: dict[str, Any] = {}
         if path:
-            from agv_msgs_py.config import load_ros_parameters
+            from supervisor import load_stack
 
-            p = load_ros_parameters(path, "agv_sim")
-        return cls((float(p.get("laser.mount_x_m", robot.LASER_MOUNT_X_M)),
-                    float(p.get("laser.mount_y_m", robot.LASER_MOUNT_Y_M)),
-                    float(p.get("laser.mount_yaw_rad", robot.LASER_MOUNT_YAW_RAD))),
-                   float(p.get("laser.fov_rad", robot.LASER_FOV_RAD)))
+            p = load_stack(path).get("agv_sim", {})
+        return cls((float(p.get("laser.mount_x_m", LASER_MOUNT_X_M)),
+                    float(p.get("laser.mount_y_m", LASER_MOUNT_Y_M)),
+                    float(p.get("laser.mount_yaw_rad", LASER_MOUNT_YAW_RAD))),
+                   float(p.get("laser.fov_rad", LASER_FOV_RAD)))
 
 
 def compute_metrics(run: RunData, rods_xy: FloatArray, segments: FloatArray,
@@ -232,12 +238,12 @@ def make_figure(run: RunData, world: Any, metrics: dict[str, Any], path: str | P
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Ellipse, Rectangle
 
-    fig = plt.figure(figsize=(16, 7.5), dpi=110)
-    gs = fig.add_gridspec(3, 2, width_ratios=[1.45, 1.0], hspace=0.12, wspace=0.14,
-                          left=0.05, right=0.985, top=0.92, bottom=0.08)
+    fig = plt.figure(figsize=(16, 7.6), dpi=110)
+    gs = fig.add_gridspec(3, 2, width_ratios=[1.5, 1.0], hspace=0.12, wspace=0.13,
+                          left=0.045, right=0.985, top=0.93, bottom=0.17)
     ax = fig.add_subplot(gs[:, 0])
     segs = np.asarray(world.segments).reshape(-1, 4)
-    ax.add_collection(LineCollection(segs.reshape(-1, 2, 2), colors="0.35", linewidths=2.0,
+    ax.add_collection(LineCollection(list(segs.reshape(-1, 2, 2)), colors="0.35", linewidths=2.0,
                                      label="walls / boxes"))
     rods = np.asarray(world.rod_positions).reshape(-1, 2)
     ax.scatter(rods[:, 0], rods[:, 1], s=55, facecolors="none", edgecolors="k", linewidths=1.3,
@@ -253,11 +259,10 @@ def make_figure(run: RunData, world: Any, metrics: dict[str, Any], path: str | P
         ax.plot(gt[:, 0], gt[:, 1], color="tab:blue", lw=1.4, label="true path")
         x0, y0, th0 = gt[0]
         c, s = math.cos(th0), math.sin(th0)
-        from agv_msgs_py import robot
+        from agv_msgs_py.robot import LENGTH_M, WIDTH_M
 
-        corner = (x0 - c * robot.LENGTH_M / 2 + s * robot.WIDTH_M / 2,
-                  y0 - s * robot.LENGTH_M / 2 - c * robot.WIDTH_M / 2)
-        ax.add_patch(Rectangle(corner, robot.LENGTH_M, robot.WIDTH_M, angle=math.degrees(th0),
+        corner = (x0 - c * LENGTH_M / 2 + s * WIDTH_M / 2, y0 - s * LENGTH_M / 2 - c * WIDTH_M / 2)
+        ax.add_patch(Rectangle(corner, LENGTH_M, WIDTH_M, angle=math.degrees(th0),
                                fill=False, ec="tab:blue", lw=1.0, ls=":", label="AGV at start"))
     if len(run.slam):
         sp = run.slam.poses
@@ -284,7 +289,8 @@ def make_figure(run: RunData, world: Any, metrics: dict[str, Any], path: str | P
     ax.set_title(f"(a) map: tracking RMSE {_cm(tr['rmse_m'])}, SLAM pose RMSE "
                  f"{_cm(sl['rmse_m'])}, landmark RMSE {_cm(lm['rmse_m'])}, mapped "
                  f"{lm['mapped']}/{lm['in_world']}", fontsize=10)
-    ax.legend(loc="upper left", fontsize=7.5, ncol=3, framealpha=0.9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), fontsize=8, ncol=5,
+              frameon=False)
 
     t0 = float(run.reference.t[0]) if len(run.reference) else (
         float(run.ground_truth.t[0]) if len(run.ground_truth) else 0.0)
@@ -333,14 +339,14 @@ def format_summary(m: dict[str, Any]) -> str:
     """A few lines for the terminal."""
     tr, sl, lm = m["tracking"], m["slam_pose"], m["landmarks"]
     lines = [
-        f"tracking (true vs reference, after {tr['skip_s']:g} s): RMSE {_cm(tr['rmse_m'])}, "
-        f"max {_cm(tr['max_m'])} over {tr['samples']} samples",
-        f"SLAM pose vs truth: RMSE {_cm(sl['rmse_m'])}, max {_cm(sl['max_m'])}, yaw RMSE "
-        f"{math.degrees(sl['yaw_rmse_rad']) if sl['samples'] else math.nan:.2f} deg",
-        f"landmarks: RMSE {_cm(lm['rmse_m'])}, mapped {lm['mapped']}/{lm['in_world']} in the "
+        (f"tracking (true vs reference, after {tr['skip_s']:g} s): RMSE {_cm(tr['rmse_m'])}, "
+        f"max {_cm(tr['max_m'])} over {tr['samples']} samples"),
+        (f"SLAM pose vs truth: RMSE {_cm(sl['rmse_m'])}, max {_cm(sl['max_m'])}, yaw RMSE "
+        f"{math.degrees(sl['yaw_rmse_rad']) if sl['samples'] else math.nan:.2f} deg"),
+        (f"landmarks: RMSE {_cm(lm['rmse_m'])}, mapped {lm['mapped']}/{lm['in_world']} in the "
         f"world, {lm.get('passed_mapped', '?')}/{lm.get('passed_within_range', '?')} of the rods "
         f"within {lm['range_m']:g} m in view; duplicates {lm['duplicates']}, spurious "
-        f"{lm['spurious']}",
+        f"{lm['spurious']}"),
         f"sim time {m['sim_time_s']:.1f} s" + (f", wall time {m['wall_time_s']:.1f} s"
                                                if m.get("wall_time_s") else ""),
     ]

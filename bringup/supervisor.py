@@ -110,6 +110,29 @@ def default_stack() -> list[NodeSpec]:
     ]
 
 
+def load_stack(path: str | Path) -> dict[str, dict[str, Any]]:
+    """``{node: ros__parameters}`` of a stack YAML."""
+    import yaml
+
+    with open(path, encoding="utf-8") as fh:
+        doc = yaml.safe_load(fh) or {}
+    if not isinstance(doc, dict):
+        raise TypeError(f"{path}: not a ROS parameters YAML mapping")
+    return {str(k).lstrip("/"): flatten_parameters((v or {}).get("ros__parameters") or {})
+            for k, v in doc.items() if isinstance(v, dict)}
+
+
+def flatten_parameters(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested YAML maps → dotted ROS parameter names (``laser: {mount_x_m}`` → ``laser.mount_x_m``)."""
+    out: dict[str, Any] = {}
+    for k, v in params.items():
+        if isinstance(v, dict):
+            out.update(flatten_parameters(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def message_class_from_name(type_name: str) -> type:
     """``pkg/msg/Type`` → the rclpy message class."""
     pkg, _, cls = type_name.split("/")
@@ -375,9 +398,12 @@ class Supervisor:
         if spec.command is not None:
             argv = list(spec.command)
         else:
-            from agv_msgs_py.ros_run import resolve_executable
+            from agv_msgs_py.ros_run import ExecutableNotFound, resolve_executable
 
-            argv = [resolve_executable(spec.package, spec.executable)]
+            try:
+                argv = [resolve_executable(spec.package, spec.executable)]
+            except ExecutableNotFound as exc:
+                raise StackError(f"node '{spec.name}': {exc}") from None
         if not spec.ros_node:
             return argv
         argv += ["--ros-args", "-r", f"__node:={spec.name}"]

@@ -12,7 +12,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bringup"))
 
-import metrics as mt  # noqa: E402
+import metrics as mt
 
 
 def test_interpolate_poses_linear_with_yaw_across_pi_and_nan_outside() -> None:
@@ -119,6 +119,7 @@ def test_check_targets_names_what_is_missed() -> None:
 # --- report.py on a synthetic bag ---------------------------------------------------------
 def _write_synthetic_bag(path: Path) -> np.ndarray:
     """A 20 s straight run along y = −3 with known errors; returns the world rods used."""
+    from agv_hw_sim.world import default_world
     from agv_msgs_py.conversions import (
         make_header,
         make_landmark_array,
@@ -129,15 +130,13 @@ def _write_synthetic_bag(path: Path) -> np.ndarray:
     )
     from agv_msgs_py.mcap_io import McapWriter
 
-    from agv_hw_sim.world import default_world
-
     rods = np.asarray(default_world().rod_positions)
     with McapWriter(path) as w:
-        for k in range(0, 1001):  # ground truth at 50 Hz, x = 0.25 t
+        for k in range(1001):  # ground truth at 50 Hz, x = 0.25 t
             t_ns = k * 20_000_000
             w.write_message("/ground_truth", make_odometry(t_ns, "map", "base_link",
                                                            (0.25 * k * 0.02, -3.0, 0.0)), t_ns)
-        for k in range(0, 201):  # reference at 10 Hz from t = 0: 2 cm to the left of the truth
+        for k in range(201):  # reference at 10 Hz from t = 0: 2 cm to the left of the truth
             t_ns = k * 100_000_000
             x = 0.25 * k * 0.1
             w.write_message("/reference_pose", make_pose_stamped(t_ns, "map", (x, -2.98, 0.0)),
@@ -187,8 +186,8 @@ def test_report_on_a_synthetic_bag(tmp_path: Path, capsys: pytest.CaptureFixture
     assert m["sim_time_s"] == pytest.approx(20.0)
     assert m["targets_missed"] == [
         "landmark RMSE 4.1 cm > 3 cm",
-        f"rods passed within range not mapped exactly once: unmapped "
-        f"{lm['passed_unmapped_rods']}, duplicated []"]
+        (f"rods passed within range not mapped exactly once: unmapped "
+        f"{lm['passed_unmapped_rods']}, duplicated []")]
     png = (tmp_path / "rep" / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
     out = capsys.readouterr().out
@@ -198,10 +197,9 @@ def test_report_on_a_synthetic_bag(tmp_path: Path, capsys: pytest.CaptureFixture
 
 def test_report_refuses_a_bag_without_ground_truth(tmp_path: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    import report
     from agv_msgs_py.conversions import make_pose_stamped
     from agv_msgs_py.mcap_io import McapWriter
-
-    import report
 
     bag = tmp_path / "noground.mcap"
     with McapWriter(bag) as w:

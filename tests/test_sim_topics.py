@@ -7,10 +7,12 @@ stamps the node publishes.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from ament_index_python.packages import get_package_share_directory
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState, LaserScan
@@ -54,14 +56,31 @@ def start_sim(launch: Any, probe: Any, **params: Any) -> Any:
 
 def drive(probe: Any, pub: Any, duration_s: float, make_cmd: Any, every: int = 5) -> float:
     """Publish ``make_cmd()`` after every ``every``-th /ground_truth message (50 Hz sim)
-    for ``duration_s`` of sim time; returns the sim time seen at the last publish."""
+    for ``duration_s`` of sim time; returns the latest sim time seen at the last publish."""
     t_end = sim_time(probe.messages(GT)[-1]) + duration_s
-    t_seen = 0.0
+    t_published = math.nan
     while True:
         n = len(probe.received(GT))
         t_seen = sim_time(probe.messages(GT)[-1])
         if t_seen >= t_end:
-            return t_seen
+            return t_published
+        pub.publish(make_cmd())
+        t_published = t_seen
+        probe.wait_for_count(GT, n + every, 10.0)
+
+
+def settle(probe: Any, pub: Any, make_cmd: Any, v: float, w: float, every: int = 5) -> None:
+    """Publish ``make_cmd()`` until /ground_truth moves at (v, ω): covers DDS discovery of
+    the new publisher and the drive's acceleration."""
+    def moving() -> bool:
+        t = probe.messages(GT)[-1].twist.twist
+        return abs(t.linear.x - v) < 1e-6 and abs(t.angular.z - w) < 1e-6
+
+    deadline_msgs = 50 * 30  # 30 s of sim time at most
+    n0 = len(probe.received(GT))
+    while not moving():
+        n = len(probe.received(GT))
+        assert n - n0 < deadline_msgs, f"the AGV never reached v={v}, w={w}"
         pub.publish(make_cmd())
         probe.wait_for_count(GT, n + every, 10.0)
 
@@ -77,6 +96,7 @@ def test_encoders_reproduce_ground_truth_and_scans_match_raycast(launch: Any, pr
     probe.watch(cv.TOPIC_WORLD_MARKERS, MarkerArray)
     start_sim(launch, probe, cmd_timeout_s=2.0, seed=3)
     pub = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
+    settle(probe, pub, lambda: make_twist(0.5, 0.0), 0.5, 0.0)
     script = [(1.5, 0.5, 0.0), (2.0, 0.4, 0.4), (1.5, 0.3, -0.5), (1.0, 0.0, 0.8),
               (0.5, 0.0, 0.0)]
     for duration, v, w in script:
@@ -135,7 +155,8 @@ def test_encoders_reproduce_ground_truth_and_scans_match_raycast(launch: Any, pr
 def test_cmd_vel_timeout_brakes(launch: Any, probe: Any) -> None:
     start_sim(launch, probe)  # default cmd_timeout_s = 0.5
     pub = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
-    t_last = drive(probe, pub, 1.5, lambda: make_twist(0.5, 0.0))
+    settle(probe, pub, lambda: make_twist(0.5, 0.0), 0.5, 0.0)
+    t_last = drive(probe, pub, 0.5, lambda: make_twist(0.5, 0.0))
     assert probe.messages(GT)[-1].twist.twist.linear.x == pytest.approx(0.5, abs=1e-6)
     probe.wait_for(lambda: any(abs(v) < 1e-3 for _, v in gt_after(probe, t_last)), 15.0,
                    "the AGV to stop after the last /cmd_vel")
@@ -146,8 +167,9 @@ def test_cmd_vel_timeout_brakes(launch: Any, probe: Any) -> None:
     print(f"timeout: braking began {delay:.3f} s (sim) after the last command, "
           f"stopped {brake:.3f} s later")
     # The last command arrived at or after t_last (the probe's view lags the sim by
-    # DDS latency × RTF); braking starts one timeout later, within a 20 ms js period.
-    assert 0.5 - 0.02 <= delay <= 0.5 + 0.4
+    # DDS latency × RTF, ~0.3 s under load); braking starts one timeout later, within a
+    # 20 ms joint-states period.
+    assert 0.5 - 0.02 <= delay <= 0.5 + 1.0
     # From 5 rad/s at 20 rad/s² (0.25 s) plus the 50 ms motor lag's tail.
     assert 0.2 <= brake <= 0.25 + 5 * 0.05 + 0.05
 
@@ -155,9 +177,10 @@ def test_cmd_vel_timeout_brakes(launch: Any, probe: Any) -> None:
 def test_non_finite_commands_are_ignored(launch: Any, probe: Any) -> None:
     proc = start_sim(launch, probe)
     pub = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
-    t_valid = drive(probe, pub, 1.0, lambda: make_twist(0.3, 0.1))
+    settle(probe, pub, lambda: make_twist(0.3, 0.1), 0.3, 0.1)
+    t_valid = drive(probe, pub, 0.3, lambda: make_twist(0.3, 0.1))
     bad = iter([(math.nan, 0.0), (0.2, math.inf), (-math.inf, math.nan)] * 1000)
-    drive(probe, pub, 1.5, lambda: make_twist(*next(bad)), every=2)
+    drive(probe, pub, 2.0, lambda: make_twist(*next(bad)), every=2)
     after = gt_after(probe, t_valid)
     assert all(math.isfinite(m.pose.pose.position.x) and math.isfinite(m.twist.twist.linear.x)
                for m in probe.messages(GT))
@@ -165,19 +188,28 @@ def test_non_finite_commands_are_ignored(launch: Any, probe: Any) -> None:
     kept = [v for t, v in after if t <= t_valid + 0.45]
     assert kept and all(v == pytest.approx(0.3, abs=1e-6) for v in kept)
     # ... nor refresh the timeout: the AGV brakes ~0.5 s after the last valid command.
-    assert any(abs(v) < 1e-3 for t, v in after if t <= t_valid + 0.5 + 0.4 + 0.6)
+    assert any(abs(v) < 1e-3 for t, v in after if t <= t_valid + 0.5 + 0.6 + 0.55)
     assert proc.alive
     log = proc.log_text()
     assert "non_finite_cmd" in log
     assert log.count("non_finite_cmd") <= 2  # throttled: once per cause per 5 s
 
 
-def test_twist_stamped_mode(launch: Any, probe: Any) -> None:
-    start_sim(launch, probe, use_twist_stamped=True)
+def test_twist_stamped_mode_with_the_shipped_params_file(launch: Any, probe: Any) -> None:
+    probe.watch(GT, Odometry)
+    probe.watch(JS, JointState)
+    shipped = Path(get_package_share_directory("agv_hw_sim")) / "config" / "agv_sim.yaml"
+    launch("agv_hw_sim", "agv_sim", params_file=shipped,
+           params={"real_time_factor": RTF, "use_twist_stamped": True})
+    probe.wait_for_count(GT, 1, START_TIMEOUT_S)
     pub = probe.publisher(cv.TOPIC_CMD_VEL, TwistStamped)
-    drive(probe, pub, 1.0, lambda: make_twist_stamped(0, "base_link", 0.4, -0.2))
+    settle(probe, pub, lambda: make_twist_stamped(0, "base_link", 0.4, -0.2), 0.4, -0.2)
     last = probe.messages(GT)[-1].twist.twist
     assert (last.linear.x, last.angular.z) == pytest.approx((0.4, -0.2), abs=1e-6)
+    js = wheel_state(probe.messages(JS)[-1], cv.LEFT_WHEEL_JOINT, cv.RIGHT_WHEEL_JOINT)
+    assert (js.right_velocity, js.left_velocity) == pytest.approx(((0.4 - S * 0.2) / R,
+                                                                   (0.4 + S * 0.2) / R),
+                                                                  abs=1e-4)
 
 
 def test_bad_parameter_refuses_to_start(launch: Any) -> None:

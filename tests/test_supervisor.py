@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import queue
 import signal
@@ -193,3 +194,87 @@ def test_forwards_ctrl_c_to_every_node(ros_domain: int, tmp_path: Path, standin:
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+# --- the shipped stack YAML -------------------------------------------------------------
+def _node_configs() -> dict[str, list[tuple[str, type]]]:
+    """(parameter prefix, config dataclass) per node, as each node declares them."""
+    from agv_control.tracker_core import TrackerConfig
+    from agv_hw_sim.drive import DriveConfig
+    from agv_hw_sim.encoders import EncoderConfig
+    from agv_hw_sim.lidar import LidarConfig
+    from agv_hw_sim.record_core import RecordConfig
+    from agv_hw_sim.sim_core import SimConfig
+    from agv_slam.detector import DetectorConfig
+    from agv_slam.slam_config import SlamConfig
+
+    return {
+        "record": [("", RecordConfig)],
+        "agv_sim": [("", SimConfig), ("drive.", DriveConfig), ("encoder.", EncoderConfig),
+                    ("laser.", LidarConfig)],
+        "landmark_detector": [("", DetectorConfig)],
+        "ekf_slam": [("", SlamConfig)],
+        "backstepping_tracker": [("", TrackerConfig)],
+    }
+
+
+def test_stack_yaml_is_valid_for_every_node_and_consistent() -> None:
+    import demo
+    from supervisor import DEFAULT_PARAMS_FILE, load_stack
+
+    from agv_msgs_py.config import config_from_mapping
+
+    stack = load_stack(DEFAULT_PARAMS_FILE)
+    assert sorted(stack) == sorted(s.name for s in default_stack())
+    for node, parts in _node_configs().items():
+        params = dict(stack[node])
+        assert params.pop("use_sim_time") is (node != "agv_sim"), node
+        for prefix, cls in parts:
+            mine = {k[len(prefix):]: v for k, v in params.items()
+                    if k.startswith(prefix) and "." not in k[len(prefix):]}
+            config_from_mapping(cls, mine, strict=True)  # raises ConfigError on a typo
+            for k in mine:
+                params.pop(prefix + k)
+        assert params == {}, f"{node}: parameters no config declares: {sorted(params)}"
+    assert demo.inconsistencies(stack) == []
+    bad = {**stack, "ekf_slam": {**stack["ekf_slam"], "wheel_radius_m": 0.11}}
+    assert demo.inconsistencies(bad) == [
+        ("wheel radius differs: agv_sim.drive.wheel_radius_m=0.1, ekf_slam.wheel_radius_m=0.11, "
+        "backstepping_tracker.wheel_radius_m=0.1")]
+
+
+def test_demo_plan_starts_sim_and_ekf_at_the_trajectory_start(tmp_path: Path) -> None:
+    import demo
+    from supervisor import DEFAULT_PARAMS_FILE, load_stack
+
+    stack = load_stack(DEFAULT_PARAMS_FILE)
+    args = demo.parse_args(["--trajectory", "circle", "--pose-source", "ground_truth",
+                            "--rate", "2", "--output", str(tmp_path)])
+    plan = demo.make_plan(args, stack)
+    params = {s.name: dict(s.params) for s in plan.specs}
+    # circle of radius 3 m starts at (0, −3) heading +x (agv_control.trajectories).
+    assert plan.start_pose == pytest.approx((0.0, -3.0, 0.0))
+    for node in ("agv_sim", "ekf_slam"):
+        assert (params[node]["initial_x_m"], params[node]["initial_y_m"],
+                params[node]["initial_yaw_rad"]) == pytest.approx(plan.start_pose)
+    assert params["agv_sim"]["real_time_factor"] == 2.0
+    assert params["backstepping_tracker"] == {"trajectory": "circle",
+                                              "pose_topic": "/ground_truth"}
+    assert params["record"]["output"] == str((tmp_path / "demo.mcap").resolve())
+    # 2π·3 m at 0.5 m/s plus the raised-cosine ramps: a little over 37.7 s.
+    assert 2 * math.pi * 3 / 0.5 < plan.duration_s < 2 * math.pi * 3 / 0.5 + 4.0
+
+
+def test_trajectory_end_needs_the_end_pose_late_enough_and_the_tail() -> None:
+    import demo
+
+    end = demo.TrajectoryEnd((0.0, -3.0, 0.0), duration_s=70.0, tail_s=1.0)
+    end.on_reference(10.0, (0.0, -3.0, 0.0))  # the start of a loop = its end pose
+    end.on_reference(30.0, (0.0, -3.0, 0.0))  # at the end pose, but only 20 s in
+    end.on_clock(40.0)
+    assert not end.done()
+    end.on_reference(75.0, (0.0, -3.0005, 0.001))  # 65 s in (≥ 90 %), within tolerance
+    end.on_clock(75.9)
+    assert not end.done()  # the tail is not recorded yet
+    end.on_clock(76.0)
+    assert end.done()

@@ -10,7 +10,11 @@ Per control tick (``step(now_s)``) the core decides between
   or covariance trace above ``max_pose_covariance_trace``: zero at once (safety stop;
   the drive's own acceleration limit decelerates). **Trajectory time pauses** while
   not tracking, so when the pose is good again the AGV resumes from the reference
-  where it stopped (no jump ahead, no lurch beyond the acceleration limits);
+  where it stopped (no jump ahead). On resume the reference itself restarts from rest:
+  trajectory time runs at a rate λ(t) = ½(1 − cos(πt/T)) rising to 1 with
+  T = π·V_r/(2·ramp_accel_m_s2) — the reference (λ·V_r, λ·ω_r) is still a unicycle
+  motion, so the Lyapunov argument holds, and it accelerates no harder than the
+  trajectory's own ramps (no lurch, no runaway reference);
 * ``finished``  — trajectory time reached ``duration_s``: brake to zero within the
   acceleration limits, then hold zero (published continuously).
 
@@ -56,6 +60,11 @@ from agv_msgs_py.config import ConfigError, param, validate_fields
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Angular acceleration the wheels allow when turning on the spot: r·φ̈_max / s = 8 rad/s².
+#: The rounded rectangle's line/arc joints step ω_r; this limit spreads the step over ~40 ms.
+_ANGULAR_ACCEL_DEFAULT = (robot.WHEEL_RADIUS_M * robot.MAX_WHEEL_ACCEL_RAD_S2
+                          / (0.5 * robot.WHEEL_SEPARATION_M))
+
 
 @dataclass(frozen=True)
 class TrackerConfig:
@@ -94,8 +103,8 @@ class TrackerConfig:
                                          "(V and w scaled together) [rad/s]", min=0.01)
     max_linear_accel_m_s2: float = param(1.0, "Command linear acceleration limit [m/s^2]",
                                          min=0.001)
-    max_angular_accel_rad_s2: float = param(4.0, "Command angular acceleration limit "
-                                            "[rad/s^2]", min=0.001)
+    max_angular_accel_rad_s2: float = param(_ANGULAR_ACCEL_DEFAULT, "Command angular "
+                                            "acceleration limit [rad/s^2]", min=0.001)
     # --- trajectory (agv_control.trajectories) ---
     trajectory: str = param("rounded_rectangle", "Reference trajectory kind", choices=KINDS,
                             read_only=True)
@@ -234,6 +243,8 @@ class TrackerCore:
         self._last_step_s: float | None = None
         self._tau = 0.0
         self._cmd = (0.0, 0.0)
+        self._ramp_s: float | None = None  # resume ramp duration T (None: no ramp)
+        self._ramp_t = 0.0  # time into the resume ramp [s]
 
     # --- inputs ---
     def update_config(self, config: TrackerConfig) -> None:
@@ -268,8 +279,25 @@ class TrackerCore:
         self._last_step_s = None
         self._tau = 0.0
         self._cmd = (0.0, 0.0)
+        self._ramp_s = None
+        self._ramp_t = 0.0
 
     # --- tick ---
+    def _time_rate(self, t: float) -> float:
+        """λ at time ``t`` into the resume ramp (1 without a ramp)."""
+        if self._ramp_s is None or t >= self._ramp_s:
+            return 1.0
+        return 0.5 * (1.0 - math.cos(math.pi * max(t, 0.0) / self._ramp_s))
+
+    def _pause(self) -> None:
+        """Tracking interrupted: the next resume restarts the reference from rest."""
+        if self._start_at_s is None or self._tau <= 0.0:
+            return
+        v_r = self.trajectory.sample(self._tau).v
+        if v_r > 0.0:
+            self._ramp_s = max(math.pi * v_r / (2.0 * self.config.ramp_accel_m_s2), 1e-3)
+            self._ramp_t = 0.0
+
     def _pose_status(self, now_s: float) -> tuple[Status, float | None]:
         if self._pose_problem is not None:
             return self._pose_problem, None
@@ -297,13 +325,19 @@ class TrackerCore:
             return self._brake(Status.FINISHED, dt_lim, age)
         if pose_status is not Status.TRACKING:
             status = Status.WAITING if self._start_at_s is None else pose_status
+            self._pause()
             self._cmd = (0.0, 0.0)
             return self._output(0.0, 0.0, status, None, 1.0, age)
         assert self._start_at_s is not None
         if now_s < self._start_at_s:
             self._cmd = (0.0, 0.0)
             return self._output(0.0, 0.0, Status.START_DELAY, None, 1.0, age)
-        self._tau = min(duration, self._tau + min(dt, now_s - self._start_at_s))
+        step = min(dt, now_s - self._start_at_s)
+        lam_mid = self._time_rate(self._ramp_t + 0.5 * step)  # λ over the past interval
+        self._ramp_t += step
+        self._tau = min(duration, self._tau + lam_mid * step)
+        if self._ramp_s is not None and self._ramp_t >= self._ramp_s:
+            self._ramp_s = None
         if self._tau >= duration:
             return self._brake(Status.FINISHED, dt_lim, age)
 
@@ -315,10 +349,14 @@ class TrackerCore:
         ref = self.trajectory.sample(self._tau)
         e = tracking_error(pose, ref)
         # The command is held for one period: feed forward (V_r, w_r) of the middle of the
-        # hold interval (removes the half-period lag of the zero-order hold), plus a lead.
-        t_ff = min(duration, self._tau + 0.5 / cfg.rate_hz + cfg.feedforward_lead_s)
-        ff = self.trajectory.sample(t_ff)
-        v, w = control_law(e, ff.v, ff.w, cfg.gains)
+        # hold interval (removes the half-period lag of the zero-order hold), plus a lead;
+        # scaled by the time rate λ while a resume ramp runs.
+        lead = 0.5 / cfg.rate_hz + cfg.feedforward_lead_s
+        lam = self._time_rate(self._ramp_t + lead)
+        ff = self.trajectory.sample(min(duration, self._tau + lam * lead))
+        v, w = control_law(e, lam * ff.v, lam * ff.w, cfg.gains)
+        lam_now = self._time_rate(self._ramp_t)
+        ref = ReferenceState(ref.x, ref.y, ref.theta, lam_now * ref.v, lam_now * ref.w, ref.t)
         v, w, scale = saturate_wheel_speeds(v, w, cfg.max_wheel_speed_rad_s, cfg.wheel_radius_m,
                                             cfg.half_separation_m)
         v, w = limit_acceleration(v, w, self._cmd[0], self._cmd[1], dt_lim,

@@ -34,7 +34,7 @@ backstepping_tracker:
     wheel_separation_m: 0.5         # 2 s
     max_wheel_speed_rad_s: 12.0     # V and w scaled together (curvature kept) above this
     max_linear_accel_m_s2: 1.0      # command acceleration limits
-    max_angular_accel_rad_s2: 4.0
+    max_angular_accel_rad_s2: 8.0   # r * max wheel accel / s (agv_msgs_py.robot)
 
     # Trajectory: line | circle | figure_eight | rounded_rectangle | waypoints (read-only).
     # Default: the demo loop, 12 m x 6 m centred at (0, 0), corner radius 1.5 m, counter-clockwise

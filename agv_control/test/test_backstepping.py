@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-
 from agv_control.backstepping import (
     ControlError,
     Gains,
@@ -110,7 +109,7 @@ def test_lyapunov_never_increases_along_unsaturated_closed_loop() -> None:
         v, w = control_law(tracking_error(p, ref), ref[3], ref[4], GAINS)
         return np.array([v * math.cos(p[2]), v * math.sin(p[2]), w]), v, w
 
-    n = int(round(t_end / dt))
+    n = round(t_end / dt)
     v0 = np.empty(n)
     peak = 0.0
     for k in range(n):

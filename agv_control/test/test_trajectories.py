@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from agv_control.trajectories import (
     KINDS,
     RaisedCosineProfile,

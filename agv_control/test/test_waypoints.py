@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from agv_control.trajectories import TrajectoryError, make_trajectory
 from agv_control.waypoints import load_waypoints, spline_path, waypoints_from_flat
 
@@ -97,7 +96,7 @@ def test_closed_waypoint_loop_with_laps() -> None:
     end = two.sample(two.duration_s)
     assert end.pose == pytest.approx(two.start_pose(), abs=1e-9)
     # heading and curvature continuous across the closure (periodic spline)
-    x, y, th, k = one.path.evaluate(np.array([0.0, one.path.length_m]))
+    _x, _y, th, k = one.path.evaluate(np.array([0.0, one.path.length_m]))
     assert math.cos(th[0] - th[1]) == pytest.approx(1.0, abs=1e-12)
     assert k[0] == pytest.approx(k[1], abs=1e-9)
     with pytest.raises(TrajectoryError, match="laps"):

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Generic, Iterable, Iterator, TypeVar
+from collections.abc import Iterable, Iterator
+from typing import Generic, TypeVar
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
 
@@ -57,12 +58,12 @@ class PlaybackEvent(Generic[T]):
 
 def wall_offset_ns(log_time_ns: int, bag_start_ns: int, rate: float) -> int:
     """Wall time after the pass start at which a message of ``log_time_ns`` is due [ns]."""
-    return int(round((log_time_ns - bag_start_ns) / rate))
+    return round((log_time_ns - bag_start_ns) / rate)
 
 
 def bag_time_ns(wall_offset: int, bag_start_ns: int, rate: float) -> int:
     """Bag time reached ``wall_offset`` ns after the pass start (inverse of wall_offset_ns)."""
-    return bag_start_ns + int(round(wall_offset * rate))
+    return bag_start_ns + round(wall_offset * rate)
 
 
 def playback_events(items: Iterable[tuple[int, T]], *, rate: float,
@@ -80,7 +81,7 @@ def playback_events(items: Iterable[tuple[int, T]], *, rate: float,
     if clock_rate_hz is not None:
         if not (clock_rate_hz > 0 and math.isfinite(clock_rate_hz)):
             raise ValueError(f"clock_rate_hz must be positive, got {clock_rate_hz}")
-        period_ns = max(1, int(round(1e9 / clock_rate_hz)))
+        period_ns = max(1, round(1e9 / clock_rate_hz))
     bag_start: int | None = None
     next_tick = 0
     last_offset = 0

@@ -10,7 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import os
 from dataclasses import dataclass
-from typing import Iterable
+from collections.abc import Iterable
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
 

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -24,7 +26,7 @@ from agv_hw_sim.encoders import EncoderConfig, WheelEncoders
 from agv_hw_sim.kinematics import integrate_pose
 from agv_hw_sim.lidar import LidarConfig, simulate_scan
 from agv_hw_sim.world import World
-from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_msgs_py.config import ConfigError, config_from_mapping, param, validate_fields
 from agv_msgs_py.conventions import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
 
 FloatArray = npt.NDArray[np.float64]
@@ -87,6 +89,39 @@ class SimConfig:
     def initial_pose(self) -> FloatArray:
         """(x, y, yaw) at start."""
         return np.array([self.initial_x_m, self.initial_y_m, self.initial_yaw_rad])
+
+
+#: Sub-configurations of :class:`SimConfig`: field name → (ROS parameter prefix, class).
+SUB_CONFIGS: dict[str, tuple[str, type]] = {
+    "drive": ("drive.", DriveConfig),
+    "encoder": ("encoder.", EncoderConfig),
+    "laser": ("laser.", LidarConfig),
+}
+
+
+def sim_config_from_parameters(values: Mapping[str, Any]) -> SimConfig:
+    """SimConfig from a ``ros__parameters`` mapping (offline tools, tests).
+
+    Sub-configurations may be nested (``laser: {rate_hz: 25.0}``, as in the YAML) or
+    dotted (``laser.rate_hz``); unknown names raise :class:`ConfigError`.
+    """
+    flat: dict[str, Any] = {}
+    subs: dict[str, dict[str, Any]] = {name: {} for name in SUB_CONFIGS}
+    for key, value in values.items():
+        head, dot, tail = key.partition(".")
+        if head in subs and dot:
+            subs[head][tail] = value
+        elif head in subs and isinstance(value, Mapping):
+            subs[head].update(value)
+        else:
+            flat[key] = value
+    built: dict[str, Any] = {}
+    for name, (prefix, cls) in SUB_CONFIGS.items():
+        try:
+            built[name] = config_from_mapping(cls, subs[name])
+        except ConfigError as exc:
+            raise ConfigError(prefix + exc.parameter, exc.reason) from exc
+    return config_from_mapping(SimConfig, {**flat, **built})
 
 
 class CommandGate:

@@ -22,11 +22,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, LaserScan
 from visualization_msgs.msg import MarkerArray
 
-from agv_hw_sim.drive import DriveConfig
-from agv_hw_sim.encoders import EncoderConfig
 from agv_hw_sim.kinematics import twist_to_wheel_rates
-from agv_hw_sim.lidar import LidarConfig
-from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig
+from agv_hw_sim.sim_core import SUB_CONFIGS, AgvSimulator, CommandGate, SimConfig
 from agv_hw_sim.world import World, WorldError, default_world, load_world
 from agv_msgs_py import conventions as cv
 from agv_msgs_py.config import ConfigError
@@ -43,12 +40,6 @@ from agv_msgs_py.node_runtime import ThrottledWarner, parameter_help, run_node
 from agv_msgs_py.parameters import ConfigBinding
 
 NODE_NAME = "agv_sim"
-#: Sub-configurations and their parameter prefixes.
-SUB_CONFIGS: tuple[tuple[str, str, type], ...] = (
-    ("drive", "drive.", DriveConfig),
-    ("encoder", "encoder.", EncoderConfig),
-    ("laser", "laser.", LidarConfig),
-)
 #: Shortest wall period of the stepping timer [s]; faster steps are batched per tick.
 MIN_TICK_S = 0.005
 #: Most wall time one tick may catch up [s]; beyond it the node drops time and warns.
@@ -73,7 +64,7 @@ class AgvSimNode(Node):
         self._warner = ThrottledWarner(self)
         self._bindings: dict[str, ConfigBinding[Any]] = {}
         self._sim_binding = ConfigBinding(self, SimConfig, on_change=lambda _c: self._reconfigure())
-        for attr, prefix, cls in SUB_CONFIGS:
+        for attr, (prefix, cls) in SUB_CONFIGS.items():
             self._bindings[attr] = ConfigBinding(self, cls, prefix,
                                                  on_change=lambda _c: self._reconfigure())
         cfg = self._combined_config()
@@ -214,7 +205,7 @@ class AgvSimNode(Node):
 
 def _sub_config_help() -> str:
     parts = []
-    for _attr, prefix, cls in SUB_CONFIGS:
+    for prefix, cls in SUB_CONFIGS.values():
         parts.append(f"{prefix[:-1]} parameters:\n" + parameter_help([cls], prefix))
     return "\n\n".join(parts)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,9 +13,15 @@ from agv_hw_sim.drive import DriveConfig
 from agv_hw_sim.encoders import EncoderConfig
 from agv_hw_sim.kinematics import integrate_wheel_angles
 from agv_hw_sim.lidar import LidarConfig, beam_angles, raycast, sensor_pose_in_map
-from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig, SimulationError
+from agv_hw_sim.sim_core import (
+    AgvSimulator,
+    CommandGate,
+    SimConfig,
+    SimulationError,
+    sim_config_from_parameters,
+)
 from agv_hw_sim.world import default_world
-from agv_msgs_py.config import ConfigError, config_from_mapping
+from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 
 DT = 0.005
 #: A scripted (duration [s], v [m/s], ω [rad/s]) sequence with a saturating segment.
@@ -158,3 +165,21 @@ def test_config_cross_checks() -> None:
         SimConfig(left_joint_name="wheel", right_joint_name="wheel")
     with pytest.raises(ConfigError, match="real_time_factor"):
         SimConfig(real_time_factor=0.0)
+
+
+def test_shipped_yaml_equals_the_defaults() -> None:
+    path = Path(__file__).resolve().parents[1] / "config" / "agv_sim.yaml"
+    cfg = sim_config_from_parameters(load_ros_parameters(str(path), "agv_sim"))
+    assert cfg == SimConfig()
+
+
+def test_parameters_nested_or_dotted() -> None:
+    a = sim_config_from_parameters({"seed": 4, "laser": {"rate_hz": 10.0}})
+    b = sim_config_from_parameters({"seed": 4, "laser.rate_hz": 10.0})
+    assert a == b and a.laser.rate_hz == 10.0 and a.seed == 4
+    with pytest.raises(ConfigError, match=r"laser\.rate_hz"):
+        sim_config_from_parameters({"laser.rate_hz": -1.0})
+    with pytest.raises(ConfigError, match=r"drive\.wheel_radius"):
+        sim_config_from_parameters({"drive": {"wheel_radius": 0.1}})
+    with pytest.raises(ConfigError, match="physics_rate"):
+        sim_config_from_parameters({"physics_rate": 100.0})

@@ -33,7 +33,8 @@ import struct
 import sys
 import warnings
 from collections import defaultdict
-from typing import IO, Any, Iterable, Iterator, NamedTuple, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from typing import IO, Any, NamedTuple, Self
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError as _LibMcapError
@@ -230,7 +231,7 @@ class McapWriter:
             self._sink = _UnbufferedSink(self.path)
         except OSError as exc:
             raise McapError(f"{self.path}: cannot create: {exc.strerror}") from None
-        from mcap import __version__ as mcap_version  # noqa: PLC0415
+        from mcap import __version__ as mcap_version
 
         self._writer = Writer(self._sink, chunk_size=chunk_size,  # type: ignore[arg-type]
                               compression=_COMPRESSION[compression])
@@ -241,7 +242,7 @@ class McapWriter:
         self.closed = False
 
     # context manager
-    def __enter__(self) -> McapWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -385,7 +386,7 @@ def _read_errors() -> tuple[type[BaseException], ...]:
     errs: list[type[BaseException]] = [_LibMcapError, ValueError, struct.error, KeyError,
                                        EOFError, UnicodeDecodeError, OSError]
     try:
-        import zstandard  # noqa: PLC0415
+        import zstandard
 
         errs.append(zstandard.ZstdError)
     except ImportError:  # pragma: no cover - zstandard is pinned
@@ -653,8 +654,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines = [
         f"file:      {summary['path']} ({summary['size_bytes'] / 1024:.1f} KiB, {state})",
         f"messages:  {summary['message_count']}",
-        f"duration:  {summary['duration_s']:.3f} s "
-        f"(log time {summary['start_ns'] * 1e-9:.3f} .. {summary['end_ns'] * 1e-9:.3f} s)",
+        (f"duration:  {summary['duration_s']:.3f} s "
+         f"(log time {summary['start_ns'] * 1e-9:.3f} .. {summary['end_ns'] * 1e-9:.3f} s)"),
     ]
     if summary["topics"]:
         w_topic = max(len("topic"), *(len(t) for t in summary["topics"]))

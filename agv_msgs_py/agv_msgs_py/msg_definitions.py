@@ -24,7 +24,8 @@ import functools
 import os
 import re
 import sys
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 from rosidl_parser import definition as idl
 
@@ -121,7 +122,7 @@ def _share_dirs() -> list[str]:
     return dirs
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _declared_constant_types(type_name: str) -> dict[str, str]:
     """Constant name → declared type from an installed ``.msg`` file, if one exists."""
     pkg, sub, name = type_name.split("/")
@@ -189,7 +190,7 @@ def dependencies_of(cls: type) -> list[type]:
     return list(seen.values())
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_definition(cls: type) -> str:
     """Complete ``ros2msg`` definition of ``cls`` as rosbag2 stores it in an MCAP schema."""
     parts = [own_definition(cls)]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +32,7 @@ from agv_msgs_py.config import ConfigError, param, validate_fields
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
+RealArray = npt.NDArray[np.floating[Any]]
 
 #: Largest scan span accepted [rad] (a full turn plus rounding).
 MAX_SCAN_SPAN_RAD = 2.0 * math.pi + 1e-6
@@ -75,10 +77,10 @@ class DetectorConfig:
         math.radians(10.0), "cluster: adaptive breakpoint angle lambda; the gap grows as "
         "r·sin(inc)/sin(lambda-inc), so surfaces seen at more than lambda stay one segment "
         "[rad]", min=0.02, max=1.5)
-    cluster_max_skipped_beams: int = param(1, "cluster: unknown (NaN, below min) beams bridged "
-                                           "inside a segment and between a segment and its "
-                                           "neighbour", min=0, max=10)
-    cluster_line_tolerance_m: float = param(0.03, "cluster: a candidate whose point continues "
+    max_skipped_beams: int = param(1, "Unknown beams (NaN, below min range) bridged inside a "
+                                   "rod and, in cluster mode, between a segment and its "
+                                   "neighbour", min=0, max=10)
+    cluster_line_tolerance_m: float = param(0.03, "cluster: a candidate whose edge point continues "
                                             "the line of the next two points within this is a "
                                             "wall end, not a rod [m] (0 disables)",
                                             min=0.0, max=1.0)
@@ -119,7 +121,7 @@ def validate_scan(n_ranges: int, angle_min: float, angle_max: float,
     if abs(steps - (n_ranges - 1)) > 0.5:
         raise ScanError("beam_count_mismatch",
                         f"{n_ranges} ranges but angle_min/max/increment imply "
-                        f"{int(round(steps)) + 1} beams")
+                        f"{round(steps) + 1} beams")
 
 
 def check_increment(angle_increment: float, n_ranges: int) -> None:
@@ -134,6 +136,8 @@ def check_increment(angle_increment: float, n_ranges: int) -> None:
 
 #: Stand-in for +inf in range arithmetic (keeps inf - inf out of the hot path) [m].
 _FAR_M = 1e9
+#: Shortest range ever taken as a return (0 is a common "invalid" filler) [m].
+_MIN_HIT_M = 1e-3
 
 
 def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
@@ -146,7 +150,7 @@ def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
     if not math.isfinite(angle_min):
         raise ScanError("bad_angles", f"non-finite angle_min {angle_min}")
     check_increment(angle_increment, r.size)
-    lo, hi = cfg.min_range_m, cfg.max_range_m
+    lo, hi = max(cfg.min_range_m, _MIN_HIT_M), cfg.max_range_m
     if scan_range_min is not None and math.isfinite(scan_range_min):
         lo = max(lo, scan_range_min)
     if scan_range_max is not None and math.isfinite(scan_range_max) and scan_range_max > lo:
@@ -162,8 +166,8 @@ def _half_angle(r_front: FloatArray, radius: float) -> FloatArray:
     return np.arcsin(np.minimum(radius / (r_front + radius), 1.0))
 
 
-def _rod_centres(r_mean: FloatArray, n_beams: IntArray, bearing: FloatArray,
-                 spacing_rad: FloatArray, radius: float) -> FloatArray:
+def _rod_centres(r_mean: FloatArray, n_beams: IntArray, bearing: RealArray,
+                 spacing_rad: RealArray, radius: float) -> FloatArray:
     """Rod centres (k, 2) [m] from the mean range and bearing of the beams that hit them.
 
     The centre lies along the mean bearing (the middle of the first and last beam: the
@@ -221,7 +225,8 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
       spike gives one landmark over all its beams;
     * a no-return neighbour (+inf, or beyond the range limit) made the difference
       undefined or depended on the driver's filler value; here it counts as +inf
-      (behind anything), and unknown neighbours (NaN, below min range) never fire.
+      (behind anything). Unknown neighbours (NaN, below min range) never fire, and up
+      to ``max_skipped_beams`` of them inside a rod are bridged when merging.
 
     Left as in the paper (so the cluster method is the default): a one-sided spike
     at any depth step — wall ends, box corners, door frames — is a landmark too.
@@ -243,15 +248,24 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     f = np.flatnonzero(spike)
     if f.size == 0:
         return np.zeros((0, 2))
-    link = np.abs(step) <= cfg.spike_merge_gap_m  # NaN -> False; far-far is not a hit
-    link &= hit[1:]
-    link &= hit[:-1]
+    if not (hit | far).all():
+        # unknown beams take the last known range (bridging at most max_skipped_beams)
+        idx = np.arange(n)
+        last_known = np.maximum.accumulate(np.where(hit | far, idx, 0))
+        rr = rr[last_known]
+        linkable = hit[last_known] & (idx - last_known <= cfg.max_skipped_beams)
+        step = rr[1:] - rr[:-1]
+    else:
+        linkable = hit
+    link = np.abs(step) <= cfg.spike_merge_gap_m
+    link &= linkable[1:]
+    link &= linkable[:-1]
     brk = np.flatnonzero(~link)
     run_start = np.concatenate(([0], brk + 1))
     run_end = np.concatenate((brk, [n - 1]))
     j = np.searchsorted(run_start, f, side="right") - 1
     a, b = run_start[j], run_end[j]
-    hit_r = np.where(hit, r, 0.0)
+    hit_r = np.where(linkable, rr, 0.0)
     r_mean = _segment_means(hit_r, a, b)
     span = (b - a) * angle_increment
     fits = span <= 2.0 * _half_angle(r_mean, cfg.rod_radius_m) + cfg.width_tolerance_m / r_mean
@@ -269,7 +283,7 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
 
 # --- cluster (default) -----------------------------------------------------------------
 def breakpoint_ratio(angle_increment: float, breakpoint_angle_rad: float) -> float:
-    """Adaptive breakpoint gap per metre of range, sin(Δφ)/sin(λ − Δφ) (Borges & Aldon 2004)."""
+    """Adaptive breakpoint gap per metre of range, sin(Δφ)/sin(λ-Δφ) (Borges & Aldon 2004)."""
     if breakpoint_angle_rad <= angle_increment:
         raise ScanError("bad_increment", f"angle_increment {angle_increment} rad is not below "
                         f"the breakpoint angle {breakpoint_angle_rad} rad")
@@ -282,7 +296,7 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     """Rod centres [m] (N, 2) by segmentation and shape tests (the default method).
 
     1. Unknown beams are dropped; hits i, j adjacent among the rest (at most
-       ``cluster_max_skipped_beams`` unknown beams between) are one segment when
+       ``max_skipped_beams`` unknown beams between) are one segment when
        ``|r_i - r_j| <= cluster_gap_m + min(r_i, r_j)·sin(Δφ)/sin(λ - Δφ)`` — a gap
        proportional to range (adaptive breakpoint, λ = ``cluster_breakpoint_angle_rad``).
     2. A segment must stand in front of both neighbouring beams: each neighbour is a
@@ -290,10 +304,11 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
        neighbour is hidden by too many unknown beams, is rejected (its extent is unknown).
     3. Width: the rod's angular diameter 2·asin(R/(r+R)) must cover the segment's first
        to last beam and fit between its two neighbours, within ``width_tolerance_m``.
-    4. Wall ends: a surface seen below λ breaks into one-beam segments whose nearest one
-       stands in front of both neighbours; a candidate whose edge point p0 and the next
-       two hits p1, p2 on a side are collinear (within ``cluster_line_tolerance_m``, p1
-       between, spacing |p0p1| <= 2·|p1p2|) continues a line and is rejected.
+    4. Wall ends: a surface seen below λ breaks into short segments whose nearest one
+       (at the wall's end) stands in front of both neighbours; a candidate whose edge
+       point and the next two hits on a side are collinear (the middle one within
+       ``cluster_line_tolerance_m`` of the line, along its beam, :func:`_on_line`)
+       continues a line and is rejected.
     5. Centre at the mean bearing, mean range + depth to the centre (:func:`_rod_centres`;
        known radius — a free circle fit is unstable on 1–6 points).
     """
@@ -330,15 +345,15 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     cut |= ~hp[1:]
     cut |= ~hp[:-1]
     if m < n:
-        cut |= (kp[1:] - kp[:-1]) > cfg.cluster_max_skipped_beams + 1
+        cut |= (kp[1:] - kp[:-1]) > cfg.max_skipped_beams + 1
     s = np.flatnonzero(hp[1:-1] & cut[:-1]) + 1  # segment starts (padded indices)
     e = np.flatnonzero(hp[1:-1] & cut[1:]) + 1  # segment ends
     # 2. in front of both neighbours (a hit neighbour in another segment is > gap away)
     ok = step[s - 1] < 0.0
     ok &= step[e] > 0.0
     if m < n:  # the neighbour must not hide behind too many unknown beams
-        ok &= (kp[s] - kp[s - 1] <= cfg.cluster_max_skipped_beams + 1)
-        ok &= (kp[e + 1] - kp[e] <= cfg.cluster_max_skipped_beams + 1)
+        ok &= (kp[s] - kp[s - 1] <= cfg.max_skipped_beams + 1)
+        ok &= (kp[e + 1] - kp[e] <= cfg.max_skipped_beams + 1)
     s, e = s[ok], e[ok]
     if s.size == 0:
         return np.zeros((0, 2))
@@ -350,16 +365,11 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     outer = kp[e + 1] - kp[s - 1]
     ok = (ke - ks) * angle_increment <= rod + tol
     ok &= outer * angle_increment >= rod - tol
-    # 4. wall ends (only short segments can be the near end of a grazing surface)
+    # 4. wall ends: is the hit beyond each edge on the line through its two neighbours?
     if cfg.cluster_line_tolerance_m > 0.0:
-        short = ok & (ke - ks <= 1)
-        right = np.flatnonzero(short & hp[e + 1])
-        left = np.flatnonzero(short & hp[s - 1])
-        if right.size or left.size:
-            ok[_continues_line(rp, hp, kp, angle_min, angle_increment,
-                               np.concatenate((right, left)),
-                               np.concatenate((e[right], s[left])), right.size,
-                               cfg.cluster_line_tolerance_m)] = False
+        wall = _on_line(rp, hp, kp, angle_increment, cfg.cluster_line_tolerance_m,
+                        np.concatenate((e + 1, s - 1)))
+        ok &= ~(wall[:s.size] | wall[s.size:])
     if not ok.all():
         s, e, ks, ke, outer = s[ok], e[ok], ks[ok], ke[ok], outer[ok]
         if s.size == 0:
@@ -370,38 +380,27 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
                         (0.5 * angle_increment) * outer, cfg.rod_radius_m)
 
 
-def _continues_line(rk: FloatArray, hk: npt.NDArray[np.bool_], kidx: IntArray,
-                    angle_min: float, angle_increment: float, label: IntArray,
-                    edge: IntArray, n_right: int, tol_m: float) -> list[int]:
-    """Labels of the edges whose point p0 and the next two hits p1, p2 outwards form a line.
+def _on_line(rp: FloatArray, hp: npt.NDArray[np.bool_], kp: IntArray, angle_increment: float,
+             tol_m: float, j: IntArray) -> npt.NDArray[np.bool_]:
+    """For padded beams j: hits j-1, j, j+1 are collinear within ``tol_m`` along beam j.
 
-    The first ``n_right`` edges look towards higher indices, the others lower. Indices
-    are into rk, hk (compressed, padded); ``kidx`` maps them to beams. p1 lies between
-    p0 and p2 whenever it is near their line (its bearing is between theirs), so the
-    test is: distance(p1, line p0p2) <= tol and |p0p1| <= 2·|p1p2| (evenly spaced
-    points, not a rod standing in front of a wall). A plain loop: there are only a few
-    candidates per scan, and scalar math beats numpy call overhead on them.
+    A line not through the origin is 1/r(θ) = A·cos(θ - θ0), so from beams j-1 and j+1
+    the line's range at θ_j is 1/r_L = (sin(θ_{j+1}-θ_j)/r_{j-1} + sin(θ_j-θ_{j-1})/r_{j+1})
+    / sin(θ_{j+1}-θ_{j-1}) (= (1/r_{j-1} + 1/r_{j+1}) / (2·cos Δφ) for equal spacing).
+    The residual r_j - r_L = r_j·r_L·(1/r_L - 1/r_j) ~ r_j²·(1/r_L - 1/r_j) is measured
+    along the beam, where the range noise is: a grazing wall gives ~sigma, a rod
+    standing Δ in front of a wall about Δ/2. Requires 1 <= j <= len - 2.
     """
-    walls = []
-    last = rk.size - 1
-    tol2 = tol_m * tol_m
-    for j, (lab, i0) in enumerate(zip(label.tolist(), edge.tolist())):
-        side = 1 if j < n_right else -1
-        i1, i2 = i0 + side, i0 + 2 * side
-        if i2 < 0 or i2 > last or not hk[i2]:
-            continue
-        pts = []
-        for i in (i0, i1, i2):
-            th = angle_min + angle_increment * float(kidx[i])
-            ri = float(rk[i])
-            pts.append((ri * math.cos(th), ri * math.sin(th)))
-        (x0, y0), (x1, y1), (x2, y2) = pts
-        ux, uy, vx, vy = x2 - x0, y2 - y0, x1 - x0, y1 - y0
-        cross = ux * vy - uy * vx
-        if (cross * cross <= tol2 * (ux * ux + uy * uy)
-                and vx * vx + vy * vy <= 4.0 * ((x2 - x1) ** 2 + (y2 - y1) ** 2)):
-            walls.append(lab)
-    return walls
+    jl, jr = j - 1, j + 1
+    r0, r1, r2 = rp[jl], rp[j], rp[jr]
+    dl, dr = kp[j] - kp[jl], kp[jr] - kp[j]
+    if np.all(dl == 1) and np.all(dr == 1):
+        inv_line = (1.0 / r0 + 1.0 / r2) * (0.5 / math.cos(angle_increment))
+    else:
+        inv_line = ((np.sin(dr * angle_increment) / r0 + np.sin(dl * angle_increment) / r2)
+                    / np.sin((dl + dr) * angle_increment))
+    resid = np.abs(inv_line - 1.0 / r1) * (r1 * r1)
+    return (resid <= tol_m) & hp[jl] & hp[j] & hp[jr]
 
 
 Detector = Callable[..., FloatArray]

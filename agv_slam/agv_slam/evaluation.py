@@ -177,14 +177,14 @@ def simulated_lap(seed: int = 0, *, keep_scans: bool = False,
         if (k + 1) % js_every == 0:
             record()
         if (k + 1) % scan_every == 0:
-            ranges = sim.scan()
+            ranges = sim.scan().astype(np.float32)  # as a LaserScan carries them
             pts = detect_landmarks(ranges, float(angles[0]), sim_cfg.laser.resolution_rad, det_cfg,
                                    scan_range_min=sim_cfg.laser.min_range_m,
                                    scan_range_max=sim_cfg.laser.max_range_m)
             det_stamps.append(sim.time_ns)
             dets.append(np.asarray(pts, dtype=float).reshape(-1, 2))
             if keep_scans:
-                scans.append(ranges.astype(np.float32))
+                scans.append(ranges)
     return LapData(np.array(stamps, dtype=np.int64), np.array(left), np.array(right),
                    np.array(lr), np.array(rr), np.array(poses),
                    np.array(det_stamps, dtype=np.int64), dets, world.rod_positions, scans)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from agv_msgs_py.conventions import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
+from agv_msgs_py.conventions import FRAME_LASER, LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
 
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
@@ -36,6 +36,10 @@ class SlamConfig:
                                   read_only=True)
     right_wheel_joint: str = param(RIGHT_WHEEL_JOINT, "Right wheel joint in /joint_states",
                                    read_only=True)
+    laser_frame: str = param(
+        FRAME_LASER, "frame_id of /landmarks taken at the laser mount; detections in "
+        "base_link are also accepted (moved by the mount pose), others are skipped "
+        "('' treats any frame as the laser)")
     laser_mount_x_m: float = param(robot.LASER_MOUNT_X_M, "Laser position x in base_link [m]",
                                    min=-10.0, max=10.0)
     laser_mount_y_m: float = param(robot.LASER_MOUNT_Y_M, "Laser position y in base_link [m]",

@@ -41,6 +41,7 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from agv_msgs_py.conventions import FRAME_BASE_LINK
 
 from agv_slam.ekf import EkfSlam, SlamError, range_bearing_from_points
 from agv_slam.slam_config import SlamConfig
@@ -53,6 +54,29 @@ _MAX_SUBSTEPS = 1000
 _MAX_PENDING_DETECTIONS = 256
 #: Angle slack added to the encoder plausibility bound (quantization, jitter) [rad].
 _ENCODER_SLACK_RAD = 0.02
+
+
+class FrameError(ValueError):
+    """Detections in a frame the pipeline cannot place (not the laser, not base_link)."""
+
+
+def detections_in_laser_frame(points: npt.ArrayLike, frame_id: str, config: SlamConfig
+                              ) -> FloatArray:
+    """(N, 2) detections in ``frame_id`` → laser frame (the frame policy of ``ekf_slam``).
+
+    The laser frame (or any frame when ``laser_frame`` is '') passes through; base_link
+    points are moved by the inverse laser mount pose; anything else raises FrameError.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if not config.laser_frame or frame_id == config.laser_frame:
+        return pts
+    if frame_id == FRAME_BASE_LINK:
+        yaw = config.laser_mount_yaw_rad
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = pts - (config.laser_mount_x_m, config.laser_mount_y_m)
+        return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    raise FrameError(f"landmarks in frame '{frame_id}', expected '{config.laser_frame}' or "
+                     f"'{FRAME_BASE_LINK}' (set laser_frame, '' accepts any)")
 
 
 @dataclass(frozen=True)
@@ -85,6 +109,30 @@ class PipelineStats:
     ambiguous: int = 0
     errors: int = 0
     dropped_pending: int = 0
+
+
+class MapPublishGate:
+    """When to publish the landmark map: on change, at most every ``period_s`` of stamps.
+
+    A new (or reset) landmark set is published at once. Stamp-based, so the node and
+    ``slam_offline`` publish the same map messages.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_ns = round(period_s * 1e9)
+        self._version = -1
+        self._n = -1
+        self._stamp = 0
+
+    def due(self, pipe: SlamPipeline) -> bool:
+        """True (and remembered as published) if ``pipe``'s map should be published now."""
+        if pipe.map_version == self._version:
+            return False
+        n, t = pipe.ekf.n_landmarks, pipe.map_stamp_ns
+        if n == self._n and self._stamp <= t < self._stamp + self.period_ns:
+            return False
+        self._version, self._n, self._stamp = pipe.map_version, n, t
+        return True
 
 
 class _Wheel(NamedTuple):

@@ -13,5 +13,5 @@ landmark_detector:
     spike_merge_gap_m: 0.1
     cluster_gap_m: 0.05
     cluster_breakpoint_angle_rad: 0.17453292519943295   # 10 deg
-    cluster_max_skipped_beams: 1
+    max_skipped_beams: 1
     cluster_line_tolerance_m: 0.03

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import math
 import timeit
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
-
-from agv_msgs_py.config import ConfigError, config_from_mapping
 from agv_msgs_py.geometry import transform_points
 from agv_slam.detector import (
     DetectorConfig,
@@ -24,6 +23,10 @@ from agv_slam.detector import (
     detect_spike,
     validate_scan,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agv_msgs_py.config import ConfigError, config_from_mapping
 
 N_BEAMS = 361
 INC = math.pi / 360.0  # 0.5 deg
@@ -285,7 +288,7 @@ def test_invalid_beams_are_ignored(method):
 
 
 def test_cluster_bridges_one_unknown_beam_but_not_a_hidden_neighbour():
-    cfg = DetectorConfig(cluster_max_skipped_beams=1)
+    cfg = DetectorConfig(max_skipped_beams=1)
     scene = Scene().rod(2.0, 0.0).wall(4.0, -3.0, 4.0, 3.0)
     r, ids = cast(scene)
     hits = np.flatnonzero(ids == 0)
@@ -337,7 +340,7 @@ def test_validate_scan():
     # float32 rounding of the message fields is tolerated
     validate_scan(361, float(np.float32(-math.pi / 2)), float(np.float32(math.pi / 2)),
                   float(np.float32(math.pi / 360)))
-    with pytest.raises(ScanError, match="361 ranges but .* imply 721 beams") as info:
+    with pytest.raises(ScanError, match=r"361 ranges but .* imply 721 beams") as info:
         validate_scan(361, -math.pi / 2, math.pi / 2, math.pi / 720)
     assert info.value.cause == "beam_count_mismatch"
     with pytest.raises(ScanError, match="no ranges"):
@@ -355,7 +358,7 @@ def test_config_validation():
         DetectorConfig(spike_threshold_m=0.2, spike_one_side_threshold_m=0.3)
     with pytest.raises(ConfigError, match="spike_merge_gap_m"):
         DetectorConfig(spike_merge_gap_m=0.3)
-    with pytest.raises(ConfigError, match="'method'.*not one of"):
+    with pytest.raises(ConfigError, match=r"'method'.*not one of"):
         DetectorConfig(method="hough")
     with pytest.raises(ConfigError, match="rod_diameter_m"):
         DetectorConfig(rod_diameter_m=-0.05)
@@ -457,18 +460,53 @@ def test_precision_recall_and_centre_error_per_method(clutter):
     assert np.percentile(err_c, 95) <= 0.03
 
 
-# --- speed -----------------------------------------------------------------------------
+# --- speed ---------------------------------------------------------------------------
 @pytest.mark.parametrize("method", METHODS)
 def test_vectorized_speed(method):
-    """Median time per 361-beam scan; the target is <= 100 us (bench/ measures it).
+    """Cost per scan barely grows with the beam count: no Python loop over beams.
 
-    The bound here is loose for a loaded CI machine but still fails a per-beam Python loop.
+    The same scene at 361 and 3601 beams (10x), timed interleaved (min of repeats, so a
+    loaded machine affects both alike): a per-beam loop would cost ~10x, numpy calls on
+    10x longer arrays well under 5x. The <= 100 us median target per 361-beam scan is
+    measured by bench/bench_detector.py; the absolute bound here is loose for CI.
     """
     rng = np.random.default_rng(3)
     scene, _ = random_scene(rng, clutter=True)
-    r = noisy(cast(scene)[0], 0.01, rng).astype(np.float32)
     cfg = DetectorConfig(method=method)
-    per = np.array(timeit.repeat(lambda: detect_landmarks(r, ANGLE_MIN, INC, cfg),
-                                 number=200, repeat=7)) / 200
-    print(f"\n{method}: median {np.median(per) * 1e6:.1f} us per scan")
-    assert np.median(per) < 400e-6
+    calls = []
+    for n in (N_BEAMS, 10 * (N_BEAMS - 1) + 1):
+        angles = np.linspace(ANGLE_MIN, -ANGLE_MIN, n)
+        r = noisy(cast(scene, angles=angles)[0], 0.01, rng).astype(np.float32)
+        inc = float(angles[1] - angles[0])
+        assert detect_landmarks(r, ANGLE_MIN, inc, cfg).shape[0] >= 5
+        calls.append(lambda r=r, inc=inc: detect_landmarks(r, ANGLE_MIN, inc, cfg))
+    best = [math.inf, math.inf]
+    for _ in range(15):
+        for k, fn in enumerate(calls):
+            best[k] = min(best[k], timeit.timeit(fn, number=20) / 20)
+    print(f"\n{method}: {best[0] * 1e6:.1f} us per 361-beam scan, "
+          f"{best[1] * 1e6:.1f} us per 3601-beam scan")
+    assert best[1] < 5.0 * best[0]
+    assert best[0] < 1e-3
+
+
+# --- robustness ------------------------------------------------------------------------
+_beam = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32),
+                  st.floats(min_value=0.0, max_value=12.0, width=32),
+                  st.sampled_from([0.0, 2.0, 2.01, 5.0, math.inf, -math.inf, math.nan]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(ranges=st.lists(_beam, min_size=0, max_size=400), method=st.sampled_from(METHODS),
+       min_range=st.sampled_from([0.0, 0.05, 1.0]))
+def test_any_ranges_give_finite_centres_within_the_range_limit(ranges, method, min_range):
+    cfg = DetectorConfig(method=method, min_range_m=min_range)
+    r = np.array(ranges, dtype=np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning from NaN/inf arithmetic either
+        pts = detect_landmarks(r, -1.0, 0.005, cfg)
+    assert pts.ndim == 2 and pts.shape[1] == 2
+    assert np.isfinite(pts).all()
+    dist = np.hypot(*pts.T)
+    assert np.all(dist <= cfg.max_range_m + cfg.rod_diameter_m)
+    assert np.all(dist >= min_range)

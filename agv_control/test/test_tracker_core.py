@@ -1,0 +1,281 @@
+"""TrackerCore: configuration checks, the safety state machine, closed loops with a unicycle."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from agv_control.limits import max_wheel_speed
+from agv_control.tracker_core import (
+    PoseSample,
+    Status,
+    TrackerConfig,
+    TrackerCore,
+    TrackerOutput,
+    build_trajectory,
+)
+from agv_control.trajectories import make_trajectory
+
+from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
+
+YAML = Path(__file__).resolve().parents[1] / "config" / "backstepping_tracker.yaml"
+ZERO_COV = np.zeros((3, 3))
+DT = 0.02  # 50 Hz
+
+
+def unicycle_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
+    """Exact integration of the unicycle with constant (v, ω) over dt."""
+    x, y, th = pose
+    if abs(w) < 1e-12:
+        return np.array([x + v * dt * math.cos(th), y + v * dt * math.sin(th), th])
+    return np.array([x + v / w * (math.sin(th + w * dt) - math.sin(th)),
+                     y - v / w * (math.cos(th + w * dt) - math.cos(th)), th + w * dt])
+
+
+def sample(t: float, pose: np.ndarray, v: float = 0.0, w: float = 0.0,
+           cov: np.ndarray = ZERO_COV) -> PoseSample:
+    return PoseSample(t, np.asarray(pose, dtype=float), cov, v, w)
+
+
+def run_closed_loop(core: TrackerCore, pose: np.ndarray, t_end: float, latency_ticks: int = 0
+                    ) -> tuple[list[TrackerOutput], np.ndarray, np.ndarray]:
+    """Drive a unicycle with the core at 50 Hz; the pose reaches the core ``latency_ticks`` late.
+
+    Returns the outputs, the true poses at each tick and the true position error w.r.t.
+    the reference published at that tick.
+    """
+    history = [(0.0, pose.copy(), 0.0, 0.0)]  # (stamp, pose, v, w) measured at stamp
+    outs, poses, errs = [], [], []
+    t = 0.0
+    while t < t_end:
+        stamp, p_meas, v_meas, w_meas = history[max(0, len(history) - 1 - latency_ticks)]
+        core.on_pose(sample(stamp, p_meas, v_meas, w_meas))
+        out = core.step(t)
+        assert out is not None
+        outs.append(out)
+        poses.append(pose.copy())
+        errs.append(math.hypot(out.reference.x - pose[0], out.reference.y - pose[1]))
+        pose = unicycle_arc(pose, out.v, out.w, DT)
+        t = round(t + DT, 9)
+        history.append((t, pose.copy(), out.v, out.w))
+    return outs, np.array(poses), np.array(errs)
+
+
+# --- configuration ---------------------------------------------------------------------------
+def test_shipped_yaml_is_the_default_config() -> None:
+    params = load_ros_parameters(str(YAML), "backstepping_tracker")
+    assert config_from_mapping(TrackerConfig, params) == TrackerConfig()
+    declared = {f.name for f in dataclasses.fields(TrackerConfig)}
+    assert declared - set(params) == {"waypoints"}  # an empty list cannot be written in rcl YAML
+
+
+@pytest.mark.parametrize(("changes", "match"), [
+    ({"max_wheel_speed_rad_s": 5.0}, r"'max_wheel_speed_rad_s'.*5\.83 rad/s"),
+    ({"ramp_accel_m_s2": 0.5, "max_linear_accel_m_s2": 0.4}, "'max_linear_accel_m_s2'"),
+    ({"k2": 0.0}, "'k2': must be > 0"),
+    ({"k1": -1.0}, "'k1'.*below the minimum"),
+    ({"k3": math.inf}, "'k3': must be finite"),
+    ({"corner_radius_m": 3.5}, "'corner_radius_m'"),
+    ({"trajectory": "spiral"}, "'trajectory'"),
+    ({"trajectory": "waypoints"}, "'waypoints'.*>= 2 points"),
+])
+def test_contradictory_or_bad_parameters_are_refused(changes: dict[str, object],
+                                                     match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        TrackerConfig(**changes)  # type: ignore[arg-type]
+
+
+def test_runtime_gain_change_revalidates() -> None:
+    cfg = TrackerConfig()
+    assert dataclasses.replace(cfg, k1=3.0).k1 == 3.0
+    with pytest.raises(ConfigError, match="'k2'"):
+        dataclasses.replace(cfg, k2=-1.0)
+
+
+# --- state machine ------------------------------------------------------------------------------
+def line_core(**changes: object) -> TrackerCore:
+    cfg = TrackerConfig(**{"trajectory": "line", "length_m": 5.0, **changes})  # type: ignore[arg-type]
+    return TrackerCore(cfg)
+
+
+def test_waits_for_a_pose_then_starts_the_trajectory() -> None:
+    core = line_core()
+    out = core.step(10.0)
+    assert out is not None and out.status is Status.WAITING and (out.v, out.w) == (0.0, 0.0)
+    assert core.step(10.0) is None  # the clock did not advance: no-op
+    core.on_pose(sample(10.0, [0.0, 0.0, 0.0]))
+    out = core.step(10.02)
+    assert out is not None and out.status is Status.TRACKING and out.trajectory_time_s == 0.0
+    out = core.step(10.04)
+    assert out is not None and out.trajectory_time_s == pytest.approx(0.02)
+    assert out.v > 0.0
+
+
+def test_start_delay() -> None:
+    core = line_core(start_delay_s=1.0)
+    core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
+    for t in (0.0, 0.5, 0.98):
+        core.on_pose(sample(t, [0.0, 0.0, 0.0]))
+        out = core.step(t)
+        assert out is not None and out.status is Status.START_DELAY and out.v == 0.0
+    core.on_pose(sample(1.02, [0.0, 0.0, 0.0]))
+    out = core.step(1.02)
+    assert out is not None and out.status is Status.TRACKING
+    assert out.trajectory_time_s == pytest.approx(0.02)
+
+
+def test_stale_pose_stops_at_once_pauses_and_resumes_without_jump() -> None:
+    core = line_core()
+    t = 0.0
+    for _ in range(200):  # 4 s of fresh poses exactly on the reference (cruising by then)
+        out = core.step(t)
+        assert out is not None
+        ref = out.reference
+        core.on_pose(sample(t, ref.pose, ref.v, ref.w))
+        t = round(t + DT, 9)
+    last_pose_t = round(t - DT, 9)
+    outs = []
+    for _ in range(30):  # no more poses
+        out = core.step(t)
+        assert out is not None
+        outs.append((t, out))
+        t = round(t + DT, 9)
+    stale = [(ts, o) for ts, o in outs if o.status is not Status.TRACKING]
+    tracking = [o for _, o in outs if o.status is Status.TRACKING]
+    assert stale and tracking and tracking[-1].v > 0.0
+    assert all(o.status is Status.STALE and (o.v, o.w) == (0.0, 0.0) for _, o in stale)
+    first_zero_t = stale[0][0]
+    assert first_zero_t - last_pose_t <= core.config.pose_timeout_s + DT + 1e-9
+    paused = tracking[-1].trajectory_time_s
+    assert all(o.trajectory_time_s == paused for _, o in stale)  # time paused
+    # fresh pose again: trajectory time continues from where it paused and the reference
+    # restarts from rest, accelerating like the trajectory's own ramps (λ: 0 → 1)
+    cfg = core.config
+    v_cruise = core.trajectory.sample(paused).v
+    ramp_s = math.pi * v_cruise / (2 * cfg.ramp_accel_m_s2)
+    pose = core.trajectory.sample(paused).pose
+    ref_v, taus = [], [paused]
+    for _ in range(int(ramp_s / DT) + 10):
+        core.on_pose(sample(t, pose, 0.0, 0.0))
+        out = core.step(t)
+        assert out is not None and out.status is Status.TRACKING
+        ref_v.append(out.reference.v)
+        taus.append(out.trajectory_time_s)
+        pose = out.reference.pose  # the AGV follows perfectly
+        t = round(t + DT, 9)
+    assert ref_v[0] < 0.01 * v_cruise
+    assert ref_v[-1] == pytest.approx(core.trajectory.sample(taus[-1]).v)  # λ back to 1
+    assert np.max(np.diff(ref_v)) <= cfg.ramp_accel_m_s2 * DT * 1.001
+    assert np.all(np.diff(taus) > 0) and taus[1] - paused < 0.01 * DT
+
+
+def test_non_finite_and_lost_poses_stop_immediately() -> None:
+    core = line_core(max_pose_covariance_trace=0.5)
+    core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
+    assert core.step(0.0).status is Status.TRACKING  # type: ignore[union-attr]
+    assert core.on_pose(sample(0.02, [math.nan, 0.0, 0.0])) is Status.INVALID
+    out = core.step(0.02)
+    assert out is not None and out.status is Status.INVALID and (out.v, out.w) == (0.0, 0.0)
+    assert core.on_pose(sample(0.04, [0.0, 0.0, 0.0], v=math.inf)) is Status.INVALID
+    assert core.on_pose(sample(0.04, [0.0, 0.0, 0.0], cov=np.diag([0.3, 0.3, 0.01]))) is Status.LOST
+    out = core.step(0.04)
+    assert out is not None and out.status is Status.LOST and out.v == 0.0
+    assert core.on_pose(sample(0.06, [0.0, 0.0, 0.0], cov=np.diag([0.1, 0.1, 0.01]))) \
+        is Status.TRACKING
+    assert core.step(0.06).status is Status.TRACKING  # type: ignore[union-attr]
+
+
+def test_latency_compensation_propagates_the_pose_with_its_twist() -> None:
+    for on in (True, False):
+        core = line_core(latency_compensation=on)
+        core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
+        core.step(0.0)
+        # pose 0.1 s old, driving +x at 0.5 m/s: now it is 5 cm further
+        core.on_pose(sample(0.9, [0.2, 0.0, 0.0], v=0.5, w=0.0))
+        out = core.step(1.0)
+        assert out is not None and out.error is not None
+        expected_x = 0.25 if on else 0.2
+        assert out.error[0] == pytest.approx(out.reference.x - expected_x, abs=1e-12)
+
+
+def test_brakes_within_the_acceleration_limit_at_the_end_and_holds_zero() -> None:
+    core = line_core(length_m=1.0)
+    duration = core.trajectory.duration_s
+    t, outs = 0.0, []
+    while t < duration + 1.5:
+        # the AGV "is" 0.3 m behind the reference: the command stays well above zero
+        ref = core.trajectory.sample(outs[-1].trajectory_time_s if outs else 0.0)
+        core.on_pose(sample(t, ref.pose - np.array([0.3, 0.0, 0.0])))
+        out = core.step(t)
+        assert out is not None
+        outs.append(out)
+        t = round(t + DT, 9)
+    fin = [o for o in outs if o.status is Status.FINISHED]
+    assert fin, "trajectory never finished"
+    i0 = outs.index(fin[0])
+    v = np.array([o.v for o in outs[i0 - 1:]])
+    assert v[0] == pytest.approx(0.3 * core.config.k1, rel=0.05)  # moving when the end came
+    assert np.all(np.diff(v) <= 1e-12)
+    assert np.max(np.abs(np.diff(v))) <= core.config.max_linear_accel_m_s2 * DT + 1e-12
+    assert v[-1] == 0.0 and all(o.w == 0.0 for o in outs[-10:])
+
+
+# --- closed loops ---------------------------------------------------------------------------------
+def test_default_loop_with_perfect_pose_tracks_to_the_millimetre() -> None:
+    """The only transients are at the line/arc joints, where ω_r steps by V/r_c = 0.33 rad/s
+    and the angular acceleration limit spreads the step (about 1 mm there)."""
+    core = TrackerCore(TrackerConfig())
+    outs, poses, errs = run_closed_loop(core, core.trajectory.start_pose(),
+                                        core.trajectory.duration_s + 1.0)
+    assert outs[-1].status is Status.FINISHED and outs[-1].v == 0.0
+    assert np.max(errs) < 1.5e-3
+    assert np.sqrt(np.mean(errs**2)) < 0.5e-3
+    assert math.hypot(*(poses[-1][:2] - core.trajectory.start_pose()[:2])) < 1e-3
+
+
+def test_initial_offset_converges_through_the_core() -> None:
+    core = TrackerCore(TrackerConfig(trajectory="figure_eight", length_m=10.0, width_m=5.0))
+    start = core.trajectory.start_pose() + np.array([0.4, -0.3, 0.8])
+    outs, _, errs = run_closed_loop(core, start, 40.0)
+    times = np.array([o.trajectory_time_s for o in outs])
+    assert errs[0] > 0.4
+    assert np.max(errs[times > 20.0]) < 1e-3
+    peak = max(max_wheel_speed(o.v, o.w, 0.1, 0.25) for o in outs)
+    assert peak <= core.config.max_wheel_speed_rad_s + 1e-9
+    dv = np.abs(np.diff([o.v for o in outs]))
+    assert np.max(dv) <= core.config.max_linear_accel_m_s2 * DT + 1e-12
+
+
+def test_latency_compensation_helps_with_a_late_pose() -> None:
+    """Pose one tick (20 ms) late: uncompensated the AGV lags ~V·20 ms = 1 cm; propagated with
+    its own twist the error stays well below a millimetre."""
+    worst = {}
+    for on in (True, False):
+        core = TrackerCore(TrackerConfig(trajectory="figure_eight", latency_compensation=on))
+        _, _, errs = run_closed_loop(core, core.trajectory.start_pose(), 40.0, latency_ticks=1)
+        worst[on] = float(np.max(errs))
+    assert worst[True] < 0.2e-3
+    assert worst[False] > 5e-3
+
+
+def test_saturation_keeps_wheel_limits_on_a_too_demanding_trajectory() -> None:
+    """1.5 m/s on a 0.5 m circle needs 22.5 rad/s per wheel: commands stay within 12 rad/s,
+    the AGV still turns on the reference's curvature (scaled V and ω), only slower."""
+    cfg = TrackerConfig(trajectory="circle", radius_m=0.5)
+    demanding = make_trajectory("circle", radius_m=0.5, cruise_speed_m_s=1.5, ramp_accel_m_s2=0.5)
+    core = TrackerCore(cfg, trajectory=demanding)
+    outs, poses, _ = run_closed_loop(core, demanding.start_pose(), 8.0)
+    peaks = [max_wheel_speed(o.v, o.w, cfg.wheel_radius_m, cfg.half_separation_m) for o in outs]
+    assert max(peaks) <= cfg.max_wheel_speed_rad_s + 1e-9
+    assert max(peaks) == pytest.approx(cfg.max_wheel_speed_rad_s)  # the limit was reached
+    assert min(o.saturation_scale for o in outs) < 0.65
+    radius = np.hypot(poses[:, 0], poses[:, 1])
+    assert np.all(np.abs(radius - 0.5) < 0.25)  # still circling about the centre
+
+
+def test_build_trajectory_uses_the_config() -> None:
+    tr = build_trajectory(TrackerConfig(trajectory="circle", radius_m=2.0, laps=2))
+    assert tr.length_m == pytest.approx(8 * math.pi)

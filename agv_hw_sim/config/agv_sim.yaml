@@ -1,0 +1,41 @@
+# Shipped defaults of the `agv_sim` node (agv_hw_sim.sim_node); equal to the defaults of
+# agv_hw_sim.sim_core.SimConfig and its sub-configurations (checked by test_sim_core.py).
+# Use: ros2 run agv_hw_sim agv_sim --ros-args --params-file <this file>
+# Sub-configurations are ROS parameters with a prefix: drive.*, encoder.*, laser.*.
+agv_sim:
+  ros__parameters:
+    # timing: the sim publishes /clock and is the time source (it never uses sim time)
+    physics_rate_hz: 200.0        # physics step in sim time [Hz]
+    joint_states_rate_hz: 50.0    # /joint_states and /ground_truth [Hz]
+    real_time_factor: 1.0         # sim seconds per wall second
+    publish_clock: true           # false: stamps follow the system clock
+    cmd_timeout_s: 0.5            # brake to zero without /cmd_vel for this long [s]
+    use_twist_stamped: false      # true: /cmd_vel is geometry_msgs/TwistStamped
+    left_joint_name: left_wheel_joint
+    right_joint_name: right_wheel_joint
+    # start of the demo loop (rounded rectangle, counter-clockwise from (0, -3))
+    initial_x_m: 0.0
+    initial_y_m: -3.0
+    initial_yaw_rad: 0.0
+    seed: 0                       # noise generators (LMS, encoder slip)
+    world_file: ""                # "" = built-in hall, agv_hw_sim/worlds/default_world.yaml
+    drive:
+      wheel_radius_m: 0.1         # r, paper Eq. (1)
+      wheel_separation_m: 0.5     # 2s, paper Eq. (1)
+      max_wheel_speed_rad_s: 12.0 # 1.2 m/s at the rim
+      max_wheel_accel_rad_s2: 20.0
+      motor_time_constant_s: 0.05 # first-order lag
+    encoder:
+      ticks_per_rev: 4096
+      slip_sigma: 0.0             # relative slip per physics step
+    laser:
+      fov_rad: 3.141592653589793  # 180 deg ahead
+      resolution_rad: 0.008726646259971648  # 0.5 deg -> 361 beams
+      min_range_m: 0.05
+      max_range_m: 20.0
+      range_sigma_m: 0.01         # Gaussian range noise
+      dropout_probability: 0.0
+      mount_x_m: 0.45             # LMS at the front of the 1.0 m AGV
+      mount_y_m: 0.0
+      mount_yaw_rad: 0.0
+      rate_hz: 25.0

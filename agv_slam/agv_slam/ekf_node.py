@@ -1,0 +1,189 @@
+"""``ekf_slam`` node: /joint_states + /landmarks → /slam/odom, /slam/landmarks, markers, path.
+
+A thin node around :class:`agv_slam.slam_pipeline.SlamPipeline` (the same code as
+``slam_offline``): messages are converted with ``agv_msgs_py.conversions`` and fed to
+the pipeline, whose timing policy is documented in :mod:`agv_slam.slam_pipeline`.
+
+* ``/slam/odom`` (nav_msgs/Odometry, ``map`` → ``base_link``) after every accepted joint
+  state, stamped with it: pose and the 3×3 (x, y, yaw) block of P in the 6×6 slots,
+  twist from the wheel speeds.
+* ``/slam/landmarks`` (PoseArray in ``map``) when the map changed — at once for a new
+  landmark, else at most at ``publish_rate_hz`` (by stamps) — stamped with the detection
+  that changed it.
+* ``/slam/markers`` (rods + ``marker_n_sigma`` ellipses) and ``/slam/path`` (the last
+  ``path_max_length`` poses, one every ``path_min_spacing_m``) at ``publish_rate_hz``.
+
+/landmarks may come from any detector: points in the laser frame, or in base_link
+(moved by the mount pose); other frames are skipped with a warning.
+
+A restarted ``ekf_slam`` starts fresh: empty map, robot at the ``initial_*`` pose
+parameters with their covariance; the first joint state only sets the wheel-angle
+reference. (Nothing is persisted; re-run ``slam_offline`` on a bag to rebuild a map.)
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from agv_msgs_py.conventions import (
+    FRAME_BASE_LINK,
+    FRAME_MAP,
+    TOPIC_JOINT_STATES,
+    TOPIC_LANDMARKS,
+    TOPIC_SLAM_LANDMARKS,
+    TOPIC_SLAM_MARKERS,
+    TOPIC_SLAM_ODOM,
+    TOPIC_SLAM_PATH,
+    qos_for_topic,
+)
+from agv_msgs_py.conversions import (
+    ConversionError,
+    landmark_array_to_points,
+    make_header,
+    make_landmark_array,
+    make_landmark_markers,
+    make_odometry,
+    make_path,
+    stamp_to_ns,
+    wheel_state,
+)
+from agv_msgs_py.node_runtime import ThrottledWarner, run_node
+from agv_msgs_py.parameters import ConfigBinding
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from agv_msgs_py import robot
+from agv_slam.slam_config import SlamConfig
+from agv_slam.slam_pipeline import (
+    FrameError,
+    MapPublishGate,
+    PoseEstimate,
+    SlamPipeline,
+    detections_in_laser_frame,
+)
+
+NODE_NAME = "ekf_slam"
+
+
+def odometry_from_estimate(est: PoseEstimate) -> Odometry:
+    """/slam/odom message of an estimate (map → base_link)."""
+    return make_odometry(est.stamp_ns, FRAME_MAP, FRAME_BASE_LINK, est.pose, est.covariance,
+                         est.linear_velocity, est.angular_velocity)
+
+
+def landmarks_message(pipe: SlamPipeline) -> PoseArray:
+    """/slam/landmarks: the confirmed landmarks in map, stamped with the last map change."""
+    pts, _ = pipe.landmark_map()
+    return make_landmark_array(make_header(pipe.map_stamp_ns, FRAME_MAP), pts)
+
+
+class EkfSlamNode(Node):
+    """EKF-SLAM from wheel encoders and landmark detections (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self._binding = ConfigBinding(self, SlamConfig, on_change=self._on_config)
+        cfg = self._binding.config
+        self._pipe = SlamPipeline(cfg)
+        self._warner = ThrottledWarner(self)
+        self._map_gate = MapPublishGate(1.0 / cfg.publish_rate_hz)
+        self._resets = 0
+        self._path: deque[tuple[int, np.ndarray]] = deque(maxlen=cfg.path_max_length)
+        self._last: PoseEstimate | None = None
+        self._pub_odom = self.create_publisher(Odometry, TOPIC_SLAM_ODOM,
+                                               qos_for_topic(TOPIC_SLAM_ODOM))
+        self._pub_lms = self.create_publisher(PoseArray, TOPIC_SLAM_LANDMARKS,
+                                              qos_for_topic(TOPIC_SLAM_LANDMARKS))
+        self._pub_markers = self.create_publisher(MarkerArray, TOPIC_SLAM_MARKERS,
+                                                  qos_for_topic(TOPIC_SLAM_MARKERS))
+        self._pub_path = self.create_publisher(Path, TOPIC_SLAM_PATH,
+                                               qos_for_topic(TOPIC_SLAM_PATH))
+        self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_states,
+                                 qos_for_topic(TOPIC_JOINT_STATES))
+        self.create_subscription(PoseArray, TOPIC_LANDMARKS, self._on_landmarks,
+                                 qos_for_topic(TOPIC_LANDMARKS))
+        self.create_timer(1.0 / cfg.publish_rate_hz, self._on_timer)
+        self.get_logger().info(
+            f"EKF-SLAM from {TOPIC_JOINT_STATES} ({cfg.left_wheel_joint}, "
+            f"{cfg.right_wheel_joint}) and {TOPIC_LANDMARKS}; starting fresh at "
+            f"({cfg.initial_x_m:.3f}, {cfg.initial_y_m:.3f}, {cfg.initial_yaw_rad:.3f})")
+
+    @property
+    def pipeline(self) -> SlamPipeline:
+        return self._pipe
+
+    def _on_config(self, cfg: SlamConfig) -> None:
+        self._pipe.set_config(cfg)
+        if self._path.maxlen != cfg.path_max_length:
+            self._path = deque(self._path, maxlen=cfg.path_max_length)
+
+    def _flush_warnings(self) -> None:
+        for cause, message in self._pipe.drain_warnings():
+            self._warner.warn(cause, message)
+        if self._pipe.stats.resets != self._resets:
+            self._resets = self._pipe.stats.resets
+            self._path.clear()
+
+    def _publish_map_if_changed(self) -> None:
+        if self._pipe.map_version != self._map_version:
+            self._map_gate = MapPublishGate(1.0 / cfg.publish_rate_hz)
+            self._pub_lms.publish(landmarks_message(self._pipe))
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        cfg = self._binding.config
+        try:
+            ws = wheel_state(msg, cfg.left_wheel_joint, cfg.right_wheel_joint)
+        except ConversionError as exc:
+            self._warner.warn("bad_joint_states", f"skipping joint_states: {exc}")
+            return
+        est = self._pipe.on_wheel_state(ws.stamp_ns, ws.left_position, ws.right_position,
+                                        ws.left_velocity, ws.right_velocity)
+        self._flush_warnings()
+        if est is not None:
+            self._pub_odom.publish(odometry_from_estimate(est))
+            self._remember(est)
+        self._publish_map_if_changed()
+
+    def _on_landmarks(self, msg: PoseArray) -> None:
+        try:
+            pts = detections_in_laser_frame(landmark_array_to_points(msg), msg.header.frame_id,
+                                            self._binding.config)
+        except FrameError as exc:
+            self._warner.warn("wrong_frame", f"skipping landmarks: {exc}")
+            return
+        self._pipe.on_landmarks(stamp_to_ns(msg.header.stamp), pts)
+        self._flush_warnings()
+        self._publish_map_if_changed()
+
+    def _remember(self, est: PoseEstimate) -> None:
+        self._last = est
+        spacing = self._binding.config.path_min_spacing_m
+        if not self._path or float(np.hypot(*(est.pose[:2] - self._path[-1][1][:2]))) >= spacing:
+            self._path.append((est.stamp_ns, est.pose.copy()))
+
+    def _on_timer(self) -> None:
+        if self._last is None:
+            return
+        stamp = self._last.stamp_ns
+        if self._path:
+            stamps = [t for t, _ in self._path]
+            poses = np.array([p for _, p in self._path])
+            self._pub_path.publish(make_path(stamp, FRAME_MAP, poses, stamps))
+        pts, covs = self._pipe.landmark_map()
+        self._pub_markers.publish(make_landmark_markers(
+            stamp, FRAME_MAP, pts, covs, n_sigma=self._binding.config.marker_n_sigma,
+            namespace="slam_landmarks", rod_diameter_m=robot.ROD_DIAMETER_M))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ekf_slam``."""
+    return run_node(EkfSlamNode, executable=NODE_NAME, description=__doc__ or "",
+                    configs=[SlamConfig], argv=args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

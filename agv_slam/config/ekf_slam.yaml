@@ -1,0 +1,38 @@
+# Shipped defaults of the ekf_slam node (agv_slam.slam_config.SlamConfig); slam_offline reads
+# the same section. `ekf_slam --help` lists every parameter with its range.
+ekf_slam:
+  ros__parameters:
+    wheel_radius_m: 0.1                     # Wheel radius r
+    wheel_separation_m: 0.5                 # Distance between the wheels, 2s
+    left_wheel_joint: left_wheel_joint      # Left wheel joint in /joint_states
+    right_wheel_joint: right_wheel_joint    # Right wheel joint in /joint_states
+    laser_frame: laser                      # /landmarks frame ('' = any; base_link ok)
+    laser_mount_x_m: 0.45                   # Laser position x in base_link
+    laser_mount_y_m: 0.0                    # Laser position y in base_link
+    laser_mount_yaw_rad: 0.0                # Laser yaw in base_link
+    wheel_noise_var_per_rad: 0.00025        # [rad^2/rad] wheel-increment variance per rad turned
+    wheel_noise_floor_rad: 0.0005           # [rad] std floor of every wheel increment
+    range_sigma_m: 0.015                    # [m]
+    bearing_sigma_rad: 0.005                # [rad]
+    joseph_update: false                    # Joseph-form covariance update
+    association_gate_chi2: 9.21034037197618 # chi^2(2 dof) 99 % association gate
+    new_landmark_chi2: 30.0                 # chi^2 beyond which a detection is new
+    min_landmark_separation_m: 0.1          # A new candidate closer than this to a landmark
+    min_sightings: 3                        # before a tentative enters the state
+    tentative_radius_m: 0.15                # Radius matching a detection to a tentative
+    tentative_timeout_s: 2.0                # A tentative not seen for this long is dropped
+    max_landmarks: 1000                     # Landmarks the state may hold
+    initial_landmark_capacity: 32           # Preallocated landmark slots
+    initial_x_m: 0.0                        # Initial x in map
+    initial_y_m: 0.0                        # Initial y in map
+    initial_yaw_rad: 0.0                    # Initial yaw in map
+    initial_sigma_xy_m: 0.001               # Initial position standard deviation
+    initial_sigma_yaw_rad: 0.001            # Initial yaw standard deviation
+    detection_latency_s: 0.1                # [s] see agv_slam.slam_pipeline (timing policy)
+    max_predict_step_s: 0.1                 # A longer joint-state gap is predicted in steps
+    max_plausible_wheel_speed_rad_s: 24.0   # faster = encoder reset/jump -> resync
+    time_jump_reset_s: 1.0                  # [s] a bigger step back in time resets
+    path_max_length: 2000                   # Poses kept in /slam/path
+    path_min_spacing_m: 0.05                # Distance between stored path poses
+    publish_rate_hz: 2.0                    # Rate of /slam/path and /slam/markers
+    marker_n_sigma: 2.0                     # Landmark ellipses in /slam/markers

@@ -1,0 +1,162 @@
+"""slam_offline: same pipeline as the node, deterministic output, clean failures."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from agv_hw_sim.lidar import LidarConfig
+from agv_msgs_py.conventions import FRAME_LASER, LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
+from agv_msgs_py.conversions import make_joint_state, make_scan, odometry_to_planar
+from agv_msgs_py.mcap_io import McapWriter, deserialize, read_messages
+from agv_slam.detector import DetectorConfig
+from agv_slam.offline import main, replay
+
+from agv_slam import evaluation as ev
+
+MS = 1_000_000
+
+
+@pytest.fixture(scope="module")
+def lap() -> ev.LapData:
+    return ev.simulated_lap(seed=1, keep_scans=True)
+
+
+@pytest.fixture(scope="module")
+def bag(lap: ev.LapData, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bag as `record` writes it: log time = receive time a little after the stamp."""
+    path = tmp_path_factory.mktemp("bags") / "lap.mcap"
+    las = LidarConfig()
+    events = []
+    for k, t in enumerate(lap.wheel_stamps_ns):
+        msg = make_joint_state(int(t), [LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT],
+                               [lap.left[k], lap.right[k]], [lap.left_rate[k], lap.right_rate[k]])
+        events.append((int(t) + 2 * MS, "/joint_states", msg))
+    for k, t in enumerate(lap.det_stamps_ns):
+        msg = make_scan(int(t), FRAME_LASER, lap.scans[k], las.angle_min_rad, las.resolution_rad,
+                        las.min_range_m, las.max_range_m, scan_time=1.0 / las.rate_hz)
+        events.append((int(t) + 1 * MS, "/scan", msg))
+    events.sort(key=lambda e: (e[0], e[1]))
+    with McapWriter(path) as w:
+        for log_ns, topic, msg in events:
+            w.write_message(topic, msg, log_ns)
+    return path
+
+
+def _odom(path: Path) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    poses, covs, stamps = [], [], []
+    for bm in read_messages(path, topics=["/slam/odom"]):
+        p = odometry_to_planar(deserialize(bm))
+        poses.append(p.pose)
+        covs.append(p.covariance)
+        stamps.append(p.stamp_ns)
+    return np.array(poses), np.array(covs), stamps
+
+
+def test_replay_is_the_pipeline_and_meets_accuracy(lap: ev.LapData, bag: Path,
+                                                   tmp_path: Path) -> None:
+    cfg = ev.lap_config()
+    out = tmp_path / "out.mcap"
+    res = replay(str(bag), str(out), cfg, DetectorConfig())
+    assert res.landmark_source == "scan"
+    poses, covs, stamps = _odom(out)
+    assert stamps == [int(t) for t in lap.wheel_stamps_ns]
+    ref = ev.run_pipeline(lap, cfg)  # detections computed in the lap generator
+    assert np.allclose(poses, ref.poses, atol=1e-12)
+    assert np.allclose(covs, ref.covariances, atol=1e-15)
+    assert ev.position_rmse(poses, lap.true_poses) <= 0.03
+    lms = [deserialize(b) for b in read_messages(out, topics=["/slam/landmarks"])]
+    assert lms and len(lms[-1].poses) == ref.landmarks.shape[0] == res.n_landmarks
+    n_landmark_msgs = sum(1 for _ in read_messages(out, topics=["/landmarks"]))
+    assert n_landmark_msgs == lap.det_stamps_ns.size
+    print(f"slam_offline speed: {res.speed_x_real_time:.0f}x real time "
+          f"({res.bag_duration_s:.1f} s in {res.wall_s:.2f} s)")
+
+
+def test_same_input_gives_byte_identical_output(bag: Path, tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    assert main([str(bag), str(a)]) == 0
+    assert main([str(bag), str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_recorded_landmarks_give_the_same_estimate_as_the_scans(bag: Path, tmp_path: Path
+                                                                ) -> None:
+    from_scan = tmp_path / "scan.mcap"
+    replay(str(bag), str(from_scan), ev.lap_config(), DetectorConfig())
+    # A bag with /joint_states and the detector's /landmarks only (no scans).
+    lm_bag = tmp_path / "landmarks_only.mcap"
+    with McapWriter(lm_bag) as w:
+        msgs = list(read_messages(bag, topics=["/joint_states"]))
+        msgs += list(read_messages(from_scan, topics=["/landmarks"]))
+        for bm in sorted(msgs, key=lambda m: (m.log_time_ns, m.topic)):
+            w.add_topic(bm.topic, bm.type_name)
+            w.write_serialized(bm.topic, bm.data, bm.log_time_ns, bm.publish_time_ns)
+    out = tmp_path / "bag.mcap"
+    res = replay(str(lm_bag), str(out), ev.lap_config(), DetectorConfig())
+    assert res.landmark_source == "bag"
+    assert np.array_equal(_odom(out)[0], _odom(from_scan)[0])
+
+
+def test_cli_prints_throughput(bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                               ) -> None:
+    assert main([str(bag), str(tmp_path / "o.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert "x real time" in text and "landmarks" in text
+
+
+def test_throughput_target(bag: Path, tmp_path: Path) -> None:
+    """Issue 6: slam_offline ≥ 200× real time on the default 25 Hz LMS + 50 Hz encoders."""
+    best = max(replay(str(bag), str(tmp_path / f"t{k}.mcap"), ev.lap_config(),
+                      DetectorConfig()).speed_x_real_time for k in range(2))
+    assert best >= 200.0, f"{best:.0f}x real time"
+
+
+def test_missing_or_corrupt_input_is_one_line_and_exit_1(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    assert main([str(tmp_path / "nope.mcap"), str(tmp_path / "o.mcap")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("slam_offline: error:") and "\n" not in err
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"this is not an mcap file at all" * 10)
+    assert main([str(garbage), str(tmp_path / "o.mcap")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("slam_offline: error:") and "\n" not in err
+
+
+def test_bag_without_joint_states_is_refused(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "scans_only.mcap"
+    las = LidarConfig()
+    with McapWriter(p) as w:
+        w.write_message("/scan", make_scan(0, FRAME_LASER, np.full(las.beam_count, math.inf),
+                                           las.angle_min_rad, las.resolution_rad, 0.05, 20.0), 0)
+    assert main([str(p), str(tmp_path / "o.mcap")]) == 1
+    assert "no /joint_states" in capsys.readouterr().err
+
+
+def test_bad_parameter_file_exits_2(bag: Path, tmp_path: Path,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    params = tmp_path / "p.yaml"
+    params.write_text("ekf_slam:\n  ros__parameters:\n    range_sigma_m: -1.0\n")
+    assert main([str(bag), str(tmp_path / "o.mcap"), "--params-file", str(params)]) == 2
+    assert "range_sigma_m" in capsys.readouterr().err
+    params.write_text("ekf_slam:\n  ros__parameters:\n    range_sigma: 0.01\n")  # typo
+    assert main([str(bag), str(tmp_path / "o.mcap"), "--params-file", str(params)]) == 2
+
+
+def test_stack_params_file_is_accepted(bag: Path, tmp_path: Path) -> None:
+    stack = Path(__file__).resolve().parents[2] / "bringup" / "stack.yaml"
+    if not stack.is_file():
+        pytest.skip("bringup/stack.yaml not present")
+    assert main([str(bag), str(tmp_path / "o.mcap"), "--params-file", str(stack)]) == 0
+
+
+def test_help_works_without_dds(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "byte-identical" in capsys.readouterr().out

@@ -1,0 +1,91 @@
+"""Detector benchmark: time per 361-beam scan of ``detect_spike`` and ``detect_cluster``.
+
+Scans come from the simulator cores: ``agv_hw_sim.lidar.simulate_scan`` over
+``agv_hw_sim.world.default_world()`` (16 rods, hall walls, a pallet, a shelf and two
+corner pallets) at poses along the demo loop (``agv_control`` rounded rectangle), each
+perturbed by a few cm / degrees, with the default LMS noise (sigma 1 cm). Ranges are
+passed as float32, as the node gets them from ``conversions.scan_ranges``. The two
+methods are timed interleaved, scan by scan, so both see the same machine load.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from bench_common import Row, SectionResult, fmt_us, percentile_us
+
+TARGET_US = 100.0
+
+
+def simulated_scans(n_poses: int, seed: int = 6) -> tuple[list[np.ndarray], float, float,
+                                                          np.ndarray]:
+    """(float32 scans, angle_min, angle_increment, robot poses) along the demo loop."""
+    from agv_control.trajectories import make_trajectory
+    from agv_hw_sim.lidar import LidarConfig, simulate_scan
+    from agv_hw_sim.world import default_world
+
+    world = default_world()
+    cfg = LidarConfig()
+    rng = np.random.default_rng(seed)
+    loop = make_trajectory("rounded_rectangle")
+    path = loop.sample_path(step_m=loop.path.length_m / n_poses)[:n_poses]
+    poses = path + rng.normal(0.0, [0.05, 0.05, np.radians(3.0)], size=path.shape)
+    scans = [simulate_scan(world, p, cfg, rng).astype(np.float32) for p in poses]
+    return scans, cfg.angle_min_rad, cfg.resolution_rad, poses
+
+
+def run(quick: bool = False) -> SectionResult:
+    from agv_slam.detector import DetectorConfig, detect_landmarks
+
+    t_start = time.perf_counter()
+    n_poses = 100 if quick else 400
+    passes = 2 if quick else 6
+    scans, a_min, a_inc, _ = simulated_scans(n_poses)
+    base = DetectorConfig()
+    cfgs = {m: dataclasses.replace(base, method=m) for m in ("spike", "cluster")}
+    samples: dict[str, list[int]] = {m: [] for m in cfgs}
+    cpu: dict[str, list[int]] = {m: [] for m in cfgs}
+    found: dict[str, list[int]] = {m: [] for m in cfgs}
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
+    for m, c in cfgs.items():  # warm-up (imports, numpy caches)
+        for r in scans[:20]:
+            detect_landmarks(r, a_min, a_inc, c, scan_range_min=0.05, scan_range_max=8.0)
+    for p in range(passes):
+        for r in scans:
+            for m, c in cfgs.items():
+                c0, t0 = cpu_clock(), clock()
+                pts = detect_landmarks(r, a_min, a_inc, c, scan_range_min=0.05,
+                                       scan_range_max=8.0)
+                samples[m].append(clock() - t0)
+                cpu[m].append(cpu_clock() - c0)
+                if p == 0:
+                    found[m].append(len(pts))
+    res = SectionResult("detector")
+    beams = scans[0].size
+    for m in ("spike", "cluster"):
+        med = percentile_us(samples[m], 50)
+        p99 = percentile_us(samples[m], 99)
+        res.rows.append(Row("detector", f"{m}: median / p99 per {beams}-beam scan",
+                            f"{fmt_us(med)} / {fmt_us(p99)}", f"<= {TARGET_US:.0f} us median",
+                            med <= TARGET_US,
+                            f"CPU-time median {fmt_us(percentile_us(cpu[m], 50))}; "
+                            f"{len(samples[m])} calls, {np.mean(found[m]):.1f} landmarks/scan"))
+        res.details[m] = {"median_us": med, "p99_us": p99, "calls": len(samples[m]),
+                          "cpu_median_us": percentile_us(cpu[m], 50),
+                          "cpu_p99_us": percentile_us(cpu[m], 99),
+                          "mean_landmarks_per_scan": float(np.mean(found[m])),
+                          "min_us": percentile_us(samples[m], 0)}
+    res.details["scans"] = {"poses": n_poses, "passes": passes, "beams": beams,
+                            "source": "simulate_scan(default_world) along the demo loop"}
+    res.wall_s = time.perf_counter() - t_start
+    return res
+
+
+if __name__ == "__main__":
+    from bench_common import format_table
+
+    r = run()
+    print(format_table(r.rows))

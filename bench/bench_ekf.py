@@ -1,0 +1,320 @@
+"""EKF-SLAM benchmark: one scan update (prediction + 10 observations) vs landmark count n.
+
+For each n the filter is pre-populated through its own API (``EkfSlam.add_landmark``
+from noisy range-bearing observations of n rods scattered at constant density, ~6 m²
+per rod, around the robot; then a few predictions and updates so that P is a full,
+correlated, realistic covariance). From that state the *same* precomputed sequence of
+scans — wheel increments (0.5 m/s, turning, 25 Hz) and 10 observations of landmarks
+near the robot with range/bearing noise — is run through:
+
+* the core, ``EkfSlam.predict`` + 10 × ``EkfSlam.update(j, z)`` (known association);
+* the dense baseline :class:`dense_ekf.DenseEkfSlam` (full-size Jacobians,
+  K = P Hᵀ S⁻¹, P = (I − K H) P on the whole matrix);
+* the core's full ``EkfSlam.observe`` (association by Mahalanobis nearest neighbour
+  over all n landmarks, then the updates) after the same prediction.
+
+Both estimates are compared with ``np.allclose`` after the timed scans — timing two
+different computations would be meaningless. Memory: the state proper (x, P bytes at
+n) and, with tracemalloc, the peak of temporaries allocated during one scan update.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+import tracemalloc
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench_common import Row, SectionResult, fmt_bytes, fmt_us
+from dense_ekf import DenseEkfSlam
+
+SIZES = (10, 50, 100, 200, 500, 1000)
+N_OBS = 10
+DENSITY_M2_PER_ROD = 6.0
+TARGET_N100_US = 1000.0
+TARGET_RATIO_N200 = 10.0
+
+
+@dataclass
+class Scan:
+    """Inputs of one scan update."""
+
+    d_phi_r: float
+    d_phi_l: float
+    ids: np.ndarray  # landmark indices observed
+    z: np.ndarray  # (m, 2) range [m], bearing [rad]
+
+
+def _observe_true(pose: np.ndarray, lm: np.ndarray, mount: tuple[float, float, float]
+                  ) -> np.ndarray:
+    """(k, 2) exact range-bearing of map points ``lm`` from the laser at robot ``pose``."""
+    x, y, th = pose
+    mx, my, myaw = mount
+    sx = x + math.cos(th) * mx - math.sin(th) * my
+    sy = y + math.sin(th) * mx + math.cos(th) * my
+    d = lm - np.array([sx, sy])
+    b = np.arctan2(d[:, 1], d[:, 0]) - th - myaw
+    return np.column_stack([np.hypot(d[:, 0], d[:, 1]), (b + np.pi) % (2 * np.pi) - np.pi])
+
+
+def _move(pose: np.ndarray, d_r: float, d_l: float, r: float, s: float) -> np.ndarray:
+    ds, dth = 0.5 * r * (d_r + d_l), 0.5 * r * (d_r - d_l) / s
+    h = 0.5 * dth
+    chord = ds * (math.sin(h) / h if abs(h) > 1e-9 else 1.0)
+    return pose + np.array([chord * math.cos(pose[2] + h), chord * math.sin(pose[2] + h), dth])
+
+
+def build_scenario(n: int, n_scans: int, seed: int = 0, n_obs: int = N_OBS
+                   ) -> tuple[object, list[Scan]]:
+    """A populated :class:`agv_slam.ekf.EkfSlam` with n landmarks and the scans to apply."""
+    from agv_slam.ekf import EkfSlam
+    from agv_slam.slam_config import SlamConfig
+
+    rng = np.random.default_rng(seed + n)
+    cfg = SlamConfig(max_landmarks=max(n, 1), initial_landmark_capacity=min(32, max(n, 1)))
+    ekf = EkfSlam(cfg)
+    mount = (cfg.laser_mount_x_m, cfg.laser_mount_y_m, cfg.laser_mount_yaw_rad)
+    sr, sb = cfg.range_sigma_m, cfg.bearing_sigma_rad
+    radius = max(math.sqrt(n * DENSITY_M2_PER_ROD / math.pi), 4.0)
+    # rods at constant density, at least 1 m from the laser, at least 0.8 m apart
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        cand = rng.uniform(-radius, radius, size=(4 * n, 2))
+        cand = cand[(np.hypot(*cand.T) <= radius) & (np.hypot(cand[:, 0] - 0.45, cand[:, 1]) > 1.0)]
+        for p in cand:
+            if len(pts) == n:
+                break
+            if not pts or np.min(np.hypot(*(np.asarray(pts) - p).T)) > 0.8:
+                pts.append(p)
+    truth = np.asarray(pts).reshape(-1, 2)
+    pose = ekf.pose()
+    z0 = _observe_true(pose, truth, mount)
+    for k in range(n):
+        ekf.add_landmark(z0[k] + rng.normal(0.0, [sr, sb]))
+    r_w, s_half = cfg.wheel_radius_m, cfg.half_separation_m
+
+    def make_scan(pose: np.ndarray, t: int) -> tuple[np.ndarray, Scan]:
+        v, w = 0.5, 0.3 * math.sin(0.05 * t)  # [m/s], [rad/s]
+        dt = 1.0 / 25.0
+        d_r = (v + w * s_half) * dt / r_w
+        d_l = (v - w * s_half) * dt / r_w
+        pose = _move(pose, d_r, d_l, r_w, s_half)
+        z_all = _observe_true(pose, truth, mount)
+        near = np.flatnonzero(z_all[:, 0] < 8.0)
+        pool = near if near.size >= n_obs else np.argsort(z_all[:, 0])[:max(n_obs, 1)]
+        ids = np.sort(rng.choice(pool, size=min(n_obs, pool.size), replace=False))
+        z = z_all[ids] + rng.normal(0.0, [sr, sb], size=(ids.size, 2))
+        noise = rng.normal(0.0, 0.002, size=2)  # odometry error on the increments [rad]
+        return pose, Scan(d_r + noise[0], d_l + noise[1], ids, z)
+
+    # warm the state up: P becomes the full correlated covariance of a running filter
+    for t in range(5):
+        pose, sc = make_scan(pose, t)
+        apply_core(ekf, sc)
+    scans = []
+    for t in range(5, 5 + n_scans):
+        pose, sc = make_scan(pose, t)
+        scans.append(sc)
+    return ekf, scans
+
+
+def apply_core(ekf: object, sc: Scan) -> None:
+    """Prediction + sequential updates with the core (known association)."""
+    ekf.predict(sc.d_phi_r, sc.d_phi_l)  # type: ignore[attr-defined]
+    for j, z in zip(sc.ids.tolist(), sc.z):
+        ekf.update(j, z)  # type: ignore[attr-defined]
+
+
+def apply_dense(d: DenseEkfSlam, sc: Scan) -> None:
+    d.predict(sc.d_phi_r, sc.d_phi_l)
+    for j, z in zip(sc.ids.tolist(), sc.z):
+        d.update(j, z)
+
+
+def apply_observe(ekf: object, sc: Scan, stamp_s: float) -> object:
+    """Prediction + the core's full ``observe`` (association over all landmarks)."""
+    ekf.predict(sc.d_phi_r, sc.d_phi_l)  # type: ignore[attr-defined]
+    return ekf.observe(sc.z, stamp_s)  # type: ignore[attr-defined]
+
+
+def compare(ekf: object, dense: DenseEkfSlam) -> dict[str, float | bool]:
+    """Largest differences between the core's and the baseline's (x, P)."""
+    x, P = ekf.x, ekf.P  # type: ignore[attr-defined]
+    dx = np.abs(x - dense.x)
+    dx[2] = abs((x[2] - dense.x[2] + math.pi) % (2 * math.pi) - math.pi)
+    dP = np.abs(P - dense.P)
+    ok = bool(np.all(dx <= 1e-9 + 1e-7 * np.abs(x))
+              and np.allclose(P, dense.P, rtol=1e-6, atol=1e-9 * float(np.max(np.abs(P)))))
+    return {"allclose": ok, "max_abs_dx": float(dx.max()), "max_abs_dP": float(dP.max()),
+            "max_abs_P": float(np.max(np.abs(P)))}
+
+
+CPU_NS: list[int] = []  # thread CPU time of the last _timed() calls [ns]
+
+
+def _timed(fn, items):  # type: ignore[no-untyped-def]
+    """Wall time [ns] per item; the thread CPU times go to CPU_NS."""
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
+    out = []
+    CPU_NS.clear()
+    for it in items:
+        c0, t0 = cpu_clock(), clock()
+        fn(it)
+        out.append(clock() - t0)
+        CPU_NS.append(cpu_clock() - c0)
+    return np.asarray(out, dtype=np.int64)
+
+
+def peak_temporaries(fn) -> int:  # type: ignore[no-untyped-def]
+    """Peak bytes allocated (and not yet freed) while ``fn()`` runs (tracemalloc)."""
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    base = tracemalloc.get_traced_memory()[0]
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return max(0, peak - base)
+
+
+def bench_size(n: int, quick: bool) -> dict[str, object]:
+    """Core vs dense at one landmark count (see the module docstring)."""
+    n_dense = {10: 40, 50: 30, 100: 20, 200: 10, 500: 3, 1000: 2}.get(n, 2)
+    n_core = 200 if n <= 200 else 60
+    if quick:
+        n_dense, n_core = min(n_dense, 3), min(n_core, 20)
+    ekf0, scans = build_scenario(n, max(n_core, n_dense) + 1)
+    dim = 3 + 2 * n
+    # identical inputs: the same start state and the same scans for both
+    core = copy.deepcopy(ekf0)
+    dense = DenseEkfSlam(ekf0.x, ekf0.P, ekf0.config)  # type: ignore[attr-defined]
+    apply_core(core, scans[0])  # warm-up scan, both
+    apply_dense(dense, scans[0])
+    # core first: a multithreaded BLAS left spinning by the dense products would slow it
+    t_core_same = _timed(lambda sc: apply_core(core, sc), scans[1:1 + n_dense])
+    cpu_core_same = np.asarray(CPU_NS)
+    t_dense = _timed(lambda sc: apply_dense(dense, sc), scans[1:1 + n_dense])
+    cpu_dense = np.asarray(CPU_NS)
+    check = compare(core, dense)
+    # more core scans for stable statistics (continuing from the same state)
+    t_core_more = _timed(lambda sc: apply_core(core, sc), scans[1 + n_dense:1 + n_core])
+    t_core = np.concatenate([t_core_same, t_core_more])
+    cpu_core = np.concatenate([cpu_core_same, np.asarray(CPU_NS)])
+    # the full observe() path (association over all n) from the same start state
+    obs = copy.deepcopy(ekf0)
+    apply_observe(obs, scans[0], 0.0)
+    reports = []
+    t_obs = _timed(lambda k: reports.append(apply_observe(obs, scans[k], 0.04 * k)),
+                   range(1, 1 + n_core))
+    matched = float(np.mean([len(r.updated) for r in reports]))  # type: ignore[attr-defined]
+    # memory: state proper, the core's allocated buffers, temporaries of one scan update
+    state_bytes = 8 * (dim + dim * dim)
+    alloc = sum(a.nbytes for a in (core._x, core._P, core._scratch, core._pad))  # type: ignore[attr-defined]
+    tmp_core = peak_temporaries(lambda: apply_core(core, scans[-1]))
+    tmp_dense = peak_temporaries(lambda: apply_dense(dense, scans[-1]))
+    med_core, med_dense = float(np.median(t_core)) * 1e-3, float(np.median(t_dense)) * 1e-3
+    return {
+        "n": n, "dim": dim,
+        "core_median_us": med_core, "core_p99_us": float(np.percentile(t_core, 99)) * 1e-3,
+        "core_same_scans_median_us": float(np.median(t_core_same)) * 1e-3,
+        "core_scans": int(t_core.size),
+        "observe_median_us": float(np.median(t_obs)) * 1e-3,
+        "observe_p99_us": float(np.percentile(t_obs, 99)) * 1e-3,
+        "observe_mean_matched": matched,
+        "dense_median_us": med_dense, "dense_scans": int(t_dense.size),
+        "ratio_dense_over_core": med_dense / float(np.median(t_core_same) * 1e-3),
+        "core_cpu_median_us": float(np.median(cpu_core)) * 1e-3,
+        "dense_cpu_median_us": float(np.median(cpu_dense)) * 1e-3,
+        "ratio_cpu_dense_over_core": float(np.median(cpu_dense) / np.median(cpu_core_same)),
+        "state_bytes": state_bytes, "core_allocated_bytes": alloc,
+        "core_capacity": int(core.capacity),  # type: ignore[attr-defined]
+        "core_temporaries_bytes": tmp_core, "dense_temporaries_bytes": tmp_dense,
+        **check,
+    }
+
+
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def blas_threads() -> str:
+    """The BLAS thread limit this process runs with ("default" = all cores)."""
+    return os.environ.get("OPENBLAS_NUM_THREADS", "default")
+
+
+def bench_size_default_threads(n: int, quick: bool) -> dict[str, object]:
+    """:func:`bench_size` in a child process with the BLAS thread limit removed."""
+    env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARS}
+    cmd = [sys.executable, os.path.abspath(__file__), "--size", str(n)]
+    out = subprocess.run(cmd + (["--quick"] if quick else []), env=env, capture_output=True,
+                         text=True, timeout=600, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def run(quick: bool = False) -> SectionResult:
+    t_start = time.perf_counter()
+    res = SectionResult("ekf")
+    sizes = (10, 100, 200) if quick else SIZES
+    per_n = [bench_size(n, quick) for n in sizes]
+    res.details["per_n"] = per_n
+    res.details["observations_per_scan"] = N_OBS
+    res.details["blas_threads"] = blas_threads()
+    if blas_threads() != "default":
+        res.details["n200_default_blas_threads"] = bench_size_default_threads(200, quick)
+    for d in per_n:
+        n = int(d["n"])  # type: ignore[call-overload]
+        target, ok = "", None
+        if n == 100:
+            target, ok = f"<= {TARGET_N100_US / 1000:.0f} ms", d["core_median_us"] <= TARGET_N100_US  # type: ignore[operator]
+        res.rows.append(Row(
+            "ekf", f"n={n}: predict+{N_OBS} updates core | observe() | dense",
+            f"{fmt_us(d['core_median_us'])} | {fmt_us(d['observe_median_us'])} | "  # type: ignore[arg-type]
+            f"{fmt_us(d['dense_median_us'])}",  # type: ignore[arg-type]
+            target, ok,
+            f"dense/core {d['ratio_dense_over_core']:.1f}x (CPU time "
+            f"{d['ratio_cpu_dense_over_core']:.1f}x), core CPU-time median "
+            f"{fmt_us(d['core_cpu_median_us'])}, allclose={d['allclose']}"))  # type: ignore[arg-type]
+    for d in per_n:
+        if d["n"] == 200:
+            ratio = float(d["ratio_dense_over_core"])  # type: ignore[arg-type]
+            res.rows.append(Row("ekf", "n=200: dense / core (same scans, same run)",
+                                f"{ratio:.1f}x", f">= {TARGET_RATIO_N200:.0f}x",
+                                ratio >= TARGET_RATIO_N200 and bool(d["allclose"]),
+                                ("estimates allclose" if d["allclose"] else "ESTIMATES DIFFER")
+                                + f", BLAS threads: {blas_threads()}"))
+    mt = res.details.get("n200_default_blas_threads")
+    if mt:
+        ratio = float(mt["ratio_dense_over_core"])
+        res.rows.append(Row("ekf", "n=200 with all-core BLAS: core | dense, ratio",
+                            f"{fmt_us(mt['core_median_us'])} | {fmt_us(mt['dense_median_us'])}, "
+                            f"{ratio:.1f}x", f">= {TARGET_RATIO_N200:.0f}x",
+                            ratio >= TARGET_RATIO_N200 and bool(mt["allclose"]),
+                            "child process without the thread limit"))
+    for d in per_n:
+        res.rows.append(Row(
+            "ekf", f"n={d['n']}: memory state x+P | core buffers | temporaries core/dense",
+            f"{fmt_bytes(d['state_bytes'])} | {fmt_bytes(d['core_allocated_bytes'])} | "  # type: ignore[arg-type]
+            f"{fmt_bytes(d['core_temporaries_bytes'])} / {fmt_bytes(d['dense_temporaries_bytes'])}",  # type: ignore[arg-type]
+            note=f"core capacity {d['core_capacity']} landmarks (x2 growth + scratch)"))
+    res.wall_s = time.perf_counter() - t_start
+    return res
+
+
+if __name__ == "__main__":
+    import sys
+
+    from bench_common import format_table
+
+    if "--size" in sys.argv:  # one size, JSON out (used for the default-BLAS-threads run)
+        n = int(sys.argv[sys.argv.index("--size") + 1])
+        print(json.dumps(bench_size(n, quick="--quick" in sys.argv)))
+        sys.exit(0)
+    r = run(quick="--quick" in sys.argv)
+    print(format_table(r.rows))
+    for d in r.details["per_n"]:
+        print({k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in d.items()})

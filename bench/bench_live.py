@@ -1,0 +1,251 @@
+"""Live stack: scan→/cmd_vel latency, CPU per node, dropped scans — at 25 Hz and a 75 Hz LMS.
+
+The stack is the demo's (``bringup/supervisor.py`` default stack and
+``bringup/stack.yaml``: record, agv_sim, landmark_detector, ekf_slam,
+backstepping_tracker, each its own process over DDS on loopback, in a ROS domain
+reserved with domain_coordinator), run at real time (``real_time_factor`` 1), so the
+LMS really delivers 25 (or 75) scans per wall second. After a warm-up, for a fixed
+wall-clock window:
+
+* **CPU per node**: utime + stime deltas from ``/proc/<pid>/stat`` over the window,
+  as % of one core; VmRSS at the end.
+* **Latency**, measured from outside by the bench's own subscriber (wall-clock receive
+  times on one monotonic clock). The ekf publishes ``/slam/landmarks`` stamped with the
+  scan it just applied (``map_stamp_ns``), right after the ``/slam/odom`` that includes
+  that scan, in the same callback. For each such scan k:
+  ``/scan`` (stamp t_k) → ``/landmarks`` (stamp t_k) → ``/slam/landmarks`` (stamp t_k)
+  → the first ``/cmd_vel`` received after it = the first command computed from a pose
+  that scan updated. End-to-end = that /cmd_vel's receive time − /scan's receive time
+  (the sim publishes a scan as soon as it is simulated, so its receive time stands for
+  its stamp), split into the detector hop, the ekf hop (which includes the timing
+  policy's ``detection_latency_s`` wait for the joint state that commits the scan) and
+  the tracker hop (its 50 Hz timer phase). The ekf's own compute latency is the
+  ``/joint_states`` → ``/slam/odom`` hop (same stamp).
+* **Dropped scans**: /scan stamps received vs /landmarks stamps received (every scan
+  must produce a /landmarks message, empty or not), and gaps in the /scan stamps.
+
+The bench's subscriber is one more DDS reader on each topic (a small extra load on the
+publishers, included in their CPU).
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import os
+import re
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
+
+TARGET_LATENCY_MS = 5.0
+TARGET_CPU_PCT = 50.0
+ROBOT_NODES = ("landmark_detector", "ekf_slam", "backstepping_tracker")
+
+
+def _bringup() -> Any:
+    sys.path.insert(0, str(REPO_ROOT / "bringup"))
+    import supervisor as sv  # bringup/supervisor.py
+
+    return sv
+
+
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of a process [s] from /proc/<pid>/stat."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+        rest = fh.read().rsplit(")", 1)[1].split()
+    return (int(rest[11]) + int(rest[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def proc_rss_bytes(pid: int) -> int:
+    with open(f"/proc/{pid}/status", encoding="ascii") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+class Recorder:
+    """Receive times (monotonic [s]) and header stamps [ns] per topic, inside a window."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.on = False
+        self.t: dict[str, list[float]] = {}
+        self.stamp: dict[str, list[int]] = {}
+
+    def callback(self, topic: str, stamped: bool):  # type: ignore[no-untyped-def]
+        from agv_msgs_py.conversions import stamp_to_ns
+
+        self.t[topic], self.stamp[topic] = [], []
+        ts, ss = self.t[topic], self.stamp[topic]
+
+        def cb(msg: Any) -> None:
+            now = time.monotonic()
+            if self.on:
+                with self.lock:
+                    ts.append(now)
+                    ss.append(stamp_to_ns(msg.header.stamp) if stamped else 0)
+        return cb
+
+
+def _stats_ms(v: list[float]) -> dict[str, float]:
+    if not v:
+        return {"median_ms": float("nan"), "p99_ms": float("nan"), "n": 0}
+    a = np.asarray(v) * 1e3
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "n": int(a.size)}
+
+
+def analyse(rec: Recorder, scan_period_ns: int) -> dict[str, Any]:
+    """Latencies and drop counts from the recorded receive times (see the module docstring)."""
+    first = {topic: dict(zip(rec.stamp[topic], rec.t[topic]))
+             for topic in ("/scan", "/landmarks", "/joint_states", "/slam/odom")}
+    cmd_t = sorted(rec.t["/cmd_vel"])
+    e2e, det, ekf, trk = [], [], [], []
+    for stamp, t_map in zip(rec.stamp["/slam/landmarks"], rec.t["/slam/landmarks"]):
+        t_scan = first["/scan"].get(stamp)
+        t_lm = first["/landmarks"].get(stamp)
+        k = bisect.bisect_right(cmd_t, t_map)
+        if t_scan is None or t_lm is None or k >= len(cmd_t):
+            continue
+        e2e.append(cmd_t[k] - t_scan)
+        det.append(t_lm - t_scan)
+        ekf.append(t_map - t_lm)
+        trk.append(cmd_t[k] - t_map)
+    hop = [t_o - first["/joint_states"][s] for s, t_o in first["/slam/odom"].items()
+           if s in first["/joint_states"]]
+    scans = sorted(first["/scan"])
+    lms = set(first["/landmarks"])
+    # a scan at the very end of the window may still be in flight: ignore the last 0.2 s
+    t_end = max(rec.t["/scan"]) - 0.2 if rec.t["/scan"] else 0.0
+    settled = [s for s in scans if first["/scan"][s] <= t_end]
+    missing = [s for s in settled if s not in lms]
+    gaps = int(sum(max(0, round(d / scan_period_ns) - 1) for d in np.diff(scans))) if scans else 0
+    return {
+        "end_to_end": _stats_ms(e2e), "detector_hop": _stats_ms(det),
+        "ekf_hop_incl_policy_wait": _stats_ms(ekf), "tracker_hop": _stats_ms(trk),
+        "joint_states_to_odom": _stats_ms(hop),
+        "scans_received": len(scans), "scans_settled": len(settled),
+        "landmarks_received": len(lms), "scans_without_landmarks": len(missing),
+        "scan_stamp_gaps": gaps, "cmd_vel_received": len(cmd_t),
+        "map_updates": len(rec.stamp["/slam/landmarks"]),
+    }
+
+
+def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int | None,
+               rtf: float = 1.0) -> dict[str, Any]:
+    """Bring the stack up with an LMS at ``laser_rate_hz``, measure for ``window_s`` wall s."""
+    from geometry_msgs.msg import PoseArray, Twist
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState, LaserScan
+
+    sv = _bringup()
+    out = OUT_DIR / "live" / label
+    out.mkdir(parents=True, exist_ok=True)
+    overrides: dict[str, dict[str, Any]] = {
+        "record": {"output": str((out / "live.mcap").resolve())},
+        "agv_sim": {"real_time_factor": rtf, "laser.rate_hz": laser_rate_hz},
+    }
+    specs = [dataclasses.replace(s, params={**s.params, **overrides.get(s.name, {})})
+             for s in sv.default_stack()]
+    rec = Recorder()
+    topics = {"/scan": (LaserScan, True), "/landmarks": (PoseArray, True),
+              "/slam/landmarks": (PoseArray, True), "/joint_states": (JointState, True),
+              "/slam/odom": (Odometry, True), "/cmd_vel": (Twist, False)}
+    t_up = time.monotonic()
+    with sv.reserved_domain(domain_id) as did, sv.Supervisor(
+            specs, domain_id=did, log_dir=out / "logs", params_file=sv.DEFAULT_PARAMS_FILE,
+            log=lambda s: None) as sup:
+        probe = sup.probe
+        for topic, (cls, stamped) in topics.items():
+            probe.watch(topic, cls, rec.callback(topic, stamped))
+        sup.start()
+        sup.wait_for_data(list(topics), timeout_s=60.0, what="data flow")
+        sup.wait_until(lambda: probe.count("/slam/landmarks") >= 3, 60.0, "first map updates")
+        startup_s = time.monotonic() - t_up
+        sup.run_for(2.0)  # warm-up
+        pids = {name: p.proc.pid for name, p in sup.processes.items()}
+        cpu0 = {n: proc_cpu_s(p) for n, p in pids.items()}
+        self0 = os.times()
+        w0 = time.monotonic()
+        rec.on = True
+        sup.run_for(window_s)
+        rec.on = False
+        wall = time.monotonic() - w0
+        self1 = os.times()
+        cpu1 = {n: proc_cpu_s(p) for n, p in pids.items()}
+        rss = {n: proc_rss_bytes(p) for n, p in pids.items()}
+        sup.stop()
+        logs = {n: p.log_path.read_text(encoding="utf-8", errors="replace")
+                for n, p in sup.processes.items()}
+    cpu_pct = {n: 100.0 * (cpu1[n] - cpu0[n]) / wall for n in pids}
+    bench_pct = 100.0 * ((self1.user - self0.user) + (self1.system - self0.system)) / wall
+    with rec.lock:
+        res = analyse(rec, round(1e9 / laser_rate_hz))
+    warn_lines = {n: [ln for ln in txt.splitlines() if re.search(r"\[(WARN|ERROR)", ln)]
+                  for n, txt in logs.items()}
+    return {
+        "label": label, "laser_rate_hz": laser_rate_hz, "real_time_factor": rtf,
+        "window_s": wall, "startup_s": startup_s, "domain_id": did,
+        "cpu_pct": cpu_pct, "robot_stack_cpu_pct": sum(cpu_pct[n] for n in ROBOT_NODES),
+        "all_nodes_cpu_pct": sum(cpu_pct.values()), "bench_probe_cpu_pct": bench_pct,
+        "rss_bytes": rss, "scan_rate_hz": res["scans_received"] / wall,
+        "warnings": {n: len(v) for n, v in warn_lines.items()},
+        "warning_samples": {n: v[:3] for n, v in warn_lines.items() if v},
+        **res,
+    }
+
+
+def run(quick: bool = False, domain_id: int | None = None) -> SectionResult:
+    t_start = time.perf_counter()
+    res = SectionResult("live")
+    window = 8.0 if quick else 20.0
+    for label, rate in (("lms25", 25.0), ("lms75", 75.0)):
+        d = run_config(label, rate, window, domain_id)
+        res.details[label] = d
+        e = d["end_to_end"]
+        res.rows.append(Row(
+            "live", f"{rate:.0f} Hz LMS: scan -> /cmd_vel median / p99",
+            f"{e['median_ms']:.1f} / {e['p99_ms']:.1f} ms", f"<= {TARGET_LATENCY_MS:.0f} ms median",
+            e["median_ms"] <= TARGET_LATENCY_MS,
+            f"detector {d['detector_hop']['median_ms']:.1f} + ekf (incl. commit wait) "
+            f"{d['ekf_hop_incl_policy_wait']['median_ms']:.1f} + tracker "
+            f"{d['tracker_hop']['median_ms']:.1f} ms (medians), n={e['n']}"))
+        res.rows.append(Row(
+            "live", f"{rate:.0f} Hz LMS: /joint_states -> /slam/odom (ekf compute)",
+            f"{d['joint_states_to_odom']['median_ms']:.2f} / "
+            f"{d['joint_states_to_odom']['p99_ms']:.2f} ms",
+            note="median / p99, same stamp"))
+        cpu = d["cpu_pct"]
+        per = ", ".join(f"{n} {cpu[n]:.0f}%" for n in cpu)
+        target = f"<= {TARGET_CPU_PCT:.0f}% of a core" if rate == 25.0 else "keeps up"
+        ok = (d["robot_stack_cpu_pct"] <= TARGET_CPU_PCT) if rate == 25.0 else None
+        res.rows.append(Row(
+            "live", f"{rate:.0f} Hz LMS: CPU detector+ekf+tracker (all nodes)",
+            f"{d['robot_stack_cpu_pct']:.0f}% ({d['all_nodes_cpu_pct']:.0f}%)", target, ok, per))
+        dropped = d["scans_without_landmarks"]
+        res.rows.append(Row(
+            "live", f"{rate:.0f} Hz LMS: scans without /landmarks",
+            f"{dropped} of {d['scans_settled']} ({d['scan_rate_hz']:.1f} scans/s)",
+            "0 dropped", dropped == 0,
+            f"{d['scan_stamp_gaps']} gaps in /scan stamps at the bench's reader; "
+            f"window {d['window_s']:.0f} s"))
+    res.wall_s = time.perf_counter() - t_start
+    return res
+
+
+if __name__ == "__main__":
+    import json
+
+    from bench_common import format_table
+
+    did = int(sys.argv[sys.argv.index("--domain-id") + 1]) if "--domain-id" in sys.argv else None
+    r = run(quick="--quick" in sys.argv, domain_id=did)
+    print(format_table(r.rows))
+    print(json.dumps(r.details, indent=1, default=str)[:6000])

@@ -1,0 +1,320 @@
+"""``slam_offline`` throughput in × real time, on the sample bag and on a long synthetic bag.
+
+The synthetic bag is written by the bench itself from the simulator cores, stepped
+exactly as the ``agv_sim`` node steps them (physics 200 Hz, /joint_states and
+/ground_truth 50 Hz, /scan 25 Hz, stamps = sim time = log time, as ``record`` with
+``use_sim_time`` logs them), with the backstepping control law (``agv_control``) closing
+the loop on ground truth around repeated laps of the demo loop. Deterministic (seeded)
+and cached under ``out/bench/`` (the file name carries the parameters). The sample bag is
+the first ``*.mcap`` under ``bags/``; without one, a one-lap bag is generated the same way.
+
+Each bag is replayed twice: through the installed ``slam_offline`` executable (what a
+user runs; the wall time includes interpreter start-up and imports) and in-process with
+``agv_slam.offline.replay`` (the tool's own loop, as it reports it). Both read the
+parameters from ``bringup/stack.yaml`` (initial pose = the loop start).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import subprocess
+import time
+from pathlib import Path
+
+
+from bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
+
+TARGET_X = 200.0
+PARAMS_FILE = REPO_ROOT / "bringup" / "stack.yaml"
+GENERATOR_VERSION = 1
+
+
+def synthetic_bag_path(duration_s: float, seed: int, laser_rate_hz: float = 25.0) -> Path:
+    return OUT_DIR / (f"synthetic_{duration_s:.0f}s_seed{seed}_{laser_rate_hz:g}hz"
+                      f"_v{GENERATOR_VERSION}.mcap")
+
+
+def write_synthetic_bag(path: Path, duration_s: float, seed: int = 0,
+                        laser_rate_hz: float = 25.0) -> dict[str, float]:
+    """Simulate ``duration_s`` of the demo loop (repeated laps) into an MCAP bag at ``path``."""
+    from agv_control.backstepping import Gains, control_law, tracking_error
+    from agv_control.trajectories import make_trajectory
+    from agv_hw_sim.lidar import LidarConfig
+    from agv_hw_sim.sim_core import AgvSimulator, SimConfig
+    from agv_hw_sim.world import default_world
+    from agv_msgs_py import conventions as cv
+    from agv_msgs_py.conversions import make_joint_state, make_odometry, make_scan, ns_to_stamp
+    from agv_msgs_py.mcap_io import McapWriter
+    from rosgraph_msgs.msg import Clock
+
+    t0 = time.perf_counter()
+    lap = make_trajectory("rounded_rectangle")
+    laps = max(1, math.ceil(duration_s / lap.duration_s) + 1)
+    traj = make_trajectory("rounded_rectangle", laps=laps)
+    start = traj.start_pose()
+    cfg = SimConfig(initial_x_m=float(start[0]), initial_y_m=float(start[1]),
+                    initial_yaw_rad=float(start[2]), seed=seed,
+                    laser=LidarConfig(rate_hz=laser_rate_hz))
+    sim = AgvSimulator(cfg, default_world())
+    gains = Gains()
+    dt_ns = round(1e9 / cfg.physics_rate_hz)
+    js_ns = round(1e9 / cfg.joint_states_rate_hz)
+    scan_ns = round(1e9 / laser_rate_hz)
+    lc = cfg.laser
+    names = [cfg.left_joint_name, cfg.right_joint_name]
+    end_ns = round(duration_s * 1e9)
+    next_js, next_scan = 0, scan_ns
+    v_cmd = w_cmd = 0.0
+    counts = {"scan": 0, "joint_states": 0}
+    tmp = path.with_suffix(".tmp")
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    with McapWriter(tmp) as out:
+        while sim.time_ns <= end_ns:
+            t = sim.time_ns
+            if t >= next_js:
+                next_js += js_ns
+                ref = traj.sample(t * 1e-9)
+                v_cmd, w_cmd = control_law(tracking_error(sim.pose, ref), ref.v, ref.w, gains)
+                v, w = sim.twist
+                out.write_message(cv.TOPIC_CLOCK, Clock(clock=ns_to_stamp(t)), t)
+                out.write_message(cv.TOPIC_JOINT_STATES,
+                                  make_joint_state(t, names, sim.encoder_angles(),
+                                                   sim.wheel_rates), t)
+                out.write_message(cv.TOPIC_GROUND_TRUTH,
+                                  make_odometry(t, cv.FRAME_MAP, cv.FRAME_BASE_LINK, sim.pose,
+                                                linear_velocity=v, angular_velocity=w), t)
+                counts["joint_states"] += 1
+            if t >= next_scan:
+                next_scan += scan_ns
+                out.write_message(cv.TOPIC_SCAN,
+                                  make_scan(t, cv.FRAME_LASER, sim.scan(), lc.angle_min_rad,
+                                            lc.resolution_rad, lc.min_range_m, lc.max_range_m,
+                                            scan_time=1.0 / laser_rate_hz), t)
+                counts["scan"] += 1
+            sim.step(dt_ns * 1e-9, v_cmd, w_cmd)
+    tmp.replace(path)
+    return {"generate_wall_s": time.perf_counter() - t0, **counts}
+
+
+def _ref_fields() -> None:
+    """Fail early with a clear message if the trajectory API changed (v, w names)."""
+    from agv_control.trajectories import make_trajectory
+
+    ref = make_trajectory("rounded_rectangle").sample(1.0)
+    for name in ("v", "w"):
+        if not hasattr(ref, name):
+            raise AttributeError(f"ReferenceState has no '{name}' (fields: {vars(ref)})")
+
+
+def ensure_synthetic_bag(duration_s: float, seed: int = 0,
+                         laser_rate_hz: float = 25.0) -> tuple[Path, dict[str, float]]:
+    """The cached synthetic bag (generated on the first call)."""
+    path = synthetic_bag_path(duration_s, seed, laser_rate_hz)
+    if path.exists():
+        return path, {"cached": 1.0}
+    _ref_fields()
+    return path, write_synthetic_bag(path, duration_s, seed, laser_rate_hz)
+
+
+def sample_bag() -> Path | None:
+    bags = sorted((REPO_ROOT / "bags").glob("*.mcap"))
+    return bags[0] if bags else None
+
+
+def run_executable(bag: Path, out: Path) -> dict[str, float]:
+    """``slam_offline bag out --params-file stack.yaml`` as a user runs it."""
+    from agv_msgs_py.ros_run import resolve_executable
+
+    exe = resolve_executable("agv_slam", "slam_offline")
+    t0 = time.perf_counter()
+    proc = subprocess.run([exe, str(bag), str(out), "--params-file", str(PARAMS_FILE)],
+                          capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"slam_offline failed ({proc.returncode}): {proc.stderr.strip()}")
+    m = re.search(r"([\d.]+) s of bag in ([\d.]+) s = (\d+)x real time", proc.stdout)
+    reported = float(m.group(3)) if m else float("nan")
+    return {"process_wall_s": wall, "reported_x": reported, "stdout": proc.stdout.strip()}  # type: ignore[dict-item]
+
+
+def run_in_process(bag: Path, out: Path, profile: bool = False) -> dict[str, object]:
+    from agv_slam.offline import load_configs, replay
+
+    slam_cfg, det_cfg = load_configs(str(PARAMS_FILE))
+    prof_text = ""
+    if profile:
+        import cProfile
+        import io
+        import pstats
+
+        pr = cProfile.Profile()
+        pr.enable()
+    cpu0 = time.process_time()
+    res = replay(str(bag), str(out), slam_cfg, det_cfg)
+    cpu_s = time.process_time() - cpu0
+    if profile:
+        pr.disable()
+        s = io.StringIO()
+        pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(15)
+        prof_text = s.getvalue()
+    st = res.stats
+    return {"bag_duration_s": res.bag_duration_s, "wall_s": res.wall_s,
+            "x_real_time": res.speed_x_real_time, "cpu_s": cpu_s,
+            "x_real_time_per_cpu_s": res.bag_duration_s / cpu_s if cpu_s > 0 else float("inf"),
+            "messages_in": res.messages_in,
+            "messages_out": res.messages_out, "landmarks": res.n_landmarks,
+            "wheel_states": st.wheel_states, "detections": st.detections,
+            "late_detections": st.late_detections, "profile": prof_text}
+
+
+def stage_costs(bag: Path) -> dict[str, float]:
+    """Wall time [s] of each stage of a replay, run alone over the whole bag.
+
+    Mirrors ``agv_slam.offline.replay`` step by step (same functions): reading +
+    deserializing, the bag summary pass, the detector (scan -> PoseArray), the
+    pipeline (EKF + timing policy) on pre-extracted inputs, building the output
+    messages, and serializing + writing them.
+    """
+    from agv_msgs_py.conventions import TOPIC_JOINT_STATES, TOPIC_SCAN, TOPIC_SLAM_ODOM
+    from agv_msgs_py.conversions import landmark_array_to_points, stamp_to_ns, wheel_state
+    from agv_msgs_py.mcap_io import McapWriter, bag_summary, deserialize, read_messages
+    from agv_slam.detector_node import landmarks_from_scan
+    from agv_slam.ekf_node import landmarks_message, odometry_from_estimate
+    from agv_slam.offline import load_configs
+    from agv_slam.slam_pipeline import SlamPipeline, detections_in_laser_frame
+
+    slam_cfg, det_cfg = load_configs(str(PARAMS_FILE))
+    clock = time.perf_counter
+    out: dict[str, float] = {}
+    t = clock()
+    bag_summary(bag)
+    out["bag_summary"] = clock() - t
+    t = clock()
+    msgs = [(bm, deserialize(bm)) for bm in read_messages(bag, [TOPIC_JOINT_STATES, TOPIC_SCAN])]
+    out["read_deserialize"] = clock() - t
+    t = clock()
+    events: list[tuple[str, object, int]] = []
+    for bm, m in msgs:
+        if bm.topic == TOPIC_SCAN:
+            lm = landmarks_from_scan(m, det_cfg)
+            events.append(("lm", (stamp_to_ns(lm.header.stamp), detections_in_laser_frame(
+                landmark_array_to_points(lm), lm.header.frame_id, slam_cfg)), bm.log_time_ns))
+            events.append(("msg", ("/landmarks", lm), bm.log_time_ns))
+        else:
+            ws = wheel_state(m, slam_cfg.left_wheel_joint, slam_cfg.right_wheel_joint)
+            events.append(("ws", ws, bm.log_time_ns))
+    out["detector_to_posearray"] = clock() - t
+    pipe = SlamPipeline(slam_cfg)
+    estimates = []
+    maps = 0
+    version = pipe.map_version
+    t = clock()
+    for kind, ev, _ in events:
+        if kind == "ws":
+            est = pipe.on_wheel_state(ev.stamp_ns, ev.left_position, ev.right_position,  # type: ignore[attr-defined]
+                                      ev.left_velocity, ev.right_velocity)  # type: ignore[attr-defined]
+            if est is not None:
+                estimates.append(est)
+        elif kind == "lm":
+            pipe.on_landmarks(*ev)  # type: ignore[misc]
+        pipe.drain_warnings()
+        if pipe.map_version != version:
+            version = pipe.map_version
+            maps += 1
+    out["pipeline_ekf"] = clock() - t
+    t = clock()
+    built = [odometry_from_estimate(e) for e in estimates]
+    out["build_odometry_msgs"] = clock() - t
+    t = clock()
+    lm_msgs = [landmarks_message(pipe) for _ in range(maps)]
+    out["build_slam_landmarks_msgs"] = clock() - t
+    t = clock()
+    with McapWriter(OUT_DIR / "offline" / "stage_write.mcap") as w:
+        for i, m in enumerate(built):
+            w.write_message(TOPIC_SLAM_ODOM, m, i)
+        for i, m in enumerate(lm_msgs):
+            w.write_message("/slam/landmarks", m, i)
+        for _, ev, log_ns in events:
+            if _ == "msg":
+                w.write_message(ev[0], ev[1], log_ns)  # type: ignore[index]
+    out["serialize_write"] = clock() - t
+    out["messages_written"] = float(len(built) + len(lm_msgs) + sum(e[0] == "msg" for e in events))
+    out["slam_landmarks_written"] = float(maps)
+    return out
+
+
+def bench_bag(label: str, bag: Path, profile: bool) -> dict[str, object]:
+    out_dir = OUT_DIR / "offline"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    inproc = run_in_process(bag, out_dir / f"{label}_inproc.mcap", profile=profile)
+    exe = run_executable(bag, out_dir / f"{label}_exe.mcap")
+    dur = float(inproc["bag_duration_s"])  # type: ignore[arg-type]
+    identical = ((out_dir / f"{label}_inproc.mcap").read_bytes()
+                 == (out_dir / f"{label}_exe.mcap").read_bytes())
+    return {"bag": str(bag.relative_to(REPO_ROOT)), "size_bytes": bag.stat().st_size,
+            **inproc, "exe_wall_s": exe["process_wall_s"],
+            "exe_x_real_time": dur / float(exe["process_wall_s"]),  # type: ignore[arg-type]
+            "exe_reported_x": exe["reported_x"], "exe_stdout": exe["stdout"],
+            "outputs_byte_identical": identical}
+
+
+def run(quick: bool = False) -> SectionResult:
+    t_start = time.perf_counter()
+    res = SectionResult("offline")
+    bags: list[tuple[str, Path, str]] = []
+    sample = sample_bag()
+    if sample is not None:
+        bags.append(("sample", sample, f"sample bag {sample.name}"))
+    else:
+        p, gen = ensure_synthetic_bag(70.0, seed=1)
+        res.details["sample_generated"] = gen
+        bags.append(("sample", p, "no bag in bags/: one-lap bag from the sim cores"))
+    long_s = 60.0 if quick else 600.0
+    p, gen = ensure_synthetic_bag(long_s, seed=0)
+    res.details["synthetic_generated"] = gen
+    bags.append(("synthetic", p, f"synthetic {long_s / 60:.0f} sim-min bag"))
+    for label, bag, what in bags:
+        d = bench_bag(label, bag, profile=False)
+        res.details[label] = d
+        if label == "sample":
+            try:
+                st = stage_costs(bag)
+            except Exception as exc:  # noqa: BLE001 - the tool's internals may move
+                st = {"error": repr(exc)}  # type: ignore[dict-item]
+            res.details["stages_on_sample"] = st
+            if "error" not in st:
+                dur = float(d["bag_duration_s"])  # type: ignore[arg-type]
+                parts = [k for k in st if k not in ("messages_written", "slam_landmarks_written")]
+                res.rows.append(Row(
+                    "offline", "replay cost per second of bag, by stage (sample bag)",
+                    f"{sum(st[k] for k in parts) / dur * 1e3:.1f} ms/s",
+                    f"<= {1e3 / TARGET_X:.0f} ms/s",
+                    sum(st[k] for k in parts) / dur <= 1.0 / TARGET_X,
+                    ", ".join(f"{k} {st[k] / dur * 1e3:.1f}" for k in parts)))
+        x = float(d["x_real_time"])  # type: ignore[arg-type]
+        res.rows.append(Row(
+            "offline", f"slam_offline on {what} ({float(d['bag_duration_s']):.0f} s)",  # type: ignore[arg-type]
+            f"{x:.0f}x (loop) | {float(d['exe_x_real_time']):.0f}x (process)",  # type: ignore[arg-type]
+            f">= {TARGET_X:.0f}x", x >= TARGET_X,
+            f"per CPU-second {float(d['x_real_time_per_cpu_s']):.0f}x; "  # type: ignore[arg-type]
+            f"{d['wheel_states']} joint states + {d['detections']} scans, "
+            f"{d['landmarks']} landmarks; process = incl. start-up"))
+    missed = any(r.ok is False for r in res.rows)
+    if missed and not quick:  # where the target is missed: a profile of the tool's loop
+        prof = run_in_process(bags[0][1], OUT_DIR / "offline" / "profiled.mcap", profile=True)
+        res.details["profile_sample_tottime"] = prof["profile"]
+    res.wall_s = time.perf_counter() - t_start
+    return res
+
+
+if __name__ == "__main__":
+    import sys
+
+    from bench_common import format_table
+
+    r = run(quick="--quick" in sys.argv)
+    print(format_table(r.rows))
+    print(r.details.get("stages_on_sample"))
+    print(r.details.get("profile_sample_tottime", ""))
+

@@ -1,0 +1,103 @@
+"""The dense EKF-SLAM baseline: how common Python EKF-SLAM code does paper Eq. (7).
+
+Same model as ``agv_slam.ekf`` (exact-arc motion from wheel increments, Eq. 8 with
+the 1/s fix; range-bearing from the laser mount; Q = diag(c·|Δφ| + floor²)), but
+written the textbook way, with every matrix at full state size N = 3 + 2n:
+
+* prediction: ``x ← x + Fxᵀ f``, ``A = I + Fxᵀ A_x Fx`` (N×N),
+  ``P ← A P Aᵀ + Fxᵀ W Q Wᵀ Fx`` — two N×N×N products;
+* update, per observation: ``H`` (2×N) with the robot and landmark blocks,
+  ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``, ``x ← x + K ν``, ``P ← (I − K H) P`` — one
+  N×N×N product and several N×N temporaries.
+
+So a scan with m observations costs O((m + 2)·N³) here against O(m·N²) in the core.
+Only the benchmark and its smoke test use this module.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class DenseEkfSlam:
+    """Textbook dense EKF-SLAM over a given state (x, P) and an ``agv_slam`` SlamConfig."""
+
+    def __init__(self, x: npt.ArrayLike, P: npt.ArrayLike, cfg: object) -> None:
+        self.x = np.array(x, dtype=float)
+        self.P = np.array(P, dtype=float)
+        self.cfg = cfg
+
+    @property
+    def n_landmarks(self) -> int:
+        return (self.x.size - 3) // 2
+
+    def predict(self, d_phi_r: float, d_phi_l: float) -> None:
+        """Eq. (7)-(8) with full-size Fx, A and the noise map."""
+        c = self.cfg
+        N = self.x.size
+        r, s = c.wheel_radius_m, c.half_separation_m  # type: ignore[attr-defined]
+        ds = 0.5 * r * (d_phi_r + d_phi_l)
+        dth = 0.5 * r * (d_phi_r - d_phi_l) / s
+        h = 0.5 * dth
+        if abs(h) < 1e-6:
+            sinc, dsinc = 1.0 - h * h / 6.0, -h / 3.0
+        else:
+            sinc, dsinc = math.sin(h) / h, (h * math.cos(h) - math.sin(h)) / (h * h)
+        th = self.x[2] + h
+        chord = ds * sinc
+        f = np.array([chord * math.cos(th), chord * math.sin(th), dth])
+        A_x = np.array([[0.0, 0.0, -f[1]], [0.0, 0.0, f[0]], [0.0, 0.0, 0.0]])  # ∂f/∂x_v
+        dchord = 0.5 * ds * dsinc  # ∂chord/∂Δθ
+        J = np.array([[sinc * math.cos(th), dchord * math.cos(th) - 0.5 * f[1]],
+                      [sinc * math.sin(th), dchord * math.sin(th) + 0.5 * f[0]],
+                      [0.0, 1.0]])  # ∂f/∂(Δs, Δθ)
+        M = np.array([[0.5 * r, 0.5 * r], [0.5 * r / s, -0.5 * r / s]])
+        W = J @ M
+        var = c.wheel_noise_var_per_rad  # type: ignore[attr-defined]
+        floor2 = c.wheel_noise_floor_rad ** 2  # type: ignore[attr-defined]
+        Q = np.diag([var * abs(d_phi_r) + floor2, var * abs(d_phi_l) + floor2])
+        Fx = np.hstack([np.eye(3), np.zeros((3, N - 3))])
+        self.x = self.x + Fx.T @ f
+        self.x[2] = _wrap(self.x[2])
+        A = np.eye(N) + Fx.T @ A_x @ Fx
+        self.P = A @ self.P @ A.T + Fx.T @ W @ Q @ W.T @ Fx
+
+    def update(self, j: int, z: npt.ArrayLike) -> None:
+        """One range-bearing observation of landmark ``j``: K = P Hᵀ S⁻¹, P = (I − K H) P."""
+        c = self.cfg
+        N = self.x.size
+        X, Y, th = self.x[:3]
+        mx, my = c.laser_mount_x_m, c.laser_mount_y_m  # type: ignore[attr-defined]
+        ct, st = math.cos(th), math.sin(th)
+        sx, sy = X + ct * mx - st * my, Y + st * mx + ct * my
+        dsx, dsy = -st * mx - ct * my, ct * mx - st * my  # ∂S/∂θ
+        a = 3 + 2 * j
+        dx, dy = self.x[a] - sx, self.x[a + 1] - sy
+        q = dx * dx + dy * dy
+        rng = math.sqrt(q)
+        zhat = np.array([rng, math.atan2(dy, dx) - th - c.laser_mount_yaw_rad])  # type: ignore[attr-defined]
+        H = np.zeros((2, N))
+        H[0, 0], H[0, 1] = -dx / rng, -dy / rng
+        H[0, 2] = -(dx * dsx + dy * dsy) / rng
+        H[1, 0], H[1, 1] = dy / q, -dx / q
+        H[1, 2] = (dy * dsx - dx * dsy) / q - 1.0
+        H[0, a], H[0, a + 1] = dx / rng, dy / rng
+        H[1, a], H[1, a + 1] = -dy / q, dx / q
+        R = np.diag([c.range_sigma_m ** 2, c.bearing_sigma_rad ** 2])  # type: ignore[attr-defined]
+        S = H @ self.P @ H.T + R
+        K = self.P @ H.T @ np.linalg.inv(S)
+        zz = np.asarray(z, dtype=float).reshape(2)
+        nu = zz - zhat
+        nu[1] = _wrap(nu[1])
+        self.x = self.x + K @ nu
+        self.x[2] = _wrap(self.x[2])
+        self.P = (np.eye(N) - K @ H) @ self.P

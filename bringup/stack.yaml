@@ -1,0 +1,89 @@
+# The whole stack's parameters: one ROS params YAML, a section per node (the node names the
+# supervisor gives: `-r __node:=<section>`). Shipped as the default of `make demo` and of
+# bringup/supervisor.py; pass another with `--params-file`. Every parameter left out keeps the
+# node's own default (`ros2 run <pkg> <exe> --help`, <pkg>/config/<node>.yaml).
+#
+# One robot: wheel radius, wheel separation, joint names and the laser mount are the same in
+# every section that needs them (agv_msgs_py.robot; bringup/demo.py refuses a file where they
+# differ). The initial pose of the sim and of the EKF is the trajectory's start, (0, -3, 0) for
+# the demo loop; demo.py sets both from the trajectory so a --trajectory override stays
+# consistent. The simulator is the time source (/clock at real_time_factor x wall time, set by
+# `demo.py --rate`); every other node runs on sim time.
+record:
+  ros__parameters:
+    use_sim_time: true
+    output: out/demo/demo.mcap       # demo.py sets <output>/demo.mcap
+    topics: []                       # every topic discovered ...
+    exclude_topics: ["/rosout", "/parameter_events"]   # ... but these
+    compression: zstd
+    flush_period_s: 5.0
+
+agv_sim:
+  ros__parameters:
+    use_sim_time: false              # it publishes /clock itself
+    publish_clock: true
+    real_time_factor: 2.0            # demo.py --rate
+    physics_rate_hz: 200.0
+    joint_states_rate_hz: 50.0
+    cmd_timeout_s: 0.5
+    world_file: ''                   # '' = built-in hall (agv_hw_sim/worlds/default_world.yaml)
+    initial_x_m: 0.0                 # = trajectory start
+    initial_y_m: -3.0
+    initial_yaw_rad: 0.0
+    seed: 0
+    left_joint_name: left_wheel_joint
+    right_joint_name: right_wheel_joint
+    drive:                           # sub-configurations are prefixed parameters: drive.*
+      wheel_radius_m: 0.1            # r, paper Eq. (1)
+      wheel_separation_m: 0.5        # 2s
+    laser:
+      mount_x_m: 0.45                # LMS at the front of the 1.0 m AGV
+      mount_y_m: 0.0
+      mount_yaw_rad: 0.0
+      fov_rad: 3.141592653589793     # 180 deg
+      resolution_rad: 0.008726646259971648   # 0.5 deg -> 361 beams
+      rate_hz: 25.0
+      range_sigma_m: 0.01
+
+landmark_detector:
+  ros__parameters:
+    use_sim_time: true
+    method: cluster                  # cluster | spike (the paper's rule)
+    rod_diameter_m: 0.05             # paper Sec. 3
+    max_range_m: 8.0
+    laser_frame: laser
+
+ekf_slam:
+  ros__parameters:
+    use_sim_time: true
+    wheel_radius_m: 0.1
+    wheel_separation_m: 0.5
+    left_wheel_joint: left_wheel_joint
+    right_wheel_joint: right_wheel_joint
+    laser_frame: laser
+    laser_mount_x_m: 0.45
+    laser_mount_y_m: 0.0
+    laser_mount_yaw_rad: 0.0
+    initial_x_m: 0.0                 # = trajectory start
+    initial_y_m: -3.0
+    initial_yaw_rad: 0.0
+    marker_n_sigma: 2.0              # /slam/markers ellipses: 2 sigma (the figure draws these)
+
+backstepping_tracker:
+  ros__parameters:
+    use_sim_time: true
+    pose_topic: /slam/odom           # demo.py --pose-source ground_truth -> /ground_truth
+    rate_hz: 50.0
+    pose_timeout_s: 0.5              # sim s; at 2x real time = 0.25 s of wall time
+    k1: 2.0
+    k2: 9.0
+    k3: 2.4
+    wheel_radius_m: 0.1
+    wheel_separation_m: 0.5
+    trajectory: rounded_rectangle    # demo loop: 12 m x 6 m, corner radius 1.5 m, from (0, -3)
+    cruise_speed_m_s: 0.5
+    ramp_accel_m_s2: 0.25
+    laps: 1
+    length_m: 12.0
+    width_m: 6.0
+    corner_radius_m: 1.5
