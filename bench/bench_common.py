@@ -69,7 +69,7 @@ def machine_info() -> dict[str, Any]:
         b = deps.get("blas", {})
         blas = f"{b.get('name', '?')} {b.get('version', '')}".strip()
     except Exception:  # noqa: BLE001 - informational only
-        pass
+        blas = "unknown"
     try:
         load = os.getloadavg()
     except OSError:

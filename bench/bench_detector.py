@@ -14,7 +14,6 @@ import dataclasses
 import time
 
 import numpy as np
-
 from bench_common import Row, SectionResult, fmt_us, percentile_us
 
 TARGET_US = 100.0

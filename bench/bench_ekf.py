@@ -31,7 +31,6 @@ import tracemalloc
 from dataclasses import dataclass
 
 import numpy as np
-
 from bench_common import Row, SectionResult, fmt_bytes, fmt_us
 from dense_ekf import DenseEkfSlam
 

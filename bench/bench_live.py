@@ -40,7 +40,6 @@ import time
 from typing import Any
 
 import numpy as np
-
 from bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
 
 TARGET_LATENCY_MS = 5.0
@@ -78,12 +77,13 @@ class Recorder:
         self.on = False
         self.t: dict[str, list[float]] = {}
         self.stamp: dict[str, list[int]] = {}
+        self.count: dict[str, list[int]] = {}  # poses per PoseArray
 
     def callback(self, topic: str, stamped: bool):  # type: ignore[no-untyped-def]
         from agv_msgs_py.conversions import stamp_to_ns
 
-        self.t[topic], self.stamp[topic] = [], []
-        ts, ss = self.t[topic], self.stamp[topic]
+        self.t[topic], self.stamp[topic], self.count[topic] = [], [], []
+        ts, ss, cs = self.t[topic], self.stamp[topic], self.count[topic]
 
         def cb(msg: Any) -> None:
             now = time.monotonic()
@@ -91,6 +91,7 @@ class Recorder:
                 with self.lock:
                     ts.append(now)
                     ss.append(stamp_to_ns(msg.header.stamp) if stamped else 0)
+                    cs.append(len(msg.poses) if hasattr(msg, "poses") else 0)
         return cb
 
 
@@ -102,22 +103,50 @@ def _stats_ms(v: list[float]) -> dict[str, float]:
             "n": int(a.size)}
 
 
-def analyse(rec: Recorder, scan_period_ns: int) -> dict[str, Any]:
-    """Latencies and drop counts from the recorded receive times (see the module docstring)."""
-    first = {topic: dict(zip(rec.stamp[topic], rec.t[topic]))
-             for topic in ("/scan", "/landmarks", "/joint_states", "/slam/odom")}
-    cmd_t = sorted(rec.t["/cmd_vel"])
+def _chain(first: dict[str, dict[int, float]], cmd_t: list[float],
+           links: list[tuple[int, float]]) -> tuple[list[float], ...]:
+    """(end-to-end, detector, ekf, tracker) hops [s] for (scan stamp, pose receive time) links."""
     e2e, det, ekf, trk = [], [], [], []
-    for stamp, t_map in zip(rec.stamp["/slam/landmarks"], rec.t["/slam/landmarks"]):
+    for stamp, t_pose in links:
         t_scan = first["/scan"].get(stamp)
         t_lm = first["/landmarks"].get(stamp)
-        k = bisect.bisect_right(cmd_t, t_map)
+        k = bisect.bisect_right(cmd_t, t_pose)
         if t_scan is None or t_lm is None or k >= len(cmd_t):
             continue
         e2e.append(cmd_t[k] - t_scan)
         det.append(t_lm - t_scan)
-        ekf.append(t_map - t_lm)
-        trk.append(cmd_t[k] - t_map)
+        ekf.append(t_pose - t_lm)
+        trk.append(cmd_t[k] - t_pose)
+    return e2e, det, ekf, trk
+
+
+def analyse(rec: Recorder, scan_period_ns: int, detection_latency_ns: int = 100_000_000,
+            ) -> dict[str, Any]:
+    """Latencies and drop counts from the recorded receive times (see the module docstring).
+
+    Two links from a scan to the pose it updated: (a) exact — ``/slam/landmarks``
+    carries the stamp of the scan applied in the callback that published it (right
+    after its /slam/odom); published at most at the ekf's ``publish_rate_hz``, so few
+    samples. (b) every scan with detections — by the documented timing policy the scan
+    at t_k is committed with the first joint state w ≥ t_k, when the joint state at
+    ≥ w + ``detection_latency_s`` arrives; the /slam/odom with that stamp is the first
+    pose that includes the scan.
+    """
+    first = {topic: dict(zip(rec.stamp[topic], rec.t[topic]))
+             for topic in ("/scan", "/landmarks", "/joint_states", "/slam/odom")}
+    cmd_t = sorted(rec.t["/cmd_vel"])
+    exact = list(zip(rec.stamp["/slam/landmarks"], rec.t["/slam/landmarks"]))
+    js = sorted(first["/joint_states"])
+    policy = []
+    for stamp, n_det in zip(rec.stamp["/landmarks"], rec.count.get("/landmarks", [])):
+        i = bisect.bisect_left(js, stamp)
+        if n_det == 0 or i >= len(js):
+            continue
+        j = bisect.bisect_left(js, js[i] + detection_latency_ns)
+        if j < len(js) and js[j] in first["/slam/odom"]:
+            policy.append((stamp, first["/slam/odom"][js[j]]))
+    e2e, det, ekf, trk = _chain(first, cmd_t, policy)
+    x_e2e, _, x_ekf, _ = _chain(first, cmd_t, exact)
     hop = [t_o - first["/joint_states"][s] for s, t_o in first["/slam/odom"].items()
            if s in first["/joint_states"]]
     scans = sorted(first["/scan"])
@@ -129,6 +158,7 @@ def analyse(rec: Recorder, scan_period_ns: int) -> dict[str, Any]:
     gaps = int(sum(max(0, round(d / scan_period_ns) - 1) for d in np.diff(scans))) if scans else 0
     return {
         "end_to_end": _stats_ms(e2e), "detector_hop": _stats_ms(det),
+        "end_to_end_exact_link": _stats_ms(x_e2e), "ekf_hop_exact_link": _stats_ms(x_ekf),
         "ekf_hop_incl_policy_wait": _stats_ms(ekf), "tracker_hop": _stats_ms(trk),
         "joint_states_to_odom": _stats_ms(hop),
         "scans_received": len(scans), "scans_settled": len(settled),
@@ -136,6 +166,16 @@ def analyse(rec: Recorder, scan_period_ns: int) -> dict[str, Any]:
         "scan_stamp_gaps": gaps, "cmd_vel_received": len(cmd_t),
         "map_updates": len(rec.stamp["/slam/landmarks"]),
     }
+
+
+def detection_latency_s() -> float:
+    """The ekf's ``detection_latency_s`` in the stack's parameters file."""
+    from agv_slam.slam_config import SlamConfig
+
+    from agv_msgs_py.config import config_from_mapping, load_ros_parameters
+
+    params = load_ros_parameters(str(REPO_ROOT / "bringup" / "stack.yaml"), "ekf_slam")
+    return float(config_from_mapping(SlamConfig, params).detection_latency_s)
 
 
 def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int | None,
@@ -187,7 +227,7 @@ def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int
     cpu_pct = {n: 100.0 * (cpu1[n] - cpu0[n]) / wall for n in pids}
     bench_pct = 100.0 * ((self1.user - self0.user) + (self1.system - self0.system)) / wall
     with rec.lock:
-        res = analyse(rec, round(1e9 / laser_rate_hz))
+        res = analyse(rec, round(1e9 / laser_rate_hz), round(detection_latency_s() * 1e9))
     warn_lines = {n: [ln for ln in txt.splitlines() if re.search(r"\[(WARN|ERROR)", ln)]
                   for n, txt in logs.items()}
     return {
@@ -205,7 +245,7 @@ def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int
 def run(quick: bool = False, domain_id: int | None = None) -> SectionResult:
     t_start = time.perf_counter()
     res = SectionResult("live")
-    window = 8.0 if quick else 20.0
+    window = 8.0 if quick else 30.0
     for label, rate in (("lms25", 25.0), ("lms75", 75.0)):
         d = run_config(label, rate, window, domain_id)
         res.details[label] = d
@@ -216,7 +256,9 @@ def run(quick: bool = False, domain_id: int | None = None) -> SectionResult:
             e["median_ms"] <= TARGET_LATENCY_MS,
             f"detector {d['detector_hop']['median_ms']:.1f} + ekf (incl. commit wait) "
             f"{d['ekf_hop_incl_policy_wait']['median_ms']:.1f} + tracker "
-            f"{d['tracker_hop']['median_ms']:.1f} ms (medians), n={e['n']}"))
+            f"{d['tracker_hop']['median_ms']:.1f} ms (medians), n={e['n']}; exact "
+            f"/slam/landmarks link: {d['end_to_end_exact_link']['median_ms']:.1f} ms, "
+            f"n={d['end_to_end_exact_link']['n']}"))
         res.rows.append(Row(
             "live", f"{rate:.0f} Hz LMS: /joint_states -> /slam/odom (ekf compute)",
             f"{d['joint_states_to_odom']['median_ms']:.2f} / "

@@ -22,7 +22,6 @@ import subprocess
 import time
 from pathlib import Path
 
-
 from bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
 
 TARGET_X = 200.0
@@ -43,10 +42,16 @@ def write_synthetic_bag(path: Path, duration_s: float, seed: int = 0,
     from agv_hw_sim.lidar import LidarConfig
     from agv_hw_sim.sim_core import AgvSimulator, SimConfig
     from agv_hw_sim.world import default_world
-    from agv_msgs_py import conventions as cv
-    from agv_msgs_py.conversions import make_joint_state, make_odometry, make_scan, ns_to_stamp
+    from agv_msgs_py.conversions import (
+        make_joint_state,
+        make_odometry,
+        make_scan,
+        ns_to_stamp,
+    )
     from agv_msgs_py.mcap_io import McapWriter
     from rosgraph_msgs.msg import Clock
+
+    from agv_msgs_py import conventions as cv
 
     t0 = time.perf_counter()
     lap = make_trajectory("rounded_rectangle")
@@ -129,7 +134,7 @@ def run_executable(bag: Path, out: Path) -> dict[str, float]:
     exe = resolve_executable("agv_slam", "slam_offline")
     t0 = time.perf_counter()
     proc = subprocess.run([exe, str(bag), str(out), "--params-file", str(PARAMS_FILE)],
-                          capture_output=True, text=True, timeout=900)
+                          check=False, capture_output=True, text=True, timeout=900)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"slam_offline failed ({proc.returncode}): {proc.stderr.strip()}")
@@ -177,7 +182,11 @@ def stage_costs(bag: Path) -> dict[str, float]:
     messages, and serializing + writing them.
     """
     from agv_msgs_py.conventions import TOPIC_JOINT_STATES, TOPIC_SCAN, TOPIC_SLAM_ODOM
-    from agv_msgs_py.conversions import landmark_array_to_points, stamp_to_ns, wheel_state
+    from agv_msgs_py.conversions import (
+        landmark_array_to_points,
+        stamp_to_ns,
+        wheel_state,
+    )
     from agv_msgs_py.mcap_io import McapWriter, bag_summary, deserialize, read_messages
     from agv_slam.detector_node import landmarks_from_scan
     from agv_slam.ekf_node import landmarks_message, odometry_from_estimate

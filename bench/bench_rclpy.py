@@ -17,7 +17,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-
 from bench_common import Row, SectionResult, fmt_us, time_batched
 
 
@@ -33,10 +32,9 @@ def _scan_msg():  # type: ignore[no-untyped-def]
 
 
 def run(quick: bool = False) -> SectionResult:
+    from agv_msgs_py.conversions import float32_array, scan_ranges
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import LaserScan
-
-    from agv_msgs_py.conversions import float32_array, scan_ranges
 
     t_start = time.perf_counter()
     res = SectionResult("rclpy")

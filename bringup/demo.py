@@ -1,7 +1,7 @@
 """``make demo``: the whole stack over DDS, one trajectory to its end, then figure + metrics.
 
     python bringup/demo.py [--trajectory rounded_rectangle] [--world FILE]
-        [--params-file bringup/stack.yaml] [--pose-source slam|ground_truth] [--rate 2]
+        [--params-file bringup/stack.yaml] [--pose-source slam|ground_truth] [--rate 1.5]
         [--output out/demo] [--domain-id N] [--no-check]
 
 Brings up record, agv_sim, landmark_detector, ekf_slam and backstepping_tracker as separate
@@ -34,7 +34,7 @@ BRINGUP_DIR = Path(__file__).resolve().parent
 if str(BRINGUP_DIR) not in sys.path:
     sys.path.insert(0, str(BRINGUP_DIR))
 
-import supervisor as sv
+import supervisor as sv  # noqa: E402
 
 EXIT_BAD_OPTIONS = 2
 #: Topics that must carry data once the whole stack is up.
@@ -79,6 +79,7 @@ class Plan:
     start_pose: tuple[float, float, float]
     end_pose: tuple[float, float, float]
     bag: Path
+    trajectory: str = "rounded_rectangle"
 
 
 def make_plan(args: argparse.Namespace, stack: dict[str, dict[str, Any]]) -> Plan:
@@ -108,7 +109,8 @@ def make_plan(args: argparse.Namespace, stack: dict[str, dict[str, Any]]) -> Pla
         overrides["backstepping_tracker"]["pose_topic"] = "/ground_truth"
     specs = [replace(s, params={**s.params, **overrides.get(s.name, {})})
              for s in sv.default_stack()]
-    return Plan(specs, float(traj.duration_s), start, end, bag)  # type: ignore[arg-type]
+    return Plan(specs, float(traj.duration_s), start, end, bag,  # type: ignore[arg-type]
+                str(tracker_params.get("trajectory", "rounded_rectangle")))
 
 
 class TrajectoryEnd:
@@ -161,9 +163,10 @@ class TrajectoryEnd:
 
 def run_stack(plan: Plan, args: argparse.Namespace, params_file: Path) -> float:
     """Bring the stack up, run the trajectory to its end, stop; returns the wall time [s]."""
-    from agv_msgs_py.conversions import pose_to_pose2d, stamp_to_sec
     from geometry_msgs.msg import PoseStamped
     from rosgraph_msgs.msg import Clock
+
+    from agv_msgs_py.conversions import pose_to_pose2d, stamp_to_sec
 
     end = TrajectoryEnd(plan.end_pose, plan.duration_s)
     t0 = time.monotonic()
@@ -215,7 +218,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     help="stack parameters YAML, one section per node")
     ap.add_argument("--pose-source", choices=("slam", "ground_truth"), default="slam",
                     help="what the tracker follows: /slam/odom or /ground_truth")
-    ap.add_argument("--rate", type=float, default=2.0, help="real_time_factor of the sim")
+    ap.add_argument("--rate", type=float, default=1.5, help="real_time_factor of the sim")
     ap.add_argument("--output", default="out/demo", help="output folder")
     ap.add_argument("--domain-id", type=int, default=None,
                     help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one reserved)")
@@ -261,8 +264,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import report
 
-    title = (f"{plan.specs[-1].params.get('trajectory') or 'default trajectory'}, pose source "
-             f"{args.pose_source}, {args.rate:g}x real time")
+    title = f"{plan.trajectory}, pose source {args.pose_source}, {args.rate:g}x real time"
     rargs = [str(plan.bag), "--out", args.output, "--params-file", str(params_file),
              "--wall-time", f"{wall_s:.2f}", "--title", f"make demo: {title}"]
     if args.world:

@@ -29,7 +29,7 @@ BRINGUP_DIR = Path(__file__).resolve().parent
 if str(BRINGUP_DIR) not in sys.path:
     sys.path.insert(0, str(BRINGUP_DIR))
 
-import metrics as mt
+import metrics as mt  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -239,7 +239,7 @@ def make_figure(run: RunData, world: Any, metrics: dict[str, Any], path: str | P
     from matplotlib.patches import Ellipse, Rectangle
 
     fig = plt.figure(figsize=(16, 7.6), dpi=110)
-    gs = fig.add_gridspec(3, 2, width_ratios=[1.5, 1.0], hspace=0.12, wspace=0.13,
+    gs = fig.add_gridspec(3, 2, width_ratios=[1.5, 1.0], hspace=0.22, wspace=0.13,
                           left=0.045, right=0.985, top=0.93, bottom=0.17)
     ax = fig.add_subplot(gs[:, 0])
     segs = np.asarray(world.segments).reshape(-1, 4)
@@ -315,7 +315,9 @@ def make_figure(run: RunData, world: Any, metrics: dict[str, Any], path: str | P
     axes[2].plot(slam_err.t - t0, 100 * slam_err.position_m, lw=1.0, color="tab:red",
                  label="|SLAM − true|")
     axes[2].set_ylabel("[cm]")
-    axes[2].set_xlabel("trajectory time [s]")
+    axes[2].set_title("true tracking error and SLAM pose error (vs /ground_truth)", fontsize=9,
+                      loc="left")
+    axes[2].set_xlabel("sim time since the first reference [s] (includes pauses)")
     for a in axes:
         a.axvspan(min(0.0, float(te.min()) if te.size else 0.0), skip, color="0.85", alpha=0.5,
                   lw=0)
@@ -323,8 +325,8 @@ def make_figure(run: RunData, world: Any, metrics: dict[str, Any], path: str | P
         a.legend(loc="upper right", fontsize=8)
     for a in axes[:2]:
         plt.setp(a.get_xticklabels(), visible=False)
-    axes[2].text(0.01, 0.92, f"first {skip:g} s (shaded) not in the tracking RMSE",
-                 transform=axes[2].transAxes, fontsize=7.5, va="top", color="0.3")
+    axes[0].text(0.01, 0.95, f"first {skip:g} s (shaded) not in the tracking RMSE",
+                 transform=axes[0].transAxes, fontsize=7.5, va="top", color="0.3")
     if title:
         fig.suptitle(title, fontsize=12)
     fig.savefig(path)

@@ -22,7 +22,7 @@ agv_sim:
   ros__parameters:
     use_sim_time: false              # it publishes /clock itself
     publish_clock: true
-    real_time_factor: 2.0            # demo.py --rate
+    real_time_factor: 1.5            # demo.py --rate (60 s wall for the 70 s loop)
     physics_rate_hz: 200.0
     joint_states_rate_hz: 50.0
     cmd_timeout_s: 0.5
@@ -74,7 +74,7 @@ backstepping_tracker:
     use_sim_time: true
     pose_topic: /slam/odom           # demo.py --pose-source ground_truth -> /ground_truth
     rate_hz: 50.0
-    pose_timeout_s: 0.5              # sim s; at 2x real time = 0.25 s of wall time
+    pose_timeout_s: 0.5              # [s] sim time; 0.33 s of wall time at 1.5x
     k1: 2.0
     k2: 9.0
     k3: 2.4

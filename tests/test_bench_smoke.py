@@ -20,10 +20,10 @@ import pytest
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 sys.path.insert(0, str(BENCH))
 
-import bench_common  # noqa: E402
-import bench_ekf  # noqa: E402
-import bench_live  # noqa: E402
-from dense_ekf import DenseEkfSlam  # noqa: E402
+import bench_common
+import bench_ekf
+import bench_live
+from dense_ekf import DenseEkfSlam
 
 
 def test_bench_modules_import() -> None:
@@ -38,7 +38,7 @@ def test_bench_modules_import() -> None:
 
 def test_run_all_help() -> None:
     out = subprocess.run([sys.executable, str(BENCH / "run_all.py"), "--help"],
-                         capture_output=True, text=True, timeout=60)
+                         check=False, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "--quick" in out.stdout and "--only" in out.stdout
 
@@ -78,8 +78,8 @@ def test_live_analysis_links_the_chain() -> None:
     rec = bench_live.Recorder()
     for topic in ("/scan", "/landmarks", "/slam/landmarks", "/joint_states", "/slam/odom",
                   "/cmd_vel"):
-        rec.t[topic], rec.stamp[topic] = [], []
-    period = 40_000_000
+        rec.t[topic], rec.stamp[topic], rec.count[topic] = [], [], []
+    period, js_period = 40_000_000, 20_000_000
     for k in range(10):
         t = 10.0 + 0.04 * k
         rec.t["/scan"].append(t)
@@ -87,16 +87,23 @@ def test_live_analysis_links_the_chain() -> None:
         if k not in (3, 9):  # scan 3 lost; scan 9 still in flight at the window's end
             rec.t["/landmarks"].append(t + 0.002)
             rec.stamp["/landmarks"].append(k * period)
-    rec.t["/slam/landmarks"] = [10.0 + 0.102]
-    rec.stamp["/slam/landmarks"] = [0]
+            rec.count["/landmarks"].append(2 if k == 0 else 0)  # only scan 0 saw rods
+    for i in range(20):  # joint states every 20 ms, their /slam/odom 1 ms later
+        rec.t["/joint_states"].append(10.0 + 0.02 * i)
+        rec.stamp["/joint_states"].append(i * js_period)
+        rec.t["/slam/odom"].append(10.001 + 0.02 * i)
+        rec.stamp["/slam/odom"].append(i * js_period)
+    # scan 0 is committed by the joint state at 100 ms: /slam/odom received at 10.101,
+    # its /slam/landmarks right after; the tracker's next command at 10.105
+    rec.t["/slam/landmarks"], rec.stamp["/slam/landmarks"] = [10.1012], [0]
     rec.t["/cmd_vel"] = [10.100, 10.105, 10.125]
-    rec.t["/joint_states"], rec.stamp["/joint_states"] = [10.0], [0]
-    rec.t["/slam/odom"], rec.stamp["/slam/odom"] = [10.001], [0]
-    res = bench_live.analyse(rec, period)
+    res = bench_live.analyse(rec, period, detection_latency_ns=100_000_000)
+    assert res["end_to_end"]["n"] == 1
     assert res["end_to_end"]["median_ms"] == pytest.approx(105.0)
     assert res["detector_hop"]["median_ms"] == pytest.approx(2.0)
-    assert res["ekf_hop_incl_policy_wait"]["median_ms"] == pytest.approx(100.0)
-    assert res["tracker_hop"]["median_ms"] == pytest.approx(3.0)
+    assert res["ekf_hop_incl_policy_wait"]["median_ms"] == pytest.approx(99.0)
+    assert res["tracker_hop"]["median_ms"] == pytest.approx(4.0)
+    assert res["end_to_end_exact_link"]["median_ms"] == pytest.approx(105.0)
     assert res["joint_states_to_odom"]["median_ms"] == pytest.approx(1.0)
     assert res["scans_without_landmarks"] == 1  # scan 3; scan 9 is inside the last 0.2 s
     assert res["scan_stamp_gaps"] == 0

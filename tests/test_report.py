@@ -12,7 +12,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bringup"))
 
-import metrics as mt
+import metrics as mt  # noqa: E402
 
 
 def test_interpolate_poses_linear_with_yaw_across_pi_and_nan_outside() -> None:
@@ -198,6 +198,7 @@ def test_report_on_a_synthetic_bag(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_report_refuses_a_bag_without_ground_truth(tmp_path: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     import report
+
     from agv_msgs_py.conversions import make_pose_stamped
     from agv_msgs_py.mcap_io import McapWriter
 

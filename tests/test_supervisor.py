@@ -19,7 +19,7 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / "bringup"))
 
-from supervisor import (
+from supervisor import (  # noqa: E402
     NodeDied,
     NodeSpec,
     Supervisor,

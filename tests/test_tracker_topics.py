@@ -20,21 +20,22 @@ from typing import Any
 
 import numpy as np
 import pytest
-from agv_control.trajectories import make_trajectory
-from agv_msgs_py.conversions import odometry_to_planar, path_to_array, stamp_to_ns
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
+from agv_control.trajectories import make_trajectory
 from agv_msgs_py import conventions as cv
+from agv_msgs_py.conversions import odometry_to_planar, path_to_array, stamp_to_ns
 
 pytestmark = pytest.mark.integration
 
 START_TIMEOUT_S = 30.0  # wall: process start + discovery on a loaded machine
 GT, REF, CMD = cv.TOPIC_GROUND_TRUTH, cv.TOPIC_REFERENCE_POSE, cv.TOPIC_CMD_VEL
 RELAY = "/relay_pose"
+START_DELAY_S = 3.0  # sim: lets the probe discover /reference_pose before the AGV moves
 
 
 def stamp_s(msg: Any) -> float:
@@ -60,7 +61,7 @@ def start_stack(launch: Any, probe: Any, rtf: float, traj: dict[str, Any],
 def position_errors(probe: Any, skip_s: float) -> tuple[np.ndarray, float, float]:
     """|true − reference| at each /ground_truth stamp ``skip_s`` after the trajectory started.
 
-    The start is the first /ground_truth stamp with motion (the AGV starts exactly at the
+    The start is the first /ground_truth stamp that moved (the AGV starts exactly at the
     reference's start and the trajectory starts at rest); the reference is interpolated at
     the ground-truth stamps. Returns (errors, t_start, t_end).
     """
@@ -68,22 +69,21 @@ def position_errors(probe: Any, skip_s: float) -> tuple[np.ndarray, float, float
     t_gt = np.array([stamp_s(m) for m in gts])
     planar = [odometry_to_planar(m) for m in gts]
     xy_gt = np.array([p.pose[:2] for p in planar])
-    moving = np.flatnonzero([abs(p.linear_velocity) > 1e-6 for p in planar])
+    moving = np.flatnonzero(np.hypot(*(xy_gt - xy_gt[0]).T) > 1e-5)
     assert moving.size, "the AGV never moved"
     t_start = float(t_gt[max(moving[0] - 1, 0)])
     refs = probe.messages(REF)
     t_ref = np.array([stamp_s(m) for m in refs])
     xy_ref = np.array([[m.pose.position.x, m.pose.position.y] for m in refs])
-    assert t_ref[0] <= t_start + skip_s, "the probe missed the start of /reference_pose"
-    sel = (t_gt >= t_start + skip_s) & (t_gt <= t_ref[-1])
+    sel = (t_gt >= max(t_start + skip_s, t_ref[0])) & (t_gt <= t_ref[-1])
     ref_at = np.column_stack([np.interp(t_gt[sel], t_ref, xy_ref[:, 0]),
                               np.interp(t_gt[sel], t_ref, xy_ref[:, 1])])
     return np.hypot(*(xy_gt[sel] - ref_at).T), t_start, float(t_ref[-1])
 
 
 @pytest.mark.parametrize(("traj", "rtf"), [
-    ({"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0}, 2.5),  # 40 s of sim time
-    ({"trajectory": "rounded_rectangle"}, 3.0),  # the default demo loop, 70 s of sim time
+    ({"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0}, 2.0),  # 40 s of sim time
+    ({"trajectory": "rounded_rectangle"}, 2.0),  # the default demo loop, 70 s of sim time
 ], ids=["figure_eight", "default_loop"])
 def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[str, Any],
                                           rtf: float) -> None:
@@ -92,23 +92,28 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     # pose_timeout_s 1.0: on a loaded 2-core machine agv_sim sometimes catches up a late
     # wall tick in one batch, so a pose can be a few hundred ms (sim) old when the tracker
     # ticks; stopping for it is tested below, here it would only measure the CPU.
-    tracker = start_stack(launch, probe, rtf, traj, {"pose_topic": GT, "pose_timeout_s": 1.0})
+    # Same reason for the sim's cmd_timeout_s: a tracker starved of CPU for 0.2 s wall must
+    # not make agv_sim brake (its command timeout is tested in test_sim_topics.py).
+    # start_delay_s: the probe discovers /reference_pose before the AGV moves.
+    tracker = start_stack(launch, probe, rtf, traj, {"pose_topic": GT, "pose_timeout_s": 1.0,
+                                                     "start_delay_s": START_DELAY_S},
+                          sim={"cmd_timeout_s": 2.0})
     probe.wait_for_count(REF, 1, START_TIMEOUT_S)
     t0 = stamp_s(probe.messages(REF)[0])  # at or after the trajectory start
 
     def finished() -> bool:
-        return stamp_s(probe.messages(REF)[-1]) > t0 + duration + 1.0
+        return stamp_s(probe.messages(REF)[-1]) > t0 + START_DELAY_S + duration + 1.0
 
     probe.wait_for(finished, 3.0 * duration / rtf + 30.0, "the end of the trajectory")
     assert tracker.alive, tracker.log_text()
     errs, t_start, t_end = position_errors(probe, skip_s=5.0)
-    assert errs.size > 0.8 * 50 * (t_end - t_start - 5.0)  # /ground_truth at ~50 Hz throughout
+    assert errs.size > 0.8 * 50 * (duration - 5.0)  # compared over (nearly) the whole run
     print(f"{traj['trajectory']}: max {1e3 * errs.max():.2f} mm, rms "
           f"{1e3 * math.sqrt(np.mean(errs**2)):.2f} mm over {t_end - t_start:.1f} s sim")
-    stalls = tracker.log_text().count("[stale_pose]")
-    assert errs.max() < 0.02, (f"max error {errs.max():.3f} m; the tracker saw a stale pose "
-                               f"{stalls} time(s): agv_sim could not keep real_time_factor "
-                               f"{rtf}" if stalls else f"max error {errs.max():.3f} m")
+    gap = float(np.max(np.diff([stamp_s(m) for m in probe.messages(REF)])))
+    assert errs.max() < 0.02, (f"max error {errs.max():.3f} m; longest gap between commands "
+                               f"{gap:.2f} s sim (nominal 0.02: > 0.1 means the machine "
+                               f"could not run real_time_factor {rtf})")
     # the latched path arrived and starts at the reference's start
     path = path_to_array(probe.messages(cv.TOPIC_REFERENCE_PATH)[-1])
     first_ref = probe.messages(REF)[0].pose.position

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
 from agv_msgs_py.geometry import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]

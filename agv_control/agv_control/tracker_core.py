@@ -26,9 +26,11 @@ command time along an exact unicycle arc with its own twist (V, ω), over at mos
 ``pose_timeout_s``.
 
 Discrete feedforward: the command is held for one control period, so Eq. (6) gets
-V_r, ω_r of the middle of that interval (t + ½/rate_hz, + ``feedforward_lead_s``), while
-the error uses the reference pose at t. Without it a zero-order hold lags the reference by
-half a period (≈ a·dt/(2·k1) ≈ 1.3 mm of e1 while ramping at 0.25 m/s², 50 Hz).
+V_r, ω_r of the middle of that interval (t + ½/rate_hz), while the error uses the
+reference pose at t. Without it a zero-order hold lags the reference by half a period
+(≈ a·dt/(2·k1) ≈ 1.3 mm of e1 while ramping at 0.25 m/s², 50 Hz). ``feedforward_lead_s``
+adds the drive's first-order lag τ (default 0.05 s, the sim's motor time constant): with
+agv_sim's drive the peak error on the figure eight drops from 5.8 mm to 0.15 mm.
 """
 
 from __future__ import annotations
@@ -40,7 +42,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
 
 from agv_control.backstepping import Gains, control_law, lyapunov, tracking_error
 from agv_control.limits import (
@@ -57,6 +58,7 @@ from agv_control.trajectories import (
 from agv_control.trajectories import trajectory_parameter_names as _traj_names
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -85,8 +87,9 @@ class TrackerConfig:
                                              " above this means lost -> zero command", min=0.0)
     latency_compensation: bool = param(True, "Propagate the pose to the command time with its "
                                        "own twist (bounded by pose_timeout_s)")
-    feedforward_lead_s: float = param(0.0, "Extra lead of the (V_r, w_r) feedforward beyond "
-                                      "half a control period (e.g. the drive's lag) [s]",
+    feedforward_lead_s: float = param(robot.MOTOR_TIME_CONSTANT_S, "Extra lead of the "
+                                      "(V_r, w_r) feedforward beyond half a control period: the "
+                                      "drive's first-order lag [s] (0 for an ideal drive)",
                                       min=0.0, max=1.0)
     # --- gains, Eq. (6) ---
     k1: float = param(2.0, "Gain on e1 [1/s] (about 2*zeta*omega_n)", min=0.0, max=100.0)

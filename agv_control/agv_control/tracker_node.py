@@ -32,6 +32,18 @@ from __future__ import annotations
 
 import math
 
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+
+from agv_control.tracker_core import (
+    PoseSample,
+    Status,
+    TrackerConfig,
+    TrackerCore,
+    TrackerOutput,
+    config_summary,
+)
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
     FRAME_MAP,
@@ -53,18 +65,6 @@ from agv_msgs_py.conversions import (
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
-from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
-
-from agv_control.tracker_core import (
-    PoseSample,
-    Status,
-    TrackerConfig,
-    TrackerCore,
-    TrackerOutput,
-    config_summary,
-)
 
 NODE_NAME = "backstepping_tracker"
 

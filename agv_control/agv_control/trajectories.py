@@ -37,9 +37,9 @@ from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
-from agv_msgs_py.geometry import wrap_angles
 
 from agv_msgs_py.config import ConfigError
+from agv_msgs_py.geometry import wrap_angles
 
 FloatArray = npt.NDArray[np.float64]
 

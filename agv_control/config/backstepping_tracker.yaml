@@ -24,7 +24,7 @@ backstepping_tracker:
     pose_timeout_s: 0.25            # [s] older pose -> zero, trajectory time paused
     max_pose_covariance_trace: 1.0  # [m^2 + rad^2] above -> lost -> zero
     latency_compensation: true      # propagate the pose to the command time with its own twist
-    feedforward_lead_s: 0.0         # [s] extra (V_r, w_r) lead beyond half a period (drive lag)
+    feedforward_lead_s: 0.05        # [s] (V_r, w_r) lead = drive's motor time constant (0: ideal)
 
     k1: 2.0                         # [1/s]
     k2: 9.0                         # [1/m^2]

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from agv_control.backstepping import (
     ControlError,
     Gains,

@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from agv_control.limits import (
     LimitError,
     limit_acceleration,
@@ -12,8 +15,6 @@ from agv_control.limits import (
     saturate_wheel_speeds,
     wheel_speeds,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 R, S, WMAX = 0.1, 0.25, 12.0
 speeds = st.floats(-3.0, 3.0)

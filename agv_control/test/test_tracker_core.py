@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from agv_control.limits import max_wheel_speed
 from agv_control.tracker_core import (
     PoseSample,
@@ -18,7 +19,6 @@ from agv_control.tracker_core import (
     build_trajectory,
 )
 from agv_control.trajectories import make_trajectory
-
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 
 YAML = Path(__file__).resolve().parents[1] / "config" / "backstepping_tracker.yaml"
@@ -96,8 +96,13 @@ def test_runtime_gain_change_revalidates() -> None:
 
 
 # --- state machine ------------------------------------------------------------------------------
+def ideal(**changes: object) -> TrackerConfig:
+    """Config for an ideal (lag-free) unicycle plant: no feedforward lead."""
+    return TrackerConfig(**{"feedforward_lead_s": 0.0, **changes})  # type: ignore[arg-type]
+
+
 def line_core(**changes: object) -> TrackerCore:
-    cfg = TrackerConfig(**{"trajectory": "line", "length_m": 5.0, **changes})  # type: ignore[arg-type]
+    return TrackerCore(ideal(**{"trajectory": "line", "length_m": 5.0, **changes}))
     return TrackerCore(cfg)
 
 
@@ -227,7 +232,7 @@ def test_brakes_within_the_acceleration_limit_at_the_end_and_holds_zero() -> Non
 def test_default_loop_with_perfect_pose_tracks_to_the_millimetre() -> None:
     """The only transients are at the line/arc joints, where ω_r steps by V/r_c = 0.33 rad/s
     and the angular acceleration limit spreads the step (about 1 mm there)."""
-    core = TrackerCore(TrackerConfig())
+    core = TrackerCore(ideal())
     outs, poses, errs = run_closed_loop(core, core.trajectory.start_pose(),
                                         core.trajectory.duration_s + 1.0)
     assert outs[-1].status is Status.FINISHED and outs[-1].v == 0.0
@@ -237,7 +242,7 @@ def test_default_loop_with_perfect_pose_tracks_to_the_millimetre() -> None:
 
 
 def test_initial_offset_converges_through_the_core() -> None:
-    core = TrackerCore(TrackerConfig(trajectory="figure_eight", length_m=10.0, width_m=5.0))
+    core = TrackerCore(ideal(trajectory="figure_eight", length_m=10.0, width_m=5.0))
     start = core.trajectory.start_pose() + np.array([0.4, -0.3, 0.8])
     outs, _, errs = run_closed_loop(core, start, 40.0)
     times = np.array([o.trajectory_time_s for o in outs])
@@ -254,7 +259,7 @@ def test_latency_compensation_helps_with_a_late_pose() -> None:
     its own twist the error stays well below a millimetre."""
     worst = {}
     for on in (True, False):
-        core = TrackerCore(TrackerConfig(trajectory="figure_eight", latency_compensation=on))
+        core = TrackerCore(ideal(trajectory="figure_eight", latency_compensation=on))
         _, _, errs = run_closed_loop(core, core.trajectory.start_pose(), 40.0, latency_ticks=1)
         worst[on] = float(np.max(errs))
     assert worst[True] < 0.2e-3
@@ -264,7 +269,7 @@ def test_latency_compensation_helps_with_a_late_pose() -> None:
 def test_saturation_keeps_wheel_limits_on_a_too_demanding_trajectory() -> None:
     """1.5 m/s on a 0.5 m circle needs 22.5 rad/s per wheel: commands stay within 12 rad/s,
     the AGV still turns on the reference's curvature (scaled V and ω), only slower."""
-    cfg = TrackerConfig(trajectory="circle", radius_m=0.5)
+    cfg = ideal(trajectory="circle", radius_m=0.5)
     demanding = make_trajectory("circle", radius_m=0.5, cruise_speed_m_s=1.5, ramp_accel_m_s2=0.5)
     core = TrackerCore(cfg, trajectory=demanding)
     outs, poses, _ = run_closed_loop(core, demanding.start_pose(), 8.0)
@@ -274,6 +279,32 @@ def test_saturation_keeps_wheel_limits_on_a_too_demanding_trajectory() -> None:
     assert min(o.saturation_scale for o in outs) < 0.65
     radius = np.hypot(poses[:, 0], poses[:, 1])
     assert np.all(np.abs(radius - 0.5) < 0.25)  # still circling about the centre
+
+
+def test_feedforward_lead_compensates_a_lagging_drive() -> None:
+    """Drive with a 50 ms first-order lag on (V, ω): leading the feedforward by the lag
+    removes the a·τ/k1 along-track error of the ramps and the lag on the curves."""
+    tau, dt_plant = 0.05, 0.005
+    worst = {}
+    for lead in (0.0, tau):
+        core = TrackerCore(TrackerConfig(trajectory="figure_eight", length_m=6.0, width_m=3.0,
+                                         feedforward_lead_s=lead))
+        pose, vw, cmd = core.trajectory.start_pose(), np.zeros(2), np.zeros(2)
+        errs = []
+        for k in range(int(30.0 / dt_plant)):
+            t = k * dt_plant
+            if k % 4 == 0:  # 50 Hz controller, perfect pose
+                core.on_pose(sample(t, pose, vw[0], vw[1]))
+                out = core.step(t)
+                assert out is not None
+                cmd = np.array([out.v, out.w])
+                if t > 5.0:
+                    errs.append(math.hypot(out.reference.x - pose[0], out.reference.y - pose[1]))
+            vw = vw + (cmd - vw) * (1.0 - math.exp(-dt_plant / tau))
+            pose = unicycle_arc(pose, vw[0], vw[1], dt_plant)
+        worst[lead] = max(errs)
+    assert worst[tau] < 0.5e-3
+    assert worst[0.0] > 3e-3
 
 
 def test_build_trajectory_uses_the_config() -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from agv_control.trajectories import TrajectoryError, make_trajectory
 from agv_control.waypoints import load_waypoints, spline_path, waypoints_from_flat
 

@@ -57,14 +57,15 @@ class PlayNode(Node):
         # The warning was reported once above; the playback passes re-read the file.
         warnings.filterwarnings("ignore", category=McapTruncatedWarning)
         in_bag = summary["types"]
-        selected = [t for t in (cfg.topics or summary["topics"]) if t in in_bag]
+        counts = summary["counts"]
+        selected = [t for t in (cfg.topics or summary["topics"]) if counts.get(t, 0) > 0]
         missing = [t for t in cfg.topics if t not in in_bag]
         if missing:
             self.get_logger().warning(f"not in the bag, not played: {', '.join(missing)}")
         if cfg.publish_clock and TOPIC_CLOCK in selected:
             selected.remove(TOPIC_CLOCK)
             self.get_logger().info("publish_clock is set: the bag's own /clock is not replayed")
-        n_msgs = sum(summary["counts"][t] for t in selected)
+        n_msgs = sum(counts[t] for t in selected)
         if n_msgs == 0:
             raise McapError(f"{cfg.input}: no messages to play on "
                             f"{', '.join(cfg.topics or summary['topics']) or 'any topic'}")

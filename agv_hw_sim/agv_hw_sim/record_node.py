@@ -20,6 +20,7 @@ parameter or, if empty, to every topic it discovers (graph polled every
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import os
 import sys
 import time
@@ -106,7 +107,7 @@ class RecordNode(Node):
             return
         self._counts[topic] = 0
         self._subs[topic] = self.create_subscription(
-            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+            cls, topic, functools.partial(self._on_message, topic), qos, raw=True)
         self.get_logger().info(
             f"recording {topic} [{type_name}] ({qos.reliability.name.lower()}, "
             f"{qos.durability.name.lower()})")

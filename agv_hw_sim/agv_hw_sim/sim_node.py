@@ -40,8 +40,9 @@ from agv_msgs_py.node_runtime import ThrottledWarner, parameter_help, run_node
 from agv_msgs_py.parameters import ConfigBinding
 
 NODE_NAME = "agv_sim"
-#: Shortest wall period of the stepping timer [s]; faster steps are batched per tick.
-MIN_TICK_S = 0.005
+#: Shortest wall period of the stepping timer [s] (also the /clock period); faster
+#: physics steps are batched per tick. Each rclpy wake-up costs ~1 ms of CPU here.
+MIN_TICK_S = 0.01
 #: Most wall time one tick may catch up [s]; beyond it the node drops time and warns.
 MAX_CATCH_UP_WALL_S = 0.25
 
@@ -65,8 +66,12 @@ class AgvSimNode(Node):
         self._bindings: dict[str, ConfigBinding[Any]] = {}
         self._sim_binding = ConfigBinding(self, SimConfig, on_change=lambda _c: self._reconfigure())
         for attr, (prefix, cls) in SUB_CONFIGS.items():
-            self._bindings[attr] = ConfigBinding(self, cls, prefix,
-                                                 on_change=lambda _c: self._reconfigure())
+            try:
+                self._bindings[attr] = ConfigBinding(self, cls, prefix,
+                                                     on_change=lambda _c: self._reconfigure())
+            except ConfigError as exc:  # cross-field checks name the unprefixed field
+                name = exc.parameter if exc.parameter.startswith(prefix) else prefix + exc.parameter
+                raise ConfigError(name, exc.reason) from exc
         cfg = self._combined_config()
         self.sim = AgvSimulator(cfg, load_world_for(cfg))
         self._gate = CommandGate(cfg.cmd_timeout_s)

@@ -310,7 +310,12 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
        ``cluster_line_tolerance_m`` of the line, along its beam, :func:`_on_line`)
        continues a line and is rejected.
     5. Centre at the mean bearing, mean range + depth to the centre (:func:`_rod_centres`;
-       known radius — a free circle fit is unstable on 1–6 points).
+       known radius — a free circle fit is unstable on 1-6 points).
+
+    Limits: a rod closer than the gap (5 cm + 5.3 % of the range by default) to the
+    surface behind it merges with that surface and is not reported; beyond ~5.7 m a
+    0.5° scan hits a 5 cm rod with one beam at most, so the centre's lateral error is
+    uniform over ±R there (RMS R/√3 ≈ 1.4 cm) whatever the estimator.
     """
     r, hit, far = _prepare(ranges, angle_min, angle_increment, cfg, scan_range_min,
                            scan_range_max)
@@ -413,7 +418,9 @@ def detect_landmarks(ranges: npt.ArrayLike, angle_min: float, angle_increment: f
     """Rod centres (N, 2) [m] in the scan frame with ``cfg.method``.
 
     ``scan_range_min/max`` (the message's limits, optional) narrow the configured ones.
-    Raises :class:`ScanError` for an unusable scan (non-1-D ranges, bad increment).
+    Raises :class:`ScanError` for an unusable scan (non-1-D ranges, non-finite
+    angle_min, increment not finite and > 0 or not below the breakpoint angle, span over
+    a full turn); an empty or all-invalid scan gives (0, 2).
     """
     return METHODS[cfg.method](ranges, angle_min, angle_increment, cfg,
                                scan_range_min=scan_range_min, scan_range_max=scan_range_max)

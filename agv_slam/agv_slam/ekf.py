@@ -46,8 +46,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from agv_msgs_py.geometry import wrap_angle, wrap_angles
 
+from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam.association import (
     Association,
     TentativeLandmarks,

@@ -26,6 +26,13 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from agv_msgs_py import robot
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
     FRAME_MAP,
@@ -50,13 +57,6 @@ from agv_msgs_py.conversions import (
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
-from geometry_msgs.msg import PoseArray
-from nav_msgs.msg import Odometry, Path
-from rclpy.node import Node
-from sensor_msgs.msg import JointState
-from visualization_msgs.msg import MarkerArray
-
-from agv_msgs_py import robot
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import (
     FrameError,
@@ -129,8 +129,7 @@ class EkfSlamNode(Node):
             self._path.clear()
 
     def _publish_map_if_changed(self) -> None:
-        if self._pipe.map_version != self._map_version:
-            self._map_gate = MapPublishGate(1.0 / cfg.publish_rate_hz)
+        if self._map_gate.due(self._pipe):
             self._pub_lms.publish(landmarks_message(self._pipe))
 
     def _on_joint_states(self, msg: JointState) -> None:

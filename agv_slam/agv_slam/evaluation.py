@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from agv_msgs_py.geometry import wrap_angles
 
+from agv_msgs_py.geometry import wrap_angles
 from agv_slam.ekf import wheel_increment_variance
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
@@ -43,7 +43,7 @@ class LapData:
     det_stamps_ns: npt.NDArray[np.int64]  # (M,)
     detections: list[FloatArray]  # M arrays (k, 2) of laser-frame points [m]
     rods: FloatArray  # (R, 2) true rod positions
-    scans: list[FloatArray] = field(default_factory=list)  # raw ranges (simulated_lap only)
+    scans: list[npt.NDArray[np.float32]] = field(default_factory=list)  # simulated_lap only
 
     @property
     def duration_s(self) -> float:
@@ -138,11 +138,10 @@ def _interp_pose(a: FloatArray, b: FloatArray, f: float) -> FloatArray:
 
 
 def simulated_lap(seed: int = 0, *, keep_scans: bool = False,
-                  detector_method: str = "cluster") -> LapData:
-    """One lap of the ``agv_hw_sim`` core with the detector core on every scan."""
+                  detector_method: str = "cluster", duration_s: float | None = None) -> LapData:
+    """One lap (or its first ``duration_s``) of the ``agv_hw_sim`` core + detector core."""
     from agv_hw_sim.sim_core import AgvSimulator, SimConfig
     from agv_hw_sim.world import default_world
-
     from agv_slam.detector import DetectorConfig, detect_landmarks
 
     world = default_world()
@@ -178,7 +177,9 @@ def simulated_lap(seed: int = 0, *, keep_scans: bool = False,
             record()
         if (k + 1) % scan_every == 0:
             ranges = sim.scan().astype(np.float32)  # as a LaserScan carries them
-            pts = detect_landmarks(ranges, float(angles[0]), sim_cfg.laser.resolution_rad, det_cfg,
+            # LaserScan carries float32 angles: detect with the values a message would hold.
+            pts = detect_landmarks(ranges, float(np.float32(angles[0])),
+                                   float(np.float32(sim_cfg.laser.resolution_rad)), det_cfg,
                                    scan_range_min=sim_cfg.laser.min_range_m,
                                    scan_range_max=sim_cfg.laser.max_range_m)
             det_stamps.append(sim.time_ns)

@@ -26,6 +26,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 from agv_msgs_py.conventions import (
     TOPIC_JOINT_STATES,
     TOPIC_LANDMARKS,
@@ -46,8 +47,6 @@ from agv_msgs_py.mcap_io import (
     deserialize,
     read_messages,
 )
-
-from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 from agv_slam.cdr import encode_odometry, encode_pose_array
 from agv_slam.detector import DetectorConfig, ScanError
 from agv_slam.slam_config import SlamConfig

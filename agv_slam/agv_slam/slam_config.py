@@ -11,10 +11,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from agv_msgs_py.conventions import FRAME_LASER, LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
-
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_msgs_py.conventions import FRAME_LASER, LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
 
 
 def chi2_2dof_quantile(probability: float) -> float:

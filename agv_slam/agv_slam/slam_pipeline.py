@@ -41,8 +41,8 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from agv_msgs_py.conventions import FRAME_BASE_LINK
 
+from agv_msgs_py.conventions import FRAME_BASE_LINK
 from agv_slam.ekf import EkfSlam, SlamError, range_bearing_from_points
 from agv_slam.slam_config import SlamConfig
 

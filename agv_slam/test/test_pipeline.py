@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from agv_slam.ekf import EkfSlam
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
@@ -83,7 +84,7 @@ def test_estimates_depend_on_stamps_not_on_arrival_order_within_the_latency() ->
     b, pb = _run(delayed, cfg)
     assert pa.stats.detections_applied == pb.stats.detections_applied == len(dets)
     assert pb.stats.late_detections == 0
-    for ea, eb in zip(a, b):
+    for ea, eb in zip(a, b, strict=True):
         assert np.array_equal(ea.pose, eb.pose) and np.array_equal(ea.covariance, eb.covariance)
     assert np.array_equal(pa.ekf.P, pb.ekf.P)
 
@@ -93,7 +94,7 @@ def test_published_estimate_is_the_committed_filter_propagated() -> None:
     ws = _wheels(30, rate=(6.0, 3.0))
     lag, _ = _run([("w", t, (l_, r)) for t, l_, r in ws], _cfg(detection_latency_s=0.1))
     now, _ = _run([("w", t, (l_, r)) for t, l_, r in ws], _cfg(detection_latency_s=0.0))
-    for a, b in zip(lag, now):
+    for a, b in zip(lag, now, strict=True):
         assert np.allclose(a.pose, b.pose, atol=1e-14)
         assert np.allclose(a.covariance, b.covariance, atol=1e-15)
 

@@ -1,0 +1,574 @@
+"""Soak: the whole stack for 10 minutes of wall time at 5x real time, repeated laps.
+
+    python bench/soak.py [--duration 600] [--rate 5] [--window 60] [--out out/soak]
+        [--params-file bringup/stack.yaml] [--no-record] [--keep-bag] [--domain-id N]
+
+Brings up the demo's stack (bringup/supervisor.py default stack, bringup/stack.yaml:
+record, agv_sim, landmark_detector, ekf_slam, backstepping_tracker, each its own process
+over DDS on loopback) with the simulator at ``--rate`` x real time and the tracker on the
+demo loop with enough laps that the trajectory outlasts the run. The stack's sim-time
+deadlines (ekf_slam ``detection_latency_s``, the tracker's ``pose_timeout_s``) are tuned for
+the demo's 1.5x; they are scaled by ``rate / 1.5`` so they give the same wall-time slack
+(``--keep-timeouts`` keeps them: at 5x a detection 20 ms late on the wall clock is then
+dropped and a pose 100 ms late stops the AGV). Every ``--window`` wall
+seconds it samples, from outside:
+
+* **RSS and CPU per node** (``/proc/<pid>/status`` VmRSS, utime + stime);
+* **latency** on one monotonic clock, by the soak's own raw (CDR) subscriptions:
+  ``/scan`` → ``/landmarks`` with the same stamp (detector hop) and ``/joint_states`` →
+  ``/slam/odom`` with the same stamp (ekf hop): p50 / p95 / max per window;
+* **data flow**: scans, landmark sets, joint states, estimates, commands per window, and
+  the sim time advanced (the achieved real-time factor);
+* **accuracy**: |/slam/odom − /ground_truth| at equal stamps and |e| of /tracking_error;
+* **the map**: every /slam/landmarks message is matched to the world's rods — a rod with
+  two estimates, or two estimates closer than ``DUPLICATE_M``, is a duplicate.
+
+At the end it stops the stack (SIGINT; the recorder finishes its file), counts each node's
+warnings per cause from its log (ThrottledWarner's ``[cause] ... (xN so far)``), reads the
+bag's chunk index (uncompressed bytes per second → how long a 1 MiB chunk takes to fill),
+prints a report and writes ``<out>/report.json``. Exit code 0 when every check passes
+(RSS growth after the first window within ``RSS_GROWTH_LIMIT_MB``, last-window p95
+latency within ``LATENCY_DRIFT`` x the first window's + 2 ms, no duplicate landmark, no
+unexpected warning cause, no node died), 1 when a check failed, 2 when the stack failed.
+
+Warnings a loaded machine produces by itself are *expected* and only counted
+(``LOAD_WARNINGS``: the sim falling behind its real-time factor, a pose or a detection
+arriving late in sim time); anything else is unexpected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import struct
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+for _p in (REPO_ROOT / "bringup", REPO_ROOT / "bench"):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
+
+import supervisor as sv  # noqa: E402  (bringup/supervisor.py)
+
+#: Two map landmarks closer than this are one rod mapped twice [m] (rods are >= 2.8 m apart).
+DUPLICATE_M = 1.0
+#: A map landmark farther than this from every rod is spurious [m].
+SPURIOUS_M = 0.5
+#: RSS growth allowed per node between the end of the first window and the end [MB].
+RSS_GROWTH_LIMIT_MB = 16.0
+#: Last-window p95 latency allowed, relative to the first window's (plus 2 ms).
+LATENCY_DRIFT = 2.0
+#: Warning causes a loaded, shared machine produces by itself (counted, not failed).
+LOAD_WARNINGS = {"behind_real_time", "stale_pose", "late_detection", "late_joint_state",
+                 "saturation"}
+#: The demo's real-time factor: the stack's sim-time timeouts are tuned for it.
+DEMO_RATE = 1.5
+NODES = ("record", "agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker")
+_WARN_RE = re.compile(r"\[WARN\].*?\]: \[(\w+)\](.*?)(?:\(x(\d+) so far\))?\s*$")
+
+
+# --- tiny CDR readers (little-endian, the payload after the 4-byte encapsulation) -------
+def cdr_stamp_ns(data: bytes) -> int:
+    """Header stamp of a message whose first field is std_msgs/Header [ns]."""
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _skip_string(data: bytes, off: int) -> int:
+    """Offset after the CDR string at ``off`` (absolute offsets, payload starts at 4)."""
+    off = 4 + ((off - 4 + 3) & ~3)
+    (n,) = struct.unpack_from("<I", data, off)
+    return off + 4 + n
+
+
+def cdr_doubles_after_header(data: bytes, extra_strings: int, count: int, skip: int = 0
+                             ) -> tuple[float, ...]:
+    """``count`` float64 after the header, ``extra_strings`` strings and ``skip`` doubles."""
+    off = _skip_string(data, 12)  # stamp at 4..12, then header.frame_id
+    for _ in range(extra_strings):
+        off = _skip_string(data, off)
+    off = 4 + ((off - 4 + 7) & ~7) + 8 * skip
+    return struct.unpack_from(f"<{count}d", data, off)
+
+
+def odometry_xy(data: bytes) -> tuple[float, float]:
+    """pose.pose.position (x, y) of a serialized nav_msgs/Odometry."""
+    x, y = cdr_doubles_after_header(data, 1, 2)
+    return x, y
+
+
+def position_error(data: bytes) -> float:
+    """|(e1, e2)| [m] of a serialized /tracking_error (Vector3Stamped: e1, e2, e3 of Eq. 3)."""
+    e1, e2 = cdr_doubles_after_header(data, 0, 2)
+    return math.hypot(e1, e2)
+
+
+# --- process sampling ----------------------------------------------------------------------
+def proc_rss_mb(pid: int) -> float:
+    """VmRSS of a process [MB]."""
+    with open(f"/proc/{pid}/status", encoding="ascii") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of a process [s]."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+        rest = fh.read().rsplit(")", 1)[1].split()
+    return (int(rest[11]) + int(rest[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def percentiles_ms(values_s: list[float]) -> dict[str, float]:
+    if not values_s:
+        return {"n": 0, "p50": math.nan, "p95": math.nan, "max": math.nan}
+    a = np.asarray(values_s) * 1e3
+    return {"n": int(a.size), "p50": round(float(np.percentile(a, 50)), 3),
+            "p95": round(float(np.percentile(a, 95)), 3), "max": round(float(a.max()), 3)}
+
+
+def map_check(points: np.ndarray, rods: np.ndarray) -> dict[str, Any]:
+    """Duplicates and spurious landmarks of a map against the true rods."""
+    n = len(points)
+    if n == 0:
+        return {"n": 0, "duplicates": 0, "spurious": 0, "min_separation_m": math.inf,
+                "max_error_m": math.nan}
+    d = np.hypot(*(points[:, None, :] - rods[None, :, :]).transpose(2, 0, 1))
+    nearest = d.argmin(axis=1)
+    err = d[np.arange(n), nearest]
+    matched = nearest[err <= SPURIOUS_M]
+    dup_rods = int(np.sum(np.bincount(matched, minlength=len(rods)) > 1))
+    sep = math.inf
+    if n > 1:
+        pp = np.hypot(*(points[:, None, :] - points[None, :, :]).transpose(2, 0, 1))
+        pp[np.arange(n), np.arange(n)] = np.inf
+        sep = float(pp.min())
+    close_pairs = 0 if n < 2 else int(np.sum(np.triu(pp < DUPLICATE_M, 1)))
+    return {"n": n, "duplicates": max(dup_rods, close_pairs), "spurious": int(np.sum(err > SPURIOUS_M)),
+            "min_separation_m": round(sep, 3),
+            "max_error_m": round(float(err[err <= SPURIOUS_M].max()), 4) if matched.size else math.nan}
+
+
+class Sampler:
+    """Everything the soak measures from its raw subscriptions (thread-safe)."""
+
+    def __init__(self, rods: np.ndarray) -> None:
+        self.lock = threading.Lock()
+        self.rods = rods
+        self.scan_t: dict[int, float] = {}
+        self.js_t: dict[int, float] = {}
+        self.gt: dict[int, tuple[float, float]] = {}
+        self.det_lat: list[float] = []
+        self.ekf_lat: list[float] = []
+        self.slam_err: list[float] = []
+        self.track_err: list[float] = []
+        self.counts = dict.fromkeys(("/scan", "/landmarks", "/joint_states", "/slam/odom",
+                                     "/cmd_vel", "/slam/landmarks"), 0)
+        self.sim_time_ns = 0
+        self.worst_map: dict[str, Any] = map_check(np.zeros((0, 2)), rods)
+        self.last_map: dict[str, Any] = self.worst_map
+        self.duplicate_events = 0
+
+    @staticmethod
+    def _prune(d: dict[int, Any], newest: int, keep_ns: int = 5_000_000_000) -> None:
+        if len(d) > 2000:
+            for k in [k for k in d if k < newest - keep_ns]:
+                del d[k]
+
+    def on_scan(self, data: bytes) -> None:
+        s, t = cdr_stamp_ns(data), time.monotonic()
+        with self.lock:
+            self.counts["/scan"] += 1
+            self.scan_t[s] = t
+            self._prune(self.scan_t, s)
+
+    def on_landmarks(self, data: bytes) -> None:
+        s, t = cdr_stamp_ns(data), time.monotonic()
+        with self.lock:
+            self.counts["/landmarks"] += 1
+            t0 = self.scan_t.pop(s, None)
+            if t0 is not None:
+                self.det_lat.append(t - t0)
+
+    def on_joint_states(self, data: bytes) -> None:
+        s, t = cdr_stamp_ns(data), time.monotonic()
+        with self.lock:
+            self.counts["/joint_states"] += 1
+            self.js_t[s] = t
+            self.sim_time_ns = max(self.sim_time_ns, s)
+            self._prune(self.js_t, s)
+
+    def on_ground_truth(self, data: bytes) -> None:
+        s = cdr_stamp_ns(data)
+        xy = odometry_xy(data)
+        with self.lock:
+            self.gt[s] = xy
+            self._prune(self.gt, s)
+
+    def on_slam_odom(self, data: bytes) -> None:
+        s, t = cdr_stamp_ns(data), time.monotonic()
+        x, y = odometry_xy(data)
+        with self.lock:
+            self.counts["/slam/odom"] += 1
+            t0 = self.js_t.pop(s, None)
+            if t0 is not None:
+                self.ekf_lat.append(t - t0)
+            g = self.gt.get(s)
+            if g is not None:
+                self.slam_err.append(math.hypot(x - g[0], y - g[1]))
+
+    def on_cmd(self, data: bytes) -> None:
+        with self.lock:
+            self.counts["/cmd_vel"] += 1
+
+    def on_tracking_error(self, data: bytes) -> None:
+        e = position_error(data)
+        with self.lock:
+            self.track_err.append(e)
+
+    def on_map(self, msg: Any) -> None:
+        from agv_msgs_py.conversions import landmark_array_to_points
+
+        check = map_check(landmark_array_to_points(msg), self.rods)
+        with self.lock:
+            self.counts["/slam/landmarks"] += 1
+            self.last_map = check
+            if check["duplicates"]:
+                self.duplicate_events += 1
+            if check["duplicates"] >= self.worst_map["duplicates"]:
+                self.worst_map = check
+
+    def take_window(self) -> dict[str, Any]:
+        """Statistics since the last call (counts are differences)."""
+        with self.lock:
+            det, ekf, self.det_lat, self.ekf_lat = self.det_lat, self.ekf_lat, [], []
+            se, te, self.slam_err, self.track_err = self.slam_err, self.track_err, [], []
+            counts = dict(self.counts)
+            sim_ns = self.sim_time_ns
+            last_map = dict(self.last_map)
+        return {"detector_latency_ms": percentiles_ms(det), "ekf_latency_ms": percentiles_ms(ekf),
+                "slam_error_m": {"rms": round(float(np.sqrt(np.mean(np.square(se)))), 4) if se
+                                 else math.nan, "max": round(max(se), 4) if se else math.nan},
+                "tracking_error_max_m": round(max(te), 4) if te else math.nan,
+                "counts": counts, "sim_time_s": sim_ns * 1e-9, "map": last_map}
+
+
+def subscribe_raw(probe: Any, sampler: Sampler) -> None:
+    """Raw (CDR, no deserialization) subscriptions on the soak's probe node."""
+    from geometry_msgs.msg import PoseArray, Twist, Vector3Stamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState, LaserScan
+
+    from agv_msgs_py import conventions as cv
+
+    node = probe.node
+    for topic, typ, cb, qos in (
+            (cv.TOPIC_SCAN, LaserScan, sampler.on_scan, cv.SENSOR_QOS),
+            (cv.TOPIC_LANDMARKS, PoseArray, sampler.on_landmarks, cv.RELIABLE_QOS),
+            (cv.TOPIC_JOINT_STATES, JointState, sampler.on_joint_states, cv.RELIABLE_QOS),
+            (cv.TOPIC_GROUND_TRUTH, Odometry, sampler.on_ground_truth, cv.RELIABLE_QOS),
+            (cv.TOPIC_SLAM_ODOM, Odometry, sampler.on_slam_odom, cv.RELIABLE_QOS),
+            (cv.TOPIC_CMD_VEL, Twist, sampler.on_cmd, cv.RELIABLE_QOS),
+            (cv.TOPIC_TRACKING_ERROR, Vector3Stamped, sampler.on_tracking_error,
+             cv.RELIABLE_QOS)):
+        node.create_subscription(typ, topic, cb, qos, raw=True)
+    node.create_subscription(PoseArray, cv.TOPIC_SLAM_LANDMARKS, sampler.on_map, cv.RELIABLE_QOS)
+
+
+def warning_counts(log_text: str) -> dict[str, int]:
+    """Warnings per cause in a node log (ThrottledWarner lines carry a running count)."""
+    out: dict[str, int] = {}
+    for line in log_text.splitlines():
+        m = _WARN_RE.search(line)
+        if m:
+            n = int(m.group(3)) if m.group(3) else 1
+            out[m.group(1)] = max(out.get(m.group(1), 0), n)
+        elif "[WARN]" in line or "[ERROR]" in line:
+            out["(other)"] = out.get("(other)", 0) + 1
+    return out
+
+
+def chunk_stats(bag: Path) -> dict[str, Any]:
+    """Uncompressed bytes per second of log time and chunk spacing of a finished bag."""
+    from mcap.reader import make_reader
+
+    with open(bag, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    if summary is None or not summary.chunk_indexes:
+        return {}
+    cis = summary.chunk_indexes
+    t0 = min(c.message_start_time for c in cis)
+    t1 = max(c.message_end_time for c in cis)
+    raw = sum(c.uncompressed_size for c in cis)
+    dur = max((t1 - t0) * 1e-9, 1e-9)
+    starts = sorted(c.message_start_time for c in cis)
+    gaps = np.diff(starts) * 1e-9 if len(starts) > 1 else np.zeros(1)
+    return {"chunks": len(cis), "uncompressed_bytes": int(raw), "bag_bytes": bag.stat().st_size,
+            "log_duration_s": round(dur, 1), "uncompressed_bytes_per_s": round(raw / dur),
+            "chunk_fill_time_1mib_s": round((1 << 20) / (raw / dur), 2),
+            "chunk_spacing_s": {"median": round(float(np.median(gaps)), 2),
+                                "max": round(float(gaps.max()), 2)}}
+
+
+def rss_growth(samples: list[dict[str, Any]], node: str) -> dict[str, float]:
+    """RSS at the first window's end, at the end, growth, and the fitted slope [MB/h]."""
+    pts = [(s["wall_s"], s["nodes"][node]["rss_mb"]) for s in samples
+           if node in s["nodes"] and math.isfinite(s["nodes"][node]["rss_mb"])]
+    if len(pts) < 2:
+        return {"first_mb": math.nan, "last_mb": math.nan, "growth_mb": math.nan,
+                "slope_mb_per_h": math.nan}
+    t, r = np.array(pts).T
+    slope = float(np.polyfit(t, r, 1)[0]) * 3600.0 if len(pts) > 2 else math.nan
+    return {"first_mb": round(float(r[0]), 1), "last_mb": round(float(r[-1]), 1),
+            "max_mb": round(float(r.max()), 1), "growth_mb": round(float(r[-1] - r[0]), 1),
+            "slope_mb_per_h": round(slope, 1)}
+
+
+def build_specs(args: argparse.Namespace, stack: dict[str, dict[str, Any]], bag: Path
+                ) -> tuple[list[Any], float]:
+    """Stack specs with the soak's overrides; returns (specs, trajectory duration [s])."""
+    from agv_control.trajectories import trajectory_from_parameters
+
+    tracker = dict(stack.get("backstepping_tracker", {}))
+    one_lap = trajectory_from_parameters({**tracker, "laps": 1}).duration_s
+    laps = min(1000, math.ceil(args.duration * args.rate / one_lap) + 1)
+    traj = trajectory_from_parameters({**tracker, "laps": laps})
+    start = [float(v) for v in traj.start_pose()]
+    initial = {"initial_x_m": start[0], "initial_y_m": start[1], "initial_yaw_rad": start[2]}
+    overrides: dict[str, dict[str, Any]] = {
+        "record": {"output": str(bag.resolve())},
+        "agv_sim": {**initial, "real_time_factor": float(args.rate)},
+        "ekf_slam": dict(initial),
+        "backstepping_tracker": {"laps": laps},
+    }
+    if not args.keep_timeouts:
+        # Same wall-time slack as the demo at DEMO_RATE: sim-time deadlines scale with rate.
+        k = max(1.0, args.rate / DEMO_RATE)
+        slam = stack.get("ekf_slam", {})
+        overrides["ekf_slam"]["detection_latency_s"] = round(
+            k * float(slam.get("detection_latency_s", 0.1)), 4)
+        overrides["backstepping_tracker"]["pose_timeout_s"] = round(
+            k * float(tracker.get("pose_timeout_s", 0.25)), 4)
+    specs = [replace(s, params={**s.params, **overrides.get(s.name, {})})
+             for s in sv.default_stack() if not (args.no_record and s.name == "record")]
+    return specs, float(traj.duration_s)
+
+
+def sample_nodes(sup: Any, cpu0: dict[str, float], t_prev: float, now: float
+                 ) -> dict[str, dict[str, float]]:
+    out = {}
+    for name, p in sup.processes.items():
+        try:
+            cpu = proc_cpu_s(p.proc.pid)
+            rss = proc_rss_mb(p.proc.pid)
+        except OSError:
+            out[name] = {"rss_mb": math.nan, "cpu_pct": math.nan}
+            continue
+        out[name] = {"rss_mb": round(rss, 1),
+                     "cpu_pct": round(100.0 * (cpu - cpu0.get(name, cpu)) / max(now - t_prev, 1e-9),
+                                      1)}
+        cpu0[name] = cpu
+    return out
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    from agv_hw_sim.world import default_world, load_world
+
+    params_file = Path(args.params_file).resolve()
+    stack = sv.load_stack(params_file)
+    world_file = stack.get("agv_sim", {}).get("world_file") or ""
+    rods = (load_world(world_file) if world_file else default_world()).rod_positions
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bag = out / "soak.mcap"
+    if bag.exists():
+        bag.unlink()
+    specs, traj_s = build_specs(args, stack, bag)
+    overrides = {s.name: {k: v for k, v in s.params.items()
+                          if k in ("detection_latency_s", "pose_timeout_s", "laps",
+                                   "real_time_factor")} for s in specs}
+    sampler = Sampler(np.asarray(rods, dtype=float))
+    report: dict[str, Any] = {"duration_wall_s": args.duration, "rate": args.rate,
+                              "window_s": args.window, "trajectory_s": round(traj_s, 1),
+                              "overrides": overrides,
+                              "nodes": [s.name for s in specs], "windows": []}
+    t_start = time.monotonic()
+    with sv.reserved_domain(args.domain_id) as did, sv.Supervisor(
+            specs, domain_id=did, log_dir=out / "logs", params_file=params_file,
+            start_timeout_s=60.0) as sup:
+        print(f"[soak] ROS_DOMAIN_ID={did}; {args.duration:.0f} s wall at {args.rate:g}x, "
+              f"windows of {args.window:.0f} s; logs in {out / 'logs'}", flush=True)
+        assert sup.probe is not None
+        subscribe_raw(sup.probe, sampler)
+        sup.start()
+        sup.wait_for_data(("/slam/odom", "/cmd_vel", "/landmarks"), 60.0, "data flow")
+        print(f"[soak] stack up after {time.monotonic() - t_start:.1f} s", flush=True)
+        sampler.take_window()  # drop the start-up transient
+        cpu0: dict[str, float] = {}
+        sample_nodes(sup, cpu0, 0.0, 1.0)
+        t0 = t_prev = time.monotonic()
+        sim_prev = sampler.take_window()["sim_time_s"]
+        prev_counts = dict(sampler.counts)
+        died: str | None = None
+        while (now := time.monotonic()) < t0 + args.duration:
+            try:
+                end = min(t_prev + args.window, t0 + args.duration)
+                sup.wait_until(lambda end=end: time.monotonic() >= end, args.window + 5.0,
+                               "window")
+            except sv.StackError as exc:
+                died = str(exc)
+                print(f"[soak] FAILED: {exc}", flush=True)
+                break
+            now = time.monotonic()
+            w = sampler.take_window()
+            w["wall_s"] = round(now - t0, 1)
+            w["nodes"] = sample_nodes(sup, cpu0, t_prev, now)
+            counts = w.pop("counts")
+            w["counts"] = {k: counts[k] - prev_counts.get(k, 0) for k in counts}
+            prev_counts = counts
+            w["achieved_rate"] = round((w["sim_time_s"] - sim_prev) / (now - t_prev), 2)
+            sim_prev = w["sim_time_s"]
+            t_prev = now
+            report["windows"].append(w)
+            rss = " ".join(f"{n}={v['rss_mb']:.0f}MB/{v['cpu_pct']:.0f}%"
+                           for n, v in w["nodes"].items())
+            print(f"[soak] {w['wall_s']:6.0f} s wall, sim {w['sim_time_s']:7.1f} s "
+                  f"(x{w['achieved_rate']:.2f}): det p95 {w['detector_latency_ms']['p95']} ms, "
+                  f"ekf p95 {w['ekf_latency_ms']['p95']} ms, slam err max "
+                  f"{w['slam_error_m']['max']} m, |e| max {w['tracking_error_max_m']} m, "
+                  f"map {w['map']['n']} ({w['map']['duplicates']} dup); {rss}", flush=True)
+        report["died"] = died
+        sup.stop()
+        report["unclean_stops"] = sup.unclean_stops()
+        report["warnings"] = {name: warning_counts(p.log_path.read_text(errors="replace"))
+                              for name, p in sup.processes.items()}
+    report["wall_total_s"] = round(time.monotonic() - t_start, 1)
+    report["duplicate_map_messages"] = sampler.duplicate_events
+    report["worst_map"] = sampler.worst_map
+    if bag.exists():
+        try:
+            report["bag"] = chunk_stats(bag)
+        except Exception as exc:  # noqa: BLE001 - report, do not crash the soak
+            report["bag"] = {"error": str(exc)}
+        if not args.keep_bag:
+            bag.unlink()
+    return report
+
+
+def evaluate(report: dict[str, Any]) -> list[str]:
+    """Failed checks (empty = pass); also fills report['summary']."""
+    wins = report["windows"]
+    fails: list[str] = []
+    if report.get("died"):
+        fails.append(f"stack failed: {report['died'].splitlines()[0]}")
+    if report.get("unclean_stops"):
+        fails.append(f"unclean stops: {report['unclean_stops']}")
+    summary: dict[str, Any] = {"rss": {}, "latency": {}, "warnings_unexpected": {},
+                               "warnings_load": {}}
+    for node in report["nodes"]:
+        g = rss_growth(wins, node)
+        summary["rss"][node] = g
+        if math.isfinite(g["growth_mb"]) and g["growth_mb"] > RSS_GROWTH_LIMIT_MB:
+            fails.append(f"{node}: RSS grew {g['growth_mb']} MB (> {RSS_GROWTH_LIMIT_MB})")
+    if len(wins) >= 2:
+        for key in ("detector_latency_ms", "ekf_latency_ms"):
+            first, last = wins[0][key]["p95"], wins[-1][key]["p95"]
+            worst = max(w[key]["p95"] for w in wins)
+            summary["latency"][key] = {"first_p95": first, "last_p95": last, "worst_p95": worst,
+                                       "worst_max": max(w[key]["max"] for w in wins)}
+            if math.isfinite(first) and last > LATENCY_DRIFT * first + 2.0:
+                fails.append(f"{key}: p95 drifted {first} -> {last} ms")
+    for node, causes in report.get("warnings", {}).items():
+        for cause, n in causes.items():
+            (summary["warnings_load"] if cause in LOAD_WARNINGS
+             else summary["warnings_unexpected"]).setdefault(node, {})[cause] = n
+    if summary["warnings_unexpected"]:
+        fails.append(f"unexpected warnings: {summary['warnings_unexpected']}")
+    if report["worst_map"]["duplicates"] or report["duplicate_map_messages"]:
+        fails.append(f"duplicate landmarks: {report['worst_map']}")
+    if wins:
+        summary["map_final"] = wins[-1]["map"]
+        se = [w["slam_error_m"]["max"] for w in wins if math.isfinite(w["slam_error_m"]["max"])]
+        te = [w["tracking_error_max_m"] for w in wins if math.isfinite(w["tracking_error_max_m"])]
+        summary["slam_error_max_m"] = max(se) if se else math.nan
+        summary["tracking_error_max_m"] = max(te) if te else math.nan
+        summary["achieved_rate"] = {"min": min(w["achieved_rate"] for w in wins),
+                                    "mean": round(float(np.mean([w["achieved_rate"]
+                                                                 for w in wins])), 2)}
+        summary["sim_time_s"] = wins[-1]["sim_time_s"]
+    summary["checks_failed"] = fails
+    report["summary"] = summary
+    return fails
+
+
+def print_report(report: dict[str, Any]) -> None:
+    s = report["summary"]
+    print("\n=== soak report ===")
+    print(f"{report['duration_wall_s']:.0f} s wall at {report['rate']:g}x -> "
+          f"{s.get('sim_time_s', 0):.0f} s sim (achieved x{s.get('achieved_rate', {}).get('mean')}"
+          f", worst window x{s.get('achieved_rate', {}).get('min')})")
+    print(f"{'node':22s} {'RSS first':>10s} {'last':>8s} {'growth':>8s} {'MB/h':>8s}")
+    for node, g in s["rss"].items():
+        print(f"{node:22s} {g['first_mb']:>10} {g['last_mb']:>8} {g['growth_mb']:>8} "
+              f"{g['slope_mb_per_h']:>8}")
+    for key, v in s["latency"].items():
+        print(f"{key}: p95 first {v['first_p95']} ms, last {v['last_p95']} ms, worst "
+              f"{v['worst_p95']} ms, worst max {v['worst_max']} ms")
+    print(f"SLAM error max {s.get('slam_error_max_m')} m, tracking |e| max "
+          f"{s.get('tracking_error_max_m')} m, final map {s.get('map_final')}")
+    print(f"warnings (load, expected): {s['warnings_load']}")
+    print(f"warnings (unexpected): {s['warnings_unexpected']}")
+    if report.get("bag"):
+        print(f"bag: {report['bag']}")
+    print("PASS" if not s["checks_failed"] else "FAIL: " + "; ".join(s["checks_failed"]))
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=600.0, help="wall seconds (default 600)")
+    ap.add_argument("--rate", type=float, default=5.0, help="real_time_factor (default 5)")
+    ap.add_argument("--window", type=float, default=60.0, help="sampling window [s wall]")
+    ap.add_argument("--out", default="out/soak")
+    ap.add_argument("--params-file", default=str(sv.DEFAULT_PARAMS_FILE))
+    ap.add_argument("--no-record", action="store_true", help="leave the recorder out")
+    ap.add_argument("--keep-timeouts", action="store_true",
+                    help="keep the stack's sim-time detection_latency_s / pose_timeout_s "
+                         "(default: scaled by rate / 1.5, the demo's wall-time slack)")
+    ap.add_argument("--keep-bag", action="store_true", help="keep <out>/soak.mcap")
+    ap.add_argument("--domain-id", type=int, default=None)
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    try:
+        with sv.sigterm_as_interrupt():
+            report = run(args)
+    except KeyboardInterrupt:
+        print("[soak] interrupted", file=sys.stderr)
+        return 130
+    except sv.StackError as exc:
+        print(f"[soak] FAILED: {exc}", file=sys.stderr)
+        return 2
+    fails = evaluate(report)
+    print_report(report)
+    path = Path(args.out) / "report.json"
+    path.write_text(json.dumps(report, indent=1, default=str) + "\n", encoding="utf-8")
+    print(f"[soak] report written to {path}")
+    return 1 if fails else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

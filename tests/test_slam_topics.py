@@ -1,0 +1,123 @@
+"""agv_sim + landmark_detector + ekf_slam as processes; then slam_offline on the recorded bag.
+
+The probe drives the simulator open loop with the demo loop's (V_r, ω_r) feed-forward
+(a scripted Twist sequence, paced on /ground_truth sim stamps), the recorder writes the
+run to MCAP, and the test checks /slam/odom against /ground_truth at the same stamps
+(within a few cm), then re-runs ``slam_offline`` on the bag: its estimate reproduces the
+live one within 1 cm.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseArray, Twist
+from nav_msgs.msg import Odometry
+
+from agv_msgs_py import conventions as cv
+from agv_msgs_py.conversions import make_twist, odometry_to_planar
+from agv_msgs_py.mcap_io import bag_summary, deserialize, read_messages
+from agv_slam.detector import DetectorConfig
+from agv_slam.evaluation import demo_trajectory, lap_config
+from agv_slam.offline import replay
+
+pytestmark = pytest.mark.integration
+
+RTF = 2.5  # sim seconds per wall second
+DRIVE_S = 24.0  # sim time driven: the first straight, a corner, most of the next straight
+START_TIMEOUT_S = 40.0  # wall: process start + discovery on a loaded machine
+SLAM_PARAMS = {"use_sim_time": True, "initial_x_m": 0.0, "initial_y_m": -3.0,
+               "initial_yaw_rad": 0.0, "detection_latency_s": 0.3}
+
+
+def _planar(msgs: list[Odometry]) -> dict[int, np.ndarray]:
+    out = {}
+    for m in msgs:
+        p = odometry_to_planar(m)
+        out[p.stamp_ns] = p.pose
+    return out
+
+
+def _sim_time(probe: Any) -> float:
+    gt = probe.messages(cv.TOPIC_GROUND_TRUTH)
+    return odometry_to_planar(gt[-1]).stamp_ns * 1e-9 if gt else 0.0
+
+
+def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
+        launch: Any, probe: Any, tmp_path: Path) -> None:
+    bag = tmp_path / "run.mcap"
+    probe.watch(cv.TOPIC_GROUND_TRUTH, Odometry)
+    probe.watch(cv.TOPIC_SLAM_ODOM, Odometry)
+    probe.watch(cv.TOPIC_SLAM_LANDMARKS, PoseArray)
+    cmd = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
+    recorder = launch("agv_hw_sim", "record", params={
+        "use_sim_time": True, "output": str(bag),
+        "topics": [cv.TOPIC_JOINT_STATES, cv.TOPIC_SCAN, cv.TOPIC_LANDMARKS,
+                   cv.TOPIC_SLAM_ODOM, cv.TOPIC_GROUND_TRUTH]})
+    slam = launch("agv_slam", "ekf_slam", params=SLAM_PARAMS)
+    detector = launch("agv_slam", "landmark_detector", params={"use_sim_time": True})
+    # The sim starts the clock: first wait until the recorder, the detector and ekf_slam
+    # are on the graph, so they see the run from its first message.
+    def nodes_up() -> bool:
+        names = {n for n, _ in probe.node.get_node_names_and_namespaces()}
+        return {"record", "ekf_slam", "landmark_detector"} <= names
+
+    probe.wait_for(nodes_up, START_TIMEOUT_S, "record, ekf_slam and landmark_detector")
+    sim = launch("agv_hw_sim", "agv_sim", params={"real_time_factor": RTF, "cmd_timeout_s": 2.0,
+                                                   "seed": 4})
+    probe.wait_for_count(cv.TOPIC_SLAM_ODOM, 1, START_TIMEOUT_S)
+
+    traj = demo_trajectory()
+    t0 = _sim_time(probe)
+    n_gt = len(probe.messages(cv.TOPIC_GROUND_TRUTH))
+    while (t := _sim_time(probe) - t0) < DRIVE_S:
+        ref = traj.sample(t)
+        cmd.publish(make_twist(ref.v, ref.w))
+        n_gt += 1
+        probe.wait_for(lambda n=n_gt: len(probe.messages(cv.TOPIC_GROUND_TRUTH)) >= n, 10.0,
+                       "/ground_truth advancing")
+    for _ in range(3):
+        cmd.publish(make_twist(0.0, 0.0))
+    t_end = _sim_time(probe)
+    probe.wait_for(lambda: max(_planar(probe.messages(cv.TOPIC_SLAM_ODOM))) * 1e-9 >= t_end,
+                   15.0, "/slam/odom catching up with the sim")
+    assert slam.alive and detector.alive and sim.alive
+    sim.stop()
+    assert recorder.stop() == 0
+
+    # --- live estimate vs ground truth at the same stamps -----------------------------
+    gt = _planar(probe.messages(cv.TOPIC_GROUND_TRUTH))
+    live = _planar(probe.messages(cv.TOPIC_SLAM_ODOM))
+    common = sorted(set(gt) & set(live))
+    assert len(common) >= 500  # ≥ 10 s of matched 50 Hz stamps (startup may lose some)
+    err = np.array([live[t][:2] - gt[t][:2] for t in common])
+    dist = np.hypot(err[:, 0], err[:, 1])
+    rmse = float(np.sqrt(np.mean(dist ** 2)))
+    assert rmse <= 0.03 and dist.max() <= 0.06, (rmse, dist.max())
+    moved = np.hypot(*(gt[common[-1]][:2] - gt[common[0]][:2]))
+    assert moved > 5.0  # it really drove (straight + corner)
+    lms = probe.messages(cv.TOPIC_SLAM_LANDMARKS)
+    assert lms and len(lms[-1].poses) >= 4
+
+    # --- slam_offline on the recorded bag ------------------------------------------------
+    summary = bag_summary(bag)
+    assert summary["counts"].get(cv.TOPIC_JOINT_STATES, 0) >= len(common)
+    cfg = lap_config(detection_latency_s=0.3)
+    for source in ("bag", "scan"):
+        out = tmp_path / f"offline_{source}.mcap"
+        res = replay(str(bag), str(out), cfg, DetectorConfig(), landmarks=source)
+        off = {}
+        for bm in read_messages(out, topics=[cv.TOPIC_SLAM_ODOM]):
+            p = odometry_to_planar(deserialize(bm))
+            off[p.stamp_ns] = p.pose
+        both = sorted(set(off) & set(live))
+        assert len(both) >= 0.95 * len(live)
+        diff = np.array([np.hypot(*(off[t][:2] - live[t][:2])) for t in both])
+        assert diff.max() <= 0.01, (source, diff.max())
+        print(f"offline ({source}): max |offline - live| = {diff.max() * 1000:.2f} mm, "
+              f"{res.speed_x_real_time:.0f}x real time")
+    print(f"live: RMSE {rmse * 100:.2f} cm, max {dist.max() * 100:.2f} cm over "
+          f"{len(common)} stamps, {len(lms[-1].poses)} landmarks")
