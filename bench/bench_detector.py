@@ -49,7 +49,7 @@ def run(quick: bool = False) -> SectionResult:
     cpu: dict[str, list[int]] = {m: [] for m in cfgs}
     found: dict[str, list[int]] = {m: [] for m in cfgs}
     clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
-    for m, c in cfgs.items():  # warm-up (imports, numpy caches)
+    for c in cfgs.values():  # warm-up (imports, numpy caches)
         for r in scans[:20]:
             detect_landmarks(r, a_min, a_inc, c, scan_range_min=0.05, scan_range_max=8.0)
     for p in range(passes):

@@ -127,13 +127,13 @@ def build_scenario(n: int, n_scans: int, seed: int = 0, n_obs: int = N_OBS
 def apply_core(ekf: object, sc: Scan) -> None:
     """Prediction + sequential updates with the core (known association)."""
     ekf.predict(sc.d_phi_r, sc.d_phi_l)  # type: ignore[attr-defined]
-    for j, z in zip(sc.ids.tolist(), sc.z):
+    for j, z in zip(sc.ids.tolist(), sc.z, strict=True):
         ekf.update(j, z)  # type: ignore[attr-defined]
 
 
 def apply_dense(d: DenseEkfSlam, sc: Scan) -> None:
     d.predict(sc.d_phi_r, sc.d_phi_l)
-    for j, z in zip(sc.ids.tolist(), sc.z):
+    for j, z in zip(sc.ids.tolist(), sc.z, strict=True):
         d.update(j, z)
 
 

@@ -132,13 +132,13 @@ def analyse(rec: Recorder, scan_period_ns: int, detection_latency_ns: int = 100_
     ≥ w + ``detection_latency_s`` arrives; the /slam/odom with that stamp is the first
     pose that includes the scan.
     """
-    first = {topic: dict(zip(rec.stamp[topic], rec.t[topic]))
+    first = {topic: dict(zip(rec.stamp[topic], rec.t[topic], strict=True))
              for topic in ("/scan", "/landmarks", "/joint_states", "/slam/odom")}
     cmd_t = sorted(rec.t["/cmd_vel"])
-    exact = list(zip(rec.stamp["/slam/landmarks"], rec.t["/slam/landmarks"]))
+    exact = list(zip(rec.stamp["/slam/landmarks"], rec.t["/slam/landmarks"], strict=True))
     js = sorted(first["/joint_states"])
     policy = []
-    for stamp, n_det in zip(rec.stamp["/landmarks"], rec.count.get("/landmarks", [])):
+    for stamp, n_det in zip(rec.stamp["/landmarks"], rec.count["/landmarks"], strict=True):
         i = bisect.bisect_left(js, stamp)
         if n_det == 0 or i >= len(js):
             continue
@@ -170,9 +170,8 @@ def analyse(rec: Recorder, scan_period_ns: int, detection_latency_ns: int = 100_
 
 def detection_latency_s() -> float:
     """The ekf's ``detection_latency_s`` in the stack's parameters file."""
-    from agv_slam.slam_config import SlamConfig
-
     from agv_msgs_py.config import config_from_mapping, load_ros_parameters
+    from agv_slam.slam_config import SlamConfig
 
     params = load_ros_parameters(str(REPO_ROOT / "bringup" / "stack.yaml"), "ekf_slam")
     return float(config_from_mapping(SlamConfig, params).detection_latency_s)

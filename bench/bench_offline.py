@@ -37,11 +37,14 @@ def synthetic_bag_path(duration_s: float, seed: int, laser_rate_hz: float = 25.0
 def write_synthetic_bag(path: Path, duration_s: float, seed: int = 0,
                         laser_rate_hz: float = 25.0) -> dict[str, float]:
     """Simulate ``duration_s`` of the demo loop (repeated laps) into an MCAP bag at ``path``."""
+    from rosgraph_msgs.msg import Clock
+
     from agv_control.backstepping import Gains, control_law, tracking_error
     from agv_control.trajectories import make_trajectory
     from agv_hw_sim.lidar import LidarConfig
     from agv_hw_sim.sim_core import AgvSimulator, SimConfig
     from agv_hw_sim.world import default_world
+    from agv_msgs_py import conventions as cv
     from agv_msgs_py.conversions import (
         make_joint_state,
         make_odometry,
@@ -49,9 +52,6 @@ def write_synthetic_bag(path: Path, duration_s: float, seed: int = 0,
         ns_to_stamp,
     )
     from agv_msgs_py.mcap_io import McapWriter
-    from rosgraph_msgs.msg import Clock
-
-    from agv_msgs_py import conventions as cv
 
     t0 = time.perf_counter()
     lap = make_trajectory("rounded_rectangle")

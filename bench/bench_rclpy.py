@@ -32,9 +32,10 @@ def _scan_msg():  # type: ignore[no-untyped-def]
 
 
 def run(quick: bool = False) -> SectionResult:
-    from agv_msgs_py.conversions import float32_array, scan_ranges
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import LaserScan
+
+    from agv_msgs_py.conversions import float32_array, scan_ranges
 
     t_start = time.perf_counter()
     res = SectionResult("rclpy")

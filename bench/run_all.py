@@ -28,14 +28,14 @@ _USER_BLAS = {k: os.environ[k] for k in _BLAS_VARS if k in os.environ}
 for _k in _BLAS_VARS:  # before numpy is imported (OpenBLAS reads them once)
     os.environ.setdefault(_k, "1")
 
-import argparse
-import time
-import traceback
-from pathlib import Path
+import argparse  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_common import (
+from bench_common import (  # noqa: E402
     OUT_DIR,
     SectionResult,
     format_table,

@@ -20,10 +20,10 @@ import pytest
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 sys.path.insert(0, str(BENCH))
 
-import bench_common
-import bench_ekf
-import bench_live
-from dense_ekf import DenseEkfSlam
+import bench_common  # noqa: E402
+import bench_ekf  # noqa: E402
+import bench_live  # noqa: E402
+from dense_ekf import DenseEkfSlam  # noqa: E402
 
 
 def test_bench_modules_import() -> None:

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -186,7 +186,7 @@ def check_feasible(cfg: TrackerConfig, traj: PathTrajectory) -> None:
                           f"{peak_acc:.3f} m/s^2 (ramp_accel_m_s2)")
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     WAITING = "waiting"
     START_DELAY = "start_delay"
     TRACKING = "tracking"

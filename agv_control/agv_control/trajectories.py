@@ -213,7 +213,7 @@ class SegmentPath:
         for i in np.unique(idx):
             m = idx == i
             vals = self.segments[i].evaluate(s[m] - self._starts[i])
-            for o, val in zip(out, vals):
+            for o, val in zip(out, vals, strict=True):
                 o[m] = val
         return out[0], out[1], out[2], out[3]
 

@@ -103,7 +103,6 @@ def ideal(**changes: object) -> TrackerConfig:
 
 def line_core(**changes: object) -> TrackerCore:
     return TrackerCore(ideal(**{"trajectory": "line", "length_m": 5.0, **changes}))
-    return TrackerCore(cfg)
 
 
 def test_waits_for_a_pose_then_starts_the_trajectory() -> None:
