@@ -76,6 +76,12 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A SIGINT/SIGTERM can invalidate the context while the executor builds its
+        # wait set; rclpy then raises RCLError ("context is not valid") instead of
+        # ExternalShutdownException. That is a shutdown, not a failure.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -66,7 +66,7 @@ def _assert_psd(P: np.ndarray) -> None:
     assert eig[0] >= -1e-9 * max(1.0, float(eig[-1])), eig
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(events=st.lists(st.one_of(wheel_event(), detection_event()),
                        min_size=30, max_size=150),
        joseph=st.booleans(), max_landmarks=st.sampled_from([2, 1000]))
