@@ -8,9 +8,11 @@ record, agv_sim, landmark_detector, ekf_slam, backstepping_tracker, each its own
 over DDS on loopback) with the simulator at ``--rate`` x real time and the tracker on the
 demo loop with enough laps that the trajectory outlasts the run. The stack's sim-time
 deadlines (ekf_slam ``detection_latency_s``, the tracker's ``pose_timeout_s``) are tuned for
-the demo's 1.5x; they are scaled by ``rate / 1.5`` so they give the same wall-time slack
-(``--keep-timeouts`` keeps them: at 5x a detection 20 ms late on the wall clock is then
-dropped and a pose 100 ms late stops the AGV). Every ``--window`` wall
+the demo's 1.5x and kept as they are (at 5x a detection 20 ms late on the wall clock is
+then dropped and a pose 100 ms late stops the AGV); ``--scale-timeouts`` multiplies them by
+``rate / 1.5`` for the demo's wall-time slack — which makes ekf_slam propagate ``rate / 1.5``
+times more uncommitted joint states per estimate (its cost is O(detection_latency_s x
+joint-state rate)). Every ``--window`` wall
 seconds it samples, from outside:
 
 * **RSS and CPU per node** (``/proc/<pid>/status`` VmRSS, utime + stime);
@@ -352,7 +354,7 @@ def build_specs(args: argparse.Namespace, stack: dict[str, dict[str, Any]], bag:
         "ekf_slam": dict(initial),
         "backstepping_tracker": {"laps": laps},
     }
-    if not args.keep_timeouts:
+    if args.scale_timeouts:
         # Same wall-time slack as the demo at DEMO_RATE: sim-time deadlines scale with rate.
         k = max(1.0, args.rate / DEMO_RATE)
         slam = stack.get("ekf_slam", {})
@@ -430,6 +432,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 died = str(exc)
                 print(f"[soak] FAILED: {exc}", flush=True)
                 break
+            except KeyboardInterrupt:
+                report["interrupted"] = True
+                print("[soak] interrupted: stopping the stack, reporting what was measured",
+                      flush=True)
+                break
             now = time.monotonic()
             w = sampler.take_window()
             w["wall_s"] = round(now - t0, 1)
@@ -470,6 +477,8 @@ def evaluate(report: dict[str, Any]) -> list[str]:
     """Failed checks (empty = pass); also fills report['summary']."""
     wins = report["windows"]
     fails: list[str] = []
+    if report.get("interrupted"):
+        fails.append("interrupted before the end")
     if report.get("died"):
         fails.append(f"stack failed: {report['died'].splitlines()[0]}")
     if report.get("unclean_stops"):
@@ -542,9 +551,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--out", default="out/soak")
     ap.add_argument("--params-file", default=str(sv.DEFAULT_PARAMS_FILE))
     ap.add_argument("--no-record", action="store_true", help="leave the recorder out")
-    ap.add_argument("--keep-timeouts", action="store_true",
-                    help="keep the stack's sim-time detection_latency_s / pose_timeout_s "
-                         "(default: scaled by rate / 1.5, the demo's wall-time slack)")
+    ap.add_argument("--scale-timeouts", action="store_true",
+                    help="scale the stack's sim-time detection_latency_s / pose_timeout_s by "
+                         "rate / 1.5 (the demo's wall-time slack); default: as in the stack")
     ap.add_argument("--keep-bag", action="store_true", help="keep <out>/soak.mcap")
     ap.add_argument("--domain-id", type=int, default=None)
     return ap.parse_args(argv)

@@ -19,10 +19,11 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from nav_msgs.msg import Odometry, Path as PathMsg
-from rosgraph_msgs.msg import Clock
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, LaserScan
 
 from agv_msgs_py import conventions as cv

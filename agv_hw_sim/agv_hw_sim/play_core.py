@@ -10,8 +10,8 @@ bag's own time line (as ``ros2 bag play --clock`` does).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 from agv_msgs_py.config import ConfigError, param, validate_fields

@@ -22,6 +22,7 @@ import time
 import warnings
 from typing import Any
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -39,6 +40,11 @@ from agv_msgs_py.mcap_io import (
 )
 from agv_msgs_py.node_runtime import run_node
 from agv_msgs_py.parameters import ConfigBinding
+
+#: At the end: wait this long at most for reliable subscribers to acknowledge [s] ...
+DRAIN_TIMEOUT_S = 5.0
+#: ... and this long for best-effort ones to read the last samples [s].
+DRAIN_LINGER_S = 0.3
 
 
 class PlayNode(Node):
@@ -103,6 +109,7 @@ class PlayNode(Node):
                 if not self.cfg.loop:
                     break
             if not self._stop.is_set():
+                self._drain()
                 self.get_logger().info(f"done: {self.played} messages in {passes} pass(es), "
                                        f"{time.monotonic() - t_start:.2f} s")
         except McapError as exc:
@@ -113,6 +120,19 @@ class PlayNode(Node):
         finally:
             if not self._stop.is_set():
                 self.context.try_shutdown()
+
+    def _drain(self) -> None:
+        """Before exiting: let subscribers acknowledge (reliable) or read (best effort) the tail.
+
+        Destroying a publisher drops reliable samples not yet acknowledged, and the
+        shared-memory segment of best-effort ones not yet read, so an immediate exit
+        would lose the last messages of the bag.
+        """
+        for pub in self._pubs.values():
+            if not pub.wait_for_all_acked(Duration(seconds=DRAIN_TIMEOUT_S)):
+                self.get_logger().warning(f"{pub.topic_name}: not every subscriber acknowledged "
+                                          f"the last messages within {DRAIN_TIMEOUT_S} s")
+        self._stop.wait(DRAIN_LINGER_S)
 
     def _play_once(self) -> None:
         messages = read_messages(self.cfg.input, self.topics)

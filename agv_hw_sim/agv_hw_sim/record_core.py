@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-from dataclasses import dataclass
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
 

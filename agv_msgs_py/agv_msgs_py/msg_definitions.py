@@ -168,7 +168,7 @@ def own_definition(cls: type) -> str:
     slot_types = list(cls.SLOT_TYPES)  # type: ignore[attr-defined]
     if len(names) != len(slot_types):
         raise MessageDefinitionError(f"{type_name}: field names and SLOT_TYPES disagree")
-    for fname, ftype in zip(names, slot_types):
+    for fname, ftype in zip(names, slot_types, strict=True):
         lines.append(f"{msg_type_text(ftype)} {fname}")
     return "\n".join(lines) + ("\n" if lines else "")
 

@@ -122,7 +122,7 @@ def assert_same_values(ros_msg: Any, other: Any, where: str = "") -> None:
             assert_same_values(a, b, path)
         elif isinstance(a, (list, tuple)) and a and hasattr(a[0], "get_fields_and_field_types"):
             assert len(a) == len(b), path
-            for k, (x, y) in enumerate(zip(a, b)):
+            for k, (x, y) in enumerate(zip(a, b, strict=True)):
                 assert_same_values(x, y, f"{path}[{k}]")
         elif isinstance(a, (str, bool, int, float)) and not isinstance(a, np.ndarray):
             if isinstance(a, float) and math.isnan(a):
@@ -305,7 +305,7 @@ def test_rosbags_parses_schemas_and_decodes_every_message(tmp_path: Path) -> Non
             decoded.append((conn.topic, timestamp, _rosbags_deserialize(store, raw, conn.msgtype)))
     decoded.sort(key=lambda d: d[1])
     assert len(decoded) == len(written)
-    for (topic, t, theirs), ours in zip(decoded, written):
+    for (topic, t, theirs), ours in zip(decoded, written, strict=True):
         assert (topic, t) == (ours.topic, ours.log_time_ns)
         assert_same_values(deserialize(ours), theirs, topic)
 

@@ -1,0 +1,92 @@
+"""Property tests (hypothesis): random pose streams and clocks through the tracker core.
+
+:class:`~agv_control.tracker_core.TrackerCore` (the state machine of ``backstepping_tracker``:
+Eq. 3 error, Eq. 6 law, saturation, acceleration limits, pose guards) gets arbitrary
+interleavings of pose samples — finite, far away, NaN/inf anywhere, huge or non-finite or
+negative covariances, stamps in the past or the future — and control ticks whose clock
+advances, stalls or jumps. For every tick:
+
+* nothing escapes but the documented ``ValueError`` family (ControlError, LimitError),
+  which the node turns into a zero command;
+* the command is finite, inside the wheel-speed limit (Eq. 1 inverse) and changes by at
+  most the acceleration limits per tick (clock jumps clipped to two periods);
+* it is exactly zero whenever the last pose was non-finite (INVALID), over the covariance
+  limit (LOST), older than ``pose_timeout_s`` (STALE) or absent (WAITING).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+
+from agv_control.limits import max_wheel_speed
+from agv_control.tracker_core import PoseSample, Status, TrackerConfig, TrackerCore
+
+CFG = TrackerConfig(trajectory="circle", radius_m=2.0, laps=1, pose_timeout_s=0.25,
+                    max_pose_covariance_trace=1.0)
+_weird = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300])
+_num = st.one_of(st.floats(-20.0, 20.0), _weird)
+STOPPED = {Status.INVALID, Status.LOST, Status.STALE, Status.WAITING}
+
+
+@st.composite
+def pose_event(draw: st.DrawFn) -> tuple[str, float, PoseSample]:
+    near = draw(st.booleans())
+    pose = (np.array([draw(st.floats(-0.3, 0.3)), draw(st.floats(-2.3, -1.7)),
+                      draw(st.floats(-0.5, 0.5))]) if near
+            else np.array([draw(_num), draw(_num), draw(_num)]))
+    cov_kind = draw(st.sampled_from(["small", "small", "huge", "nan", "negative", "empty"]))
+    cov = {"small": np.diag([1e-4, 1e-4, 1e-5]), "huge": np.eye(3) * 1e6,
+           "nan": np.full((3, 3), math.nan), "negative": -np.eye(3),
+           "empty": np.zeros((0, 0))}[cov_kind]
+    age = draw(st.one_of(st.floats(-0.1, 0.5), _weird))
+    return "pose", age, PoseSample(0.0, pose, cov, draw(st.one_of(st.floats(-2, 2), _weird)),
+                                   draw(st.one_of(st.floats(-2, 2), _weird)))
+
+
+tick_event = st.tuples(st.just("tick"), st.one_of(
+    st.just(0.02), st.just(0.02), st.just(0.0), st.floats(-1.0, 0.1), st.floats(0.0, 30.0)))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(events=st.lists(st.one_of(pose_event(), tick_event, tick_event), min_size=5,
+                       max_size=150))
+def test_any_pose_stream_gives_a_bounded_command_and_zero_when_blind(events):
+    core = TrackerCore(CFG)
+    now = 100.0
+    v_prev = w_prev = 0.0
+    last_ok_now: float | None = None
+    for ev in events:
+        if ev[0] == "pose":
+            _, age, s = ev
+            sample = PoseSample(now - age if math.isfinite(age) else age, s.pose, s.covariance,
+                                s.v, s.w)
+            core.on_pose(sample)
+            continue
+        dt = ev[1]
+        now = now + dt
+        try:
+            out = core.step(now)
+        except ValueError as exc:  # documented: the node commands zero and warns
+            event(f"raised {type(exc).__name__}")
+            v_prev = w_prev = 0.0
+            continue
+        if out is None:  # the clock did not advance since the last computed tick
+            assert last_ok_now is not None and now <= last_ok_now + 1e-9
+            continue
+        dt_core = 0.0 if last_ok_now is None else now - last_ok_now
+        last_ok_now = now
+        event(out.status.value)
+        assert math.isfinite(out.v) and math.isfinite(out.w)
+        assert max_wheel_speed(out.v, out.w, CFG.wheel_radius_m, CFG.half_separation_m) \
+            <= CFG.max_wheel_speed_rad_s * (1 + 1e-9)
+        if out.status in STOPPED:
+            assert (out.v, out.w) == (0.0, 0.0), out
+        else:
+            dt_lim = min(dt_core, 2.0 / CFG.rate_hz)
+            assert abs(out.v - v_prev) <= CFG.max_linear_accel_m_s2 * dt_lim + 1e-9
+            assert abs(out.w - w_prev) <= CFG.max_angular_accel_rad_s2 * dt_lim + 1e-9
+        v_prev, w_prev = out.v, out.w

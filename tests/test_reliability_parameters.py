@@ -1,0 +1,120 @@
+"""Bad parameters, at start-up and at run time, for every node (real processes).
+
+At start-up: out-of-range, wrong type and contradictory values make the node exit with
+code 2 and one line naming the parameter and the reason (never a traceback, never a
+silent clamp). At run time (``set_parameters`` service): the same checks reject the
+update with the reason, read-only parameters are refused, the node keeps its old value
+and keeps running. Cases already covered elsewhere (agv_sim laser.rate_hz,
+backstepping_tracker max_wheel_speed_rad_s, landmark_detector min/max range, play rate)
+are not repeated.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+
+pytestmark = pytest.mark.integration
+
+START_TIMEOUT_S = 30.0
+
+REFUSED = [
+    # (package, executable, params, parameter named, words of the reason)
+    ("agv_slam", "ekf_slam", {"range_sigma_m": -0.01}, "range_sigma_m", "1e-05"),
+    ("agv_slam", "ekf_slam", {"min_sightings": "three"}, "min_sightings", "int"),
+    ("agv_slam", "ekf_slam", {"association_gate_chi2": 50.0, "new_landmark_chi2": 20.0},
+     "new_landmark_chi2", "must exceed association_gate_chi2"),
+    ("agv_slam", "ekf_slam", {"left_wheel_joint": "w", "right_wheel_joint": "w"},
+     "right_wheel_joint", "must differ"),
+    ("agv_slam", "landmark_detector", {"rod_diameter_m": 5.0}, "rod_diameter_m", "1.0"),
+    ("agv_slam", "landmark_detector", {"method": "hough"}, "method", "not one of"),
+    ("agv_control", "backstepping_tracker", {"k1": "fast"}, "k1", "float"),
+    ("agv_control", "backstepping_tracker", {"k2": 0.0}, "k2", "must be > 0"),
+    ("agv_control", "backstepping_tracker", {"max_linear_accel_m_s2": 0.1},
+     "max_linear_accel_m_s2", "below the trajectory"),
+    ("agv_hw_sim", "agv_sim", {"joint_states_rate_hz": 400.0}, "joint_states_rate_hz",
+     "physics_rate_hz"),
+    ("agv_hw_sim", "agv_sim", {"drive.wheel_radius_m": -1.0}, "drive.wheel_radius_m", ""),
+    ("agv_hw_sim", "record", {"compression": "gzip"}, "compression", "not one of"),
+    ("agv_hw_sim", "record", {"chunk_size_bytes": 10}, "chunk_size_bytes", "4096"),
+]
+
+
+@pytest.mark.parametrize(("pkg", "exe", "params", "name", "why"), REFUSED,
+                         ids=[f"{c[1]}-{c[3]}-{i}" for i, c in enumerate(REFUSED)])
+def test_bad_parameter_refuses_to_start_naming_it(launch: Any, pkg: str, exe: str,
+                                                  params: dict[str, Any], name: str,
+                                                  why: str) -> None:
+    proc = launch(pkg, exe, params=params)
+    assert proc.proc.wait(timeout=START_TIMEOUT_S) == 2
+    log = proc.log_text()
+    lines = [ln for ln in log.splitlines() if "refusing to start" in ln]
+    assert len(lines) == 1, log
+    assert name in lines[0] and why in lines[0], lines[0]
+    assert "Traceback" not in log
+
+
+def _value(v: Any) -> ParameterValue:
+    if isinstance(v, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=v)
+    if isinstance(v, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=v)
+    if isinstance(v, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v)
+    return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
+
+
+def _call(probe: Any, node: str, srv: Any, req: Any) -> Any:
+    client = probe.node.create_client(srv, f"/{node}/{'set' if srv is SetParameters else 'get'}"
+                                           "_parameters")
+    assert client.wait_for_service(timeout_sec=START_TIMEOUT_S), node
+    fut = client.call_async(req)
+    probe.wait_for(fut.done, 10.0, f"{node} parameter service")
+    return fut.result()
+
+
+def set_param(probe: Any, node: str, name: str, value: Any) -> Any:
+    req = SetParameters.Request(parameters=[ParameterMsg(name=name, value=_value(value))])
+    return _call(probe, node, SetParameters, req).results[0]
+
+
+def get_param(probe: Any, node: str, name: str) -> Any:
+    return _call(probe, node, GetParameters, GetParameters.Request(names=[name])).values[0]
+
+
+RUNTIME = {
+    "ekf_slam": ("agv_slam", [
+        ("range_sigma_m", -1.0, "range_sigma_m"),
+        ("range_sigma_m", "wide", "range_sigma_m"),
+        ("new_landmark_chi2", 1.0, "association_gate_chi2"),
+        ("max_landmarks", 5, "read-only"),
+    ], ("range_sigma_m", 0.02)),
+    "agv_sim": ("agv_hw_sim", [
+        ("cmd_timeout_s", 0.0, "cmd_timeout_s"),
+        ("real_time_factor", 3.0, "read-only"),
+    ], ("cmd_timeout_s", 1.0)),
+    "record": ("agv_hw_sim", [("topics", "x", "read-only")], None),
+}
+
+
+@pytest.mark.parametrize("node", list(RUNTIME))
+def test_runtime_updates_are_validated_and_the_node_keeps_running(launch: Any, probe: Any,
+                                                                  node: str) -> None:
+    pkg, cases, good = RUNTIME[node]
+    extra = {"output": str(probe.node.get_name()) + ".mcap"} if node == "record" else {}
+    proc = launch(pkg, node, params=extra)
+    for name, value, why in cases:
+        before = get_param(probe, node, name)
+        res = set_param(probe, node, name, value)
+        assert not res.successful, (name, value)
+        assert why in res.reason.lower() or why in res.reason, res.reason
+        assert get_param(probe, node, name) == before  # kept, not clamped
+    if good is not None:
+        res = set_param(probe, node, *good)
+        assert res.successful, res.reason
+        assert get_param(probe, node, good[0]).double_value == good[1]
+    assert proc.alive

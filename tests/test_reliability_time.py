@@ -1,0 +1,94 @@
+"""ekf_slam as a real process: stamps that go backwards (bag loop) and a long pause.
+
+* A small step back (< ``time_jump_reset_s``) is a late message: dropped, warned once.
+* A bag loop (stamps back by more than ``time_jump_reset_s``) resets the filter, as
+  documented: the next estimate is the initial pose parameters again, with a warning.
+* A 120 s pause while the wheels keep turning is predicted in bounded steps
+  (``max_predict_step_s``): the node keeps answering, the position follows the wheels and
+  the covariance grows with the distance, no crash, nothing non-finite.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
+
+from agv_msgs_py import conventions as cv
+from agv_msgs_py.conversions import make_joint_state, odometry_to_planar
+
+pytestmark = pytest.mark.integration
+
+START_TIMEOUT_S = 30.0
+NAMES = [cv.LEFT_WHEEL_JOINT, cv.RIGHT_WHEEL_JOINT]
+INITIAL = {"initial_x_m": 1.0, "initial_y_m": -3.0, "initial_yaw_rad": 0.0}
+
+
+def test_bag_loop_resets_and_a_long_pause_is_predicted_in_steps(launch: Any, probe: Any
+                                                                 ) -> None:
+    probe.watch(cv.TOPIC_SLAM_ODOM, Odometry)
+    pub = probe.publisher(cv.TOPIC_JOINT_STATES, JointState)
+    proc = launch("agv_slam", "ekf_slam", params=INITIAL)
+    probe.wait_for(lambda: probe.node.count_subscribers(cv.TOPIC_JOINT_STATES) >= 1,
+                   START_TIMEOUT_S, "ekf_slam subscribed")
+
+    def send(t_ns: int, phi: float, answered: bool = True) -> Any:
+        pub.publish(make_joint_state(t_ns, NAMES, [phi, phi]))
+        if not answered:
+            return None
+
+        def got() -> list[Any]:
+            return [p for p in map(odometry_to_planar, probe.messages(cv.TOPIC_SLAM_ODOM))
+                    if p.stamp_ns == t_ns]
+        probe.wait_for(lambda: bool(got()), START_TIMEOUT_S, f"/slam/odom at {t_ns}")
+        return got()[-1]
+
+    t, phi = 10_000_000_000, 0.0
+    for _ in range(50):  # 1 s straight at 0.5 m/s (the first message only sets the reference)
+        t += 20_000_000
+        phi += 0.1
+        last = send(t, phi)
+    assert last.pose[0] == pytest.approx(1.0 + 0.49, abs=1e-6)
+    cov_before = np.trace(last.covariance)
+
+    # small step back: dropped as late (no answer), warned; the next good one is answered
+    send(t - 300_000_000, phi - 1.5, answered=False)
+    t += 20_000_000
+    phi += 0.1
+    after_late = send(t, phi)
+    probe.wait_for(lambda: "[late_joint_state]" in proc.log_text(), 10.0, "late warning")
+    assert after_late.pose[0] == pytest.approx(1.50, abs=1e-6)  # not disturbed
+
+    # long pause: 120 s later, the wheels turned 600 rad (60 m) meanwhile
+    t += 120_000_000_000
+    phi += 600.0
+    gap = send(t, phi, answered=True)
+    # a wheel increment of 600 rad in 120 s (5 rad/s) is plausible: it is predicted, in
+    # steps of max_predict_step_s; position follows the wheels, covariance grows
+    assert np.all(np.isfinite(gap.pose)) and np.all(np.isfinite(gap.covariance))
+    assert gap.pose[0] == pytest.approx(1.50 + 60.0, abs=1e-3)
+    assert np.trace(gap.covariance) > cov_before
+    eig = np.linalg.eigvalsh(gap.covariance)
+    assert eig.min() >= -1e-12
+    for _ in range(5):
+        t += 20_000_000
+        phi += 0.1
+        cont = send(t, phi)
+    assert cont.pose[0] == pytest.approx(61.50 + 0.05, abs=1e-3)
+
+    # bag loop: stamps back to the start -> reset to the initial pose parameters
+    t_loop, phi_loop = 10_020_000_000, 0.1
+    first = send(t_loop, phi_loop)
+    probe.wait_for(lambda: "[reset]" in proc.log_text(), 10.0, "reset warning")
+    assert first.pose == pytest.approx([1.0, -3.0, 0.0], abs=1e-9)
+    assert np.trace(first.covariance) < cov_before
+    second = send(t_loop + 20_000_000, phi_loop + 0.1)
+    assert second.pose[0] == pytest.approx(1.01, abs=1e-6)  # tracking again from there
+    assert proc.alive
+    log = proc.log_text()
+    assert "time jumped back" in log and log.count("[reset]") == 1
+    print(f"\ntime: 120 s gap predicted to x={gap.pose[0]:.3f} m (trace P {cov_before:.2e} -> "
+          f"{np.trace(gap.covariance):.2e}); bag loop reset to the initial pose")
