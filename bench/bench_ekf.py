@@ -214,7 +214,7 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
     matched = float(np.mean([len(r.updated) for r in reports]))  # type: ignore[attr-defined]
     # memory: state proper, the core's allocated buffers, temporaries of one scan update
     state_bytes = 8 * (dim + dim * dim)
-    alloc = sum(a.nbytes for a in (core._x, core._P, core._scratch, core._pad))  # type: ignore[attr-defined]
+    alloc = sum(a.nbytes for a in (core._x, core._P, core._scratch))  # type: ignore[attr-defined]
     tmp_core = peak_temporaries(lambda: apply_core(core, scans[-1]))
     tmp_dense = peak_temporaries(lambda: apply_dense(dense, scans[-1]))
     med_core, med_dense = float(np.median(t_core)) * 1e-3, float(np.median(t_dense)) * 1e-3

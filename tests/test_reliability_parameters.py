@@ -32,7 +32,7 @@ REFUSED = [
      "right_wheel_joint", "must differ"),
     ("agv_slam", "landmark_detector", {"rod_diameter_m": 5.0}, "rod_diameter_m", "1.0"),
     ("agv_slam", "landmark_detector", {"method": "hough"}, "method", "not one of"),
-    ("agv_control", "backstepping_tracker", {"k1": "fast"}, "k1", "float"),
+    ("agv_control", "backstepping_tracker", {"k1": "fast"}, "k1", "expected a number"),
     ("agv_control", "backstepping_tracker", {"k2": 0.0}, "k2", "must be > 0"),
     ("agv_control", "backstepping_tracker", {"max_linear_accel_m_s2": 0.1},
      "max_linear_accel_m_s2", "below the trajectory"),
@@ -97,7 +97,6 @@ RUNTIME = {
         ("cmd_timeout_s", 0.0, "cmd_timeout_s"),
         ("real_time_factor", 3.0, "read-only"),
     ], ("cmd_timeout_s", 1.0)),
-    "record": ("agv_hw_sim", [("topics", "x", "read-only")], None),
 }
 
 
@@ -105,8 +104,7 @@ RUNTIME = {
 def test_runtime_updates_are_validated_and_the_node_keeps_running(launch: Any, probe: Any,
                                                                   node: str) -> None:
     pkg, cases, good = RUNTIME[node]
-    extra = {"output": str(probe.node.get_name()) + ".mcap"} if node == "record" else {}
-    proc = launch(pkg, node, params=extra)
+    proc = launch(pkg, node)
     for name, value, why in cases:
         before = get_param(probe, node, name)
         res = set_param(probe, node, name, value)

@@ -7,33 +7,52 @@
   the relay stops, the tracker must publish zero within pose_timeout + one control period
   (sim time, from the command stamps), keep publishing zero, and resume from the paused
   reference when the pose comes back. Gains change at run time; bad ones are rejected.
+* /tracking_error content: (e1, e2, e3) is Eq. (3) of the /reference_pose of the same
+  stamp and the /ground_truth pose the tracker had (propagated to the command stamp with its
+  own twist, the latency compensation), and small after convergence.
+* control_trigger (agv_control.trigger): the accuracy runs use the default ``pose``; the
+  pose-loss test runs in both modes. A wall-clock test (no simulator) measures pose →
+  /cmd_vel latency from the probe's receive times: ``pose`` answers each pose within a
+  few ms (median over >= 50 poses), with the watchdog keeping rate_hz when poses are slow
+  and max_rate_hz capping a pose flood; ``timer`` keeps its fixed rate.
 * Contradictory parameters: the node refuses to start, naming the parameter.
 
-Every duration is sim time read from message stamps.
+Every duration is sim time read from message stamps, except in the latency test.
 """
 
 from __future__ import annotations
 
 import math
 import threading
+import time
 from typing import Any
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
 from agv_control.trajectories import make_trajectory
+from agv_control.trigger import BURST
+from agv_hw_sim.sim_node import MIN_TICK_S
 from agv_msgs_py import conventions as cv
-from agv_msgs_py.conversions import odometry_to_planar, path_to_array, stamp_to_ns
+from agv_msgs_py.conversions import (
+    make_odometry,
+    odometry_to_planar,
+    path_to_array,
+    pose_to_pose2d,
+    stamp_to_ns,
+)
+from agv_msgs_py.geometry import wrap_angle
 
 pytestmark = pytest.mark.integration
 
 START_TIMEOUT_S = 30.0  # wall: process start + discovery on a loaded machine
 GT, REF, CMD = cv.TOPIC_GROUND_TRUTH, cv.TOPIC_REFERENCE_POSE, cv.TOPIC_CMD_VEL
+ERR = cv.TOPIC_TRACKING_ERROR
 RELAY = "/relay_pose"
 START_DELAY_S = 3.0  # sim: lets the probe discover /reference_pose before the AGV moves
 
@@ -49,6 +68,7 @@ def start_stack(launch: Any, probe: Any, rtf: float, traj: dict[str, Any],
                                                    if k != "trajectory"}).start_pose()
     probe.watch(GT, Odometry)
     probe.watch(REF, PoseStamped)
+    probe.watch(ERR, Vector3Stamped)
     probe.watch(cv.TOPIC_REFERENCE_PATH, Path)
     launch("agv_hw_sim", "agv_sim", params={
         "real_time_factor": rtf, "initial_x_m": float(start[0]), "initial_y_m": float(start[1]),
@@ -79,6 +99,54 @@ def position_errors(probe: Any, skip_s: float) -> tuple[np.ndarray, float, float
     ref_at = np.column_stack([np.interp(t_gt[sel], t_ref, xy_ref[:, 0]),
                               np.interp(t_gt[sel], t_ref, xy_ref[:, 1])])
     return np.hypot(*(xy_gt[sel] - ref_at).T), t_start, float(t_ref[-1])
+
+
+def arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
+    """Unicycle (paper Eq. 1) with constant (v, ω) over dt, exact arc."""
+    x, y, th = pose
+    if abs(w * dt) < 1e-9:
+        return np.array([x + v * dt * math.cos(th + 0.5 * w * dt),
+                         y + v * dt * math.sin(th + 0.5 * w * dt), th + w * dt])
+    return np.array([x + v / w * (math.sin(th + w * dt) - math.sin(th)),
+                     y - v / w * (math.cos(th + w * dt) - math.cos(th)), th + w * dt])
+
+
+def eq3_error(ref: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Tracking error of paper Eq. (3): the world error rotated into the AGV frame."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = ref[0] - pose[0], ref[1] - pose[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref[2] - pose[2])])
+
+
+def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float) -> np.ndarray:
+    """Each /tracking_error after ``t_from`` against Eq. (3) recomputed from the
+    /reference_pose of its stamp and the /ground_truth pose the tracker had (one of the
+    latest few by stamp: cross-topic delivery order is not fixed), propagated to the
+    stamp like the tracker's latency compensation. Returns the errors checked (N×3)."""
+    refs = {stamp_to_ns(m.header.stamp): pose_to_pose2d(m.pose) for m in probe.messages(REF)}
+    gts = [odometry_to_planar(m) for m in probe.messages(GT)]
+    gt_ns = np.array([g.stamp_ns for g in gts])
+    checked, mismatch = [], []
+    for msg in probe.messages(ERR):
+        t_ns = stamp_to_ns(msg.header.stamp)
+        if t_ns * 1e-9 < t_from or t_ns not in refs:
+            continue
+        e = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        k = int(np.searchsorted(gt_ns, t_ns, side="right"))
+        best = math.inf
+        for g in gts[max(0, k - 3):k + 1]:
+            age = (t_ns - g.stamp_ns) * 1e-9
+            pose = (arc(g.pose, g.linear_velocity, g.angular_velocity, min(age, pose_timeout_s))
+                    if age > 0.0 else g.pose)
+            best = min(best, float(np.max(np.abs(eq3_error(refs[t_ns], pose) - e))))
+        checked.append(e)
+        mismatch.append(best)
+    assert checked, "no /tracking_error with a matching /reference_pose"
+    mismatch_arr = np.array(mismatch)
+    assert np.max(mismatch_arr) < 1e-6, (
+        f"{int(np.sum(mismatch_arr >= 1e-6))} of {len(mismatch)} /tracking_error messages "
+        f"do not match Eq. (3) (worst {np.max(mismatch_arr):.2e})")
+    return np.array(checked)
 
 
 @pytest.mark.parametrize(("traj", "rtf"), [
@@ -114,6 +182,12 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     assert errs.max() < 0.02, (f"max error {errs.max():.3f} m; longest gap between commands "
                                f"{gap:.2f} s sim (nominal 0.02: > 0.1 means the machine "
                                f"could not run real_time_factor {rtf})")
+    # /tracking_error is Eq. (3) of what the tracker saw, and small after convergence
+    e = check_tracking_error(probe, t_start + 5.0, pose_timeout_s=1.0)
+    print(f"/tracking_error after 5 s ({len(e)} checked): max |e1| {1e3 * np.abs(e[:, 0]).max():.2f}"
+          f" mm, |e2| {1e3 * np.abs(e[:, 1]).max():.2f} mm, |e3| {np.abs(e[:, 2]).max():.4f} rad")
+    assert len(e) > 0.8 * 50 * (duration - 5.0)
+    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.02 and np.max(np.abs(e[:, 2])) < 0.05
     # the latched path arrived and starts at the reference's start
     path = path_to_array(probe.messages(cv.TOPIC_REFERENCE_PATH)[-1])
     first_ref = probe.messages(REF)[0].pose.position
@@ -135,7 +209,9 @@ def _set_parameter(probe: Any, name: str, value: float) -> Any:
     return fut.result().results[0]
 
 
-def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any) -> None:
+@pytest.mark.parametrize("trigger", ["pose", "timer"])
+def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any,
+                                                    trigger: str) -> None:
     rtf, timeout, rate = 3.0, 0.25, 50.0
     traj = {"trajectory": "rounded_rectangle"}
     probe.watch(CMD, TwistStamped)
@@ -150,7 +226,7 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any) -> 
     probe.node.create_subscription(Odometry, GT, relay_cb, cv.RELIABLE_QOS)
     start_stack(launch, probe, rtf, traj,
                 {"pose_topic": RELAY, "cmd_vel_stamped": True, "pose_timeout_s": timeout,
-                 "rate_hz": rate}, sim={"use_twist_stamped": True})
+                 "rate_hz": rate, "control_trigger": trigger}, sim={"use_twist_stamped": True})
 
     def cruising() -> bool:
         cmds = probe.messages(CMD)
@@ -175,8 +251,8 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any) -> 
     cmds = probe.messages(CMD)[n_cmd:]
     first_zero = next(c for c in cmds if c.twist.linear.x == 0.0 and c.twist.angular.z == 0.0)
     latency = stamp_s(first_zero) - t_last_pose
-    clock_step = 0.005 * rtf  # agv_sim advances /clock in 5 ms wall ticks
-    print(f"zero command {1e3 * latency:.1f} ms (sim) after the last pose "
+    clock_step = MIN_TICK_S * rtf  # agv_sim advances /clock in MIN_TICK_S wall ticks
+    print(f"{trigger}: zero command {1e3 * latency:.1f} ms (sim) after the last pose "
           f"(bound {1e3 * (timeout + 1 / rate):.0f} ms + clock step {1e3 * clock_step:.0f} ms)")
     assert timeout < latency <= timeout + 1.0 / rate + clock_step + 1e-6
     moving_before = [c for c in cmds if stamp_s(c) < stamp_s(first_zero)]
@@ -205,3 +281,105 @@ def test_contradictory_parameters_are_refused(launch: Any) -> None:
     assert proc.proc.wait(timeout=START_TIMEOUT_S) == 2
     log = proc.log_text()
     assert "max_wheel_speed_rad_s" in log and "refusing to start" in log
+
+
+def _publish_poses(probe: Any, pub: Any, pose: np.ndarray, n: int, period_s: float) -> None:
+    """``n`` fresh poses (stamped with the system clock, the tracker's wall clock) at a fixed
+    pace: the pose source of the latency test (pacing a source is not waiting on a result)."""
+    t_next = time.monotonic()
+    for _ in range(n):
+        pub.publish(make_odometry(time.time_ns(), cv.FRAME_MAP, cv.FRAME_BASE_LINK, pose))
+        t_next += period_s
+        delay = t_next - time.monotonic()
+        if delay > 0.0:
+            time.sleep(delay)
+
+
+def _latencies(probe: Any, since: float) -> np.ndarray:
+    """For each pose the probe received after ``since``: the first /cmd_vel after it [s]."""
+    t_cmd = np.array([r.t_recv for r in probe.received(CMD)])
+    out = []
+    for r in probe.received(RELAY):
+        if r.t_recv < since:
+            continue
+        k = int(np.searchsorted(t_cmd, r.t_recv))
+        if k < len(t_cmd):
+            out.append(t_cmd[k] - r.t_recv)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("trigger", ["pose", "timer"])
+def test_pose_to_cmd_vel_latency(launch: Any, probe: Any, trigger: str) -> None:
+    """Wall clock, no simulator: the probe feeds poses and times pose → /cmd_vel by its own
+    receive times (one clock, one process)."""
+    rate, max_rate, n_poses = 50.0, 200.0, 100
+    # RELAY first: when the probe finds a pose and a command both waiting (it was busy), its
+    # executor takes them in subscription order, so the receive times keep the causal order
+    probe.watch(RELAY, Odometry)
+    probe.watch(CMD, Twist)
+    probe.watch(ERR, Vector3Stamped)
+    pub = probe.publisher(RELAY, Odometry)
+    tracker = launch("agv_control", "backstepping_tracker", params={
+        "pose_topic": RELAY, "control_trigger": trigger, "rate_hz": rate,
+        "max_rate_hz": max_rate, "trajectory": "line", "length_m": 50.0})
+    probe.wait_for_count(CMD, 5, START_TIMEOUT_S)  # commands flow (zero: no pose yet)
+    start = make_trajectory("line", length_m=50.0).start_pose()
+
+    def discovered() -> bool:  # the tracker's subscription matched the probe's publisher
+        return pub.get_subscription_count() > 0
+
+    probe.wait_for(discovered, START_TIMEOUT_S, "the tracker subscribing to the relay")
+    _publish_poses(probe, pub, start, 10, 0.01)  # warm-up (first-use costs)
+
+    # 1) poses at 100 Hz: each is answered at once (pose) / at the next tick (timer)
+    t0 = time.monotonic()
+    n_cmd0 = len(probe.received(CMD))
+    _publish_poses(probe, pub, start, n_poses, 0.01)
+    probe.wait_for(lambda: probe.received(CMD)[-1].t_recv > probe.received(RELAY)[-1].t_recv,
+                   5.0, "the command after the last pose")
+    lat = _latencies(probe, t0)
+    cmds = [r for r in probe.received(CMD)[n_cmd0:] if r.t_recv <= probe.received(RELAY)[-1].t_recv
+            + 0.001]
+    window = probe.received(RELAY)[-1].t_recv - t0
+    med, p99 = 1e3 * np.median(lat), 1e3 * np.percentile(lat, 99)
+    print(f"{trigger}: pose -> /cmd_vel median {med:.2f} ms, p99 {p99:.2f} ms, max "
+          f"{1e3 * lat.max():.2f} ms over {len(lat)} poses; {len(cmds) / window:.0f} commands/s")
+    assert tracker.alive, tracker.log_text()
+    assert len(lat) >= 0.9 * n_poses  # best effort: a pose may drop on a loaded machine
+    if trigger == "pose":
+        assert med < 5.0, f"median pose -> /cmd_vel {med:.2f} ms"
+        # one command per pose: the watchdog (period 20 ms) never had to fire
+        assert len(cmds) <= len(lat) + 3
+    else:
+        assert med < 1e3 / rate + 5.0  # waits for the next tick, half a period on average
+        assert abs(len(cmds) / window - rate) < 0.25 * rate  # the fixed rate, not the poses'
+        return
+
+    # 2) poses at 10 Hz: the watchdog keeps /cmd_vel at >= rate_hz with tracking commands
+    n_cmd, n_err = len(probe.received(CMD)), len(probe.received(ERR))
+    t1 = time.monotonic()
+    _publish_poses(probe, pub, start, 10, 0.1)
+    span = time.monotonic() - t1
+    slow = [r.t_recv for r in probe.received(CMD)[n_cmd:]]
+    n_tracking = len(probe.received(ERR)) - n_err  # /tracking_error: only while tracking
+    gaps = np.diff(slow)
+    print(f"slow poses (10 Hz): {len(slow) / span:.0f} commands/s, largest gap "
+          f"{1e3 * gaps.max():.1f} ms, {n_tracking} tracking")
+    assert len(slow) >= 0.8 * rate * span
+    assert np.median(gaps) < 1.0 / rate + 0.005
+    assert n_tracking >= 0.8 * len(slow)
+
+    # 3) a pose flood: pose-triggered commands stay within max_rate_hz (+ the burst)
+    n_cmd = len(probe.received(CMD))
+    t2 = time.monotonic()
+    _publish_poses(probe, pub, start, 400, 0.0005)  # ~2 kHz (as fast as Python publishes)
+    probe.wait_for(lambda: probe.received(CMD)[-1].t_recv > probe.received(RELAY)[-1].t_recv,
+                   5.0, "the command after the flood")
+    flood = [r.t_recv for r in probe.received(CMD)[n_cmd:]
+             if r.t_recv <= probe.received(RELAY)[-1].t_recv + 1.0 / max_rate]
+    n_flood = len([r for r in probe.received(RELAY) if r.t_recv >= t2])
+    elapsed = flood[-1] - t2
+    print(f"flood: {n_flood} poses received in {1e3 * elapsed:.0f} ms -> {len(flood)} commands "
+          f"({len(flood) / elapsed:.0f}/s, cap {max_rate:g}/s)")
+    assert n_flood > 2 * len(flood)  # it was a flood, and it was not passed on 1:1
+    assert len(flood) <= max_rate * elapsed + BURST + 2

@@ -21,13 +21,27 @@ Per control tick (``step(now_s)``) the core decides between
 Trajectory time starts at the first valid pose (+ ``start_delay_s``) and advances by the
 clock difference between ticks (node clock: wall or sim time).
 
+Irregular ticks (``control_trigger: pose``, :mod:`agv_control.trigger`): a command is
+computed for every new pose plus a watchdog tick when none went out for one period, so
+the interval dt between commands varies. Everything that depends on it uses the actual
+interval: trajectory time advances by dt, the acceleration limits allow a·dt (dt clipped
+to two periods against clock jumps), and the feedforward's hold estimate (below) is a
+running mean of the actual intervals, at most one period (the watchdog bounds the hold).
+dt ≈ 0 (the clock did not advance) gives no new command — except that a *new pose* at
+the same instant (with sim time the clock advances in steps, so an odometry pose and the
+scan-corrected pose of one scan share a clock value) re-solves that instant: the state is
+rolled back to before the previous command and the step is redone with the fresher pose
+(``TrackerOutput.refined``), so the trajectory time does not advance twice and the
+acceleration limit still applies against the command before, over the real interval.
+
 Latency compensation: the pose is older than the command; it is propagated to the
 command time along an exact unicycle arc with its own twist (V, ω), over at most
 ``pose_timeout_s``.
 
-Discrete feedforward: the command is held for one control period, so Eq. (6) gets
-V_r, ω_r of the middle of that interval (t + ½/rate_hz), while the error uses the
-reference pose at t. Without it a zero-order hold lags the reference by half a period
+Discrete feedforward: the command is held until the next one (one period h = 1/rate_hz
+with the timer trigger; the running mean of the actual intervals, at most one period, with
+the pose trigger), so Eq. (6) gets V_r, ω_r of the middle of that interval (t + ½h), while
+the error uses the reference pose at t. Without it a zero-order hold lags the reference by half a period
 (≈ a·dt/(2·k1) ≈ 1.3 mm of e1 while ramping at 0.25 m/s², 50 Hz). ``feedforward_lead_s``
 adds the drive's first-order lag τ (default 0.05 s, the sim's motor time constant): with
 agv_sim's drive the peak error on the figure eight drops from 5.8 mm to 0.15 mm.
@@ -35,10 +49,11 @@ agv_sim's drive the peak error on the figure eight drops from 5.8 mm to 0.15 mm.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -56,6 +71,7 @@ from agv_control.trajectories import (
     make_trajectory,
 )
 from agv_control.trajectories import trajectory_parameter_names as _traj_names
+from agv_control.trigger import TRIGGERS, ControlTrigger
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
@@ -75,8 +91,17 @@ class TrackerConfig:
     # --- I/O and timing ---
     pose_topic: str = param(TOPIC_SLAM_ODOM, "nav_msgs/Odometry pose source (/ground_truth for "
                             "a perfect-pose run)", read_only=True)
-    rate_hz: float = param(50.0, "Control (and /cmd_vel) rate [Hz]", min=1.0, max=1000.0,
+    control_trigger: str = param("pose", "When a command is computed: 'pose' = at once for "
+                                 "every new pose (lowest latency, irregular period; a watchdog "
+                                 "at rate_hz fills gaps) | 'timer' = fixed rate_hz timer "
+                                 "(regular period, a fresh pose waits up to one period)",
+                                 choices=TRIGGERS, read_only=True)
+    rate_hz: float = param(50.0, "timer: the control (and /cmd_vel) rate; pose: the watchdog "
+                           "rate = the slowest /cmd_vel rate [Hz]", min=1.0, max=1000.0,
                            read_only=True)
+    max_rate_hz: float = param(200.0, "pose: cap on pose-triggered commands (sustained, bursts "
+                               "of 3) so a pose flood cannot flood /cmd_vel [Hz]", min=1.0,
+                               max=10000.0, read_only=True)
     cmd_vel_stamped: bool = param(False, "Publish geometry_msgs/TwistStamped instead of Twist",
                                   read_only=True)
     start_delay_s: float = param(0.0, "Wait after the first valid pose before the trajectory "
@@ -143,6 +168,9 @@ class TrackerConfig:
         if not self.k2 > 0.0:
             raise ConfigError("k2", f"must be > 0 (Lyapunov function Eq. 4 divides by k2), "
                                     f"got {self.k2}")
+        if self.control_trigger == ControlTrigger.POSE and self.max_rate_hz < self.rate_hz:
+            raise ConfigError("max_rate_hz", f"{self.max_rate_hz} Hz is below rate_hz "
+                                             f"{self.rate_hz} Hz (the watchdog rate)")
         check_feasible(self, build_trajectory(self))
 
     @property
@@ -220,6 +248,8 @@ class TrackerOutput:
     lyapunov: float | None
     saturation_scale: float
     pose_age_s: float | None
+    dt_s: float = 0.0  # interval since the previous command (0 for the first) [s]
+    refined: bool = False  # re-solved the previous command's instant with a fresher pose
 
 
 def propagate_unicycle(pose: FloatArray, v: float, w: float, dt: float) -> FloatArray:
@@ -232,6 +262,24 @@ def propagate_unicycle(pose: FloatArray, v: float, w: float, dt: float) -> Float
     r = v / w
     return np.array([x + r * (math.sin(th + dth) - math.sin(th)),
                      y - r * (math.cos(th + dth) - math.cos(th)), th + dth])
+
+
+#: Weight of the newest interval in the pose trigger's running-mean hold estimate.
+HOLD_MEAN_WEIGHT = 0.2
+#: Clock differences up to this are "the same instant" [s].
+_SAME_INSTANT_S = 1e-9
+
+
+class _StepState(NamedTuple):
+    """What one step changes (rolled back to re-solve an instant with a fresher pose)."""
+
+    last_step_s: float | None
+    start_at_s: float | None
+    tau: float
+    cmd: tuple[float, float]
+    ramp_s: float | None
+    ramp_t: float
+    hold_s: float
 
 
 class TrackerCore:
@@ -248,6 +296,9 @@ class TrackerCore:
         self._cmd = (0.0, 0.0)
         self._ramp_s: float | None = None  # resume ramp duration T (None: no ramp)
         self._ramp_t = 0.0  # time into the resume ramp [s]
+        self._hold_s = 1.0 / config.rate_hz  # expected hold of a command [s]
+        self._new_pose = False  # on_pose() was called since the last command
+        self._undo: _StepState | None = None  # state before the last command (re-solve)
 
     # --- inputs ---
     def update_config(self, config: TrackerConfig) -> None:
@@ -256,6 +307,7 @@ class TrackerCore:
 
     def on_pose(self, sample: PoseSample) -> Status:
         """Store a pose measurement; returns TRACKING if usable, else INVALID/LOST."""
+        self._new_pose = True
         finite = (math.isfinite(sample.stamp_s) and bool(np.all(np.isfinite(sample.pose)))
                   and math.isfinite(sample.v) and math.isfinite(sample.w))
         if not finite:
@@ -284,6 +336,31 @@ class TrackerCore:
         self._cmd = (0.0, 0.0)
         self._ramp_s = None
         self._ramp_t = 0.0
+        self._hold_s = 1.0 / self.config.rate_hz
+        self._new_pose = False
+        self._undo = None
+
+    # --- step state (for re-solving an instant) ---
+    def _save(self) -> _StepState:
+        return _StepState(self._last_step_s, self._start_at_s, self._tau, self._cmd,
+                          self._ramp_s, self._ramp_t, self._hold_s)
+
+    def _restore(self, st: _StepState) -> None:
+        (self._last_step_s, self._start_at_s, self._tau, self._cmd, self._ramp_s,
+         self._ramp_t, self._hold_s) = st
+
+    def _hold_estimate_s(self, dt: float) -> float:
+        """Expected hold h of the command about to go out [s] (feedforward at t + ½h).
+
+        Timer trigger: one period. Pose trigger: running mean of the actual intervals
+        (weight :data:`HOLD_MEAN_WEIGHT`), each clipped to one period (the watchdog's bound).
+        """
+        period = 1.0 / self.config.rate_hz
+        if self.config.control_trigger != ControlTrigger.POSE:
+            return period
+        if dt > 0.0:
+            self._hold_s += HOLD_MEAN_WEIGHT * (min(dt, period) - self._hold_s)
+        return min(self._hold_s, period)
 
     # --- tick ---
     def _time_rate(self, t: float) -> float:
@@ -312,29 +389,46 @@ class TrackerCore:
         return Status.TRACKING, age
 
     def step(self, now_s: float) -> TrackerOutput | None:
-        """Compute the command for time ``now_s`` [s]; None when the clock did not advance."""
+        """Compute the command for time ``now_s`` [s] (any interval since the last one).
+
+        None when the clock did not advance (dt ≤ 1 ns) and no pose arrived since the
+        last command; a new pose at the same instant re-solves that instant instead
+        (module docstring, ``refined``).
+        """
+        refined = False
+        if self._last_step_s is not None and now_s - self._last_step_s <= _SAME_INSTANT_S:
+            if not (self._new_pose and self._undo is not None
+                    and now_s - self._last_step_s >= -_SAME_INSTANT_S):
+                return None
+            self._restore(self._undo)
+            refined = True
+        self._undo = self._save()
+        self._new_pose = False
+        out = self._step(now_s)
+        return dataclasses.replace(out, refined=True) if refined else out
+
+    def _step(self, now_s: float) -> TrackerOutput:
         cfg = self.config
         dt = 0.0 if self._last_step_s is None else now_s - self._last_step_s
-        if self._last_step_s is not None and dt <= 1e-9:
-            return None
         self._last_step_s = now_s
         dt_lim = min(dt, 2.0 / cfg.rate_hz)  # accel limiter: ignore clock jumps
+        hold = self._hold_estimate_s(dt)
         pose_status, age = self._pose_status(now_s)
         if pose_status is Status.TRACKING and self._start_at_s is None:
             self._start_at_s = now_s + cfg.start_delay_s
         duration = self.trajectory.duration_s
 
         if self._tau >= duration and self._start_at_s is not None:
-            return self._brake(Status.FINISHED, dt_lim, age)
+            return self._brake(Status.FINISHED, dt_lim, age, dt)
         if pose_status is not Status.TRACKING:
             status = Status.WAITING if self._start_at_s is None else pose_status
             self._pause()
             self._cmd = (0.0, 0.0)
-            return self._output(0.0, 0.0, status, None, 1.0, age)
+            return self._output(0.0, 0.0, status, None, 1.0, age, dt)
         assert self._start_at_s is not None
         if now_s < self._start_at_s:
             self._cmd = (0.0, 0.0)
-            return self._output(0.0, 0.0, Status.START_DELAY, None, 1.0, age)
+            return self._output(0.0, 0.0, Status.START_DELAY, None, 1.0, age, dt)
         step = min(dt, now_s - self._start_at_s)
         lam_mid = self._time_rate(self._ramp_t + 0.5 * step)  # λ over the past interval
         self._ramp_t += step
@@ -342,7 +436,7 @@ class TrackerCore:
         if self._ramp_s is not None and self._ramp_t >= self._ramp_s:
             self._ramp_s = None
         if self._tau >= duration:
-            return self._brake(Status.FINISHED, dt_lim, age)
+            return self._brake(Status.FINISHED, dt_lim, age, dt)
 
         assert self._pose is not None and age is not None
         pose = self._pose.pose
@@ -351,10 +445,10 @@ class TrackerCore:
                                       min(age, cfg.pose_timeout_s))
         ref = self.trajectory.sample(self._tau)
         e = tracking_error(pose, ref)
-        # The command is held for one period: feed forward (V_r, w_r) of the middle of the
-        # hold interval (removes the half-period lag of the zero-order hold), plus a lead;
-        # scaled by the time rate λ while a resume ramp runs.
-        lead = 0.5 / cfg.rate_hz + cfg.feedforward_lead_s
+        # The command is held until the next one (h): feed forward (V_r, w_r) of the middle
+        # of the hold interval (removes the half-hold lag of the zero-order hold), plus a
+        # lead; scaled by the time rate λ while a resume ramp runs.
+        lead = 0.5 * hold + cfg.feedforward_lead_s
         lam = self._time_rate(self._ramp_t + lead)
         ff = self.trajectory.sample(min(duration, self._tau + lam * lead))
         v, w = control_law(e, lam * ff.v, lam * ff.w, cfg.gains)
@@ -366,21 +460,22 @@ class TrackerCore:
                                   cfg.max_linear_accel_m_s2, cfg.max_angular_accel_rad_s2)
         self._cmd = (v, w)
         return TrackerOutput(v, w, Status.TRACKING, self._tau, ref, e, lyapunov(e, cfg.k2),
-                             scale, age)
+                             scale, age, dt)
 
-    def _brake(self, status: Status, dt: float, age: float | None) -> TrackerOutput:
+    def _brake(self, status: Status, dt_lim: float, age: float | None,
+               dt: float) -> TrackerOutput:
         cfg = self.config
-        v, w = limit_acceleration(0.0, 0.0, self._cmd[0], self._cmd[1], dt,
+        v, w = limit_acceleration(0.0, 0.0, self._cmd[0], self._cmd[1], dt_lim,
                                   cfg.max_linear_accel_m_s2, cfg.max_angular_accel_rad_s2)
         if abs(v) < 1e-9 and abs(w) < 1e-9:
             v = w = 0.0
         self._cmd = (v, w)
-        return self._output(v, w, status, None, 1.0, age)
+        return self._output(v, w, status, None, 1.0, age, dt)
 
     def _output(self, v: float, w: float, status: Status, e: FloatArray | None, scale: float,
-                age: float | None) -> TrackerOutput:
+                age: float | None, dt: float) -> TrackerOutput:
         return TrackerOutput(v, w, status, self._tau, self.trajectory.sample(self._tau), e,
-                             None, scale, age)
+                             None, scale, age, dt)
 
     @property
     def command(self) -> tuple[float, float]:

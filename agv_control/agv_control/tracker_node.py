@@ -3,15 +3,25 @@
 Subscribes
     ``pose_topic`` (nav_msgs/Odometry, default /slam/odom; /ground_truth for a perfect-pose
     run) — best-effort subscription, so it matches reliable and best-effort sources.
-Publishes (on a timer at ``rate_hz``, default 50 Hz, on the node clock)
-    /cmd_vel (geometry_msgs/Twist, or TwistStamped when ``cmd_vel_stamped``) — published
-    every tick, zero whenever the AGV must not move (so a drive with a command timeout
+Publishes (per command, see "When" below)
+    /cmd_vel (geometry_msgs/Twist, or TwistStamped when ``cmd_vel_stamped``) — at least
+    ``rate_hz``, zero whenever the AGV must not move (so a drive with a command timeout
     stays stopped);
     /reference_pose (geometry_msgs/PoseStamped, map frame) — the reference at the stamp of
     each command;
     /tracking_error (geometry_msgs/Vector3Stamped: x = e1, y = e2, z = e3 of Eq. 3) — while
     tracking;
     /reference_path (nav_msgs/Path, transient-local) — the whole trajectory, once.
+
+When (``control_trigger``, agv_control.trigger; the trade-off fixed rate vs latency):
+    ``pose`` (default) — a command is computed in the pose callback for every new pose
+    (pose → /cmd_vel ≈ 1 ms instead of half a timer period on average), capped at
+    ``max_rate_hz`` (token bucket; a pose over the cap is served one cap period later). A
+    watchdog timer at ``rate_hz``, restarted by every command, computes one whenever
+    none went out for one period: /cmd_vel never falls below ``rate_hz``, and a stale pose
+    brakes within ``pose_timeout_s`` + one period. The period between commands is
+    irregular; the core uses the actual interval. ``timer`` — a fixed ``rate_hz`` timer
+    computes every command (regular period; a fresh pose waits up to one period).
 
 Time: everything runs on the node clock, so ``use_sim_time`` with /clock from the
 simulator or a bag works; ticks where the clock did not advance are skipped, a clock
@@ -44,6 +54,7 @@ from agv_control.tracker_core import (
     TrackerOutput,
     config_summary,
 )
+from agv_control.trigger import CommandScheduler, ControlTrigger
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
     FRAME_MAP,
@@ -85,11 +96,19 @@ class BacksteppingTrackerNode(Node):
         self._ref_pub = self.create_publisher(PoseStamped, TOPIC_REFERENCE_POSE, RELIABLE_QOS)
         self._err_pub = self.create_publisher(Vector3Stamped, TOPIC_TRACKING_ERROR, RELIABLE_QOS)
         self._path_pub = self.create_publisher(Path, TOPIC_REFERENCE_PATH, LATCHED_QOS)
+        self._scheduler = CommandScheduler(cfg.control_trigger, cfg.rate_hz, cfg.max_rate_hz)
+        self._pose_trigger = self._scheduler.trigger is ControlTrigger.POSE
         self.create_subscription(Odometry, cfg.pose_topic, self._on_pose, SENSOR_QOS)
         self._publish_path()
-        self.create_timer(1.0 / cfg.rate_hz, self._on_timer)
+        # timer trigger: the control timer; pose trigger: the watchdog (restarted per command)
+        self._timer = self.create_timer(1.0 / cfg.rate_hz, self._on_timer)
+        # pose trigger: one-shot (cancelled until a pose goes over the max_rate_hz cap)
+        self._cap_timer = self.create_timer(self._scheduler.cap_period_s, self._on_cap_timer)
+        self._cap_timer.cancel()
         summary = ", ".join(f"{k}={v}" for k, v in config_summary(cfg, self._core.trajectory).items())
-        self.get_logger().info(f"tracking '{cfg.pose_topic}' at {cfg.rate_hz:g} Hz: {summary}")
+        when = (f"on every pose (<= {cfg.max_rate_hz:g} Hz), watchdog {cfg.rate_hz:g} Hz"
+                if self._pose_trigger else f"at {cfg.rate_hz:g} Hz")
+        self.get_logger().info(f"tracking '{cfg.pose_topic}', commands {when}: {summary}")
 
     def _on_config(self, cfg: TrackerConfig) -> None:
         self._core.update_config(cfg)
@@ -108,24 +127,52 @@ class BacksteppingTrackerNode(Node):
         elif status is Status.LOST:
             self._warn.warn("lost_pose", "pose covariance trace above max_pose_covariance_trace:"
                                          " commanding zero")
+        if not self._pose_trigger:
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        if self._scheduler.on_pose(now_ns * 1e-9):
+            self._control(now_ns, pose_triggered=True)
+        elif self._scheduler.pending and self._cap_timer.is_canceled():
+            self._cap_timer.reset()  # serve this pose one cap period from now
 
     def _on_timer(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
+        if self._scheduler.on_timer(now_ns * 1e-9):
+            self._control(now_ns, pose_triggered=False)
+
+    def _on_cap_timer(self) -> None:
+        self._cap_timer.cancel()
+        now_ns = self.get_clock().now().nanoseconds
+        if self._scheduler.on_cap_timer(now_ns * 1e-9):
+            self._control(now_ns, pose_triggered=True)
+
+    def _control(self, now_ns: int, *, pose_triggered: bool) -> None:
+        """Compute the command for ``now_ns`` and publish it (and the diagnostics)."""
         if now_ns == 0:
             return  # use_sim_time and no /clock yet
         if self._last_now_ns is not None and now_ns < self._last_now_ns:
             self._warn.warn("clock_jump", "clock jumped back: restarting the trajectory")
             self._core.reset()
+            self._scheduler.reset()
         self._last_now_ns = now_ns
         try:
             out = self._core.step(now_ns * 1e-9)
         except ValueError as exc:  # ControlError and friends: never drive blind
             self._warn.warn("control_error", f"{exc}: commanding zero")
             self._publish_cmd(now_ns, 0.0, 0.0)
+            self._commanded(now_ns, pose_triggered)
             return
         if out is None:
             return
         self._publish(now_ns, out)
+        self._commanded(now_ns, pose_triggered)
+
+    def _commanded(self, now_ns: int, pose_triggered: bool) -> None:
+        self._scheduler.commanded(now_ns * 1e-9, pose_triggered=pose_triggered)
+        if self._pose_trigger:
+            self._timer.reset()  # the watchdog fires one period after the last command
+            if not self._cap_timer.is_canceled():
+                self._cap_timer.cancel()  # nothing pending any more
 
     def _publish_cmd(self, now_ns: int, v: float, w: float) -> None:
         if self._binding.config.cmd_vel_stamped:

@@ -13,12 +13,25 @@
 # (> pose_timeout_s), non-finite or lost (covariance trace > max_pose_covariance_trace): the AGV
 # gets zero at once and resumes from the reference where it stopped, without a jump ahead.
 # After the trajectory: brake to zero within the acceleration limits, then publish zero.
+#
+# When commands are computed (control_trigger) — fixed rate vs latency:
+#   pose  (default): one command per new pose, computed in the pose callback (pose -> /cmd_vel
+#         about 1 ms; with ekf_slam's scan-corrected pose, scan -> /cmd_vel a few ms). The period
+#         is irregular (the core integrates, limits acceleration and times the feedforward with
+#         the actual interval). A watchdog at rate_hz, restarted by every command, computes one
+#         whenever none went out for one period: /cmd_vel is never slower than rate_hz and a stale
+#         pose brakes within pose_timeout_s + one period. max_rate_hz caps the pose-triggered
+#         rate (token bucket, bursts of 3) so a pose flood cannot flood /cmd_vel.
+#   timer: a fixed rate_hz timer (regular period, what a discrete-time design assumes); a fresh
+#         pose waits for the next tick: half a period on average (10 ms at 50 Hz), up to one.
 # Reversing references (V_r < 0) are handled by the law (Lyapunov argument is sign-free); the
 # trajectory library generates forward motion only.
 backstepping_tracker:
   ros__parameters:
     pose_topic: /slam/odom          # nav_msgs/Odometry; /ground_truth for a perfect-pose run
-    rate_hz: 50.0                   # /cmd_vel rate [Hz]
+    control_trigger: pose           # pose | timer (see above)
+    rate_hz: 50.0                   # timer: /cmd_vel rate; pose: watchdog = slowest rate [Hz]
+    max_rate_hz: 200.0              # pose: cap on pose-triggered commands [Hz] (>= rate_hz)
     cmd_vel_stamped: false          # TwistStamped instead of Twist
     start_delay_s: 0.0              # [s] after the first valid pose
     pose_timeout_s: 0.25            # [s] older pose -> zero, trajectory time paused

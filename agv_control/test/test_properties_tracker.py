@@ -9,7 +9,10 @@ advances, stalls or jumps. For every tick:
 * nothing escapes but the documented ``ValueError`` family (ControlError, LimitError),
   which the node turns into a zero command;
 * the command is finite, inside the wheel-speed limit (Eq. 1 inverse) and changes by at
-  most the acceleration limits per tick (clock jumps clipped to two periods);
+  most the acceleration limits over the actual interval since the command before (clock
+  jumps clipped to two periods); a tick at the same instant re-solves the previous
+  command only when a pose arrived in between (then the limit applies against the
+  command the re-solved one replaces), else it is a no-op;
 * it is exactly zero whenever the last pose was non-finite (INVALID), over the covariance
   limit (LOST), older than ``pose_timeout_s`` (STALE) or absent (WAITING).
 """
@@ -57,36 +60,45 @@ tick_event = st.tuples(st.just("tick"), st.one_of(
 def test_any_pose_stream_gives_a_bounded_command_and_zero_when_blind(events):
     core = TrackerCore(CFG)
     now = 100.0
-    v_prev = w_prev = 0.0
+    prev = base = (0.0, 0.0)  # last command; the one before it (what a re-solve replaces)
     last_ok_now: float | None = None
+    pose_since_tick = False
     for ev in events:
         if ev[0] == "pose":
             _, age, s = ev
             sample = PoseSample(now - age if math.isfinite(age) else age, s.pose, s.covariance,
                                 s.v, s.w)
             core.on_pose(sample)
+            pose_since_tick = True
             continue
         dt = ev[1]
         now = now + dt
+        had_pose, pose_since_tick = pose_since_tick, False
         try:
             out = core.step(now)
         except ValueError as exc:  # documented: the node commands zero and warns
             event(f"raised {type(exc).__name__}")
-            v_prev = w_prev = 0.0
+            prev = base = (0.0, 0.0)
             continue
-        if out is None:  # the clock did not advance since the last computed tick
+        if out is None:  # the clock did not advance, and no pose to re-solve the instant with
             assert last_ok_now is not None and now <= last_ok_now + 1e-9
+            assert not had_pose or now < last_ok_now - 1e-9
             continue
-        dt_core = 0.0 if last_ok_now is None else now - last_ok_now
+        same_instant = last_ok_now is not None and abs(now - last_ok_now) <= 1e-9
+        assert out.refined == same_instant, out
+        assert not out.refined or had_pose
+        if not out.refined:
+            base = prev
+            assert out.dt_s == (0.0 if last_ok_now is None else now - last_ok_now)
         last_ok_now = now
-        event(out.status.value)
+        event(out.status.value + (" refined" if out.refined else ""))
         assert math.isfinite(out.v) and math.isfinite(out.w)
         assert max_wheel_speed(out.v, out.w, CFG.wheel_radius_m, CFG.half_separation_m) \
             <= CFG.max_wheel_speed_rad_s * (1 + 1e-9)
         if out.status in STOPPED:
             assert (out.v, out.w) == (0.0, 0.0), out
         else:
-            dt_lim = min(dt_core, 2.0 / CFG.rate_hz)
-            assert abs(out.v - v_prev) <= CFG.max_linear_accel_m_s2 * dt_lim + 1e-9
-            assert abs(out.w - w_prev) <= CFG.max_angular_accel_rad_s2 * dt_lim + 1e-9
-        v_prev, w_prev = out.v, out.w
+            dt_lim = min(out.dt_s, 2.0 / CFG.rate_hz)
+            assert abs(out.v - base[0]) <= CFG.max_linear_accel_m_s2 * dt_lim + 1e-9
+            assert abs(out.w - base[1]) <= CFG.max_angular_accel_rad_s2 * dt_lim + 1e-9
+        prev = (out.v, out.w)

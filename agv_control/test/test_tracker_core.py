@@ -309,3 +309,130 @@ def test_feedforward_lead_compensates_a_lagging_drive() -> None:
 def test_build_trajectory_uses_the_config() -> None:
     tr = build_trajectory(TrackerConfig(trajectory="circle", radius_m=2.0, laps=2))
     assert tr.length_m == pytest.approx(8 * math.pi)
+
+
+# --- irregular command intervals (control_trigger: pose) ----------------------------------------
+def test_trigger_parameters_are_checked() -> None:
+    assert TrackerConfig().control_trigger == "pose"
+    with pytest.raises(ConfigError, match="'control_trigger'"):
+        TrackerConfig(control_trigger="sometimes")
+    with pytest.raises(ConfigError, match=r"'max_rate_hz'.*below rate_hz"):
+        TrackerConfig(rate_hz=100.0, max_rate_hz=50.0)
+    assert TrackerConfig(control_trigger="timer", rate_hz=100.0, max_rate_hz=50.0).rate_hz == 100.0
+
+
+def test_acceleration_limit_uses_the_actual_interval() -> None:
+    """Far behind the reference, V climbs at exactly a·dt for each irregular dt."""
+    core = line_core(max_linear_accel_m_s2=1.0)
+    core.on_pose(sample(0.0, [-1.0, 0.0, 0.0]))
+    out = core.step(0.0)
+    assert out is not None and out.v == 0.0  # first command: no interval to accelerate over
+    t, v = 0.0, 0.0
+    for dt in (0.005, 0.013, 0.002, 0.02, 0.0071):
+        t += dt
+        core.on_pose(sample(t, [-1.0, 0.0, 0.0]))
+        out = core.step(t)
+        assert out is not None and out.dt_s == pytest.approx(dt, abs=1e-12)
+        v += 1.0 * dt
+        assert out.v == pytest.approx(v, abs=1e-12)
+        assert out.trajectory_time_s == pytest.approx(t, abs=1e-12)  # advances by dt
+
+
+@pytest.mark.parametrize(("trigger", "dt", "hold"), [
+    ("timer", 0.005, 0.02),  # the timer's hold is its period, whatever the clock did
+    ("pose", 0.005, 0.005),  # the pose trigger learns the actual interval ...
+    ("pose", 0.05, 0.02),  # ... bounded by the watchdog period
+])
+def test_feedforward_looks_half_the_hold_ahead(trigger: str, dt: float, hold: float) -> None:
+    """On the reference with e = 0, Eq. (6) reduces to (V_r, ω_r) of the feedforward instant
+    τ + ½h: while ramping up, V = V_r(τ + ½h) tells the hold h the core assumed."""
+    core = line_core(control_trigger=trigger, length_m=20.0)
+    t = 0.0
+    for _ in range(round(0.5 / dt)):  # the running mean settles; mid-ramp after 0.5 s
+        out = core.step(t)
+        assert out is not None
+        core.on_pose(sample(t + dt, core.trajectory.sample(out.trajectory_time_s + dt).pose))
+        t = round(t + dt, 9)
+    out = core.step(t)
+    assert out is not None and out.error is not None
+    assert np.max(np.abs(out.error)) < 1e-9
+    tau = out.trajectory_time_s
+    assert out.v == pytest.approx(core.trajectory.sample(tau + 0.5 * hold).v, rel=1e-9)
+
+
+def test_same_instant_pose_re_solves_that_instant() -> None:
+    """Odometry pose, then the scan-corrected pose at the same clock value: the second
+    command replaces the first as if only the corrected pose had been there."""
+    cfg = ideal(trajectory="figure_eight")
+    a, b = TrackerCore(cfg), TrackerCore(cfg)
+    ref0 = a.trajectory.start_pose()
+    for core in (a, b):
+        core.on_pose(sample(0.0, ref0))
+        core.step(0.0)
+        core.on_pose(sample(0.02, ref0 + [0.01, 0.0, 0.0]))
+        core.step(0.02)
+    a.on_pose(sample(0.04, ref0 + [0.03, -0.01, 0.02]))  # odometry only
+    first = a.step(0.04)
+    corrected = sample(0.04, ref0 + [0.02, 0.01, -0.01])
+    a.on_pose(corrected)
+    again = a.step(0.04)  # same instant, fresher pose
+    b.on_pose(corrected)
+    direct = b.step(0.04)
+    assert first is not None and again is not None and direct is not None
+    assert again.refined and not first.refined and not direct.refined
+    assert (again.v, again.w) == (direct.v, direct.w) != (first.v, first.w)
+    assert again.trajectory_time_s == direct.trajectory_time_s == first.trajectory_time_s
+    assert again.dt_s == pytest.approx(0.02)
+    assert a.step(0.04) is None  # no new pose: the instant stays solved
+    nxt_a, nxt_b = a.step(0.06), b.step(0.06)  # and the histories stay identical
+    assert nxt_a is not None and nxt_b is not None and (nxt_a.v, nxt_a.w) == (nxt_b.v, nxt_b.w)
+
+
+def test_invalid_pose_at_the_same_instant_stops_at_once() -> None:
+    core = line_core()
+    core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
+    core.step(0.0)
+    core.on_pose(sample(0.02, [-0.2, 0.0, 0.0]))
+    moving = core.step(0.02)
+    assert moving is not None and moving.v > 0.0
+    core.on_pose(sample(0.02, [math.nan, 0.0, 0.0]))
+    out = core.step(0.02)
+    assert out is not None and out.refined and out.status is Status.INVALID and out.v == 0.0
+
+
+def run_irregular_loop(core: TrackerCore, t_end: float, rng: np.random.Generator,
+                       dt_range: tuple[float, float]) -> tuple[list[TrackerOutput], np.ndarray]:
+    """Unicycle driven by the core at random intervals (a command per pose, perfect pose)."""
+    pose = core.trajectory.start_pose()
+    outs, errs = [], []
+    t, v, w = 0.0, 0.0, 0.0
+    while t < t_end:
+        core.on_pose(sample(t, pose, v, w))
+        out = core.step(t)
+        assert out is not None
+        outs.append(out)
+        errs.append(math.hypot(out.reference.x - pose[0], out.reference.y - pose[1]))
+        v, w = out.v, out.w
+        dt = float(rng.uniform(*dt_range))
+        pose = unicycle_arc(pose, v, w, dt)
+        t += dt
+    return outs, np.array(errs)
+
+
+@pytest.mark.parametrize("kind", ["figure_eight", "rounded_rectangle"])
+def test_irregular_intervals_track_to_the_millimetre(kind: str) -> None:
+    """Commands at random 2..20 ms intervals (pose trigger with a watchdog at 50 Hz): the
+    actual dt goes into trajectory time, the acceleration limits and the feedforward."""
+    core = TrackerCore(ideal(trajectory=kind))
+    outs, errs = run_irregular_loop(core, core.trajectory.duration_s + 1.0,
+                                    np.random.default_rng(7), (0.002, 0.02))
+    assert outs[-1].status is Status.FINISHED and outs[-1].v == 0.0
+    assert np.max(errs) < 1.5e-3 and np.sqrt(np.mean(errs**2)) < 0.5e-3
+    cfg = core.config
+    for prev, out in zip(outs, outs[1:]):
+        assert abs(out.v - prev.v) <= cfg.max_linear_accel_m_s2 * out.dt_s + 1e-12
+        assert abs(out.w - prev.w) <= cfg.max_angular_accel_rad_s2 * out.dt_s + 1e-12
+    dts = np.array([o.dt_s for o in outs])
+    tracking = np.array([o.status is Status.TRACKING for o in outs])
+    taus = np.array([o.trajectory_time_s for o in outs])
+    assert np.allclose(np.diff(taus)[tracking[1:]][1:], dts[1:][tracking[1:]][1:], atol=1e-12)

@@ -1,25 +1,57 @@
-"""Deterministic CDR encoding of the messages ``slam_offline`` writes (Odometry, PoseArray).
+"""Deterministic CDR encoding and fast decoding of the messages ``slam_offline`` handles.
 
-``rclpy.serialization.serialize_message`` leaves CDR alignment padding uninitialized
-(e.g. the bytes after ``child_frame_id``), so the same message serializes to different
-bytes from run to run. ``slam_offline`` promises byte-identical output, so it encodes
-its outputs here — plain little-endian XCDR1, as Fast-CDR writes it, with zero padding —
-and hands the bytes to ``McapWriter.write_serialized``. The tests check that rclpy
-deserializes them to the original message and that they equal rclpy's bytes outside
-the padding.
+Plain little-endian XCDR1 (what Fast-DDS / rosbag2 write for ROS 2 messages): a 4-byte
+encapsulation header, then the fields, each aligned to its size relative to the end of
+that header; strings are ``uint32`` length (including the NUL) + bytes + NUL;
+sequences are ``uint32`` count + elements.
+
+* **Encoding.** ``rclpy.serialization.serialize_message`` leaves the alignment padding
+  uninitialized (e.g. the bytes after ``child_frame_id``), so the same message
+  serializes to different bytes from run to run. ``slam_offline`` promises
+  byte-identical output, so it encodes its outputs here with zero padding and hands the
+  bytes to ``McapWriter.write_serialized`` — from the messages
+  (:func:`encode_odometry`, :func:`encode_pose_array`) or, without building a message
+  object at all, from the numbers (:func:`encode_planar_odometry`,
+  :func:`encode_point_array`).
+* **Decoding.** ``deserialize_message`` builds a full rclpy object (60-110 µs for a
+  JointState); the fixed layouts of JointState, LaserScan and PoseArray are read here
+  with ``struct.unpack_from`` and zero-copy ``np.frombuffer`` views instead. Anything
+  else — big-endian encapsulation, truncated or inconsistent bytes — raises
+  :class:`CdrError`, and the caller falls back to rclpy.
+
+The tests check the decoders against ``deserialize_message`` on real messages and the
+encoders against rclpy's bytes outside the padding.
 """
 
 from __future__ import annotations
 
 import struct
+from typing import NamedTuple
 
+import numpy as np
+import numpy.typing as npt
 from geometry_msgs.msg import Pose, PoseArray
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
+from agv_msgs_py.geometry import yaw_to_quaternion
+
+FloatArray = npt.NDArray[np.float64]
+
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little-endian
+_BODY = 4  # bytes before the aligned body
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_F32x7 = struct.Struct("<7f")
+#: 6×6 row-major slots of the planar (x, y, yaw) covariance (agv_msgs_py.conversions).
+_COV6_SLOTS = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
 
 
+class CdrError(ValueError):
+    """Bytes that the fast decoders do not handle (the caller falls back to rclpy)."""
+
+
+# --- encoding -------------------------------------------------------------------------
 class _Buf:
     def __init__(self) -> None:
         self.b = bytearray()
@@ -31,7 +63,7 @@ class _Buf:
 
     def u32(self, v: int) -> None:
         self.align(4)
-        self.b += struct.pack("<I", v)
+        self.b += _U32.pack(v)
 
     def string(self, s: str) -> None:
         data = s.encode("utf-8") + b"\x00"
@@ -43,14 +75,23 @@ class _Buf:
         seq = list(vals)  # type: ignore[call-overload]
         self.b += struct.pack(f"<{len(seq)}d", *seq)
 
-    def header(self, h: Header) -> None:
+    def stamp(self, sec: int, nanosec: int) -> None:
         self.align(4)
-        self.b += struct.pack("<iI", h.stamp.sec, h.stamp.nanosec)
+        self.b += _STAMP.pack(sec, nanosec)
+
+    def header(self, h: Header) -> None:
+        self.stamp(h.stamp.sec, h.stamp.nanosec)
         self.string(h.frame_id)
 
     def pose(self, p: Pose) -> None:
         q, o = p.position, p.orientation
         self.doubles((q.x, q.y, q.z, o.x, o.y, o.z, o.w))
+
+
+def _split_ns(stamp_ns: int) -> tuple[int, int]:
+    """Int nanoseconds → (sec, nanosec), negative clamped to 0 (as ``ns_to_stamp``)."""
+    ns = max(int(stamp_ns), 0)
+    return ns // 1_000_000_000, ns % 1_000_000_000
 
 
 def encode_odometry(msg: Odometry) -> bytes:
@@ -74,3 +115,189 @@ def encode_pose_array(msg: PoseArray) -> bytes:
     for p in msg.poses:
         w.pose(p)
     return _ENCAPSULATION + bytes(w.b)
+
+
+def encode_planar_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
+                           pose2d: npt.ArrayLike, cov3: npt.ArrayLike, linear_velocity: float,
+                           angular_velocity: float) -> bytes:
+    """The bytes of ``encode_odometry(make_odometry(...))`` without building the message.
+
+    Planar pose (x [m], y [m], yaw [rad]) → position (x, y, 0) and the yaw quaternion;
+    its 3×3 covariance in the (x, y, yaw) slots of the 6×6; twist (v, 0, 0, 0, 0, ω)
+    with zero covariance — the conventions of ``agv_msgs_py.conversions.make_odometry``.
+    """
+    x, y, yaw = (float(v) for v in np.asarray(pose2d, dtype=float).reshape(3))
+    w = _Buf()
+    w.stamp(*_split_ns(stamp_ns))
+    w.string(frame_id)
+    w.string(child_frame_id)
+    w.align(8)
+    vals = np.zeros(85)  # pose 7, pose covariance 36, twist 6, twist covariance 36
+    vals[0], vals[1] = x, y
+    vals[3:7] = yaw_to_quaternion(yaw)
+    vals[7 + _COV6_SLOTS] = np.asarray(cov3, dtype=float).reshape(9)
+    vals[43], vals[48] = float(linear_velocity), float(angular_velocity)
+    return _ENCAPSULATION + bytes(w.b) + vals.tobytes()
+
+
+def encode_point_array(stamp_ns: int | tuple[int, int], frame_id: str,
+                       points_xy: npt.ArrayLike) -> bytes:
+    """The bytes of ``encode_pose_array(make_landmark_array(header, points))``.
+
+    One pose per point: position (x, y, 0), identity orientation. ``stamp_ns`` is int
+    nanoseconds or a (sec, nanosec) pair taken verbatim from another header.
+    """
+    sec, nsec = _split_ns(stamp_ns) if isinstance(stamp_ns, int) else stamp_ns
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    w = _Buf()
+    w.stamp(sec, nsec)
+    w.string(frame_id)
+    w.u32(pts.shape[0])
+    if pts.shape[0]:
+        w.align(8)
+    poses = np.zeros((pts.shape[0], 7))
+    poses[:, :2] = pts
+    poses[:, 6] = 1.0
+    return _ENCAPSULATION + bytes(w.b) + poses.tobytes()
+
+
+# --- decoding -------------------------------------------------------------------------
+class CdrHeader(NamedTuple):
+    """std_msgs/Header as read from CDR."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * 1_000_000_000 + self.nanosec
+
+
+class CdrJointState(NamedTuple):
+    """sensor_msgs/JointState fields (arrays are read-only views of the bytes)."""
+
+    header: CdrHeader
+    name: list[str]
+    position: FloatArray
+    velocity: FloatArray
+    effort: FloatArray
+
+
+class CdrLaserScan(NamedTuple):
+    """sensor_msgs/LaserScan fields (``ranges``/``intensities``: read-only float32 views)."""
+
+    header: CdrHeader
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    time_increment: float
+    scan_time: float
+    range_min: float
+    range_max: float
+    ranges: npt.NDArray[np.float32]
+    intensities: npt.NDArray[np.float32]
+
+
+class CdrPoseArray(NamedTuple):
+    """geometry_msgs/PoseArray: header and (N, 7) poses (x y z qx qy qz qw), a view."""
+
+    header: CdrHeader
+    poses: FloatArray
+
+    def points_xy(self) -> FloatArray:
+        """(N, 2) positions (a copy, like ``landmark_array_to_points``)."""
+        return np.array(self.poses[:, :2], dtype=float)
+
+
+def _check_encapsulation(data: bytes) -> None:
+    if len(data) < 8 or data[0] != 0 or data[1] != 1:
+        raise CdrError("not little-endian CDR (encapsulation "
+                       f"{bytes(data[:2]).hex() or 'missing'})")
+
+
+def _string(data: bytes, pos: int) -> tuple[str, int]:
+    pos += -(pos - _BODY) % 4
+    (n,) = _U32.unpack_from(data, pos)
+    pos += 4
+    end = pos + n
+    if n == 0 or end > len(data) or data[end - 1] != 0:
+        raise CdrError(f"bad string at byte {pos - 4} (length {n})")
+    return data[pos:end - 1].decode("utf-8"), end
+
+
+def _header(data: bytes) -> tuple[CdrHeader, int]:
+    try:
+        sec, nsec = _STAMP.unpack_from(data, _BODY)
+        frame, pos = _string(data, _BODY + 8)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrError(f"bad header: {exc}") from None
+    return CdrHeader(sec, nsec, frame), pos
+
+
+def _array(data: bytes, pos: int, dtype: type, size: int) -> tuple[npt.NDArray, int]:
+    """A sequence of ``size``-byte numbers at ``pos``: (read-only view, next position)."""
+    pos += -(pos - _BODY) % 4
+    (n,) = _U32.unpack_from(data, pos)
+    pos += 4
+    if n:
+        pos += -(pos - _BODY) % size
+    end = pos + n * size
+    if end > len(data):
+        raise CdrError(f"sequence of {n} runs past the end ({len(data)} bytes)")
+    return np.frombuffer(data, dtype=dtype, count=n, offset=pos), end
+
+
+def decode_joint_state(data: bytes) -> CdrJointState:
+    """sensor_msgs/JointState from CDR bytes (raises CdrError on anything unexpected)."""
+    _check_encapsulation(data)
+    header, pos = _header(data)
+    try:
+        pos += -(pos - _BODY) % 4
+        (n,) = _U32.unpack_from(data, pos)
+        pos += 4
+        if n > len(data):
+            raise CdrError(f"{n} joint names in {len(data)} bytes")
+        names = []
+        for _ in range(n):
+            s, pos = _string(data, pos)
+            names.append(s)
+        position, pos = _array(data, pos, np.float64, 8)
+        velocity, pos = _array(data, pos, np.float64, 8)
+        effort, _ = _array(data, pos, np.float64, 8)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrError(f"bad JointState: {exc}") from None
+    return CdrJointState(header, names, position, velocity, effort)
+
+
+def decode_laser_scan(data: bytes) -> CdrLaserScan:
+    """sensor_msgs/LaserScan from CDR bytes; ranges stay in the buffer (zero-copy)."""
+    _check_encapsulation(data)
+    header, pos = _header(data)
+    try:
+        pos += -(pos - _BODY) % 4
+        f = _F32x7.unpack_from(data, pos)
+        ranges, pos = _array(data, pos + 28, np.float32, 4)
+        intensities, _ = _array(data, pos, np.float32, 4)
+    except struct.error as exc:
+        raise CdrError(f"bad LaserScan: {exc}") from None
+    return CdrLaserScan(header, *f, ranges, intensities)
+
+
+def decode_pose_array(data: bytes) -> CdrPoseArray:
+    """geometry_msgs/PoseArray from CDR bytes."""
+    _check_encapsulation(data)
+    header, pos = _header(data)
+    try:
+        pos += -(pos - _BODY) % 4
+        (n,) = _U32.unpack_from(data, pos)
+        pos += 4
+        if n:
+            pos += -(pos - _BODY) % 8
+        if pos + 56 * n > len(data):
+            raise CdrError(f"{n} poses run past the end ({len(data)} bytes)")
+        poses = np.frombuffer(data, dtype=np.float64, count=7 * n, offset=pos).reshape(n, 7)
+    except struct.error as exc:
+        raise CdrError(f"bad PoseArray: {exc}") from None
+    return CdrPoseArray(header, poses)
+

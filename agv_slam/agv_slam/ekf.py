@@ -100,14 +100,16 @@ def wheel_increment_variance(d_phi: float, var_per_rad: float, floor_rad: float)
     return var_per_rad * abs(d_phi) + floor_rad * floor_rad
 
 
-def motion_model(theta: float, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,
-                 half_separation_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Pose change and Jacobians of Eq. (7)-(8) from heading θ and increments [rad].
+#: Robot block of the filter as plain floats: (X, Y, θ, P00, P01, P02, P11, P12, P22).
+RobotBlock = tuple[float, float, float, float, float, float, float, float, float]
 
-    Returns ``Δx_v`` (3,) along the exact arc, ``A_x = ∂x_v'/∂x_v`` (3×3) and
-    ``W = ∂x_v'/∂(Δφ_r, Δφ_l)`` (3×2).
+
+def _motion_terms(theta: float, d_phi_r: float, d_phi_l: float, r: float, s: float
+                  ) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """Scalar terms of Eq. (7)-(8): (ΔX, ΔY, Δθ, W00, W01, W10, W11, W20, W21).
+
+    ``A_x = [[1, 0, −ΔY], [0, 1, ΔX], [0, 0, 1]]``; ``W = ∂x_v'/∂(Δφ_r, Δφ_l)`` (3×2).
     """
-    r, s = wheel_radius_m, half_separation_m
     ds = 0.5 * r * (d_phi_r + d_phi_l)
     dth = 0.5 * r * (d_phi_r - d_phi_l) / s  # Eq. (8) with the 1/s fix
     h = 0.5 * dth
@@ -119,15 +121,70 @@ def motion_model(theta: float, d_phi_r: float, d_phi_l: float, wheel_radius_m: f
     chord = ds * sinc
     heading = theta + h
     c, sn = math.cos(heading), math.sin(heading)
-    delta = np.array([chord * c, chord * sn, dth])
-    A = np.array([[1.0, 0.0, -chord * sn], [0.0, 1.0, chord * c], [0.0, 0.0, 1.0]])
-    # ∂(ΔX, ΔY, Δθ)/∂(Δs, Δθ), then the chain rule through Eq. (8)'s wheel map.
+    dx, dy = chord * c, chord * sn
+    # ∂(ΔX, ΔY)/∂(Δs, Δθ), then the chain rule through Eq. (8)'s wheel map
+    # M = [[r/2, r/2], [r/(2s), −r/(2s)]].
     dchord_ddth = 0.5 * ds * dsinc
-    J = np.array([[sinc * c, dchord_ddth * c - 0.5 * chord * sn],
-                  [sinc * sn, dchord_ddth * sn + 0.5 * chord * c],
-                  [0.0, 1.0]])
-    M = np.array([[0.5 * r, 0.5 * r], [0.5 * r / s, -0.5 * r / s]])
-    return delta, A, J @ M
+    j00, j01 = sinc * c, dchord_ddth * c - 0.5 * dy
+    j10, j11 = sinc * sn, dchord_ddth * sn + 0.5 * dx
+    m0, m1 = 0.5 * r, 0.5 * r / s
+    return (dx, dy, dth, j00 * m0 + j01 * m1, j00 * m0 - j01 * m1,
+            j10 * m0 + j11 * m1, j10 * m0 - j11 * m1, m1, -m1)
+
+
+def motion_model(theta: float, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,
+                 half_separation_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Pose change and Jacobians of Eq. (7)-(8) from heading θ and increments [rad].
+
+    Returns ``Δx_v`` (3,) along the exact arc, ``A_x = ∂x_v'/∂x_v`` (3×3) and
+    ``W = ∂x_v'/∂(Δφ_r, Δφ_l)`` (3×2).
+    """
+    dx, dy, dth, w00, w01, w10, w11, w20, w21 = _motion_terms(
+        theta, d_phi_r, d_phi_l, wheel_radius_m, half_separation_m)
+    return (np.array([dx, dy, dth]),
+            np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]]),
+            np.array([[w00, w01], [w10, w11], [w20, w21]]))
+
+
+def predict_robot_block(b: RobotBlock, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,
+                        half_separation_m: float, var_per_rad: float, floor_rad: float
+                        ) -> tuple[RobotBlock, float, float]:
+    """Eq. (7) on the robot block in plain floats: ``x_v += Δx_v``, ``P_RR ← A P Aᵀ + W Q Wᵀ``.
+
+    Returns the new block and ``(A02, A12)``, the only non-identity entries of ``A_x``
+    (``P_RL ← A_x P_RL`` adds ``A02·P_θL`` to row X and ``A12·P_θL`` to row Y). Only the
+    upper triangle is computed, so the result is exactly symmetric. :meth:`EkfSlam.predict`
+    and the pipeline's published estimate both use this function: identical bits.
+    """
+    X, Y, th, p00, p01, p02, p11, p12, p22 = b
+    dx, dy, dth, w00, w01, w10, w11, w20, w21 = _motion_terms(
+        th, d_phi_r, d_phi_l, wheel_radius_m, half_separation_m)
+    floor2 = floor_rad * floor_rad
+    qr = var_per_rad * abs(d_phi_r) + floor2
+    ql = var_per_rad * abs(d_phi_l) + floor2
+    a02, a12 = -dy, dx
+    c02 = p02 + a02 * p22
+    c12 = p12 + a12 * p22
+    v0r, v0l = w00 * qr, w01 * ql
+    v1r, v1l = w10 * qr, w11 * ql
+    new = (X + dx, Y + dy, wrap_angle(th + dth),
+           p00 + a02 * p02 + a02 * c02 + (v0r * w00 + v0l * w01),
+           p01 + a02 * p12 + a12 * c02 + (v0r * w10 + v0l * w11),
+           c02 + (v0r * w20 + v0l * w21),
+           p11 + a12 * p12 + a12 * c12 + (v1r * w10 + v1l * w11),
+           c12 + (v1r * w20 + v1l * w21),
+           p22 + (w20 * qr * w20 + w21 * ql * w21))
+    return new, a02, a12
+
+
+def block_pose(b: RobotBlock) -> FloatArray:
+    """(X, Y, θ) of a robot block."""
+    return np.array(b[:3])
+
+
+def block_covariance(b: RobotBlock) -> FloatArray:
+    """The symmetric 3×3 P_RR of a robot block."""
+    return np.array(((b[3], b[4], b[5]), (b[4], b[6], b[7]), (b[5], b[7], b[8])))
 
 
 class EkfSlam:
@@ -140,7 +197,6 @@ class EkfSlam:
         self._x = np.zeros(size)
         self._P = np.zeros((size, size))
         self._scratch = np.empty((size, size))  # reused by update(): no per-update allocation
-        self._pad = np.zeros((size, 2))  # zero-padded gain factor for row-wise updates
         self._n = 0
         self.tentatives = TentativeLandmarks(config.tentative_radius_m)
         self.reset()
@@ -234,41 +290,48 @@ class EkfSlam:
             wheel_increment_variance(d_phi_r, c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad),
             wheel_increment_variance(d_phi_l, c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad)])
 
+    def robot_block(self) -> RobotBlock:
+        """The robot pose and the upper triangle of P_RR as plain floats (see RobotBlock)."""
+        X, Y, th = self._x[:3].tolist()
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self._P[:3, :3].tolist()
+        return (X, Y, th, p00, p01, p02, p11, p12, p22)
+
+    def predict_block(self, b: RobotBlock, d_phi_r: float, d_phi_l: float
+                      ) -> tuple[RobotBlock, float, float]:
+        """:func:`predict_robot_block` with this filter's geometry and noise parameters."""
+        c = self._cfg
+        return predict_robot_block(b, d_phi_r, d_phi_l, c.wheel_radius_m, c.half_separation_m,
+                                   c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad)
+
     def predict(self, d_phi_r: float, d_phi_l: float) -> None:
         """Eq. (7): move the robot by wheel increments [rad]; O(n) in the landmark count."""
         if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
             raise SlamError("non-finite wheel increment", d_phi_r=d_phi_r, d_phi_l=d_phi_l)
-        delta, A, W = self.motion_jacobians(d_phi_r, d_phi_l)
-        q = self.wheel_noise(d_phi_r, d_phi_l)
-        self._x[:3] += delta
-        self._x[2] = wrap_angle(self._x[2])
-        d = self.dim
+        b, a02, a12 = self.predict_block(self.robot_block(), d_phi_r, d_phi_l)
+        X, Y, th, p00, p01, p02, p11, p12, p22 = b
+        self._x[:3] = (X, Y, th)
         P = self._P
-        prr = A @ P[:3, :3] @ A.T + (W * q) @ W.T
-        P[:3, :3] = 0.5 * (prr + prr.T)
+        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
+        d = self.dim
         if d > 3:
-            prl = A @ P[:3, 3:d]
-            P[:3, 3:d] = prl
-            P[3:d, :3] = prl.T
+            # P_RL ← A_x P_RL: rows X and Y gain A02·P_θL and A12·P_θL; mirror to P_LR.
+            row_th = P[2, 3:d]
+            P[0, 3:d] += a02 * row_th
+            P[1, 3:d] += a12 * row_th
+            P[3:d, 0] = P[0, 3:d]
+            P[3:d, 1] = P[1, 3:d]
 
     def propagate_robot(self, increments: Iterable[tuple[float, float]]
                         ) -> tuple[FloatArray, FloatArray]:
         """Robot pose and 3×3 covariance after wheel increments, without changing the filter.
 
-        Exactly what :meth:`predict` would give for the robot marginal (prediction never
-        involves the landmarks).
+        Exactly (bit for bit) what :meth:`predict` would give for the robot marginal
+        (prediction never involves the landmarks).
         """
-        c = self._cfg
-        pose = self._x[:3].copy()
-        cov = self._P[:3, :3].copy()
+        b = self.robot_block()
         for d_r, d_l in increments:
-            delta, A, W = motion_model(float(pose[2]), d_r, d_l, c.wheel_radius_m,
-                                       c.half_separation_m)
-            pose += delta
-            pose[2] = wrap_angle(pose[2])
-            cov = A @ cov @ A.T + (W * self.wheel_noise(d_r, d_l)) @ W.T
-            cov = 0.5 * (cov + cov.T)
-        return pose, cov
+            b = self.predict_block(b, d_r, d_l)[0]
+        return block_pose(b), block_covariance(b)
 
     # --- observation model --------------------------------------------------------------
     def _sensor(self) -> tuple[float, float, float, float, float]:
@@ -362,77 +425,76 @@ class EkfSlam:
         return S
 
     # --- update ----------------------------------------------------------------------------
-    def _observe_one(self, j: int) -> tuple[float, float, FloatArray, FloatArray]:
-        """Scalar fast path of :meth:`predicted_observations` for landmark ``j``."""
-        sx, sy, dsx, dsy, yaw = self._sensor()
+    def update(self, j: int, z: npt.ArrayLike) -> float:
+        """EKF update with one (range [m], bearing [rad]) of landmark ``j``; returns the NIS.
+
+        ``H`` has five non-zero columns (robot X, Y, θ and the landmark), so ``H P`` is
+        the 2×5 ``H`` times five rows of ``P`` (O(n)). With ``S = L Lᵀ`` (2×2 Cholesky)
+        and ``Fᵀ = L⁻¹ H P``: ``K = F L⁻¹`` and the covariance downdate ``P ← P − F Fᵀ``;
+        the Joseph form (``joseph_update``) adds ``E Eᵀ`` with ``E = (K S − PHᵀ) L⁻ᵀ``,
+        which equals ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` exactly. Both are symmetric rank-2
+        products, so ``P`` stays exactly symmetric without a symmetrization pass.
+        """
+        if not 0 <= j < self._n:
+            raise SlamError("no such landmark", landmark=j, n_landmarks=self._n)
+        if isinstance(z, np.ndarray) and z.shape == (2,):
+            z_r, z_b = z.tolist()
+        else:
+            z_r, z_b = np.asarray(z, dtype=float).reshape(2).tolist()
+        if not (math.isfinite(z_r) and math.isfinite(z_b)):
+            raise SlamError("non-finite observation", landmark=j, z=(z_r, z_b))
+        c = self._cfg
         a = 3 + 2 * j
-        dx, dy = float(self._x[a]) - sx, float(self._x[a + 1]) - sy
+        X, Y, th = self._x[:3].tolist()
+        lx, ly = self._x[a:a + 2].tolist()
+        ct, st = math.cos(th), math.sin(th)
+        mx, my = c.laser_mount_x_m, c.laser_mount_y_m
+        dx = lx - (X + ct * mx - st * my)  # landmark − laser position, in the map
+        dy = ly - (Y + st * mx + ct * my)
+        dsx, dsy = -(st * mx + ct * my), ct * mx - st * my  # ∂(laser position)/∂θ
         q = dx * dx + dy * dy
         rng = math.sqrt(q)
         if rng < _MIN_RANGE_M:
             raise SlamError("landmark coincides with the laser", landmark=j, range_m=rng)
-        hl = np.array([[dx / rng, dy / rng], [-dy / q, dx / q]])
-        hr = np.array([[-hl[0, 0], -hl[0, 1], -(hl[0, 0] * dsx + hl[0, 1] * dsy)],
-                       [-hl[1, 0], -hl[1, 1], -(hl[1, 0] * dsx + hl[1, 1] * dsy) - 1.0]])
-        return rng, wrap_angle(math.atan2(dy, dx) - yaw), hr, hl
-
-    def update(self, j: int, z: npt.ArrayLike) -> float:
-        """EKF update with one (range [m], bearing [rad]) of landmark ``j``; returns the NIS.
-
-        With ``S = L Lᵀ`` (2×2 Cholesky) and ``F = PHᵀ L⁻ᵀ``: ``K = F L⁻¹`` and the
-        covariance downdate ``P ← P − F Fᵀ``; the Joseph form
-        (``joseph_update``) adds ``E Eᵀ`` with ``E = (K S − PHᵀ) L⁻ᵀ``, which equals
-        ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` exactly. Both are symmetric rank-2 products,
-        so ``P`` stays exactly symmetric without a symmetrization pass.
-        """
-        if not 0 <= j < self._n:
-            raise SlamError("no such landmark", landmark=j, n_landmarks=self._n)
-        z_r, z_b = (float(v) for v in np.asarray(z, dtype=float).reshape(2))
-        if not (math.isfinite(z_r) and math.isfinite(z_b)):
-            raise SlamError("non-finite observation", landmark=j, z=(z_r, z_b))
-        rng, brg, HR, HL = self._observe_one(j)
+        h00, h01, h10, h11 = dx / rng, dy / rng, -dy / q, dx / q  # H_L
+        t0 = -(h00 * dsx + h01 * dsy)  # H_R = [−H_L | (t0, t1)]
+        t1 = -(h10 * dsx + h11 * dsy) - 1.0
+        cols = [0, 1, 2, a, a + 1]
+        H = np.array(((-h00, -h01, t0, h00, h01), (-h10, -h11, t1, h10, h11)))
         d = self.dim
-        a = 3 + 2 * j
-        P = self._P[:d, :d]
-        pht = P[:, :3] @ HR.T
-        pht += P[:, a:a + 2] @ HL.T  # (d, 2) = P Hᵀ, only robot and landmark columns
-        S = HR @ pht[:3] + HL @ pht[a:a + 2]
-        S[0, 0] += self._cfg.range_sigma_m ** 2
-        S[1, 1] += self._cfg.bearing_sigma_rad ** 2
-        s00, s01, s11 = S[0, 0], 0.5 * (S[0, 1] + S[1, 0]), S[1, 1]
+        rows = self._P[:d]  # whole buffer rows: contiguous, zero beyond column d
+        HP = H @ rows.take(cols, axis=0)  # (2, size) = (P Hᵀ)ᵀ
+        (s00, s01), (s10, s11) = (HP.take(cols, axis=1) @ H.T).tolist()
+        s00 += c.range_sigma_m ** 2
+        s11 += c.bearing_sigma_rad ** 2
+        s01 = 0.5 * (s01 + s10)
         if not (s00 > 0.0 and math.isfinite(s00)):
             raise SlamError("innovation covariance not positive definite", landmark=j,
-                            S=S.tolist())
+                            S=[[s00, s01], [s01, s11]])
         l11 = math.sqrt(s00)
         l21 = s01 / l11
         l22sq = s11 - l21 * l21
         if not (l22sq > 0.0 and math.isfinite(l22sq)):
             raise SlamError("innovation covariance not positive definite", landmark=j,
-                            S=S.tolist())
+                            S=[[s00, s01], [s01, s11]])
         l22 = math.sqrt(l22sq)
-        # L⁻¹ of the lower-triangular Cholesky factor of S.
-        li = np.array([[1.0 / l11, 0.0], [-l21 / (l11 * l22), 1.0 / l22]])
-        nu = np.array([z_r - rng, wrap_angle(z_b - brg)])
-        w = li @ nu  # whitened innovation: NIS = wᵀw
-        F = pht @ li.T  # (d, 2)
-        self._x[:d] += F @ w  # K ν = F L⁻¹ ν
-        self._x[2] = wrap_angle(self._x[2])
-        # Work on whole rows P[:d, :] (contiguous in the buffer; the unused columns stay 0
-        # because the padded factor is 0 there): contiguous passes are several times faster
-        # than passes over the strided d×d block.
-        rows = self._P[:d]
+        nu_r = z_r - rng
+        nu_b = wrap_angle(z_b - (math.atan2(dy, dx) - th - c.laser_mount_yaw_rad))
+        w0 = nu_r / l11  # whitened innovation w = L⁻¹ ν: NIS = wᵀw
+        w1 = (nu_b - l21 * w0) / l22
+        li = np.array(((1.0 / l11, 0.0), (-l21 / (l11 * l22), 1.0 / l22)))  # L⁻¹
+        Ft = li @ HP  # (2, size) = Fᵀ = L⁻¹ H P
+        self._x += np.array((w0, w1)) @ Ft  # K ν = F L⁻¹ ν = F w
+        self._x[2] = wrap_angle(float(self._x[2]))
         scratch = self._scratch[:d]
-        pad = self._pad
-        if self._cfg.joseph_update:
-            K = F @ li
-            E = (K @ S - pht) @ li.T
-            pad[:d] = E
-            np.matmul(E, pad.T, out=scratch)
+        if c.joseph_update:
+            S = np.array(((s00, s01), (s01, s11)))
+            Et = li @ (S @ (li.T @ Ft) - HP)  # Eᵀ = L⁻¹ (S Kᵀ − H P), Kᵀ = L⁻ᵀ Fᵀ
+            np.matmul(Et[:, :d].T, Et, out=scratch)
             rows += scratch
-        pad[:d] = F
-        np.matmul(F, pad.T, out=scratch)
+        np.matmul(Ft[:, :d].T, Ft, out=scratch)
         rows -= scratch
-        return float(w @ w)
+        return w0 * w0 + w1 * w1
 
     # --- landmark initialization -------------------------------------------------------------
     def _grow(self) -> None:
@@ -445,7 +507,6 @@ class EkfSlam:
         P[:d, :d] = self._P[:d, :d]
         self._x, self._P, self._cap = x, P, new_cap
         self._scratch = np.empty((size, size))
-        self._pad = np.zeros((size, 2))
 
     def add_landmark(self, z: npt.ArrayLike) -> int:
         """Initialize a landmark from one (range, bearing) at the current estimate; its index."""

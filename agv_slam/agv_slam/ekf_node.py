@@ -6,7 +6,11 @@ the pipeline, whose timing policy is documented in :mod:`agv_slam.slam_pipeline`
 
 * ``/slam/odom`` (nav_msgs/Odometry, ``map`` → ``base_link``) after every accepted joint
   state, stamped with it: pose and the 3×3 (x, y, yaw) block of P in the 6×6 slots,
-  twist from the wheel speeds.
+  twist from the wheel speeds — and again right after a /landmarks message that was
+  applied on arrival (its joint state was already in), stamped with the newest joint
+  state: the corrected estimate, so a correction reaches the tracker within the
+  callback instead of one joint-state period later. A stamp may thus appear twice;
+  the later message is the better estimate.
 * ``/slam/landmarks`` (PoseArray in ``map``) when the map changed — at once for a new
   landmark, else at most at ``publish_rate_hz`` (by stamps) — stamped with the detection
   that changed it.
@@ -155,6 +159,10 @@ class EkfSlamNode(Node):
             self._warner.warn("wrong_frame", f"skipping landmarks: {exc}")
             return
         self._pipe.on_landmarks(stamp_to_ns(msg.header.stamp), pts)
+        est = self._pipe.corrected_estimate()  # applied at once: publish the correction now
+        if est is not None:
+            self._pub_odom.publish(odometry_from_estimate(est))
+            self._remember(est)
         self._flush_warnings()
         self._publish_map_if_changed()
 

@@ -10,24 +10,35 @@ and writes ``/landmarks``, ``/slam/odom`` and ``/slam/landmarks`` with
 ``agv_msgs_py.mcap_io.McapWriter``. No DDS, no clock: every output message carries
 the log time of the input message that produced it and is encoded with zeroed CDR
 padding (:mod:`agv_slam.cdr`; rclpy leaves padding uninitialized), so the same input
-and parameters give a byte-identical output file.
+and parameters give a byte-identical output file. Like the node, it writes a second
+``/slam/odom`` (same stamp, corrected) when a detection is applied after its joint state
+was already in. Inputs are read from their CDR bytes by :mod:`agv_slam.cdr` (no rclpy
+message objects on the hot path; rclpy decodes whatever those do not handle).
 
 Parameters come from the ``ekf_slam`` and ``landmark_detector`` sections of a ROS
 params YAML (the stack's file, the nodes' defaults otherwise). Prints the throughput
-in × real time. A missing, empty or corrupt input is one line on stderr and exit
+in × real time (log-time span of the replayed topics / wall time, and per CPU-second). A missing, empty or corrupt input is one line on stderr and exit
 code 1; a bad parameter exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
 
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 from agv_msgs_py.conventions import (
+    FRAME_BASE_LINK,
+    FRAME_MAP,
     TOPIC_JOINT_STATES,
     TOPIC_LANDMARKS,
     TOPIC_SCAN,
@@ -37,23 +48,33 @@ from agv_msgs_py.conventions import (
 from agv_msgs_py.conversions import (
     ConversionError,
     landmark_array_to_points,
+    scan_ranges,
     stamp_to_ns,
     wheel_state,
 )
 from agv_msgs_py.mcap_io import (
+    BagMessage,
     McapError,
+    McapTruncatedWarning,
     McapWriter,
-    bag_summary,
     deserialize,
     read_messages,
 )
-from agv_slam.cdr import encode_odometry, encode_pose_array
-from agv_slam.detector import DetectorConfig, ScanError
+from agv_slam.cdr import (
+    CdrError,
+    decode_joint_state,
+    decode_laser_scan,
+    decode_pose_array,
+    encode_planar_odometry,
+    encode_point_array,
+)
+from agv_slam.detector import DetectorConfig, ScanError, detect_landmarks, validate_scan
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import (
     FrameError,
     MapPublishGate,
     PipelineStats,
+    PoseEstimate,
     SlamPipeline,
     detections_in_laser_frame,
 )
@@ -61,6 +82,12 @@ from agv_slam.slam_pipeline import (
 EXIT_BAD_INPUT = 1
 EXIT_BAD_PARAMETER = 2
 PROG = "slam_offline"
+
+FloatArray = npt.NDArray[np.float64]
+#: (stamp_ns, left, right, left rate, right rate) of a joint state, or None (no wheels).
+WheelTuple = tuple[int, float, float, float, float]
+#: ((sec, nanosec), frame_id, laser-frame detections (N, 2)) of a scan or landmark set.
+LandmarkSet = tuple[tuple[int, int], str, FloatArray]
 
 
 @dataclass
@@ -71,14 +98,20 @@ class OfflineResult:
     landmark_source: str  # "scan" or "bag"
     messages_in: int
     messages_out: int
-    bag_duration_s: float
+    bag_duration_s: float  # log-time span of the replayed messages
     wall_s: float
     scans_skipped: int
     n_landmarks: int
+    cpu_s: float = 0.0  # process CPU time of the replay
 
     @property
     def speed_x_real_time(self) -> float:
         return self.bag_duration_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+    @property
+    def speed_x_real_time_per_cpu(self) -> float:
+        """Bag seconds per CPU second (load-independent on a shared machine)."""
+        return self.bag_duration_s / self.cpu_s if self.cpu_s > 0 else float("inf")
 
 
 def load_configs(params_file: str | None) -> tuple[SlamConfig, DetectorConfig]:
@@ -91,79 +124,164 @@ def load_configs(params_file: str | None) -> tuple[SlamConfig, DetectorConfig]:
     return slam, det
 
 
+def _has_messages(path: str, topic: str) -> bool:
+    """Whether the bag holds a message on ``topic`` (an indexed bag: one chunk read)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", McapTruncatedWarning)  # warned once, by the replay
+        it = read_messages(path, topics=[topic])
+        try:
+            return next(it, None) is not None
+        finally:
+            it.close()  # type: ignore[attr-defined]
+
+
+def wheel_tuple(bm: BagMessage, left: str, right: str) -> WheelTuple:
+    """A recorded JointState → (stamp, left, right, rates): hand CDR decoder, rclpy fallback.
+
+    Same result and errors (ConversionError) as ``agv_msgs_py.conversions.wheel_state``.
+    """
+    try:
+        js = decode_joint_state(bm.data)
+    except CdrError:
+        ws = wheel_state(deserialize(bm), left, right)
+        return (ws.stamp_ns, ws.left_position, ws.right_position, ws.left_velocity,
+                ws.right_velocity)
+    names = js.name
+    try:
+        il, ir = names.index(left), names.index(right)
+    except ValueError:
+        raise ConversionError(f"joint_states lacks '{left}' or '{right}' (has {names})"
+                              ) from None
+    pos, vel = js.position, js.velocity
+    if len(pos) < len(names) or max(il, ir) >= len(pos):
+        raise ConversionError(f"joint_states has {len(names)} names but {len(pos)} positions")
+    has_vel = len(vel) > max(il, ir)
+    return (js.header.stamp_ns, float(pos[il]), float(pos[ir]),
+            float(vel[il]) if has_vel else math.nan, float(vel[ir]) if has_vel else math.nan)
+
+
+def detect_in_scan(bm: BagMessage, cfg: DetectorConfig) -> LandmarkSet:
+    """Detections of a recorded LaserScan — exactly ``detector_node.landmarks_from_scan``
+    (same checks, same ScanError causes, same range-limit rule), on the CDR bytes.
+    """
+    try:
+        sc = decode_laser_scan(bm.data)
+        sec, nsec, frame = sc.header
+        ranges = sc.ranges
+        a_min, a_max, a_inc = sc.angle_min, sc.angle_max, sc.angle_increment
+        lo, hi = sc.range_min, sc.range_max
+    except CdrError:
+        msg = deserialize(bm)
+        sec, nsec, frame = msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id
+        ranges = scan_ranges(msg)
+        a_min, a_max, a_inc = msg.angle_min, msg.angle_max, msg.angle_increment
+        lo, hi = msg.range_min, msg.range_max
+    if cfg.laser_frame and frame != cfg.laser_frame:
+        raise ScanError("wrong_frame", f"scan frame_id '{frame}' is not laser_frame "
+                        f"'{cfg.laser_frame}' (set laser_frame, '' accepts any)")
+    validate_scan(ranges.size, float(a_min), float(a_max), float(a_inc))
+    lo, hi = float(lo), float(hi)
+    sane = math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi
+    pts = detect_landmarks(ranges, float(a_min), float(a_inc), cfg,
+                           scan_range_min=lo if sane else None,
+                           scan_range_max=hi if sane else None)
+    return (sec, nsec), frame, np.asarray(pts, dtype=float).reshape(-1, 2)
+
+
+def recorded_landmarks(bm: BagMessage) -> LandmarkSet:
+    """A recorded /landmarks PoseArray → ((sec, nanosec), frame_id, (N, 2) points)."""
+    try:
+        pa = decode_pose_array(bm.data)
+        return (pa.header.sec, pa.header.nanosec), pa.header.frame_id, pa.points_xy()
+    except CdrError:
+        msg = deserialize(bm)
+        return ((msg.header.stamp.sec, msg.header.stamp.nanosec), msg.header.frame_id,
+                landmark_array_to_points(msg))
+
+
+def odometry_cdr(est: PoseEstimate) -> bytes:
+    """/slam/odom bytes of an estimate — ``encode_odometry(odometry_from_estimate(est))``."""
+    return encode_planar_odometry(est.stamp_ns, FRAME_MAP, FRAME_BASE_LINK, est.pose,
+                                  est.covariance, est.linear_velocity, est.angular_velocity)
+
+
 def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorConfig,
            landmarks: str = "auto") -> OfflineResult:
     """Run the pipeline over ``in_path`` and write the estimates to ``out_path``.
 
     ``landmarks``: ``scan`` (detect on /scan), ``bag`` (recorded /landmarks) or ``auto``
-    (scan if the bag has scans). Raises McapError for unusable input.
+    (scan if the bag has scans). Raises McapError for unusable input. Messages are
+    decoded from their CDR bytes by :mod:`agv_slam.cdr` (rclpy for anything else) and
+    the outputs encoded the same way: no message objects on the hot path.
     """
-    from agv_slam.detector_node import landmarks_from_scan  # the node's own conversion
-
-    t0 = time.perf_counter()
-    summary = bag_summary(in_path)
-    counts = summary["counts"]
-    if counts.get(TOPIC_JOINT_STATES, 0) == 0:
-        raise McapError(f"{in_path}: no {TOPIC_JOINT_STATES} messages (topics: "
-                        f"{', '.join(summary['topics']) or 'none'})")
+    t0, c0 = time.perf_counter(), time.process_time()
+    path = str(in_path)
+    if not _has_messages(path, TOPIC_JOINT_STATES):
+        raise McapError(f"{path}: no {TOPIC_JOINT_STATES} messages")
     if landmarks == "auto":
-        landmarks = "scan" if counts.get(TOPIC_SCAN, 0) else "bag"
+        landmarks = "scan" if _has_messages(path, TOPIC_SCAN) else "bag"
     source_topic = TOPIC_SCAN if landmarks == "scan" else TOPIC_LANDMARKS
-    if counts.get(source_topic, 0) == 0:
-        raise McapError(f"{in_path}: no {source_topic} messages to take landmarks from")
+    if landmarks == "bag" and not _has_messages(path, TOPIC_LANDMARKS) or (
+            landmarks == "scan" and not _has_messages(path, TOPIC_SCAN)):
+        raise McapError(f"{path}: no {source_topic} messages to take landmarks from")
     pipe = SlamPipeline(slam_cfg)
     gate = MapPublishGate(1.0 / slam_cfg.publish_rate_hz)
     n_in = n_out = skipped = 0
+    first_ns = last_ns = -1
     left, right = slam_cfg.left_wheel_joint, slam_cfg.right_wheel_joint
-    from agv_slam.ekf_node import landmarks_message, odometry_from_estimate
-
+    landmark_set: Callable[[BagMessage], LandmarkSet] = (
+        (lambda bm: detect_in_scan(bm, det_cfg)) if landmarks == "scan" else recorded_landmarks)
+    on_wheel, on_landmarks = pipe.on_wheel_state, pipe.on_landmarks
     with McapWriter(out_path) as out:
         for topic in (TOPIC_SLAM_ODOM, TOPIC_SLAM_LANDMARKS, TOPIC_LANDMARKS):
             out.add_topic(topic, "nav_msgs/msg/Odometry" if topic == TOPIC_SLAM_ODOM
                           else "geometry_msgs/msg/PoseArray")
-        for bm in read_messages(in_path, topics=[TOPIC_JOINT_STATES, source_topic]):
+        write = out.write_serialized
+        for bm in read_messages(path, topics=[TOPIC_JOINT_STATES, source_topic]):
             n_in += 1
-            msg = deserialize(bm)
+            log_ns = bm.log_time_ns
+            if first_ns < 0:
+                first_ns = log_ns
+            last_ns = log_ns
             if bm.topic == TOPIC_JOINT_STATES:
                 try:
-                    ws = wheel_state(msg, left, right)
+                    ws = wheel_tuple(bm, left, right)
                 except ConversionError:
                     pipe.stats.nonfinite += 1
                     continue
-                est = pipe.on_wheel_state(ws.stamp_ns, ws.left_position, ws.right_position,
-                                          ws.left_velocity, ws.right_velocity)
-                if est is not None:
-                    out.write_serialized(TOPIC_SLAM_ODOM,
-                                         encode_odometry(odometry_from_estimate(est)),
-                                         bm.log_time_ns, est.stamp_ns)
-                    n_out += 1
+                est = on_wheel(*ws)
             else:
-                if bm.topic == TOPIC_SCAN:
-                    try:
-                        lm_msg = landmarks_from_scan(msg, det_cfg)
-                    except ScanError:
-                        skipped += 1
-                        continue
-                    out.write_serialized(TOPIC_LANDMARKS, encode_pose_array(lm_msg),
-                                         bm.log_time_ns, stamp_to_ns(lm_msg.header.stamp))
-                    n_out += 1
-                else:
-                    lm_msg = msg
                 try:
-                    pts = detections_in_laser_frame(landmark_array_to_points(lm_msg),
-                                                    lm_msg.header.frame_id, slam_cfg)
+                    stamp, frame, pts = landmark_set(bm)
+                except ScanError:
+                    skipped += 1
+                    continue
+                stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
+                if landmarks == "scan":
+                    write(TOPIC_LANDMARKS, encode_point_array(stamp, frame, pts), log_ns,
+                          stamp_ns)
+                    n_out += 1
+                try:
+                    pts = detections_in_laser_frame(pts, frame, slam_cfg)
                 except FrameError:
                     skipped += 1
                     continue
-                pipe.on_landmarks(stamp_to_ns(lm_msg.header.stamp), pts)
-            pipe.drain_warnings()
-            if gate.due(pipe):
-                out.write_serialized(TOPIC_SLAM_LANDMARKS, encode_pose_array(
-                    landmarks_message(pipe)), bm.log_time_ns, pipe.map_stamp_ns)
+                on_landmarks(stamp_ns, pts)
+                est = pipe.corrected_estimate()  # as the node: publish a correction at once
+            if est is not None:
+                write(TOPIC_SLAM_ODOM, odometry_cdr(est), log_ns, est.stamp_ns)
                 n_out += 1
-    wall = time.perf_counter() - t0
-    return OfflineResult(pipe.stats, landmarks, n_in, n_out, float(summary["duration_s"]), wall,
-                         skipped, pipe.ekf.n_landmarks)
+            if pipe.warnings:
+                pipe.drain_warnings()
+            if gate.due(pipe):
+                write(TOPIC_SLAM_LANDMARKS, encode_point_array(
+                    pipe.map_stamp_ns, FRAME_MAP, pipe.ekf.landmarks()), log_ns,
+                    pipe.map_stamp_ns)
+                n_out += 1
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    duration_s = (last_ns - first_ns) * 1e-9 if first_ns >= 0 else 0.0
+    return OfflineResult(pipe.stats, landmarks, n_in, n_out, duration_s, wall, skipped,
+                         pipe.ekf.n_landmarks, cpu)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -200,8 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{s.duplicate_stamps} duplicate, {s.encoder_resyncs} encoder resyncs, "
           f"{s.resets} resets, {res.scans_skipped} skipped")
     print(f"{PROG}: {res.bag_duration_s:.1f} s of bag in {res.wall_s:.2f} s = "
-          f"{res.speed_x_real_time:.0f}x real time -> {args.output} "
-          f"({res.messages_out} messages)")
+          f"{res.speed_x_real_time:.0f}x real time ({res.speed_x_real_time_per_cpu:.0f}x per "
+          f"CPU-second) -> {args.output} ({res.messages_out} messages)")
     return 0
 
 

@@ -90,9 +90,9 @@ class SlamConfig:
                                          min=0.0, max=math.pi, read_only=True)
     # --- timing policy (see agv_slam.slam_pipeline) -----------------------------------------
     detection_latency_s: float = param(
-        0.1, "The filter commits joint states this long after the newest one, so detections "
-        "arriving up to this late are still applied at their own stamp [s]", min=0.0, max=10.0,
-        read_only=True)
+        0.1, "Detections stamped up to this long before the newest joint state are still "
+        "applied at their own stamp (older ones are dropped as late); joint states older than "
+        "this behind the newest are committed [s]", min=0.0, max=10.0, read_only=True)
     max_predict_step_s: float = param(0.1, "A longer joint-state gap is predicted in steps [s]",
                                       min=1e-3, max=10.0)
     max_plausible_wheel_speed_rad_s: float = param(

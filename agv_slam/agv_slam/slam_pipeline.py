@@ -6,18 +6,31 @@ optional rates) and landmark sets (stamp, laser-frame points). Out: one
 
 Timing policy (stamps are the messages' header stamps, never arrival times):
 
-* **Predictions are driven by wheel states.** The filter *commits* a wheel state once
-  a newer one is ``detection_latency_s`` ahead of it. A detection stamped between two
-  committed wheel states is applied at its own stamp: the wheel angles are linearly
-  interpolated there, the filter predicts to it, updates, and predicts on. Detections
-  are buffered until the wheel state at/after their stamp is committed.
-* **The published estimate** for wheel state *t* is the committed filter propagated
-  (robot block only, exact for the robot marginal) through the not-yet-committed
-  wheel states up to *t*. It is therefore available at once (the tracker runs on it)
-  and depends only on stamps: live and offline replay give identical estimates as
-  long as no detection arrives later than ``detection_latency_s``.
-* **Late detections** (stamp before the last committed wheel state) are dropped and
-  counted; duplicate stamps (wheel state or detection) are ignored and counted.
+* **Predictions are driven by wheel states**, detections are applied at their own stamp
+  as soon as a wheel state at or after it is known: the filter is *committed* (full
+  state, map included) lazily — the uncommitted wheel states since the last commit are
+  kept; on a detection at t the filter is committed exactly up to t (predicting through
+  the kept wheel states before t, then to t with the wheel angles linearly interpolated
+  between the wheel states around t), updated, and the robot block alone is propagated
+  on through the remaining kept wheel states for publishing. A detection stamped after
+  the newest wheel state waits for the next one (it is applied inside that wheel
+  state's call).
+* **The published estimate** at the newest wheel state t is the committed filter
+  propagated (robot block only, exact — bit for bit — for the robot marginal) through
+  the uncommitted wheel states up to t; it is cached and extended by one step per wheel
+  state. After a detection is applied, :meth:`SlamPipeline.corrected_estimate` hands out
+  the corrected estimate at the same newest stamp (the node publishes it at once, so a
+  correction reaches the tracker without waiting for the next joint state).
+* **Determinism**: the full filter sees the same operations in stamp order (predict
+  through wheel states, predict to a detection's stamp, update) whatever the arrival
+  interleaving, so live and offline replay converge to identical estimates as long as
+  every detection arrives within ``detection_latency_s`` of the newest wheel state and
+  after the previously applied one.
+* **Late detections** — stamped more than ``detection_latency_s`` before the newest
+  wheel state, or before the last applied detection/commit — are dropped and counted;
+  duplicate stamps (wheel state or detection) are ignored and counted. Wheel states
+  older than ``detection_latency_s`` behind the newest are committed eagerly (no
+  detection can still be applied before them), which bounds the kept list.
 * **Out-of-order wheel states**: a step back of less than ``time_jump_reset_s`` is
   dropped as late; a larger one (a bag loop, a restarted source) resets the filter
   to the initial pose parameters, with a warning.
@@ -43,7 +56,14 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.conventions import FRAME_BASE_LINK
-from agv_slam.ekf import EkfSlam, SlamError, range_bearing_from_points
+from agv_slam.ekf import (
+    EkfSlam,
+    RobotBlock,
+    SlamError,
+    block_covariance,
+    block_pose,
+    range_bearing_from_points,
+)
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -162,13 +182,16 @@ class SlamPipeline:
         self._clear()
 
     def _clear(self) -> None:
-        self._committed: _Wheel | None = None
+        self._committed: _Wheel | None = None  # the full filter (map included) is here
         self._newest: _Wheel | None = None
         self._raw_newest: tuple[float, float] = (0.0, 0.0)
         self._offset = np.zeros(2)  # (right, left) angle offset after encoder resyncs
-        self._pending_wheels: deque[_Wheel] = deque()
-        self._pending_dets: list[_Detection] = []
+        self._pending_wheels: deque[_Wheel] = deque()  # uncommitted, stamps > committed
+        self._pending_dets: list[_Detection] = []  # stamps > newest wheel state, sorted
         self._pending_stamps: list[int] = []
+        self._last_detection_ns: int | None = None  # stamp of the last applied detection
+        self._head: RobotBlock | None = None  # robot block at the newest wheel state
+        self._corrected = False  # a detection was applied since the last estimate out
         self._twist = (0.0, 0.0)
 
     # --- configuration -----------------------------------------------------------------
@@ -202,6 +225,22 @@ class SlamPipeline:
     def committed_stamp_ns(self) -> int | None:
         """Stamp up to which the full filter (map included) has been run."""
         return None if self._committed is None else self._committed.stamp_ns
+
+    @property
+    def uncommitted_wheel_states(self) -> int:
+        """Wheel states kept after the last commit (bounded by ``detection_latency_s``)."""
+        return len(self._pending_wheels)
+
+    def corrected_estimate(self) -> PoseEstimate | None:
+        """The estimate at the newest wheel state if a detection was applied since the
+        last estimate was returned (by :meth:`on_wheel_state` or this method), else None.
+
+        Call it after :meth:`on_landmarks`: a detection that arrived after the wheel
+        state at/after its stamp is applied at once, and this is the corrected pose.
+        """
+        if not self._corrected or self._head is None:
+            return None
+        return self._estimate()
 
     # --- events in ---------------------------------------------------------------------
     def on_wheel_state(self, stamp_ns: int, left_position: float, right_position: float,
@@ -238,6 +277,10 @@ class SlamPipeline:
             self._raw_newest = raw
             self._drop_detections_before(stamp_ns, inclusive=False)
             self._twist = self._twist_from(right_velocity, left_velocity, 0.0, 0.0, 0.0)
+            while self._pending_stamps and self._pending_stamps[0] <= stamp_ns:
+                self._pending_stamps.pop(0)
+                self._apply_detection(self._pending_dets.pop(0))  # exactly at this state
+            self._refresh_head()
             return self._estimate()
         dt = (stamp_ns - self._newest.stamp_ns) * 1e-9
         d_r, d_l = raw[0] - self._raw_newest[0], raw[1] - self._raw_newest[1]
@@ -250,13 +293,23 @@ class SlamPipeline:
             self._offset += (d_r, d_l)
             d_r = d_l = 0.0
         self._raw_newest = raw
-        w = _Wheel(stamp_ns, raw[0] - self._offset[0], raw[1] - self._offset[1])
+        prev = self._newest
+        w = _Wheel(stamp_ns, float(raw[0] - self._offset[0]), float(raw[1] - self._offset[1]))
         self._newest = w
         self._pending_wheels.append(w)
         self._twist = self._twist_from(right_velocity, left_velocity, d_r, d_l, dt)
+        assert self._head is not None
+        self._head = self._propagate_head(self._head, prev, w)
+        applied = False
+        while self._pending_stamps and self._pending_stamps[0] <= stamp_ns:
+            self._pending_stamps.pop(0)
+            self._apply_at(self._pending_dets.pop(0))
+            applied = True
+        if applied:
+            self._refresh_head()
         horizon = stamp_ns - round(c.detection_latency_s * 1e9)
         while self._pending_wheels and self._pending_wheels[0].stamp_ns <= horizon:
-            self._commit(self._pending_wheels.popleft())
+            self._commit(self._pending_wheels.popleft())  # the head is unchanged by this
         return self._estimate()
 
     def on_landmarks(self, stamp_ns: int, points_laser: npt.ArrayLike) -> bool:
@@ -269,20 +322,30 @@ class SlamPipeline:
             self._warn("nonfinite", "ignored non-finite landmark detections")
             pts = pts[finite]
         self.stats.detections += 1
-        if self._committed is not None and stamp_ns < self._committed.stamp_ns:
+        if stamp_ns == self._last_detection_ns:
+            self.stats.duplicate_stamps += 1
+            return False
+        late_ns = 0
+        if self._committed is not None:
+            horizon = self._newest.stamp_ns - round(self.config.detection_latency_s * 1e9) \
+                if self._newest is not None else stamp_ns
+            late_ns = max(self._committed.stamp_ns - stamp_ns, horizon - stamp_ns)
+        if late_ns > 0:
             self.stats.late_detections += 1
             self._warn("late_detection",
-                       f"dropped landmarks {(self._committed.stamp_ns - stamp_ns) * 1e-9:.3f} s "
-                       "older than the filter (raise detection_latency_s?)")
+                       f"dropped landmarks {late_ns * 1e-9:.3f} s older than the filter accepts "
+                       "(the last applied detection, or detection_latency_s behind the newest "
+                       "joint state)")
             return False
+        det = _Detection(stamp_ns, range_bearing_from_points(pts))
+        if self._newest is not None and stamp_ns <= self._newest.stamp_ns:
+            self._apply_at(det)  # its wheel state is known: apply now, at its own stamp
+            self._refresh_head()
+            return True
         k = bisect.bisect_left(self._pending_stamps, stamp_ns)
         if k < len(self._pending_stamps) and self._pending_stamps[k] == stamp_ns:
             self.stats.duplicate_stamps += 1
             return False
-        det = _Detection(stamp_ns, range_bearing_from_points(pts))
-        if self._committed is not None and stamp_ns == self._committed.stamp_ns:
-            self._apply_detection(det)  # taken exactly at the committed state
-            return True
         self._pending_stamps.insert(k, stamp_ns)
         self._pending_dets.insert(k, det)
         if len(self._pending_dets) > _MAX_PENDING_DETECTIONS:
@@ -336,6 +399,9 @@ class SlamPipeline:
         self._committed = _Wheel(stamp_ns, phi_r, phi_l)
 
     def _apply_detection(self, det: _Detection) -> None:
+        """Update the committed filter (which is at ``det.stamp_ns``) with a detection."""
+        self._last_detection_ns = det.stamp_ns
+        self._corrected = True
         try:
             rep = self.ekf.observe(det.z, det.stamp_ns * 1e-9)
         except SlamError as exc:
@@ -351,29 +417,45 @@ class SlamPipeline:
             self.map_stamp_ns = det.stamp_ns
 
     def _commit(self, w: _Wheel) -> None:
-        assert self._committed is not None
-        c0 = self._committed
-        while self._pending_dets and self._pending_stamps[0] <= w.stamp_ns:
-            det = self._pending_dets.pop(0)
-            self._pending_stamps.pop(0)
-            if det.stamp_ns < c0.stamp_ns:  # cannot happen after the arrival check
-                self.stats.late_detections += 1
-                continue
-            span = w.stamp_ns - c0.stamp_ns
-            f = (det.stamp_ns - c0.stamp_ns) / span if span > 0 else 1.0
-            self._advance(det.stamp_ns, c0.phi_r + f * (w.phi_r - c0.phi_r),
-                          c0.phi_l + f * (w.phi_l - c0.phi_l))
-            self._apply_detection(det)
+        """Predict the full filter from the committed point to wheel state ``w``."""
         self._advance(w.stamp_ns, w.phi_r, w.phi_l)
 
-    def _estimate(self) -> PoseEstimate:
-        """The committed robot estimate propagated through the pending wheel states."""
-        assert self._committed is not None and self._newest is not None
-        increments: list[tuple[float, float]] = []
+    def _apply_at(self, det: _Detection) -> None:
+        """Commit exactly up to ``det.stamp_ns`` (committed ≤ stamp ≤ newest), then update."""
+        assert self._committed is not None
+        while self._pending_wheels and self._pending_wheels[0].stamp_ns <= det.stamp_ns:
+            self._commit(self._pending_wheels.popleft())
+        c0 = self._committed
+        if det.stamp_ns > c0.stamp_ns:
+            w = self._pending_wheels[0]  # the first wheel state after the detection
+            f = (det.stamp_ns - c0.stamp_ns) / (w.stamp_ns - c0.stamp_ns)
+            self._advance(det.stamp_ns, c0.phi_r + f * (w.phi_r - c0.phi_r),
+                          c0.phi_l + f * (w.phi_l - c0.phi_l))
+        self._apply_detection(det)
+
+    def _propagate_head(self, b: RobotBlock, prev: _Wheel, w: _Wheel) -> RobotBlock:
+        """Robot block moved from wheel state ``prev`` to ``w`` — the same sub-steps and
+        increments as :meth:`_advance` uses, so the bits match a later commit."""
+        n = self._substeps((w.stamp_ns - prev.stamp_ns) * 1e-9)
+        d_r, d_l = (w.phi_r - prev.phi_r) / n, (w.phi_l - prev.phi_l) / n
+        step = self.ekf.predict_block
+        for _ in range(n):
+            b = step(b, d_r, d_l)[0]
+        return b
+
+    def _refresh_head(self) -> None:
+        """Recompute the published robot block: committed filter + uncommitted wheel states."""
+        assert self._committed is not None
+        b = self.ekf.robot_block()
         prev = self._committed
         for w in self._pending_wheels:
-            n = self._substeps((w.stamp_ns - prev.stamp_ns) * 1e-9)
-            increments += [((w.phi_r - prev.phi_r) / n, (w.phi_l - prev.phi_l) / n)] * n
+            b = self._propagate_head(b, prev, w)
             prev = w
-        pose, cov = self.ekf.propagate_robot(increments)
-        return PoseEstimate(self._newest.stamp_ns, pose, cov, self._twist[0], self._twist[1])
+        self._head = b
+
+    def _estimate(self) -> PoseEstimate:
+        """The cached robot block at the newest wheel state, as an estimate."""
+        assert self._head is not None and self._newest is not None
+        self._corrected = False
+        return PoseEstimate(self._newest.stamp_ns, block_pose(self._head),
+                            block_covariance(self._head), self._twist[0], self._twist[1])

@@ -54,6 +54,22 @@ def test_detection_between_joint_states_is_applied_at_its_own_stamp() -> None:
     assert est.stamp_ns == ws[2][0]
 
 
+MAP_RODS = np.array([[3.0, 1.0], [4.5, -1.0], [6.0, 2.0]])
+
+
+def _rods_in_laser(t_ns: int, rate: tuple[float, float] = (5.0, 4.0)) -> np.ndarray:
+    """MAP_RODS in the laser frame of the robot driven by :func:`_wheels` for ``t_ns``."""
+    c = _cfg()
+    v = 0.5 * c.wheel_radius_m * (rate[0] + rate[1])
+    w = 0.5 * c.wheel_radius_m * (rate[0] - rate[1]) / c.half_separation_m
+    t = t_ns * 1e-9
+    x, y, th = v / w * math.sin(w * t), v / w * (1.0 - math.cos(w * t)), w * t
+    sx, sy = x + math.cos(th) * c.laser_mount_x_m, y + math.sin(th) * c.laser_mount_x_m
+    d = MAP_RODS - (sx, sy)
+    return np.column_stack([math.cos(th) * d[:, 0] + math.sin(th) * d[:, 1],
+                            -math.sin(th) * d[:, 0] + math.cos(th) * d[:, 1]])
+
+
 def _run(events: list[tuple[str, int, object]], cfg: SlamConfig) -> tuple[list, SlamPipeline]:
     pipe = SlamPipeline(cfg)
     out = []
@@ -66,27 +82,121 @@ def _run(events: list[tuple[str, int, object]], cfg: SlamConfig) -> tuple[list, 
     return out, pipe
 
 
-def test_estimates_depend_on_stamps_not_on_arrival_order_within_the_latency() -> None:
-    cfg = _cfg(detection_latency_s=0.1)
-    ws = _wheels(40)
-    dets = [(ws[k][0] + 7 * MS, ROD_LASER + 0.001 * k) for k in range(2, 35, 3)]
-    on_time: list[tuple[str, int, object]] = []
-    delayed: list[tuple[str, int, object]] = []
+def _replay(events: list[tuple[str, int, object]], cfg: SlamConfig
+            ) -> tuple[dict[int, tuple[object, frozenset[int]]], SlamPipeline, int]:
+    """Feed events like the node does (publish the corrected estimate after a detection).
+
+    Returns, per stamp, the last estimate published with it and the detection stamps
+    delivered before that publication; the pipeline; the number of corrected estimates.
+    """
+    pipe = SlamPipeline(cfg)
+    last: dict[int, tuple[object, frozenset[int]]] = {}
+    seen: set[int] = set()
+    corrected = 0
+    for kind, t, payload in events:
+        if kind == "w":
+            left, right = payload  # type: ignore[misc]
+            est = pipe.on_wheel_state(t, left, right)
+        else:
+            seen.add(t)
+            assert pipe.on_landmarks(t, payload)  # type: ignore[arg-type]
+            est = pipe.corrected_estimate()
+            corrected += est is not None
+            assert pipe.corrected_estimate() is None  # handed out once
+        if est is not None:
+            last[est.stamp_ns] = (est, frozenset(seen))
+    return last, pipe, corrected
+
+
+def _interleave(ws: list[tuple[int, float, float]], dets: list[tuple[int, np.ndarray]],
+                after: list[int]) -> list[tuple[str, int, object]]:
+    """Wheel states in order; detection i right after wheel state ``after[i]`` (−1: first)."""
+    ev: list[tuple[str, int, object]] = [("d", t, p) for (t, p), k in zip(dets, after,
+                                                                          strict=True) if k < 0]
     for k, (t, left, right) in enumerate(ws):
-        on_time.append(("w", t, (left, right)))
-        delayed.append(("w", t, (left, right)))
-        for td, pts in dets:
-            if ws[k][0] < td <= ws[k][0] + 20 * MS:
-                on_time.insert(len(on_time) - 1, ("d", td, pts))  # before its joint state
-            if ws[k][0] - 80 * MS < td <= ws[k][0] - 60 * MS:
-                delayed.append(("d", td, pts))  # ~70 ms late, inside the latency
-    a, pa = _run(on_time, cfg)
-    b, pb = _run(delayed, cfg)
-    assert pa.stats.detections_applied == pb.stats.detections_applied == len(dets)
-    assert pb.stats.late_detections == 0
-    for ea, eb in zip(a, b, strict=True):
-        assert np.array_equal(ea.pose, eb.pose) and np.array_equal(ea.covariance, eb.covariance)
-    assert np.array_equal(pa.ekf.P, pb.ekf.P)
+        ev.append(("w", t, (left, right)))
+        ev += [("d", td, p) for (td, p), j in zip(dets, after, strict=True) if j == k]
+    return ev
+
+
+def test_estimates_depend_on_stamps_not_on_arrival_order_within_the_latency() -> None:
+    """Same events, different interleavings (detections before or after the wheel states
+    that follow them, up to ~90 ms late with a 100 ms bound): identical filter and
+    identical estimates at every stamp by which all earlier detections had arrived."""
+    cfg = _cfg(detection_latency_s=0.1)
+    ws = _wheels(70)
+    idx = list(range(2, 64, 3))  # detection i lies between ws[idx[i]] and ws[idx[i] + 1]
+    noise = np.random.default_rng(7).normal(0.0, 0.01, size=(len(idx), 3, 2))
+    dets = [(ws[k][0] + 7 * MS, _rods_in_laser(ws[k][0] + 7 * MS - ws[0][0]) + noise[i])
+            for i, k in enumerate(idx)]
+    on_time = list(idx)  # delivered before the wheel state after it
+    rng = np.random.default_rng(3)
+    delays = [int(m) for m in rng.integers(0, 5, size=len(idx))]  # 0-4 wheel states late
+    late = [k + m for k, m in zip(idx, delays, strict=True)]
+    late = [int(v) for v in np.maximum.accumulate(late)]  # keep the detections in order
+    always_late = [k + 4 for k in idx]  # newest is 87 ms past the detection
+    ref, p_ref, n_ref = _replay(_interleave(ws, dets, on_time), cfg)
+    assert n_ref == 0 and p_ref.stats.detections_applied == len(dets)
+    assert p_ref.ekf.n_landmarks == 3 and p_ref.stats.observations_updated > 40
+    stamps_all = {t for t, _ in dets}
+    for after in (late, always_late):
+        last, pipe, corrected = _replay(_interleave(ws, dets, after), cfg)
+        assert pipe.stats.late_detections == 0
+        assert pipe.stats.detections_applied == len(dets)
+        # every detection delivered after the wheel state that follows it is applied at
+        # once and its corrected estimate handed out
+        assert corrected == sum(a > k for a, k in zip(after, idx, strict=True)) > len(dets) // 2
+        assert np.array_equal(pipe.ekf.x, p_ref.ekf.x)
+        assert np.array_equal(pipe.ekf.P, p_ref.ekf.P)
+        compared = 0
+        for stamp, (est, seen) in last.items():
+            if {t for t in stamps_all if t <= stamp} <= seen:  # everything up to it arrived
+                ref_est = ref[stamp][0]
+                assert np.array_equal(est.pose, ref_est.pose), stamp  # type: ignore[attr-defined]
+                assert np.array_equal(est.covariance, ref_est.covariance)  # type: ignore[attr-defined]
+                compared += 1
+        assert compared >= 5  # (with a detection always in flight, only the quiet stamps)
+        assert np.array_equal(last[ws[-1][0]][0].pose, ref[ws[-1][0]][0].pose)  # type: ignore[attr-defined]
+
+
+def test_detection_after_newer_wheel_states_is_applied_at_its_stamp_and_published() -> None:
+    cfg = _cfg(detection_latency_s=0.1)
+    ws = _wheels(8)
+    t_det = ws[3][0] + 5 * MS
+    on_time, _ = _run([("w", t, (left, right)) for t, left, right in ws[:4]]
+                      + [("d", t_det, ROD_LASER)]
+                      + [("w", t, (left, right)) for t, left, right in ws[4:]], cfg)
+    pipe = SlamPipeline(cfg)
+    for t, left, right in ws:
+        before = pipe.on_wheel_state(t, left, right)
+    assert pipe.uncommitted_wheel_states == 5  # 100 ms of 20 ms states kept, none later
+    assert pipe.corrected_estimate() is None
+    assert pipe.on_landmarks(t_det, ROD_LASER)  # 55 ms after its stamp
+    est = pipe.corrected_estimate()
+    assert est is not None and est.stamp_ns == ws[-1][0]
+    assert pipe.committed_stamp_ns == t_det  # committed exactly up to the detection
+    assert pipe.ekf.n_landmarks == 2 and pipe.map_stamp_ns == t_det
+    assert not np.array_equal(est.covariance, before.covariance)  # type: ignore[union-attr]
+    assert np.array_equal(est.pose, on_time[-1].pose)
+    assert np.array_equal(est.covariance, on_time[-1].covariance)
+
+
+def test_detections_beyond_the_latency_bound_or_out_of_order_are_dropped() -> None:
+    cfg = _cfg(detection_latency_s=0.05)
+    pipe = SlamPipeline(cfg)
+    ws = _wheels(10)
+    for t, left, right in ws:
+        pipe.on_wheel_state(t, left, right)
+    newest = ws[-1][0]
+    assert pipe.uncommitted_wheel_states <= 3  # eager commits behind the bound
+    assert not pipe.on_landmarks(newest - 60 * MS, ROD_LASER)  # older than the bound
+    assert pipe.stats.late_detections == 1
+    assert pipe.on_landmarks(newest - 30 * MS, ROD_LASER)  # inside it: applied now
+    assert not pipe.on_landmarks(newest - 40 * MS, ROD_LASER)  # before the applied one
+    assert pipe.stats.late_detections == 2
+    assert not pipe.on_landmarks(newest - 30 * MS, ROD_LASER)  # the applied stamp again
+    assert pipe.stats.duplicate_stamps == 1
+    assert pipe.stats.detections_applied == 1
 
 
 def test_published_estimate_is_the_committed_filter_propagated() -> None:

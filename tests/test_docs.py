@@ -1,0 +1,26 @@
+"""The committed parameter reference matches the code that declares the parameters."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "bringup"))
+
+import param_reference  # noqa: E402
+
+
+def test_parameter_reference_is_current() -> None:
+    committed = (REPO / "docs" / "parameters.md").read_text(encoding="utf-8")
+    assert committed == param_reference.reference(), (
+        "docs/parameters.md is stale: run `python bringup/param_reference.py --write`")
+
+
+def test_every_node_section_lists_its_parameters() -> None:
+    text = param_reference.reference()
+    for _, exe, _ in param_reference.NODES:
+        assert f"## `{exe}`" in text
+    # spot checks against the code's defaults
+    assert "| `drive.wheel_radius_m` | float | 0.1 |" in text
+    assert "| `k2` |" in text and "| `pose_timeout_s` |" in text
