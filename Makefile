@@ -17,7 +17,7 @@ export PYTHONUNBUFFERED := 1
 # Everything runs inside the venv and the colcon install space.
 ENV := source $(VENV)/bin/activate && source install/setup.bash &&
 
-.PHONY: all venv build test test-fast demo figure bench lint clean
+.PHONY: all venv build test test-fast demo report bench soak params-doc lint clean
 all: build
 
 $(VENV)/.stamp: requirements.txt
@@ -45,6 +45,19 @@ demo: build
 
 bench: build
 	$(ENV) python bench/run_all.py $(BENCH_ARGS)
+
+# The 10-minute soak of the whole stack at 5x real time (issue 7); prints a report.
+soak: build
+	$(ENV) python bench/soak.py $(SOAK_ARGS)
+
+# Figure + metrics from any bag: make report BAG=out/demo/demo.mcap OUT=out/report
+BAG ?= out/demo/demo.mcap
+OUT ?= out/report
+report: build
+	$(ENV) python bringup/report.py $(BAG) --out $(OUT)
+
+params-doc: build
+	$(ENV) python bringup/param_reference.py --write
 
 lint: venv
 	$(VENV)/bin/ruff check $(PKGS) tests bringup bench

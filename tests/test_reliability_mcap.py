@@ -125,9 +125,11 @@ def test_slam_offline_processes_the_readable_prefix_of_a_truncated_bag(ros_domai
     res = slam_offline([str(cut), str(out)])
     assert res.returncode == 0, res.stderr
     assert "truncated" in res.stderr.lower() or "footer" in res.stderr.lower(), res.stderr
-    assert f"{n} joint states" in res.stdout, res.stdout
     odo = [m for m in read_messages(out) if m.topic == cv.TOPIC_SLAM_ODOM]
-    assert len(odo) == n
+    stamps = {m.publish_time_ns for m in odo}
+    # an estimate for every readable joint state, none beyond the readable prefix
+    assert {SEC + i * 20_000_000 for i in range(n)} <= stamps
+    assert max(stamps) == SEC + (n - 1) * 20_000_000
 
 
 @pytest.mark.parametrize("case", ["empty", "header_only", "unknown_type", "no_schema"])

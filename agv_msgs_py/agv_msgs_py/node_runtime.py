@@ -13,6 +13,7 @@ import time
 from typing import Callable, Sequence
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -73,6 +74,7 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
         except ConfigError as exc:
             print(f"[{executable}] refusing to start: {exc}", file=sys.stderr)
             return EXIT_BAD_PARAMETER
+        watchdog = SimClockWatchdog(node)  # noqa: F841 - kept alive by the node's timer
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -112,3 +114,54 @@ class ThrottledWarner:
             suffix = f" (x{n} so far)" if n > 1 else ""
             self._node.get_logger().warning(f"[{cause}] {message}{suffix}")
             self._last[cause] = now
+
+
+class SimClockWatchdog:
+    """Warn when a node on sim time stops receiving /clock (simulator or player gone).
+
+    A node with ``use_sim_time`` whose time source dies is alive but frozen: its ROS
+    timers stop and nothing it would log about stale data ever fires. This watchdog
+    runs on the steady (wall) clock, checks every ``stall_s / 2`` whether the node's
+    ROS time advanced, warns once per stall (then every ``stall_s * 5``) and logs when
+    time resumes. It does nothing for nodes on the system clock.
+    """
+
+    def __init__(self, node: Node, stall_s: float = 2.0) -> None:
+        self._node = node
+        self._stall_s = stall_s
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_ros_ns: int | None = None
+        self._last_change_s = time.monotonic()
+        self._stalled = False
+        self._last_warn_s = 0.0
+        self.stalls = 0
+        self._timer = node.create_timer(stall_s / 2.0, self._check, clock=self._steady)
+
+    def _uses_sim_time(self) -> bool:
+        try:
+            return bool(self._node.get_parameter("use_sim_time").value)
+        except Exception:  # noqa: BLE001 - parameter not declared: not on sim time
+            return False
+
+    def _check(self) -> None:
+        if not self._uses_sim_time():
+            return
+        now_s = time.monotonic()
+        ros_ns = self._node.get_clock().now().nanoseconds
+        if ros_ns != self._last_ros_ns:
+            if self._stalled:
+                self._node.get_logger().info(
+                    f"[clock_stalled] /clock resumed after {now_s - self._last_change_s:.1f} s")
+            self._last_ros_ns, self._last_change_s, self._stalled = ros_ns, now_s, False
+            return
+        idle = now_s - self._last_change_s
+        if idle < self._stall_s:
+            return
+        if not self._stalled or now_s - self._last_warn_s >= 5.0 * self._stall_s:
+            if not self._stalled:
+                self.stalls += 1
+            what = "never received" if not ros_ns else f"no new /clock for {idle:.1f} s"
+            self._node.get_logger().warning(
+                f"[clock_stalled] use_sim_time is true but sim time is {what}: is the "
+                "simulator (agv_sim) or the bag player (play) running?")
+            self._stalled, self._last_warn_s = True, now_s

@@ -383,45 +383,24 @@ class EkfSlam:
                                indices: npt.ArrayLike | None = None) -> FloatArray:
         """S_j = H_j P H_jᵀ + R for each landmark j, from the sparse blocks: O(n).
 
-        Uses ``H_j x = H_L (L_j − p) + h_θ θ`` (``H_R = [−H_L | h_θ]``): with
-        ``C = Cov(L_j − p)`` and ``c = Cov(L_j − p, θ)``,
-        ``S = H_L C H_Lᵀ + H_L c h_θᵀ + h_θ cᵀ H_Lᵀ + σ_θ² h_θ h_θᵀ + R``.
+        ``H_j`` has five non-zero columns (robot X, Y, θ and landmark j), so
+        ``S_j = [H_R | H_L] P_jj [H_R | H_L]ᵀ + R`` with ``P_jj`` the 5×5 block of P on
+        those columns — gathered for all j at once, then two stacked 2×5 products.
         """
-        P = self._P
-        if indices is None:  # all landmarks: strided slices, no gathers
-            d = self.dim
-            diag = np.diagonal(P[3:d, 3:d])
-            p_aa, p_bb = diag[0::2], diag[1::2]
-            p_ab = np.diagonal(P[3:d, 4:d + 1])[0::2]
-            col = P[3:d, :3]
-            p_a0, p_a1, p_a2 = col[0::2, 0], col[0::2, 1], col[0::2, 2]
-            p_b0, p_b1, p_b2 = col[1::2, 0], col[1::2, 1], col[1::2, 2]
-        else:
-            a = 3 + 2 * np.asarray(indices, dtype=int)
-            b = a + 1
-            p_aa, p_bb, p_ab = P[a, a], P[b, b], P[a, b]
-            p_a0, p_a1, p_a2, p_b0, p_b1, p_b2 = P[a, 0], P[a, 1], P[a, 2], P[b, 0], P[b, 1], P[b, 2]
-        # C = P_LL − P_Lp − P_pL + P_pp (2×2 per landmark), c = P_Lθ − P_pθ
-        c00 = p_aa - 2.0 * p_a0 + P[0, 0]
-        c11 = p_bb - 2.0 * p_b1 + P[1, 1]
-        c01 = p_ab - p_a1 - p_b0 + P[0, 1]
-        g0 = p_a2 - P[0, 2]
-        g1 = p_b2 - P[1, 2]
-        vth = P[2, 2]
-        h00, h01, h10, h11 = HL[:, 0, 0], HL[:, 0, 1], HL[:, 1, 0], HL[:, 1, 1]
-        t0, t1 = HR[:, 0, 2], HR[:, 1, 2]
-        # M = H_L C (rows m0·, m1·), u = H_L c
-        m00, m01 = h00 * c00 + h01 * c01, h00 * c01 + h01 * c11
-        m10, m11 = h10 * c00 + h11 * c01, h10 * c01 + h11 * c11
-        u0, u1 = h00 * g0 + h01 * g1, h10 * g0 + h11 * g1
-        S = np.empty((HL.shape[0], 2, 2))
-        S[:, 0, 0] = m00 * h00 + m01 * h01 + 2.0 * u0 * t0 + vth * t0 * t0 \
-            + self._cfg.range_sigma_m ** 2
-        S[:, 1, 1] = m10 * h10 + m11 * h11 + 2.0 * u1 * t1 + vth * t1 * t1 \
-            + self._cfg.bearing_sigma_rad ** 2
-        s01 = m00 * h10 + m01 * h11 + u0 * t1 + t0 * u1 + vth * t0 * t1
+        idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
+        k = idx.size
+        cols = np.empty((k, 5), dtype=np.intp)
+        cols[:, :3] = (0, 1, 2)
+        cols[:, 3] = 3 + 2 * idx
+        cols[:, 4] = cols[:, 3] + 1
+        Pjj = self._P[cols[:, :, None], cols[:, None, :]]  # (k, 5, 5)
+        H = np.concatenate((HR, HL), axis=2)  # (k, 2, 5)
+        S = H @ Pjj @ H.transpose(0, 2, 1)
+        s01 = 0.5 * (S[:, 0, 1] + S[:, 1, 0])  # exactly symmetric
         S[:, 0, 1] = s01
         S[:, 1, 0] = s01
+        S[:, 0, 0] += self._cfg.range_sigma_m ** 2
+        S[:, 1, 1] += self._cfg.bearing_sigma_rad ** 2
         return S
 
     # --- update ----------------------------------------------------------------------------
