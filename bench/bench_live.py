@@ -17,10 +17,13 @@ wall-clock window:
   → the first ``/cmd_vel`` received after it = the first command computed from a pose
   that scan updated. End-to-end = that /cmd_vel's receive time − /scan's receive time
   (the sim publishes a scan as soon as it is simulated, so its receive time stands for
-  its stamp), split into the detector hop, the ekf hop (which includes the timing
-  policy's ``detection_latency_s`` wait for the joint state that commits the scan) and
-  the tracker hop (its 50 Hz timer phase). The ekf's own compute latency is the
-  ``/joint_states`` → ``/slam/odom`` hop (same stamp).
+  its stamp), split into the detector hop, the ekf hop and the tracker hop (its timer
+  phase). By the ekf's timing policy a scan is applied as soon as a joint state at or
+  after its stamp is in — on arrival, publishing the corrected /slam/odom at once, or
+  in the next joint state's callback — so the first pose that includes scan k is the
+  first /slam/odom received after /landmarks(t_k) whose stamp is ≥ t_k (the ekf hop
+  therefore includes any wait for that joint state). The ekf's own compute latency is
+  the ``/joint_states`` → ``/slam/odom`` hop (same stamp).
 * **Dropped scans**: /scan stamps received vs /landmarks stamps received (every scan
   must produce a /landmarks message, empty or not), and gaps in the /scan stamps.
 
@@ -120,31 +123,32 @@ def _chain(first: dict[str, dict[int, float]], cmd_t: list[float],
     return e2e, det, ekf, trk
 
 
-def analyse(rec: Recorder, scan_period_ns: int, detection_latency_ns: int = 100_000_000,
-            ) -> dict[str, Any]:
+def analyse(rec: Recorder, scan_period_ns: int) -> dict[str, Any]:
     """Latencies and drop counts from the recorded receive times (see the module docstring).
 
     Two links from a scan to the pose it updated: (a) exact — ``/slam/landmarks``
     carries the stamp of the scan applied in the callback that published it (right
     after its /slam/odom); published at most at the ekf's ``publish_rate_hz``, so few
-    samples. (b) every scan with detections — by the documented timing policy the scan
-    at t_k is committed with the first joint state w ≥ t_k, when the joint state at
-    ≥ w + ``detection_latency_s`` arrives; the /slam/odom with that stamp is the first
-    pose that includes the scan.
+    samples. (b) every scan with detections — the first /slam/odom received after the
+    /landmarks of stamp t_k with a stamp ≥ t_k (the timing policy applies a scan as soon
+    as a joint state at/after it is in, and publishes the correction right away).
     """
     first = {topic: dict(zip(rec.stamp[topic], rec.t[topic], strict=True))
              for topic in ("/scan", "/landmarks", "/joint_states", "/slam/odom")}
     cmd_t = sorted(rec.t["/cmd_vel"])
     exact = list(zip(rec.stamp["/slam/landmarks"], rec.t["/slam/landmarks"], strict=True))
-    js = sorted(first["/joint_states"])
+    odom = sorted(zip(rec.t["/slam/odom"], rec.stamp["/slam/odom"], strict=True))
+    odom_t = [t for t, _ in odom]
     policy = []
     for stamp, n_det in zip(rec.stamp["/landmarks"], rec.count["/landmarks"], strict=True):
-        i = bisect.bisect_left(js, stamp)
-        if n_det == 0 or i >= len(js):
+        t_lm = first["/landmarks"].get(stamp)
+        if n_det == 0 or t_lm is None:
             continue
-        j = bisect.bisect_left(js, js[i] + detection_latency_ns)
-        if j < len(js) and js[j] in first["/slam/odom"]:
-            policy.append((stamp, first["/slam/odom"][js[j]]))
+        i = bisect.bisect_right(odom_t, t_lm)
+        while i < len(odom) and odom[i][1] < stamp:
+            i += 1
+        if i < len(odom):
+            policy.append((stamp, odom[i][0]))
     e2e, det, ekf, trk = _chain(first, cmd_t, policy)
     x_e2e, _, x_ekf, _ = _chain(first, cmd_t, exact)
     hop = [t_o - first["/joint_states"][s] for s, t_o in first["/slam/odom"].items()
@@ -166,15 +170,6 @@ def analyse(rec: Recorder, scan_period_ns: int, detection_latency_ns: int = 100_
         "scan_stamp_gaps": gaps, "cmd_vel_received": len(cmd_t),
         "map_updates": len(rec.stamp["/slam/landmarks"]),
     }
-
-
-def detection_latency_s() -> float:
-    """The ekf's ``detection_latency_s`` in the stack's parameters file."""
-    from agv_msgs_py.config import config_from_mapping, load_ros_parameters
-    from agv_slam.slam_config import SlamConfig
-
-    params = load_ros_parameters(str(REPO_ROOT / "bringup" / "stack.yaml"), "ekf_slam")
-    return float(config_from_mapping(SlamConfig, params).detection_latency_s)
 
 
 def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int | None,
@@ -226,7 +221,7 @@ def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int
     cpu_pct = {n: 100.0 * (cpu1[n] - cpu0[n]) / wall for n in pids}
     bench_pct = 100.0 * ((self1.user - self0.user) + (self1.system - self0.system)) / wall
     with rec.lock:
-        res = analyse(rec, round(1e9 / laser_rate_hz), round(detection_latency_s() * 1e9))
+        res = analyse(rec, round(1e9 / laser_rate_hz))
     warn_lines = {n: [ln for ln in txt.splitlines() if re.search(r"\[(WARN|ERROR)", ln)]
                   for n, txt in logs.items()}
     return {
@@ -253,7 +248,7 @@ def run(quick: bool = False, domain_id: int | None = None) -> SectionResult:
             "live", f"{rate:.0f} Hz LMS: scan -> /cmd_vel median / p99",
             f"{e['median_ms']:.1f} / {e['p99_ms']:.1f} ms", f"<= {TARGET_LATENCY_MS:.0f} ms median",
             e["median_ms"] <= TARGET_LATENCY_MS,
-            f"detector {d['detector_hop']['median_ms']:.1f} + ekf (incl. commit wait) "
+            f"detector {d['detector_hop']['median_ms']:.1f} + ekf (incl. joint-state wait) "
             f"{d['ekf_hop_incl_policy_wait']['median_ms']:.1f} + tracker "
             f"{d['tracker_hop']['median_ms']:.1f} ms (medians), n={e['n']}; exact "
             f"/slam/landmarks link: {d['end_to_end_exact_link']['median_ms']:.1f} ms, "

@@ -93,17 +93,20 @@ def test_live_analysis_links_the_chain() -> None:
         rec.stamp["/joint_states"].append(i * js_period)
         rec.t["/slam/odom"].append(10.001 + 0.02 * i)
         rec.stamp["/slam/odom"].append(i * js_period)
-    # scan 0 is committed by the joint state at 100 ms: /slam/odom received at 10.101,
-    # its /slam/landmarks right after; the tracker's next command at 10.105
-    rec.t["/slam/landmarks"], rec.stamp["/slam/landmarks"] = [10.1012], [0]
-    rec.t["/cmd_vel"] = [10.100, 10.105, 10.125]
-    res = bench_live.analyse(rec, period, detection_latency_ns=100_000_000)
+    # scan 0 (stamp 0) arrives after the joint state at 0 ms: the ekf applies it on arrival
+    # and publishes the corrected /slam/odom (stamp 0) at 10.0025, its /slam/landmarks
+    # right after; the tracker's next command at 10.005
+    rec.t["/slam/odom"].append(10.0025)
+    rec.stamp["/slam/odom"].append(0)
+    rec.t["/slam/landmarks"], rec.stamp["/slam/landmarks"] = [10.0026], [0]
+    rec.t["/cmd_vel"] = [10.0, 10.005, 10.025]
+    res = bench_live.analyse(rec, period)
     assert res["end_to_end"]["n"] == 1
-    assert res["end_to_end"]["median_ms"] == pytest.approx(105.0)
+    assert res["end_to_end"]["median_ms"] == pytest.approx(5.0)
     assert res["detector_hop"]["median_ms"] == pytest.approx(2.0)
-    assert res["ekf_hop_incl_policy_wait"]["median_ms"] == pytest.approx(99.0)
-    assert res["tracker_hop"]["median_ms"] == pytest.approx(4.0)
-    assert res["end_to_end_exact_link"]["median_ms"] == pytest.approx(105.0)
+    assert res["ekf_hop_incl_policy_wait"]["median_ms"] == pytest.approx(0.5)
+    assert res["tracker_hop"]["median_ms"] == pytest.approx(2.5)
+    assert res["end_to_end_exact_link"]["median_ms"] == pytest.approx(5.0)
     assert res["joint_states_to_odom"]["median_ms"] == pytest.approx(1.0)
     assert res["scans_without_landmarks"] == 1  # scan 3; scan 9 is inside the last 0.2 s
     assert res["scan_stamp_gaps"] == 0

@@ -36,7 +36,10 @@ acceleration limit still applies against the command before, over the real inter
 
 Latency compensation: the pose is older than the command; it is propagated to the
 command time along an exact unicycle arc with its own twist (V, ω), over at most
-``pose_timeout_s``.
+``pose_timeout_s``. A pose stamped *after* the command time (with sim time the /clock
+message can arrive after the poses it covers) is propagated back the same way; one more
+than ``pose_timeout_s`` in the future is as untrustworthy as a stale one (STALE: the
+clocks disagree).
 
 Discrete feedforward: the command is held until the next one (one period h = 1/rate_hz
 with the timer trigger; the running mean of the actual intervals, at most one period, with
@@ -384,7 +387,7 @@ class TrackerCore:
         if self._pose is None:
             return Status.WAITING, None
         age = now_s - self._pose.stamp_s
-        if age > self.config.pose_timeout_s:
+        if abs(age) > self.config.pose_timeout_s:  # too old, or from a disagreeing clock
             return Status.STALE, age
         return Status.TRACKING, age
 
@@ -440,9 +443,9 @@ class TrackerCore:
 
         assert self._pose is not None and age is not None
         pose = self._pose.pose
-        if cfg.latency_compensation and age > 0.0:
+        if cfg.latency_compensation and age != 0.0:  # to the command time (age < 0: back)
             pose = propagate_unicycle(pose, self._pose.v, self._pose.w,
-                                      min(age, cfg.pose_timeout_s))
+                                      max(-cfg.pose_timeout_s, min(age, cfg.pose_timeout_s)))
         ref = self.trajectory.sample(self._tau)
         e = tracking_error(pose, ref)
         # The command is held until the next one (h): feed forward (V_r, w_r) of the middle

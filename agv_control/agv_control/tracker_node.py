@@ -120,6 +120,7 @@ class BacksteppingTrackerNode(Node):
 
     def _on_pose(self, msg: Odometry) -> None:
         odom = odometry_to_planar(msg)
+        now_ns = self._now_ns()  # first: a clock jump resets the core, not this pose
         status = self._core.on_pose(PoseSample(odom.stamp_ns * 1e-9, odom.pose, odom.covariance,
                                                odom.linear_velocity, odom.angular_velocity))
         if status is Status.INVALID:
@@ -129,32 +130,38 @@ class BacksteppingTrackerNode(Node):
                                          " commanding zero")
         if not self._pose_trigger:
             return
-        now_ns = self.get_clock().now().nanoseconds
         if self._scheduler.on_pose(now_ns * 1e-9):
             self._control(now_ns, pose_triggered=True)
         elif self._scheduler.pending and self._cap_timer.is_canceled():
             self._cap_timer.reset()  # serve this pose one cap period from now
 
     def _on_timer(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         if self._scheduler.on_timer(now_ns * 1e-9):
             self._control(now_ns, pose_triggered=False)
 
     def _on_cap_timer(self) -> None:
         self._cap_timer.cancel()
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         if self._scheduler.on_cap_timer(now_ns * 1e-9):
             self._control(now_ns, pose_triggered=True)
 
-    def _control(self, now_ns: int, *, pose_triggered: bool) -> None:
-        """Compute the command for ``now_ns`` and publish it (and the diagnostics)."""
+    def _now_ns(self) -> int:
+        """Node-clock time [ns]; a clock that went back restarts the trajectory."""
+        now_ns = self.get_clock().now().nanoseconds
         if now_ns == 0:
-            return  # use_sim_time and no /clock yet
+            return 0  # use_sim_time and no /clock yet
         if self._last_now_ns is not None and now_ns < self._last_now_ns:
             self._warn.warn("clock_jump", "clock jumped back: restarting the trajectory")
             self._core.reset()
             self._scheduler.reset()
         self._last_now_ns = now_ns
+        return now_ns
+
+    def _control(self, now_ns: int, *, pose_triggered: bool) -> None:
+        """Compute the command for ``now_ns`` and publish it (and the diagnostics)."""
+        if now_ns == 0:
+            return  # use_sim_time and no /clock yet
         try:
             out = self._core.step(now_ns * 1e-9)
         except ValueError as exc:  # ControlError and friends: never drive blind

@@ -203,6 +203,21 @@ def test_latency_compensation_propagates_the_pose_with_its_twist() -> None:
         assert out is not None and out.error is not None
         expected_x = 0.25 if on else 0.2
         assert out.error[0] == pytest.approx(out.reference.x - expected_x, abs=1e-12)
+        # a pose stamped 0.1 s after the command time (sim: /clock arrived late) goes back
+        core.on_pose(sample(1.12, [0.2, 0.0, 0.0], v=0.5, w=0.0))
+        out = core.step(1.02)
+        assert out is not None and out.error is not None and out.status is Status.TRACKING
+        expected_x = 0.15 if on else 0.2
+        assert out.error[0] == pytest.approx(out.reference.x - expected_x, abs=1e-12)
+
+
+def test_a_pose_from_far_in_the_future_is_not_trusted() -> None:
+    core = line_core(pose_timeout_s=0.25)
+    core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
+    core.step(0.0)
+    core.on_pose(sample(10.0, [0.0, 0.0, 0.0]))  # 10 s ahead of the node clock
+    out = core.step(0.02)
+    assert out is not None and out.status is Status.STALE and (out.v, out.w) == (0.0, 0.0)
 
 
 def test_brakes_within_the_acceleration_limit_at_the_end_and_holds_zero() -> None:
@@ -429,7 +444,7 @@ def test_irregular_intervals_track_to_the_millimetre(kind: str) -> None:
     assert outs[-1].status is Status.FINISHED and outs[-1].v == 0.0
     assert np.max(errs) < 1.5e-3 and np.sqrt(np.mean(errs**2)) < 0.5e-3
     cfg = core.config
-    for prev, out in zip(outs, outs[1:]):
+    for prev, out in zip(outs[:-1], outs[1:], strict=True):
         assert abs(out.v - prev.v) <= cfg.max_linear_accel_m_s2 * out.dt_s + 1e-12
         assert abs(out.w - prev.w) <= cfg.max_angular_accel_rad_s2 * out.dt_s + 1e-12
     dts = np.array([o.dt_s for o in outs])

@@ -281,7 +281,7 @@ def decode_laser_scan(data: bytes) -> CdrLaserScan:
         intensities, _ = _array(data, pos, np.float32, 4)
     except struct.error as exc:
         raise CdrError(f"bad LaserScan: {exc}") from None
-    return CdrLaserScan(header, *f, ranges, intensities)
+    return CdrLaserScan(header, f[0], f[1], f[2], f[3], f[4], f[5], f[6], ranges, intensities)
 
 
 def decode_pose_array(data: bytes) -> CdrPoseArray:

@@ -466,12 +466,13 @@ class EkfSlam:
         self._x += np.array((w0, w1)) @ Ft  # K ν = F L⁻¹ ν = F w
         self._x[2] = wrap_angle(float(self._x[2]))
         scratch = self._scratch[:d]
+        # (contiguous (d, 2) left factor: BLAS is ~1.6x faster than on the transposed view)
         if c.joseph_update:
             S = np.array(((s00, s01), (s01, s11)))
             Et = li @ (S @ (li.T @ Ft) - HP)  # Eᵀ = L⁻¹ (S Kᵀ − H P), Kᵀ = L⁻ᵀ Fᵀ
-            np.matmul(Et[:, :d].T, Et, out=scratch)
+            np.matmul(np.ascontiguousarray(Et[:, :d].T), Et, out=scratch)
             rows += scratch
-        np.matmul(Ft[:, :d].T, Ft, out=scratch)
+        np.matmul(np.ascontiguousarray(Ft[:, :d].T), Ft, out=scratch)
         rows -= scratch
         return w0 * w0 + w1 * w1
 

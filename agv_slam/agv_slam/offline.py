@@ -30,7 +30,6 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -49,7 +48,6 @@ from agv_msgs_py.conversions import (
     ConversionError,
     landmark_array_to_points,
     scan_ranges,
-    stamp_to_ns,
     wheel_state,
 )
 from agv_msgs_py.mcap_io import (

@@ -99,8 +99,20 @@ def test_random_streams_keep_the_filter_finite_symmetric_and_psd(events, joseph,
         assert ekf.n_landmarks <= max_landmarks
         assert -math.pi <= ekf.x[2] < math.pi
     s = pipe.stats
-    n_back_big = sum(1 for e in events[1:] if e[0] == "back_big")
-    assert s.resets <= n_back_big  # only a large step back resets the filter
+    # Only a step back of more than time_jump_reset_s behind the newest accepted stamp
+    # resets the filter (several small steps back can add up to one).
+    newest, big_backs, t_sim = None, 0, 1_000 * MS
+    for ev in events:
+        if ev[0] == "det":
+            continue
+        t_sim = max(0, t_sim + ev[1])
+        if ev[0] == "nonfinite":
+            continue
+        if newest is None or t_sim > newest:
+            newest = t_sim
+        elif newest - t_sim > cfg.time_jump_reset_s * 1e9:
+            newest, big_backs = t_sim, big_backs + 1
+    assert s.resets == big_backs
     event(f"{min(pipe.ekf.n_landmarks, 3)}+ landmarks" if pipe.ekf.n_landmarks >= 3
           else f"{pipe.ekf.n_landmarks} landmarks")
     if s.resets:

@@ -1,0 +1,201 @@
+"""The whole stack in closed loop with SLAM (issue 5): the ``make demo`` bringup, its targets.
+
+Each case runs exactly what ``python bringup/demo.py --params-file P --rate R`` runs —
+``demo.make_plan`` + ``demo.run_stack``: record, agv_sim, landmark_detector, ekf_slam and
+backstepping_tracker as separate processes through ``bringup.supervisor``, in the test's
+own ROS domain (loopback), started in dependency order on graph/topic deadlines, run until
+the reference reached the trajectory's end, stopped with SIGINT (then SIGTERM/SIGKILL) —
+and computes the metrics from the recorded MCAP bag with bringup/report.py +
+bringup/metrics.py. The tracker follows /slam/odom. Targets (issue 5): tracking RMSE
+<= 3 cm and max <= 10 cm after the first 5 s, SLAM pose RMSE <= 3 cm, landmark RMSE <= 3 cm,
+every rod passed within 8 m mapped exactly once.
+
+* default loop: bringup/stack.yaml as shipped (rounded rectangle 12 m x 6 m, 70 s).
+* figure eight: the stack YAML with the tracker's trajectory switched to a 6 m x 3 m
+  figure eight centred at (-2, -3) (40 s of sim time). The shipped 12 m x 6 m one centred at
+  the origin would drive through the hall's centre pallet; this one keeps >= 1.1 m from
+  every rod, box and wall of the default world and still passes 14 of its 16 rods.
+
+Per-node CPU (from /proc/<pid>/stat) over the run is printed (``-s``) and written to
+``<tmp>/cpu.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT / "bringup"))
+
+import demo  # noqa: E402
+import metrics as mt  # noqa: E402
+import report  # noqa: E402
+import supervisor as sv  # noqa: E402
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+#: Sim seconds per wall second. 2.5x keeps every node below ~35 % of a core on an idle 2-core
+#: machine (see the CPU table this test prints); the demo itself runs at 1.5x.
+RATE = 2.5
+START_TIMEOUT_S = 60.0  # wall: each node up and data flowing, on a loaded machine
+
+FIGURE_EIGHT = {"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0,
+                "origin_x_m": -2.0, "origin_y_m": -3.0, "origin_yaw_rad": 0.0}
+CASES = {"default_loop": {}, "figure_eight": FIGURE_EIGHT}
+#: Rods the AGV passes within 8 m (in view, not occluded) on each trajectory of the default
+#: world — computed from the reference path with bringup/metrics.rods_in_view.
+MIN_RODS_PASSED = {"default_loop": 16, "figure_eight": 14}
+
+
+class ChildCpu:
+    """Samples utime + stime of this process's children from /proc/<pid>/stat."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.tck = os.sysconf("SC_CLK_TCK")
+        self.period_s = period_s
+        self.first: dict[int, tuple[float, float]] = {}  # pid -> (t, cpu s)
+        self.last: dict[int, tuple[float, float]] = {}
+        self.names: dict[int, str] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> ChildCpu:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _children(self) -> list[int]:
+        me = os.getpid()
+        out = []
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                stat = Path(f"/proc/{d}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == me:  # field 4: ppid
+                out.append(int(d))
+        return out
+
+    def _name(self, pid: int) -> str:
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            return str(pid)
+        for a in argv:
+            if a.startswith(b"__node:="):
+                return a.decode()[len("__node:="):]
+        return Path(argv[0].decode()).name if argv and argv[0] else str(pid)
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        for pid in [os.getpid(), *self._children()]:
+            try:
+                f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            cpu = (int(f[11]) + int(f[12])) / self.tck  # fields 14, 15: utime, stime
+            if pid not in self.first:
+                self.first[pid] = (now, cpu)
+                self.names[pid] = "test process" if pid == os.getpid() else self._name(pid)
+            self.last[pid] = (now, cpu)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.sample()
+            self._stop.wait(self.period_s)
+
+    def table(self) -> dict[str, float]:
+        """Mean CPU per process over its sampled lifetime [% of one core]."""
+        out = {}
+        for pid, (t0, c0) in self.first.items():
+            t1, c1 = self.last[pid]
+            if t1 - t0 >= 2.0:
+                out[self.names[pid]] = round(100.0 * (c1 - c0) / (t1 - t0), 1)
+        return out
+
+
+def stack_file(tmp_path: Path, tracker: dict[str, Any]) -> Path:
+    """bringup/stack.yaml, the tracker section updated with ``tracker`` (none: as shipped)."""
+    if not tracker:
+        return sv.DEFAULT_PARAMS_FILE
+    doc = yaml.safe_load(sv.DEFAULT_PARAMS_FILE.read_text(encoding="utf-8"))
+    doc["backstepping_tracker"]["ros__parameters"].update(tracker)
+    path = tmp_path / "stack.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def odom_frames(bag: Path, n: int = 20) -> set[tuple[str, str]]:
+    """(frame_id, child_frame_id) of the first ``n`` recorded /slam/odom messages."""
+    from agv_msgs_py.mcap_io import deserialize, read_messages
+
+    frames = set()
+    for i, bm in enumerate(read_messages(bag, ["/slam/odom"])):
+        m = deserialize(bm)
+        frames.add((m.header.frame_id, m.child_frame_id))
+        if i + 1 >= n:
+            break
+    return frames
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
+                                                 tmp_path: Path) -> None:
+    params_file = stack_file(tmp_path, CASES[case])
+    args = demo.parse_args(["--params-file", str(params_file), "--rate", str(RATE),
+                            "--output", str(tmp_path), "--domain-id", str(ros_domain),
+                            "--start-timeout", str(START_TIMEOUT_S)])
+    stack = sv.load_stack(params_file)
+    assert demo.inconsistencies(stack) == []
+    plan = demo.make_plan(args, stack)
+    assert [s.name for s in plan.specs] == [s.name for s in sv.default_stack()]
+    try:
+        with ChildCpu() as cpu:
+            wall_s = demo.run_stack(plan, args, params_file)
+    finally:
+        for log in sorted((tmp_path / "logs").glob("*.log")):
+            tail = log.read_text(errors="replace").splitlines()[-6:]
+            print(f"----- {log.name} (tail) -----\n" + "\n".join(tail))
+
+    run = report.load_run(plan.bag)
+    from agv_hw_sim.world import default_world
+
+    world = default_world()
+    m = report.compute_metrics(run, np.asarray(world.rod_positions),
+                               np.asarray(world.segments),
+                               report.SensorSetup.from_params_file(str(params_file)))
+    sim_s = float(run.reference.t[-1] - run.reference.t[0])
+    table = cpu.table()
+    (tmp_path / "cpu.json").write_text(json.dumps({"rate": RATE, "wall_s": wall_s,
+                                                   "cpu_percent": table}, indent=2))
+    print(f"\n[{case}] {RATE:g}x, wall {wall_s:.1f} s, reference {sim_s:.1f} s of sim time for a "
+          f"{plan.duration_s:.1f} s trajectory (pauses {sim_s - plan.duration_s:.1f} s)\n"
+          + report.format_summary(m) + "\nCPU [% of one core]: "
+          + ", ".join(f"{k} {v:g}" for k, v in sorted(table.items(), key=lambda kv: -kv[1])))
+
+    # what was recorded: the SLAM pose in map, the whole trajectory, no reset of the filter
+    assert odom_frames(plan.bag) == {("map", "base_link")}
+    assert run.counts["/slam/odom"] > 20 * plan.duration_s  # 50 Hz joint states -> estimates
+    assert np.linalg.norm(run.reference.poses[-1, :2] - np.asarray(plan.end_pose[:2])) < 2e-3
+    tr, lm = m["tracking"], m["landmarks"]
+    assert tr["samples"] > 20 * (plan.duration_s - 5.0)
+    assert lm["passed_within_range"] >= MIN_RODS_PASSED[case]
+    assert lm["duplicates"] == 0 and lm["passed_unmapped_rods"] == []
+    assert lm["passed_mapped_exactly_once"] is True
+    missed = mt.check_targets(m)
+    assert missed == [], f"{case}: targets missed: {missed}"

@@ -1,0 +1,132 @@
+"""Replay (issue 5): ``play`` of the sample bag into landmark_detector + ekf_slam reproduces it.
+
+bags/demo_loop.mcap is a recording of the demo (bags/make_sample.sh). ``play`` publishes only
+its raw /clock, /scan and /joint_states (not the recorded /landmarks or /slam/*) at
+``RATE`` x the recorded speed; landmark_detector and ekf_slam run on that /clock
+(use_sim_time, their bringup/stack.yaml sections, started through bringup.supervisor like
+the demo, ekf_slam at the recorded initial pose). The /slam/odom they publish is matched to
+the recorded /slam/odom by header stamp (the joint-state stamps): every matched pose must
+agree within 2 cm, and every landmark of the final map that is one of the world's rods
+within 2 cm of the recorded one.
+
+The estimate depends only on stamps (agv_slam.slam_pipeline), so the two runs differ only
+where the live run saw a different input: it started later into the bag (its first joint
+states arrived after the sim had been running), or dropped a detection that came later
+than ``detection_latency_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Odometry
+
+from agv_msgs_py import conventions as cv
+from agv_msgs_py.conversions import landmark_array_to_points, odometry_to_planar
+from agv_msgs_py.mcap_io import bag_summary, deserialize, read_messages
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT / "bringup"))
+
+import supervisor as sv  # noqa: E402
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+BAG = REPO_ROOT / "bags" / "demo_loop.mcap"
+RATE = 3.0  # playback speed; the detector and the EKF keep up at this rate on 2 cores
+TOLERANCE_M = 0.02
+PLAYED = [cv.TOPIC_CLOCK, cv.TOPIC_SCAN, cv.TOPIC_JOINT_STATES]
+START_TIMEOUT_S = 60.0
+
+
+def recorded(bag: Path) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray]:
+    """Recorded /slam/odom poses by stamp [ns], the last /slam/landmarks, the first true pose."""
+    odom: dict[int, np.ndarray] = {}
+    landmarks = np.zeros((0, 2))
+    first_truth = None
+    topics = [cv.TOPIC_SLAM_ODOM, cv.TOPIC_SLAM_LANDMARKS, cv.TOPIC_GROUND_TRUTH]
+    for bm in read_messages(bag, topics):
+        msg = deserialize(bm)
+        if bm.topic == cv.TOPIC_SLAM_ODOM:
+            o = odometry_to_planar(msg)
+            odom[o.stamp_ns] = o.pose
+        elif bm.topic == cv.TOPIC_SLAM_LANDMARKS:
+            landmarks = landmark_array_to_points(msg)
+        elif first_truth is None:
+            first_truth = odometry_to_planar(msg).pose
+    assert first_truth is not None, f"{bag}: no /ground_truth"
+    return odom, landmarks, first_truth
+
+
+def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
+        ros_domain: int, probe: Any, launch: Any, tmp_path: Path) -> None:
+    assert BAG.is_file(), f"{BAG} is missing: make it with `make sample-bag`"
+    summary = bag_summary(BAG)
+    assert set(PLAYED) <= set(summary["topics"])
+    rec_odom, rec_landmarks, start = recorded(BAG)
+    assert len(rec_odom) > 1000 and len(rec_landmarks) >= 10
+    last_stamp = max(rec_odom)
+
+    probe.watch(cv.TOPIC_SLAM_ODOM, Odometry)
+    probe.watch(cv.TOPIC_SLAM_LANDMARKS, PoseArray)
+    initial = {"initial_x_m": float(start[0]), "initial_y_m": float(start[1]),
+               "initial_yaw_rad": float(start[2])}
+    specs = [replace(s, params={**s.params, **initial}) if s.name == "ekf_slam" else s
+             for s in sv.default_stack() if s.name in ("landmark_detector", "ekf_slam")]
+    with sv.Supervisor(specs, domain_id=ros_domain, log_dir=tmp_path / "logs",
+                       start_timeout_s=START_TIMEOUT_S) as sup:
+        sup.start()
+        play = launch("agv_hw_sim", "play", params={
+            "input": str(BAG), "rate": RATE, "topics": PLAYED, "publish_clock": False,
+            "wait_for_subscribers": True})
+
+        def replayed_to_the_end() -> bool:
+            odom = probe.messages(cv.TOPIC_SLAM_ODOM)
+            return bool(odom) and odometry_to_planar(odom[-1]).stamp_ns >= last_stamp
+
+        budget = summary["duration_s"] / RATE + START_TIMEOUT_S
+        sup.wait_until(replayed_to_the_end, budget, "the replayed /slam/odom up to the "
+                       "last recorded stamp", missing=lambda: [
+                           f"{len(probe.messages(cv.TOPIC_SLAM_ODOM))} /slam/odom so far"])
+        play.proc.wait(timeout=30.0)
+        assert play.proc.returncode == 0, play.log_text()[-2000:]
+        probe.wait_for(lambda: bool(probe.messages(cv.TOPIC_SLAM_LANDMARKS)), 10.0,
+                       "/slam/landmarks")
+        logs = {n: p.log_tail(40) for n, p in sup.processes.items()}
+    assert sup.unclean_stops() == []
+    assert "on 3 topics" in play.log_text()  # /clock, /scan, /joint_states and nothing else
+
+    replayed = {}
+    for m in probe.messages(cv.TOPIC_SLAM_ODOM):
+        assert (m.header.frame_id, m.child_frame_id) == (cv.FRAME_MAP, cv.FRAME_BASE_LINK)
+        o = odometry_to_planar(m)
+        replayed[o.stamp_ns] = o.pose
+    common = sorted(set(rec_odom) & set(replayed))
+    coverage = len(common) / len(rec_odom)
+    d = np.array([rec_odom[t] - replayed[t] for t in common])
+    pos = np.hypot(d[:, 0], d[:, 1])
+    yaw = np.abs((d[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    new_map = landmark_array_to_points(probe.messages(cv.TOPIC_SLAM_LANDMARKS)[-1])
+    lm_err = np.min(np.linalg.norm(rec_landmarks[:, None] - new_map[None], axis=2), axis=1)
+    # rods of the world (not box corners the detector took for one: those move with the view)
+    from agv_hw_sim.world import default_world
+
+    rods = np.asarray(default_world().rod_positions)
+    on_rod = np.min(np.linalg.norm(rec_landmarks[:, None] - rods[None], axis=2), axis=1) < 0.1
+    print(f"\nreplay at {RATE:g}x: {len(common)} of {len(rec_odom)} recorded /slam/odom matched "
+          f"by stamp ({100 * coverage:.1f} %); |diff| RMSE {1e3 * np.sqrt(np.mean(pos**2)):.2f} "
+          f"mm, max {1e3 * pos.max():.2f} mm, yaw max {math.degrees(yaw.max()):.3f} deg; "
+          f"landmarks {len(new_map)} replayed vs {len(rec_landmarks)} recorded ({on_rod.sum()} "
+          f"on rods), max {1e3 * lm_err[on_rod].max():.2f} mm on rods, all [mm]: "
+          f"{np.round(1e3 * lm_err, 1).tolist()}\nekf_slam log tail:\n{logs['ekf_slam']}")
+    assert coverage >= 0.95
+    assert pos.max() <= TOLERANCE_M
+    assert yaw.max() <= 0.01
+    assert on_rod.sum() >= 14 and lm_err[on_rod].max() <= TOLERANCE_M
