@@ -6,8 +6,9 @@ While the AGV cruises on the first straight, ekf_slam gets SIGKILL:
 
 * the supervisor names it (NodeDied), the other nodes keep running;
 * the tracker brakes: its reference stops (trajectory time paused, the command is zero)
-  within ``pose_timeout_s`` + one control period (+ one /clock step) of the last /slam/odom
-  stamp, /cmd_vel carries zeros and the AGV stands still;
+  within ``pose_timeout_s`` + one control period + one /clock step of the last /slam/odom
+  stamp (sim time; plus ``SCHEDULING_SLACK_S`` for a loaded machine), /cmd_vel carries
+  zeros and the AGV stands still;
 * the supervisor restarts ekf_slam with its stack parameters. A restarted ekf_slam starts
   fresh (agv_slam.ekf_node): empty map, robot at its ``initial_*`` parameters — the
   trajectory's start. So the ``map`` frame of the new instance is re-anchored: the pose the
@@ -53,6 +54,11 @@ RATE = 2.5
 START_TIMEOUT_S = 60.0
 GT, ODOM, REF, CMD = (cv.TOPIC_GROUND_TRUTH, cv.TOPIC_SLAM_ODOM, cv.TOPIC_REFERENCE_POSE,
                       cv.TOPIC_CMD_VEL)
+#: Sim seconds a loaded machine may add to the tracker's reaction: the sim's clock runs on
+#: while the tracker process waits for a core (100 ms of wall time at 2.5x). On an idle
+#: machine the reaction is within pose_timeout + one control period + one clock step
+#: (measured 510 ms for 545 ms), the bound tests/test_reliability_faults.py asserts.
+SCHEDULING_SLACK_S = 0.1 * RATE
 RESUMED_S = 15.0  # sim seconds of tracking after the restart
 SETTLED_S = 10.0  # ... of which the last 5 s must be back on the reference
 
@@ -184,8 +190,10 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
           + "\n".join(f"--- {n}\n{t}" for n, t in logs.items() if n != "agv_sim"))
 
     # braking
-    assert pose_timeout_s < latency <= pose_timeout_s + period_s + clock_step_s + 1e-6
-    assert t_stop <= pose_timeout_s + period_s + clock_step_s + v0 / 2.0 + 0.25
+    assert pose_timeout_s < latency <= (pose_timeout_s + period_s + clock_step_s
+                                        + SCHEDULING_SLACK_S)
+    # ... then the drive's 2 m/s^2 wheel-rim deceleration limit plus its 50 ms lag
+    assert t_stop <= latency + v0 / 2.0 + 0.25
     # fresh start at the initial-pose parameters, far from where the AGV really is
     assert np.hypot(*(first_new.pose[:2] - initial[:2])) < 0.01
     assert abs(first_new.pose[2] - initial[2]) < 0.01

@@ -36,10 +36,10 @@ acceleration limit still applies against the command before, over the real inter
 
 Latency compensation: the pose is older than the command; it is propagated to the
 command time along an exact unicycle arc with its own twist (V, ω), over at most
-``pose_timeout_s``. A pose stamped *after* the command time (with sim time the /clock
-message can arrive after the poses it covers) is propagated back the same way; one more
-than ``pose_timeout_s`` in the future is as untrustworthy as a stale one (STALE: the
-clocks disagree).
+``pose_timeout_s``. A pose stamped *after* the command time (with sim time on a loaded
+machine the node's /clock can lag the poses by a few clock steps) is propagated back the
+same way; its staleness counts from its arrival on the node clock (``received_s``), so a
+pose stamped far ahead still times out when its source dies.
 
 Discrete feedforward: the command is held until the next one (one period h = 1/rate_hz
 with the timer trigger; the running mean of the actual intervals, at most one period, with
@@ -229,13 +229,18 @@ class Status(StrEnum):
 
 @dataclass(frozen=True)
 class PoseSample:
-    """A pose measurement: stamp [s], (x, y, θ), 3×3 covariance, twist (V, ω)."""
+    """A pose measurement: stamp [s], (x, y, θ), 3×3 covariance, twist (V, ω).
+
+    ``received_s``: node-clock time it arrived (None: its stamp). Staleness counts from the
+    later of the two, so a pose stamped ahead of the node clock still times out.
+    """
 
     stamp_s: float
     pose: FloatArray
     covariance: FloatArray
     v: float
     w: float
+    received_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -387,7 +392,9 @@ class TrackerCore:
         if self._pose is None:
             return Status.WAITING, None
         age = now_s - self._pose.stamp_s
-        if abs(age) > self.config.pose_timeout_s:  # too old, or from a disagreeing clock
+        received = self._pose.received_s
+        since = age if received is None else max(age, now_s - received)
+        if since > self.config.pose_timeout_s:
             return Status.STALE, age
         return Status.TRACKING, age
 

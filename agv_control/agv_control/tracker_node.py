@@ -122,7 +122,8 @@ class BacksteppingTrackerNode(Node):
         odom = odometry_to_planar(msg)
         now_ns = self._now_ns()  # first: a clock jump resets the core, not this pose
         status = self._core.on_pose(PoseSample(odom.stamp_ns * 1e-9, odom.pose, odom.covariance,
-                                               odom.linear_velocity, odom.angular_velocity))
+                                               odom.linear_velocity, odom.angular_velocity,
+                                               received_s=now_ns * 1e-9 if now_ns else None))
         if status is Status.INVALID:
             self._warn.warn("invalid_pose", "non-finite pose: commanding zero")
         elif status is Status.LOST:

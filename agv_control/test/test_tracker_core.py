@@ -211,12 +211,18 @@ def test_latency_compensation_propagates_the_pose_with_its_twist() -> None:
         assert out.error[0] == pytest.approx(out.reference.x - expected_x, abs=1e-12)
 
 
-def test_a_pose_from_far_in_the_future_is_not_trusted() -> None:
+def test_a_pose_stamped_ahead_of_the_clock_times_out_from_its_arrival() -> None:
+    """A node clock that lags its poses (sim time, loaded machine) must not stop the AGV, and a
+    pose stamped far ahead must not keep it driving after the source died."""
     core = line_core(pose_timeout_s=0.25)
-    core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
+    core.on_pose(PoseSample(0.0, np.zeros(3), ZERO_COV, 0.0, 0.0, received_s=0.0))
     core.step(0.0)
-    core.on_pose(sample(10.0, [0.0, 0.0, 0.0]))  # 10 s ahead of the node clock
+    core.on_pose(PoseSample(10.0, np.zeros(3), ZERO_COV, 0.0, 0.0, received_s=0.02))
     out = core.step(0.02)
+    assert out is not None and out.status is Status.TRACKING  # fresh: it just arrived
+    out = core.step(0.26)
+    assert out is not None and out.status is Status.TRACKING
+    out = core.step(0.28)  # 0.26 s after it arrived, 9.7 s before its stamp
     assert out is not None and out.status is Status.STALE and (out.v, out.w) == (0.0, 0.0)
 
 

@@ -507,6 +507,19 @@ def _iter_indexed(path: str, fh: IO[bytes], topics: set[str] | None) -> Iterator
     if summary is None:
         raise _corrupt(path, ValueError("footer without summary"))
     types = {cid: _channel_type(path, ch, summary.schemas) for cid, ch in summary.channels.items()}
+    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+    if _chunks_in_time_order(chunks) and all(c.compression in _DECOMPRESS for c in chunks):
+        want = {cid for cid, ch in summary.channels.items() if topics is None or ch.topic in topics}
+        topic_of = {cid: ch.topic for cid, ch in summary.channels.items()}
+        try:
+            for chunk in chunks:
+                if not want.intersection(chunk.message_index_offsets):
+                    continue
+                for cid, log_ns, pub_ns, data in _chunk_messages(fh, chunk, want):
+                    yield BagMessage(topic_of[cid], types[cid], log_ns, pub_ns, data)
+        except (*errors, struct.error, ValueError) as exc:
+            raise _corrupt(path, exc) from None
+        return
     try:
         for _schema, channel, msg in reader.iter_messages(
                 topics=sorted(topics) if topics is not None else None, log_time_order=True):
@@ -514,6 +527,69 @@ def _iter_indexed(path: str, fh: IO[bytes], topics: set[str] | None) -> Iterator
                              bytes(msg.data))
     except errors as exc:
         raise _corrupt(path, exc) from None
+
+
+def _decompress_zstd(data: bytes, size: int) -> bytes:
+    import zstandard
+
+    return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+
+
+def _decompress_lz4(data: bytes, size: int) -> bytes:
+    import lz4.frame
+
+    return lz4.frame.decompress(data)
+
+
+_DECOMPRESS = {"": lambda data, size: data, "zstd": _decompress_zstd, "lz4": _decompress_lz4}
+_CHUNK_FIXED = struct.Struct("<QQQI")  # message start, end, uncompressed size, crc
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunks_in_time_order(chunks: Sequence[Any]) -> bool:
+    """True when no chunk starts before the previous one ended (a recorder's normal output).
+
+    Then log-time order is chunk order plus a stable sort inside each chunk, and the
+    library's cross-chunk heap merge (a Python comparison per message) is not needed.
+    """
+    return all(b.message_start_time >= a.message_end_time for a, b in zip(chunks, chunks[1:]))
+
+
+def _chunk_messages(fh: IO[bytes], chunk: Any, want: set[int]
+                    ) -> list[tuple[int, int, int, bytes]]:
+    """(channel id, log time, publish time, data) of one chunk's wanted messages, log-time sorted.
+
+    Reads the chunk record at its index offset, checks the uncompressed CRC as the
+    library's validating reader does, and walks the records with ``struct``.
+    """
+    import zlib
+
+    fh.seek(chunk.chunk_start_offset + 9)  # skip opcode + record length
+    body = fh.read(chunk.chunk_length - 9)
+    _start, _end, usize, crc = _CHUNK_FIXED.unpack_from(body, 0)
+    p = _CHUNK_FIXED.size
+    (clen,) = struct.unpack_from("<I", body, p)
+    compression = body[p + 4:p + 4 + clen].decode()
+    p += 4 + clen
+    (rlen,) = struct.unpack_from("<Q", body, p)
+    p += 8
+    data = _DECOMPRESS[compression](body[p:p + rlen], usize)
+    if crc and zlib.crc32(data) != crc:
+        raise ValueError(f"chunk at offset {chunk.chunk_start_offset}: CRC mismatch")
+    out: list[tuple[int, int, int, bytes]] = []
+    q, n = 0, len(data)
+    head, msg_head, msg_op = _RECORD_HEAD, _MESSAGE_HEAD, Opcode.MESSAGE
+    while q < n:
+        op, length = head.unpack_from(data, q)
+        q += 9
+        if op == msg_op:
+            cid, _seq, log_ns, pub_ns = msg_head.unpack_from(data, q)
+            if cid in want:
+                out.append((cid, log_ns, pub_ns, data[q + 22:q + length]))
+        q += length
+    out.sort(key=lambda m: m[1])  # stable: receive order kept for equal log times
+    return out
 
 
 def _generate(path: str, fh: IO[bytes], size: int, topics: set[str] | None,

@@ -487,3 +487,33 @@ def test_summary_of_truncated_copy_reports_it(tmp_path: Path) -> None:
         s = bag_summary(cut)
     assert s["truncated"] and "complete chunk" in s["warning"]
     assert 0 < s["message_count"] < bag_summary(path)["message_count"]
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_chunk_walk_matches_the_mcap_library(tmp_path: Path, compression: str) -> None:
+    """The in-order fast path yields what mcap's own log-time-ordered reader yields."""
+    path = tmp_path / f"fast_{compression}.mcap"
+    with McapWriter(path, chunk_size=2_000, compression=compression) as w:
+        for i in range(300):
+            w.write_message("/joint_states" if i % 3 else "/scan",
+                            make_joints(i) if i % 3 else make_scan(i), 10 * SEC + i * 1_000_000)
+    for topics in (None, ["/scan"]):
+        ours = [(m.topic, m.log_time_ns, m.publish_time_ns, m.data)
+                for m in read_messages(path, topics=topics)]
+        with open(path, "rb") as fh:
+            lib = [(c.topic, m.log_time, m.publish_time, bytes(m.data))
+                   for _, c, m in make_reader(fh).iter_messages(topics=topics, log_time_order=True)]
+        assert ours == lib and len(ours) == (300 if topics is None else 100)
+
+
+def test_chunk_crc_mismatch_is_a_one_line_error(tmp_path: Path) -> None:
+    path = tmp_path / "crc.mcap"
+    with McapWriter(path, chunk_size=2_000, compression="none") as w:
+        for i in range(50):
+            w.write_message("/joint_states", make_joints(i), 10 * SEC + i)
+    raw = bytearray(path.read_bytes())
+    pos = raw.find(b"left_wheel_joint")  # inside the first chunk's uncompressed records
+    raw[pos] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(McapError, match="CRC"):
+        list(read_messages(path))
