@@ -180,12 +180,22 @@ def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
                                np.asarray(world.segments),
                                report.SensorSetup.from_params_file(str(params_file)))
     sim_s = float(run.reference.t[-1] - run.reference.t[0])
+    gaps = {t: float(np.max(np.diff(np.unique(x)))) for t, x in
+            (("/slam/odom", run.slam.t), ("/ground_truth", run.ground_truth.t))}
+    track = mt.tracking_errors(run.reference.t, run.reference.poses, run.ground_truth.t,
+                               run.ground_truth.poses)
+    t_max = float(track.t[np.nanargmax(track.position_m)] - run.reference.t[0])
+    stale = (tmp_path / "logs" / "backstepping_tracker.log").read_text().count("stale_pose")
     table = cpu.table()
     (tmp_path / "cpu.json").write_text(json.dumps({"rate": RATE, "wall_s": wall_s,
                                                    "cpu_percent": table}, indent=2))
-    print(f"\n[{case}] {RATE:g}x, wall {wall_s:.1f} s, reference {sim_s:.1f} s of sim time for a "
-          f"{plan.duration_s:.1f} s trajectory (pauses {sim_s - plan.duration_s:.1f} s)\n"
-          + report.format_summary(m) + "\nCPU [% of one core]: "
+    missed_m = float(np.hypot(*(run.reference.poses[0, :2] - np.asarray(plan.start_pose[:2]))))
+    print(f"\n[{case}] {RATE:g}x, wall {wall_s:.1f} s; /reference_pose recorded over {sim_s:.1f} s "
+          f"of sim time for a {plan.duration_s:.1f} s trajectory, its first message "
+          f"{missed_m:.2f} m along the path (the recorder subscribes after the tracker started)\n"
+          + report.format_summary(m) + f"\ntracking max at {t_max:.1f} s; largest stamp gaps "
+          + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in gaps.items())
+          + f"; tracker stale_pose warnings: {stale}\nCPU [% of one core]: "
           + ", ".join(f"{k} {v:g}" for k, v in sorted(table.items(), key=lambda kv: -kv[1])))
 
     # what was recorded: the SLAM pose in map, the whole trajectory, no reset of the filter

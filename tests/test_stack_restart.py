@@ -13,7 +13,7 @@ While the AGV cruises on the first straight, ekf_slam gets SIGKILL:
   fresh (agv_slam.ekf_node): empty map, robot at its ``initial_*`` parameters — the
   trajectory's start. So the ``map`` frame of the new instance is re-anchored: the pose the
   AGV stood at when the EKF came back *becomes* the start pose, i.e. the new map is the
-  world moved by T = initial ⊕ (true pose at restart)⁻¹ (here a shift of about -1.5 m in x).
+  world moved by T = initial ⊕ (true pose at restart)⁻¹ (here a shift of about -0.8 m in x).
   The test checks exactly that: the new /slam/odom is T applied to the truth (within 3 cm),
   the new landmarks are T applied to the world's rods, and tracking resumes in that frame —
   the AGV drives again and the true pose, moved by T, converges to the reference.

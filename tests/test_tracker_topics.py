@@ -193,8 +193,11 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.02 and np.max(np.abs(e[:, 2])) < 0.05
     # the latched path arrived and starts at the reference's start
     path = path_to_array(probe.messages(cv.TOPIC_REFERENCE_PATH)[-1])
-    first_ref = probe.messages(REF)[0].pose.position
-    assert np.hypot(path[0, 0] - first_ref.x, path[0, 1] - first_ref.y) < 1e-6
+    # (the trajectory's own start: on a loaded machine the probe may match the tracker's
+    # /reference_pose only after the AGV started)
+    start = make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
+                                                   if k != "trajectory"}).start_pose()
+    assert np.hypot(path[0, 0] - start[0], path[0, 1] - start[1]) < 1e-6
     # after the end the AGV stands still where the trajectory ends
     last = odometry_to_planar(probe.messages(GT)[-1])
     assert abs(last.linear_velocity) < 1e-3 and abs(last.angular_velocity) < 1e-3
@@ -236,6 +239,11 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any,
         return bool(cmds) and cmds[-1].twist.linear.x > 0.3
 
     probe.wait_for(cruising, START_TIMEOUT_S, "the tracker driving at cruise speed")
+    import pickle  # DEBUG
+    with open(f"/tmp/trk_loss_{trigger}.pkl", "wb") as fh:
+        pickle.dump({"cmd": [(stamp_s(c), c.twist.linear.x, c.twist.angular.z) for c in probe.messages(CMD)],
+                     "ref": [(stamp_s(m), m.pose.position.x, m.pose.position.y) for m in probe.messages(REF)],
+                     "gt": [(stamp_s(m), m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x) for m in probe.messages(GT)]}, fh)
 
     # run-time gains: accepted when valid, rejected with the reason otherwise
     assert _set_parameter(probe, "k1", 2.5).successful
@@ -259,7 +267,9 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any,
           f"(bound {1e3 * (timeout + 1 / rate):.0f} ms + clock step {1e3 * clock_step:.0f} ms)")
     assert timeout < latency <= timeout + 1.0 / rate + clock_step + 1e-6
     moving_before = [c for c in cmds if stamp_s(c) < stamp_s(first_zero)]
-    assert all(c.twist.linear.x > 0.0 for c in moving_before)  # no early stop either
+    early = [(stamp_s(c), c.twist.linear.x, c.twist.angular.z) for c in moving_before
+             if not c.twist.linear.x > 0.0]
+    assert not early, f"early stop: {early[:5]}, last pose {t_last_pose:.3f}"  # no early stop
 
     # zero is held (published continuously) while the pose stays away
     n_zero = len(probe.received(CMD))
