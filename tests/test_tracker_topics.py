@@ -239,11 +239,6 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any,
         return bool(cmds) and cmds[-1].twist.linear.x > 0.3
 
     probe.wait_for(cruising, START_TIMEOUT_S, "the tracker driving at cruise speed")
-    import pickle  # DEBUG
-    with open(f"/tmp/trk_loss_{trigger}.pkl", "wb") as fh:
-        pickle.dump({"cmd": [(stamp_s(c), c.twist.linear.x, c.twist.angular.z) for c in probe.messages(CMD)],
-                     "ref": [(stamp_s(m), m.pose.position.x, m.pose.position.y) for m in probe.messages(REF)],
-                     "gt": [(stamp_s(m), m.pose.pose.position.x, m.pose.pose.position.y, m.twist.twist.linear.x) for m in probe.messages(GT)]}, fh)
 
     # run-time gains: accepted when valid, rejected with the reason otherwise
     assert _set_parameter(probe, "k1", 2.5).successful

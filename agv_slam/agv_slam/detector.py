@@ -9,10 +9,15 @@ share one signature and one configuration:
 * :func:`detect_cluster` (the default) — adaptive-breakpoint segmentation plus shape
   tests that reject walls, wall ends and box corners.
 
-Beam classes (REP 117): a *hit* is finite with ``min_range_m <= r <= max_range_m``;
-a *far* beam is ``+inf`` or beyond ``max_range_m`` (no return: nothing up to the
-limit, so it lies behind any hit); every other beam (NaN, ``-inf``, negative, below
-``min_range_m``) is *unknown* and ignored. Output points are rod centres [m] in the
+Beam classes (REP 117): a *hit* is a return, finite with ``min_range_m <= r`` and
+not beyond the scan's own ``range_max``; a *far* beam is ``+inf`` or beyond the scan's
+``range_max`` (no return: nothing up to that limit, so it lies at least that far away);
+every other beam (NaN, ``-inf``, negative, below ``min_range_m``) is *unknown* and
+ignored. ``max_range_m`` only limits what is *reported*: hits beyond it still bound
+the objects in front of them. (Cutting the scan there instead turns every surface
+that crosses that range — a box face, a wall — into noise-speckled lone returns
+between "no-return" beams, each one a rod-sized object in front of its neighbours: the
+spurious landmarks of issues 4, 5 and 7.) Output points are rod centres [m] in the
 scan (laser) frame, ordered by bearing.
 """
 
@@ -21,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -59,8 +64,9 @@ class DetectorConfig:
                                   min=0.005, max=1.0)
     min_range_m: float = param(LASER_MIN_RANGE_M, "Beams shorter than this are ignored [m]",
                                min=0.0, max=100.0)
-    max_range_m: float = param(8.0, "Beams longer than this count as no return [m] "
-                               "(rods beyond it are not reported)", min=0.1, max=100.0)
+    max_range_m: float = param(8.0, "Rods farther than this are not reported [m]; longer "
+                               "returns still bound the objects in front of them",
+                               min=0.1, max=100.0)
     laser_frame: str = param(FRAME_LASER, "frame_id expected on /scan; scans in another frame "
                              "are skipped with a warning ('' accepts any frame)")
     width_tolerance_m: float = param(0.015, "Tolerance on the rod width seen in the scan [m] "
@@ -140,25 +146,38 @@ _FAR_M = 1e9
 _MIN_HIT_M = 1e-3
 
 
+class _Scan(NamedTuple):
+    """A scan's ranges [m] classified (see the module docstring)."""
+
+    r: FloatArray
+    hit: npt.NDArray[np.bool_]  # returns, at any range up to the scan's limit
+    far: npt.NDArray[np.bool_]  # no return up to the scan's limit
+    far_range_m: float  # range standing in for a far beam: the scan's limit (or _FAR_M)
+    report_max_m: float  # rods with their surface beyond this are not reported
+
+
 def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
              cfg: DetectorConfig, scan_range_min: float | None, scan_range_max: float | None
-             ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
-    """float64 ranges, hit mask and far mask (see the module docstring)."""
+             ) -> _Scan:
+    """float64 ranges, hit and far masks and the range limits (see the module docstring).
+
+    Without ``scan_range_max`` every finite range is a return and only ``+inf`` is far.
+    """
     r = np.asarray(ranges, dtype=np.float64)
     if r.ndim != 1:
         raise ScanError("bad_ranges", f"ranges must be one-dimensional, got shape {r.shape}")
     if not math.isfinite(angle_min):
         raise ScanError("bad_angles", f"non-finite angle_min {angle_min}")
     check_increment(angle_increment, r.size)
-    lo, hi = max(cfg.min_range_m, _MIN_HIT_M), cfg.max_range_m
+    lo, hi = max(cfg.min_range_m, _MIN_HIT_M), math.inf
     if scan_range_min is not None and math.isfinite(scan_range_min):
         lo = max(lo, scan_range_min)
     if scan_range_max is not None and math.isfinite(scan_range_max) and scan_range_max > lo:
-        hi = min(hi, scan_range_max)
+        hi = float(scan_range_max)
     far = r > hi  # +inf included, NaN excluded
     hit = r >= lo
     hit &= ~far
-    return r, hit, far
+    return _Scan(r, hit, far, min(hi, _FAR_M), min(cfg.max_range_m, hi))
 
 
 def _half_angle(r_front: FloatArray, radius: float) -> FloatArray:
@@ -223,21 +242,23 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
       landmarks); here beams linked by range steps below ``spike_merge_gap_m`` form an
       object, and an object no wider than the rod (``width_tolerance_m``) containing a
       spike gives one landmark over all its beams;
-    * a no-return neighbour (+inf, or beyond the range limit) made the difference
-      undefined or depended on the driver's filler value; here it counts as +inf
-      (behind anything). Unknown neighbours (NaN, below min range) never fire, and up
-      to ``max_skipped_beams`` of them inside a rod are bridged when merging.
+    * a no-return neighbour (+inf, or beyond the scan's ``range_max``) made the
+      difference undefined or depended on the driver's filler value; here it stands at
+      the scan's limit (nothing nearer), so a surface just short of that limit does not
+      spike. Returns beyond ``max_range_m`` keep their range (only spikes beyond it are
+      dropped). Unknown neighbours (NaN, below min range) never fire, and up to
+      ``max_skipped_beams`` of them inside a rod are bridged when merging.
 
     Left as in the paper (so the cluster method is the default): a one-sided spike
     at any depth step — wall ends, box corners, door frames — is a landmark too.
     """
-    r, hit, far = _prepare(ranges, angle_min, angle_increment, cfg, scan_range_min,
-                           scan_range_max)
+    r, hit, far, far_range, report_max = _prepare(ranges, angle_min, angle_increment, cfg,
+                                                  scan_range_min, scan_range_max)
     n = r.size
     if n < 2 or not hit.any():
         return np.zeros((0, 2))
     rr = np.where(hit, r, np.nan)
-    rr[far] = _FAR_M
+    rr[far] = far_range
     step = rr[1:] - rr[:-1]  # r[i+1] - r[i]; NaN next to unknown beams (never fires)
     t1 = cfg.spike_one_side_threshold_m
     spike = np.zeros(n, dtype=bool)
@@ -245,6 +266,7 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     spike[1:] |= step < -t1  # left side
     spike[1:-1] |= step[1:] - step[:-1] > cfg.spike_threshold_m  # both sides
     spike &= hit
+    spike &= r <= report_max
     f = np.flatnonzero(spike)
     if f.size == 0:
         return np.zeros((0, 2))
@@ -276,6 +298,9 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
         keep[1:] = (first[1:] != first[:-1]) | (last[1:] != last[:-1])
         first, last = first[keep], last[keep]
     r_mean = _segment_means(hit_r, first, last)
+    near = r_mean <= report_max
+    if not near.all():
+        first, last, r_mean = first[near], last[near], r_mean[near]
     bearing = angle_min + (0.5 * angle_increment) * (first + last)
     spacing = np.full(first.size, angle_increment)
     return _rod_centres(r_mean, last - first + 1, bearing, spacing, cfg.rod_radius_m)
@@ -299,11 +324,15 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
        ``max_skipped_beams`` unknown beams between) are one segment when
        ``|r_i - r_j| <= cluster_gap_m + min(r_i, r_j)·sin(Δφ)/sin(λ - Δφ)`` — a gap
        proportional to range (adaptive breakpoint, λ = ``cluster_breakpoint_angle_rad``).
-    2. A segment must stand in front of both neighbouring beams: each neighbour is a
-       far (no-return) beam or a hit farther away. A segment at the scan edge, or whose
-       neighbour is hidden by too many unknown beams, is rejected (its extent is unknown).
+    2. A segment must stand in front of both neighbouring beams by more than the gap:
+       each neighbour is a hit farther away (a return beyond ``max_range_m`` counts) or
+       a far (no-return) beam, which stands at the scan's ``range_max`` — a surface
+       ending within the gap of that limit may go on unseen and is no object. A segment
+       at the scan edge, or whose neighbour is hidden by too many unknown beams, is
+       rejected (its extent is unknown).
     3. Width: the rod's angular diameter 2·asin(R/(r+R)) must cover the segment's first
-       to last beam and fit between its two neighbours, within ``width_tolerance_m``.
+       to last beam and fit between its two neighbours, within ``width_tolerance_m``;
+       a segment whose mean range is beyond ``max_range_m`` is not reported.
     4. Wall ends: a surface seen below λ breaks into short segments whose nearest one
        (at the wall's end) stands in front of both neighbours; a candidate whose edge
        point and the next two hits on a side are collinear (the middle one within
@@ -317,8 +346,8 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     0.5° scan hits a 5 cm rod with one beam at most, so the centre's lateral error is
     uniform over ±R there (RMS R/√3 ≈ 1.4 cm) whatever the estimator.
     """
-    r, hit, far = _prepare(ranges, angle_min, angle_increment, cfg, scan_range_min,
-                           scan_range_max)
+    r, hit, far, far_range, report_max = _prepare(ranges, angle_min, angle_increment, cfg,
+                                                  scan_range_min, scan_range_max)
     ratio = breakpoint_ratio(angle_increment, cfg.cluster_breakpoint_angle_rad)
     known = hit | far
     n = r.size
@@ -332,12 +361,12 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     hp = np.zeros(m + 2, dtype=bool)
     if m == n:  # no unknown beams (the usual case)
         kp[1:-1] = np.arange(n)
-        np.minimum(r, _FAR_M, out=rp[1:-1])
+        np.minimum(r, far_range, out=rp[1:-1])  # far beams stand at the scan's limit
         hp[1:-1] = hit
     else:
         kidx = np.flatnonzero(known)
         kp[1:-1] = kidx
-        np.minimum(r[kidx], _FAR_M, out=rp[1:-1])
+        np.minimum(r[kidx], far_range, out=rp[1:-1])
         hp[1:-1] = hit[kidx]
     kp[0], kp[-1] = kp[1] - 1, kp[-2] + 1
     rp[0] = rp[-1] = -1.0
@@ -346,6 +375,7 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     gap = np.minimum(rp[1:], rp[:-1])
     gap *= ratio
     gap += cfg.cluster_gap_m
+    gap[0] = gap[-1] = math.inf  # the pads: never in front of anything
     cut = np.abs(step) > gap
     cut |= ~hp[1:]
     cut |= ~hp[:-1]
@@ -353,9 +383,11 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
         cut |= (kp[1:] - kp[:-1]) > cfg.max_skipped_beams + 1
     s = np.flatnonzero(hp[1:-1] & cut[:-1]) + 1  # segment starts (padded indices)
     e = np.flatnonzero(hp[1:-1] & cut[1:]) + 1  # segment ends
-    # 2. in front of both neighbours (a hit neighbour in another segment is > gap away)
-    ok = step[s - 1] < 0.0
-    ok &= step[e] > 0.0
+    # 2. in front of both neighbours by more than the gap: for a hit neighbour the same as
+    # being cut from it; a far one stands at the scan's limit, so a surface ending just
+    # short of the limit (it may go on unseen) is not an object in front of "nothing"
+    ok = step[s - 1] < -gap[s - 1]
+    ok &= step[e] > gap[e]
     if m < n:  # the neighbour must not hide behind too many unknown beams
         ok &= (kp[s] - kp[s - 1] <= cfg.max_skipped_beams + 1)
         ok &= (kp[e + 1] - kp[e] <= cfg.max_skipped_beams + 1)
@@ -370,17 +402,19 @@ def detect_cluster(ranges: npt.ArrayLike, angle_min: float, angle_increment: flo
     outer = kp[e + 1] - kp[s - 1]
     ok = (ke - ks) * angle_increment <= rod + tol
     ok &= outer * angle_increment >= rod - tol
+    r_mean = _segment_means(rp, s, e)
+    ok &= r_mean <= report_max
     # 4. wall ends: is the hit beyond each edge on the line through its two neighbours?
     if cfg.cluster_line_tolerance_m > 0.0:
         wall = _on_line(rp, hp, kp, angle_increment, cfg.cluster_line_tolerance_m,
                         np.concatenate((e + 1, s - 1)))
         ok &= ~(wall[:s.size] | wall[s.size:])
     if not ok.all():
-        s, e, ks, ke, outer = s[ok], e[ok], ks[ok], ke[ok], outer[ok]
+        s, e, ks, ke, outer, r_mean = s[ok], e[ok], ks[ok], ke[ok], outer[ok], r_mean[ok]
         if s.size == 0:
             return np.zeros((0, 2))
     # 5. centres; spacing at a lone beam: half its neighbours' span (unknown beams skipped)
-    return _rod_centres(_segment_means(rp, s, e), e - s + 1,
+    return _rod_centres(r_mean, e - s + 1,
                         angle_min + (0.5 * angle_increment) * (ks + ke),
                         (0.5 * angle_increment) * outer, cfg.rod_radius_m)
 
