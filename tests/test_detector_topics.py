@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from agv_msgs_py.conversions import landmark_array_to_points, make_scan, stamp_to_ns
 from ament_index_python.packages import get_package_share_directory
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -23,6 +22,7 @@ from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import LaserScan
 
 from agv_msgs_py import conventions as cv
+from agv_msgs_py.conversions import landmark_array_to_points, make_scan, stamp_to_ns
 
 pytestmark = pytest.mark.integration
 

@@ -9,13 +9,7 @@ best-effort, state reliable, maps and paths transient-local).
 
 from __future__ import annotations
 
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_sensor_data,
-)
+from typing import Any
 
 # --- topics (defaults; every node lets them be remapped) -------------------------
 TOPIC_CMD_VEL = "/cmd_vel"
@@ -44,45 +38,16 @@ LEFT_WHEEL_JOINT = "left_wheel_joint"
 RIGHT_WHEEL_JOINT = "right_wheel_joint"
 
 # --- QoS (REP 2003) ----------------------------------------------------------------
-#: Sensor streams (/scan): best effort, keep last 5, volatile.
-SENSOR_QOS: QoSProfile = qos_profile_sensor_data
-
-#: Commands and state (/cmd_vel, /joint_states, odometry, landmarks): reliable.
-RELIABLE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-#: Maps, paths, world markers: reliable + transient-local so late joiners and
-#: recorders still receive the last message.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-
-#: /clock, as rosbag2's player and Gazebo publish it (rclpy's TimeSource
-#: subscribes best-effort, depth 1).
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-#: Default QoS per well-known topic, for recorders and players.
-TOPIC_QOS: dict[str, QoSProfile] = {
-    TOPIC_SCAN: SENSOR_QOS,
-    TOPIC_CLOCK: CLOCK_QOS,
-    TOPIC_SLAM_PATH: RELIABLE_QOS,
-    TOPIC_REFERENCE_PATH: LATCHED_QOS,
-    TOPIC_WORLD_MARKERS: LATCHED_QOS,
-}
+# The profiles live in agv_msgs_py.qos (which imports rclpy); they are re-exported here
+# lazily so that pure cores can import topic, frame and joint names from this module
+# without importing rclpy.
+_QOS_NAMES = ("SENSOR_QOS", "RELIABLE_QOS", "LATCHED_QOS", "CLOCK_QOS", "TOPIC_QOS",
+              "qos_for_topic")
 
 
-def qos_for_topic(topic: str) -> QoSProfile:
-    """Return the stack's QoS profile for a topic (reliable if not special)."""
-    return TOPIC_QOS.get(topic, RELIABLE_QOS)
+def __getattr__(name: str) -> Any:
+    if name in _QOS_NAMES:
+        from agv_msgs_py import qos
+
+        return getattr(qos, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

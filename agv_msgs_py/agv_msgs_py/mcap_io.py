@@ -553,7 +553,7 @@ def _chunks_in_time_order(chunks: Sequence[Any]) -> bool:
     Then log-time order is chunk order plus a stable sort inside each chunk, and the
     library's cross-chunk heap merge (a Python comparison per message) is not needed.
     """
-    return all(b.message_start_time >= a.message_end_time for a, b in zip(chunks, chunks[1:]))
+    return all(b.message_start_time >= a.message_end_time for a, b in zip(chunks, chunks[1:], strict=False))
 
 
 def _chunk_messages(fh: IO[bytes], chunk: Any, want: set[int]

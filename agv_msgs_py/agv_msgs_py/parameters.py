@@ -12,7 +12,8 @@ never clamping silently. Model: nav2 Regulated Pure Pursuit's parameter handler.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Generic, TypeVar
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
 
 from rcl_interfaces.msg import (
     FloatingPointRange,

@@ -30,10 +30,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from agv_msgs_py.conventions import FRAME_LASER
-from agv_msgs_py.robot import LASER_MIN_RANGE_M, ROD_DIAMETER_M
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_msgs_py.conventions import FRAME_LASER
+from agv_msgs_py.robot import LASER_MIN_RANGE_M, ROD_DIAMETER_M
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -142,6 +142,8 @@ def check_increment(angle_increment: float, n_ranges: int) -> None:
 
 #: Stand-in for +inf in range arithmetic (keeps inf - inf out of the hot path) [m].
 _FAR_M = 1e9
+#: Largest finite float: only +inf is beyond it.
+_MAX_FLOAT = float(np.finfo(np.float64).max)
 #: Shortest range ever taken as a return (0 is a common "invalid" filler) [m].
 _MIN_HIT_M = 1e-3
 
@@ -174,7 +176,7 @@ def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
         lo = max(lo, scan_range_min)
     if scan_range_max is not None and math.isfinite(scan_range_max) and scan_range_max > lo:
         hi = float(scan_range_max)
-    far = r > hi  # +inf included, NaN excluded
+    far = r > min(hi, _MAX_FLOAT)  # +inf included, NaN excluded
     hit = r >= lo
     hit &= ~far
     return _Scan(r, hit, far, min(hi, _FAR_M), min(cfg.max_range_m, hi))
@@ -257,7 +259,7 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     n = r.size
     if n < 2 or not hit.any():
         return np.zeros((0, 2))
-    rr = np.where(hit, r, np.nan)
+    rr = np.where(hit, np.minimum(r, far_range), np.nan)  # huge returns: no precision loss
     rr[far] = far_range
     step = rr[1:] - rr[:-1]  # r[i+1] - r[i]; NaN next to unknown beams (never fires)
     t1 = cfg.spike_one_side_threshold_m

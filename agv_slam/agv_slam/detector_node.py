@@ -18,6 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from sensor_msgs.msg import LaserScan
+
 from agv_msgs_py.conventions import (
     SENSOR_QOS,
     TOPIC_LANDMARKS,
@@ -27,10 +31,6 @@ from agv_msgs_py.conventions import (
 from agv_msgs_py.conversions import ConversionError, make_landmark_array, scan_ranges
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
-from geometry_msgs.msg import PoseArray
-from rclpy.node import Node
-from sensor_msgs.msg import LaserScan
-
 from agv_slam.detector import DetectorConfig, ScanError, detect_landmarks, validate_scan
 
 NODE_NAME = "landmark_detector"

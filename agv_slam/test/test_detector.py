@@ -14,6 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agv_msgs_py.config import ConfigError, config_from_mapping
 from agv_msgs_py.geometry import transform_points
 from agv_slam.detector import (
     DetectorConfig,
@@ -23,10 +27,6 @@ from agv_slam.detector import (
     detect_spike,
     validate_scan,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from agv_msgs_py.config import ConfigError, config_from_mapping
 
 N_BEAMS = 361
 INC = math.pi / 360.0  # 0.5 deg

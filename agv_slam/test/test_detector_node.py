@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from agv_msgs_py.conversions import landmark_array_to_points, make_scan, stamp_to_ns
 from agv_slam.detector import DetectorConfig, ScanError
 from agv_slam.detector_node import beam_problems, landmarks_from_scan

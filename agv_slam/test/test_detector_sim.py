@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+
 from agv_hw_sim.lidar import (
     LidarConfig,
     beam_angles,

@@ -1,0 +1,62 @@
+"""QoS profiles of the stack (REP 2003); re-exported by :mod:`agv_msgs_py.conventions`."""
+
+from __future__ import annotations
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from agv_msgs_py.conventions import (
+    TOPIC_CLOCK,
+    TOPIC_REFERENCE_PATH,
+    TOPIC_SCAN,
+    TOPIC_SLAM_PATH,
+    TOPIC_WORLD_MARKERS,
+)
+
+#: Sensor streams (/scan): best effort, keep last 5, volatile.
+SENSOR_QOS: QoSProfile = qos_profile_sensor_data
+
+#: Commands and state (/cmd_vel, /joint_states, odometry, landmarks): reliable.
+RELIABLE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Maps, paths, world markers: reliable + transient-local so late joiners and
+#: recorders still receive the last message.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: /clock, as rosbag2's player and Gazebo publish it (rclpy's TimeSource
+#: subscribes best-effort, depth 1).
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Default QoS per well-known topic, for recorders and players.
+TOPIC_QOS: dict[str, QoSProfile] = {
+    TOPIC_SCAN: SENSOR_QOS,
+    TOPIC_CLOCK: CLOCK_QOS,
+    TOPIC_SLAM_PATH: RELIABLE_QOS,
+    TOPIC_REFERENCE_PATH: LATCHED_QOS,
+    TOPIC_WORLD_MARKERS: LATCHED_QOS,
+}
+
+
+def qos_for_topic(topic: str) -> QoSProfile:
+    """Return the stack's QoS profile for a topic (reliable if not special)."""
+    return TOPIC_QOS.get(topic, RELIABLE_QOS)
