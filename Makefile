@@ -15,9 +15,9 @@ SOURCES := $(shell find $(PKGS) -name '*.py' -o -name 'setup.cfg' -o -name 'pack
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 # Everything runs inside the venv and the colcon install space.
-ENV := source $(VENV)/bin/activate && source install/setup.bash &&
+ENV := set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u &&
 
-.PHONY: all venv build test test-fast demo report bench soak params-doc lint clean
+.PHONY: all venv build test test-fast demo report bench soak sample-bag params-doc lint clean
 all: build
 
 $(VENV)/.stamp: requirements.txt
@@ -34,8 +34,8 @@ install/.stamp: $(VENV)/.stamp $(SOURCES)
 build: install/.stamp
 
 test: build
-	$(ENV) python -m pytest $(PYTEST_ARGS); rc=$$?; \
-	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
+	$(ENV) python -m pytest $(PYTEST_ARGS) || { rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; fi; exit $$rc; }
 
 test-fast: build
 	$(ENV) python -m pytest -m "not integration and not slow" $(PYTEST_ARGS)
@@ -55,6 +55,10 @@ BAG ?= out/demo/demo.mcap
 OUT ?= out/report
 report: build
 	$(ENV) python bringup/report.py $(BAG) --out $(OUT)
+
+# Re-make bags/demo_loop.mcap (the sample recording) with the command documented in bags/.
+sample-bag: build
+	bash bags/make_sample.sh
 
 params-doc: build
 	$(ENV) python bringup/param_reference.py --write

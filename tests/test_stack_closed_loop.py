@@ -44,9 +44,12 @@ import supervisor as sv  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-#: Sim seconds per wall second. 2.5x keeps every node below ~35 % of a core on an idle 2-core
-#: machine (see the CPU table this test prints); the demo itself runs at 1.5x.
-RATE = 2.5
+#: Sim seconds per wall second (the demo runs at 1.5x). Every node stays below ~30 % of a core
+#: at 2.5x (the CPU table this test prints), but on a loaded machine ekf_slam then sometimes
+#: publishes /slam/odom late: the tracker's 0.5 s (sim) pose_timeout is 200 ms of wall time at
+#: 2.5x, and a stale pause stops the AGV past its paused reference (~10 cm of "tracking
+#: error"). 2.0x gives it 250 ms.
+RATE = 2.0
 START_TIMEOUT_S = 60.0  # wall: each node up and data flowing, on a loaded machine
 
 FIGURE_EIGHT = {"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0,
@@ -192,7 +195,9 @@ def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
     missed_m = float(np.hypot(*(run.reference.poses[0, :2] - np.asarray(plan.start_pose[:2]))))
     print(f"\n[{case}] {RATE:g}x, wall {wall_s:.1f} s; /reference_pose recorded over {sim_s:.1f} s "
           f"of sim time for a {plan.duration_s:.1f} s trajectory, its first message "
-          f"{missed_m:.2f} m along the path (the recorder subscribes after the tracker started)\n"
+          f"{missed_m:.2f} m along the path"
+          + (" (the recorder subscribed after the AGV started)" if missed_m > 0.01 else "")
+          + "\n"
           + report.format_summary(m) + f"\ntracking max at {t_max:.1f} s; largest stamp gaps "
           + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in gaps.items())
           + f"; tracker stale_pose warnings: {stale}\nCPU [% of one core]: "

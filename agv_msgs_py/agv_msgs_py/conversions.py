@@ -174,6 +174,17 @@ def make_path(stamp: Time | int, frame_id: str, poses2d: npt.ArrayLike,
     return path
 
 
+def path_from_poses(stamp: Time | int, frame_id: str, poses: Sequence[PoseStamped]) -> Path:
+    """nav_msgs/Path from already-built PoseStamped messages (no per-pose rebuild).
+
+    For publishers that keep a long path: build each PoseStamped once when it is
+    appended (:func:`make_pose_stamped`) and publish the list at the path rate.
+    """
+    path = Path(header=make_header(stamp, frame_id))
+    path.poses = list(poses)
+    return path
+
+
 def path_to_array(msg: Path) -> FloatArray:
     """nav_msgs/Path → (N, 3) array of (x, y, yaw)."""
     if not msg.poses:

@@ -13,8 +13,9 @@ Beam classes (REP 117): a *hit* is a return, finite with ``min_range_m <= r`` an
 not beyond the scan's own ``range_max``; a *far* beam is ``+inf`` or beyond the scan's
 ``range_max`` (no return: nothing up to that limit, so it lies at least that far away);
 every other beam (NaN, ``-inf``, negative, below ``min_range_m``) is *unknown* and
-ignored. ``max_range_m`` only limits what is *reported*: hits beyond it still bound
-the objects in front of them. (Cutting the scan there instead turns every surface
+ignored, and so is a lone far beam between two hits (a dropout: on a surface, it would
+make the return beside it look like an object in front of nothing). ``max_range_m``
+only limits what is *reported*: hits beyond it still bound the objects in front of them. (Cutting the scan there instead turns every surface
 that crosses that range — a box face, a wall — into noise-speckled lone returns
 between "no-return" beams, each one a rod-sized object in front of its neighbours: the
 spurious landmarks of issues 4, 5 and 7.) Output points are rod centres [m] in the
@@ -179,6 +180,11 @@ def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
     far = r > min(hi, _MAX_FLOAT)  # +inf included, NaN excluded
     hit = r >= lo
     hit &= ~far
+    if r.size >= 3 and far.any():  # a lone no-return between two returns: a dropout
+        lone = far[1:-1] & hit[:-2]
+        lone &= hit[2:]
+        if lone.any():
+            far[1:-1] &= ~lone
     return _Scan(r, hit, far, min(hi, _FAR_M), min(cfg.max_range_m, hi))
 
 
@@ -272,7 +278,8 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     f = np.flatnonzero(spike)
     if f.size == 0:
         return np.zeros((0, 2))
-    if not (hit | far).all():
+    some_unknown = not (hit | far).all()
+    if some_unknown:
         # unknown beams take the last known range (bridging at most max_skipped_beams)
         idx = np.arange(n)
         last_known = np.maximum.accumulate(np.where(hit | far, idx, 0))
@@ -289,6 +296,8 @@ def detect_spike(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     run_end = np.concatenate((brk, [n - 1]))
     j = np.searchsorted(run_start, f, side="right") - 1
     a, b = run_start[j], run_end[j]
+    if some_unknown:  # a run ends at its last hit, not on the unknown beams it bridged
+        b = np.maximum.accumulate(np.where(hit, idx, 0))[b]
     hit_r = np.where(linkable, rr, 0.0)
     r_mean = _segment_means(hit_r, a, b)
     span = (b - a) * angle_increment

@@ -30,7 +30,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import PoseArray
+from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -55,7 +55,8 @@ from agv_msgs_py.conversions import (
     make_landmark_array,
     make_landmark_markers,
     make_odometry,
-    make_path,
+    make_pose_stamped,
+    path_from_poses,
     stamp_to_ns,
     wheel_state,
 )
@@ -96,7 +97,9 @@ class EkfSlamNode(Node):
         self._warner = ThrottledWarner(self)
         self._map_gate = MapPublishGate(1.0 / cfg.publish_rate_hz)
         self._resets = 0
-        self._path: deque[tuple[int, np.ndarray]] = deque(maxlen=cfg.path_max_length)
+        # (pose, PoseStamped) per stored path pose: each message is built once, when the
+        # pose is appended, so publishing /slam/path costs one list copy, not 2000 builds.
+        self._path: deque[tuple[np.ndarray, PoseStamped]] = deque(maxlen=cfg.path_max_length)
         self._last: PoseEstimate | None = None
         self._pub_odom = self.create_publisher(Odometry, TOPIC_SLAM_ODOM,
                                                qos_for_topic(TOPIC_SLAM_ODOM))
@@ -169,17 +172,15 @@ class EkfSlamNode(Node):
     def _remember(self, est: PoseEstimate) -> None:
         self._last = est
         spacing = self._binding.config.path_min_spacing_m
-        if not self._path or float(np.hypot(*(est.pose[:2] - self._path[-1][1][:2]))) >= spacing:
-            self._path.append((est.stamp_ns, est.pose.copy()))
+        if not self._path or float(np.hypot(*(est.pose[:2] - self._path[-1][0][:2]))) >= spacing:
+            self._path.append((est.pose.copy(), make_pose_stamped(est.stamp_ns, FRAME_MAP, est.pose)))
 
     def _on_timer(self) -> None:
         if self._last is None:
             return
         stamp = self._last.stamp_ns
         if self._path:
-            stamps = [t for t, _ in self._path]
-            poses = np.array([p for _, p in self._path])
-            self._pub_path.publish(make_path(stamp, FRAME_MAP, poses, stamps))
+            self._pub_path.publish(path_from_poses(stamp, FRAME_MAP, [m for _, m in self._path]))
         pts, covs = self._pipe.landmark_map()
         self._pub_markers.publish(make_landmark_markers(
             stamp, FRAME_MAP, pts, covs, n_sigma=self._binding.config.marker_n_sigma,

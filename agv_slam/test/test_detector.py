@@ -310,6 +310,76 @@ def test_scan_range_limits_narrow_the_configured_ones():
 
 
 @pytest.mark.parametrize("method", METHODS)
+def test_a_surface_crossing_max_range_is_not_cut_into_rods(method):
+    # Issues 4/5/7: a wall face at ~8 m, seen nearly head-on, with sigma = 1 cm noise.
+    # Cutting the scan at max_range_m made every return just short of 8 m a lone hit
+    # between "no-return" beams, i.e. a rod-sized object in front of nothing.
+    scene = Scene().wall(8.0, -3.0, 8.0, 3.0).rod(3.0, 0.5)
+    cfg = DetectorConfig(method=method, max_range_m=8.0)
+    rng = np.random.default_rng(3)
+    r, _ = cast(scene)
+    for _ in range(20):
+        pts = detect_landmarks(noisy(r, 0.01, rng), ANGLE_MIN, INC, cfg, scan_range_max=20.0)
+        tp, fp, err = match(pts, scene.rod_xy)
+        assert (tp, fp) == (1, 0)
+        assert err[0] < 0.02
+
+
+def test_a_rod_beyond_max_range_in_front_of_a_far_wall_is_not_reported():
+    scene = Scene().rod(8.5, 0.0).rod(4.0, -1.0).wall(12.0, -9.0, 12.0, 9.0)
+    r, _ = cast(scene)
+    for method in METHODS:
+        pts = detect_landmarks(r, ANGLE_MIN, INC, DetectorConfig(method=method, max_range_m=8.0),
+                               scan_range_max=20.0)
+        assert pts.shape == (1, 2) and pts[0, 0] == pytest.approx(4.0, abs=0.03)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_surface_at_the_scans_own_range_limit_gives_no_rods(method):
+    # The sensor's range_max cuts the same way: beyond it is "no return" for real, so a
+    # return within the gap (cluster) / the one-sided threshold (spike) of that limit may be
+    # a surface that goes on unseen and is not reported.
+    scene = Scene().wall(7.0, -3.0, 7.0, 3.0).rod(3.0, 0.5)
+    rng = np.random.default_rng(4)
+    r, _ = cast(scene)
+    cfg = DetectorConfig(method=method, max_range_m=10.0)
+    for _ in range(20):
+        noisy_r = noisy(r, 0.01, rng)
+        noisy_r[noisy_r > 7.0] = np.inf  # a 7 m sensor
+        pts = detect_landmarks(noisy_r, ANGLE_MIN, INC, cfg, scan_range_max=7.0)
+        tp, fp, _ = match(pts, scene.rod_xy)
+        assert (tp, fp) == (1, 0)
+
+
+def test_cluster_a_rod_well_short_of_the_scan_limit_in_front_of_no_return_is_kept():
+    scene = Scene().rod(4.0, 0.0)  # nothing behind: both neighbours are no-return beams
+    r, _ = cast(scene, max_range=7.0)
+    pts = detect_cluster(r, ANGLE_MIN, INC, DetectorConfig(max_range_m=10.0), scan_range_max=7.0)
+    assert pts.shape == (1, 2) and pts[0, 0] == pytest.approx(4.0, abs=0.02)
+    # 6.8 m: within the gap (5 cm + 5.3 % of 6.8 m = 41 cm) of the 7 m limit: ambiguous
+    r, _ = cast(Scene().rod(6.8, 0.0), max_range=7.0)
+    assert detect_cluster(r, ANGLE_MIN, INC, DetectorConfig(max_range_m=10.0),
+                          scan_range_max=7.0).shape == (0, 2)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_lone_dropout_on_a_wall_does_not_make_a_rod(method):
+    scene = Scene().box(0.0, 0.0, 6.0, 8.0).rod(2.0, -0.5)  # a closed room: no wall ends
+    r, ids = cast(scene)
+    wall = np.flatnonzero(ids == -1)
+    bad = r.copy()
+    bad[wall[100]] = bad[wall[102]] = np.inf  # wall[101] alone between two dropouts
+    bad[wall[200]] = np.inf
+    rod = np.flatnonzero(ids == 0)
+    bad[rod[-1] + 1] = np.inf  # a dropout right next to the rod: the next beam decides
+    pts = detect_landmarks(bad, ANGLE_MIN, INC, DetectorConfig(method=method),
+                           scan_range_max=20.0)
+    tp, fp, err = match(pts, scene.rod_xy)
+    assert (tp, fp) == (1, 0)
+    assert err[0] < 0.01
+
+
+@pytest.mark.parametrize("method", METHODS)
 def test_empty_and_all_invalid_scans_give_no_landmarks(method):
     cfg = DetectorConfig(method=method)
     for r in (np.zeros(0), np.full(361, np.inf), np.full(361, np.nan), np.full(361, -np.inf)):

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from agv_control.trajectories import make_trajectory
 from agv_hw_sim.lidar import (
     LidarConfig,
     beam_angles,
@@ -116,3 +117,65 @@ def test_precision_recall_and_centre_error_on_the_default_world(method):
         assert precision >= 0.99
     else:
         assert precision >= 0.5  # the paper's rule also fires at box corners and wall ends
+
+
+def soak_poses(n_loop: int, n_wander: int, seed: int) -> np.ndarray:
+    """Robot poses: n_loop along the demo trajectory, n_wander perturbed like the soak.
+
+    The soak AGV wanders up to 0.8 m off the path under CPU load: lateral offsets uniform
+    in ±0.8 m and heading errors in ±20° about random path samples.
+    """
+    path = make_trajectory("rounded_rectangle").sample_path(0.05)
+    loop = path[np.linspace(0, len(path) - 1, n_loop).astype(int)]
+    rng = np.random.default_rng(seed)
+    base = path[rng.integers(0, len(path), n_wander)]
+    lateral = rng.uniform(-0.8, 0.8, n_wander)
+    wander = base + np.column_stack([-np.sin(base[:, 2]) * lateral,
+                                     np.cos(base[:, 2]) * lateral,
+                                     np.radians(rng.uniform(-20.0, 20.0, n_wander))])
+    return np.vstack([loop, wander])
+
+
+def test_cluster_reports_no_box_face_or_corner_over_2000_default_world_scans():
+    # Issues 4/5/7: the EKF mapped landmarks on the box face x = 8.2 (8 m from the start
+    # pose) and along the hall walls, wherever a surface crossed the detector's 8 m cut.
+    # Measured with the fix: 0 false detections in 10 000 such scans (also 0 with
+    # max_range_m = 20 m, every box corner and face in range); before it ~0.7 per 100.
+    world = default_world()
+    lidar = LidarConfig()
+    cfg = DetectorConfig()
+    angles = beam_angles(lidar)
+    rods = world.rods[:, :2]
+    rng = np.random.default_rng(2024)
+    false_pos = n_scans = 0
+    seen: dict[int, int] = {}
+    found: dict[int, int] = {}
+    near_errors = []
+    for pose in soak_poses(1000, 1000, seed=5):
+        sensor = sensor_pose_in_map(pose, lidar)
+        ranges = simulate_scan(world, pose, lidar, rng)
+        pts = transform_points(sensor, detect_landmarks(
+            ranges, float(angles[0]), lidar.resolution_rad, cfg,
+            scan_range_min=lidar.min_range_m, scan_range_max=lidar.max_range_m))
+        n_scans += 1
+        dist = np.hypot(pts[:, None, 0] - rods[None, :, 0], pts[:, None, 1] - rods[None, :, 1])
+        nearest = dist.argmin(axis=1) if len(pts) else np.zeros(0, dtype=int)
+        d_min = dist.min(axis=1) if len(pts) else np.zeros(0)
+        false_pos += int(np.count_nonzero(d_min > 0.3))
+        for k in detectable_rods(world, sensor, lidar, cfg.max_range_m):
+            if math.hypot(*(rods[k] - sensor[:2])) > 5.0:
+                continue
+            seen[k] = seen.get(k, 0) + 1
+            hit = (nearest == k) & (d_min <= 0.1)
+            if hit.any():
+                found[k] = found.get(k, 0) + 1
+                near_errors.append(float(d_min[hit].min()))
+    per_rod = {k: found.get(k, 0) / n for k, n in seen.items() if n >= 20}
+    print(f"\n{n_scans} scans: {false_pos} false detections; recall at <= 5 m per rod "
+          f"min {min(per_rod.values()):.3f} over {len(per_rod)} rods; centre error median "
+          f"{np.median(near_errors) * 100:.2f} cm")
+    assert n_scans == 2000
+    assert false_pos <= 1  # <= 1 in 2000 scans
+    assert len(per_rod) >= 12  # most of the 16 rods come within 5 m
+    assert min(per_rod.values()) >= 0.95
+    assert np.median(near_errors) <= 0.01
