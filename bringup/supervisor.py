@@ -426,6 +426,23 @@ class Supervisor:
         self._log(f"started {spec.name} (pid {proc.proc.pid}): {' '.join(proc.argv)}")
         return proc
 
+    def restart(self, name: str) -> NodeProcess:
+        """Start node ``name`` again (after it died or was stopped) and wait for its topics.
+
+        The other nodes keep running; the supervisor watches the new process from now on.
+        """
+        spec = next((s for s in self.specs if s.name == name), None)
+        if spec is None:
+            raise KeyError(f"no node named {name!r} in this stack")
+        old = self.processes.get(name)
+        if old is not None and old.alive:
+            old.stop(grace_s=5.0)
+        self._stopping.discard(name)
+        self.exit_codes.pop(name, None)
+        proc = self.launch(spec)
+        self.wait_for_graph(spec)
+        return proc
+
     def start(self) -> None:
         """Start every node in order, each once the previous one's topics are up."""
         for spec in self.specs:

@@ -138,10 +138,7 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
 
         # --- restart it with its stack parameters ---------------------------------------------
         t_restart = stamp_s(probe.messages(GT)[-1])
-        sup._stopping.discard("ekf_slam")  # the supervisor watches the new process again
-        sup.exit_codes.pop("ekf_slam", None)
-        sup.launch(ekf_spec)
-        sup.wait_for_graph(ekf_spec)
+        sup.restart("ekf_slam")  # the supervisor watches the new process from now on
 
         def new_odom() -> list[Any]:
             return [m for m in probe.messages(ODOM) if stamp_s(m) > t_restart]
