@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agv_msgs_py.ros_run import param_literal
+
 BRINGUP_DIR = Path(__file__).resolve().parent
 DEFAULT_PARAMS_FILE = BRINGUP_DIR / "stack.yaml"
 
@@ -67,15 +69,6 @@ class TopicTimeout(StackError):
         self.missing = list(missing)
 
 
-def param_literal(value: Any) -> str:
-    """A Python value as a ``-p name:=value`` literal (YAML syntax, as rcl parses it)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(param_literal(v) for v in value) + "]"
-    if isinstance(value, str):
-        return value if value else "''"
-    return repr(value)
 
 
 @dataclass(frozen=True)

@@ -28,17 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from agv_msgs_py.conventions import qos_for_topic
-from agv_msgs_py.ros_run import loopback_environment, resolve_executable
-
-
-def _param_literal(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(_param_literal(v) for v in value) + "]"
-    if isinstance(value, str):
-        return value if value else "''"
-    return repr(value)
+from agv_msgs_py.ros_run import loopback_environment, param_literal, resolve_executable
 
 
 class NodeProcess:
@@ -58,7 +48,7 @@ class NodeProcess:
         if params_file:
             args += ["--params-file", str(params_file)]
         for k, v in (params or {}).items():
-            args += ["-p", f"{k}:={_param_literal(v)}"]
+            args += ["-p", f"{k}:={param_literal(v)}"]
         for a, b in (remaps or {}).items():
             args += ["-r", f"{a}:={b}"]
         self.args = args

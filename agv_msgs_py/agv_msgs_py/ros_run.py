@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
@@ -54,6 +55,17 @@ def resolve_executable(package: str, executable: str) -> str:
         raise ExecutableNotFound(
             f"no executable '{executable}' in package '{package}' (found: {found})")
     return path
+
+
+def param_literal(value: Any) -> str:
+    """A Python value as a ``-p name:=value`` literal (YAML syntax, as rcl parses it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(param_literal(v) for v in value) + "]"
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
 
 
 def loopback_environment(base: Mapping[str, str] | None = None,
