@@ -1,18 +1,20 @@
 """Soak: the whole stack for 10 minutes of wall time at 5x real time, repeated laps.
 
     python bench/soak.py [--duration 600] [--rate 5] [--window 60] [--out out/soak]
-        [--params-file bringup/stack.yaml] [--no-record] [--keep-bag] [--domain-id N]
+        [--params-file bringup/stack.yaml] [--no-record] [--keep-bag] [--keep-timeouts]
+        [--domain-id N]
 
 Brings up the demo's stack (bringup/supervisor.py default stack, bringup/stack.yaml:
 record, agv_sim, landmark_detector, ekf_slam, backstepping_tracker, each its own process
 over DDS on loopback) with the simulator at ``--rate`` x real time and the tracker on the
 demo loop with enough laps that the trajectory outlasts the run. The stack's sim-time
 deadlines (ekf_slam ``detection_latency_s``, the tracker's ``pose_timeout_s``) are tuned for
-the demo's 1.5x and kept as they are (at 5x a detection 20 ms late on the wall clock is
-then dropped and a pose 100 ms late stops the AGV); ``--scale-timeouts`` multiplies them by
-``rate / 1.5`` for the demo's wall-time slack — which makes ekf_slam propagate ``rate / 1.5``
-times more uncommitted joint states per estimate (its cost is O(detection_latency_s x
-joint-state rate)). Every ``--window`` wall
+the demo's 1.5x; by default they (and agv_sim's ``cmd_timeout_s``) are multiplied by
+``rate / 1.5`` so the run keeps the demo's wall-time slack — a soak tests endurance, not
+the margins, which the fault tests cover. ``--keep-timeouts`` leaves them as in the stack:
+at 5x a pose 100 ms late on the wall clock then stops the AGV, trajectory time pauses
+while the AGV coasts, and on resume it is ahead of the paused reference (|e1| up to
+0.9 m measured, with reverse commands the sim saturates). Every ``--window`` wall
 seconds it samples, from outside:
 
 * **RSS and CPU per node** (``/proc/<pid>/status`` VmRSS, utime + stime);
@@ -354,10 +356,12 @@ def build_specs(args: argparse.Namespace, stack: dict[str, dict[str, Any]], bag:
         "ekf_slam": dict(initial),
         "backstepping_tracker": {"laps": laps},
     }
-    if args.scale_timeouts:
+    if not args.keep_timeouts:
         # Same wall-time slack as the demo at DEMO_RATE: sim-time deadlines scale with rate.
         k = max(1.0, args.rate / DEMO_RATE)
         slam = stack.get("ekf_slam", {})
+        sim = stack.get("agv_sim", {})
+        overrides["agv_sim"]["cmd_timeout_s"] = round(k * float(sim.get("cmd_timeout_s", 0.5)), 4)
         overrides["ekf_slam"]["detection_latency_s"] = round(
             k * float(slam.get("detection_latency_s", 0.1)), 4)
         overrides["backstepping_tracker"]["pose_timeout_s"] = round(
@@ -398,7 +402,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         bag.unlink()
     specs, traj_s = build_specs(args, stack, bag)
     overrides = {s.name: {k: v for k, v in s.params.items()
-                          if k in ("detection_latency_s", "pose_timeout_s", "laps",
+                          if k in ("detection_latency_s", "pose_timeout_s", "laps", "cmd_timeout_s",
                                    "real_time_factor")} for s in specs}
     sampler = Sampler(np.asarray(rods, dtype=float))
     report: dict[str, Any] = {"duration_wall_s": args.duration, "rate": args.rate,
@@ -551,9 +555,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--out", default="out/soak")
     ap.add_argument("--params-file", default=str(sv.DEFAULT_PARAMS_FILE))
     ap.add_argument("--no-record", action="store_true", help="leave the recorder out")
-    ap.add_argument("--scale-timeouts", action="store_true",
-                    help="scale the stack's sim-time detection_latency_s / pose_timeout_s by "
-                         "rate / 1.5 (the demo's wall-time slack); default: as in the stack")
+    ap.add_argument("--keep-timeouts", action="store_true",
+                    help="keep the stack's sim-time detection_latency_s / pose_timeout_s / "
+                         "cmd_timeout_s (default: scaled by rate / 1.5, the demo's wall slack)")
     ap.add_argument("--keep-bag", action="store_true", help="keep <out>/soak.mcap")
     ap.add_argument("--domain-id", type=int, default=None)
     return ap.parse_args(argv)
