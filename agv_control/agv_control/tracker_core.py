@@ -9,8 +9,10 @@ Per control tick (``step(now_s)``) the core decides between
 * ``stale`` / ``invalid`` / ``lost`` — pose older than ``pose_timeout_s``, non-finite,
   or covariance trace above ``max_pose_covariance_trace``: zero at once (safety stop;
   the drive's own acceleration limit decelerates). **Trajectory time pauses** while
-  not tracking, so when the pose is good again the AGV resumes from the reference
-  where it stopped (no jump ahead). On resume the reference itself restarts from rest:
+  not tracking (no reference running away from a blind AGV). When the pose is good
+  again, trajectory time first moves forward to the AGV's along-track position (it
+  coasted until the drive stopped it, so it stands ahead of the paused reference;
+  resuming there would back it up), then the reference restarts from rest:
   trajectory time runs at a rate λ(t) = ½(1 − cos(πt/T)) rising to 1 with
   T = π·V_r/(2·ramp_accel_m_s2) — the reference (λ·V_r, λ·ω_r) is still a unicycle
   motion, so the Lyapunov argument holds, and it accelerates no harder than the
@@ -288,6 +290,13 @@ class _StepState(NamedTuple):
     ramp_s: float | None
     ramp_t: float
     hold_s: float
+    resync: bool
+
+
+#: How far ahead of the paused reference a resume looks for the AGV [s of trajectory time].
+RESYNC_WINDOW_S = 10.0
+#: Trajectory-time resolution of that search [s].
+RESYNC_STEP_S = 0.01
 
 
 class TrackerCore:
@@ -305,6 +314,7 @@ class TrackerCore:
         self._ramp_s: float | None = None  # resume ramp duration T (None: no ramp)
         self._ramp_t = 0.0  # time into the resume ramp [s]
         self._hold_s = 1.0 / config.rate_hz  # expected hold of a command [s]
+        self._resync = False  # on resume: move tau to the AGV's along-track position
         self._new_pose = False  # on_pose() was called since the last command
         self._undo: _StepState | None = None  # state before the last command (re-solve)
 
@@ -345,17 +355,18 @@ class TrackerCore:
         self._ramp_s = None
         self._ramp_t = 0.0
         self._hold_s = 1.0 / self.config.rate_hz
+        self._resync = False
         self._new_pose = False
         self._undo = None
 
     # --- step state (for re-solving an instant) ---
     def _save(self) -> _StepState:
         return _StepState(self._last_step_s, self._start_at_s, self._tau, self._cmd,
-                          self._ramp_s, self._ramp_t, self._hold_s)
+                          self._ramp_s, self._ramp_t, self._hold_s, self._resync)
 
     def _restore(self, st: _StepState) -> None:
         (self._last_step_s, self._start_at_s, self._tau, self._cmd, self._ramp_s,
-         self._ramp_t, self._hold_s) = st
+         self._ramp_t, self._hold_s, self._resync) = st
 
     def _hold_estimate_s(self, dt: float) -> float:
         """Expected hold h of the command about to go out [s] (feedforward at t + ½h).
@@ -381,10 +392,29 @@ class TrackerCore:
         """Tracking interrupted: the next resume restarts the reference from rest."""
         if self._start_at_s is None or self._tau <= 0.0:
             return
+        self._resync = True
         v_r = self.trajectory.sample(self._tau).v
         if v_r > 0.0:
             self._ramp_s = max(math.pi * v_r / (2.0 * self.config.ramp_accel_m_s2), 1e-3)
             self._ramp_t = 0.0
+
+    def _resync_to(self, pose: npt.NDArray[np.float64]) -> None:
+        """On resume, move trajectory time forward to the AGV's along-track position.
+
+        While the pose was stale the AGV kept its last command until the drive's timeout
+        and brakes stopped it, so it stands *ahead* of the paused reference; resuming
+        there would drive it backwards (e1 < 0). The reference resumes instead at the
+        point of the next ``RESYNC_WINDOW_S`` of trajectory nearest to the AGV (forward
+        only, so a closed loop never jumps to another lap).
+        """
+        self._resync = False
+        end = min(self.trajectory.duration_s, self._tau + RESYNC_WINDOW_S)
+        if end <= self._tau:
+            return
+        ts = np.arange(self._tau, end, RESYNC_STEP_S)
+        xy = self.trajectory.sample_many(ts)[:, :2]
+        d2 = (xy[:, 0] - pose[0]) ** 2 + (xy[:, 1] - pose[1]) ** 2
+        self._tau = float(ts[int(np.argmin(d2))])
 
     def _pose_status(self, now_s: float) -> tuple[Status, float | None]:
         if self._pose_problem is not None:
@@ -439,6 +469,8 @@ class TrackerCore:
         if now_s < self._start_at_s:
             self._cmd = (0.0, 0.0)
             return self._output(0.0, 0.0, Status.START_DELAY, None, 1.0, age, dt)
+        if self._resync and self._pose is not None:
+            self._resync_to(self._pose.pose)
         step = min(dt, now_s - self._start_at_s)
         lam_mid = self._time_rate(self._ramp_t + 0.5 * step)  # λ over the past interval
         self._ramp_t += step

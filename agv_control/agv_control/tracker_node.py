@@ -29,7 +29,8 @@ that jumps back restarts the trajectory. Trajectory time starts at the first val
 (+ ``start_delay_s``) and **pauses** while the pose is stale (older than
 ``pose_timeout_s``), non-finite, or lost (covariance trace above
 ``max_pose_covariance_trace``): the AGV gets zero at once and, when the pose is good
-again, resumes from the reference where it stopped. After the trajectory the command
+again, resumes from the point of the reference nearest to where it stopped (forward
+only). After the trajectory the command
 brakes to zero within the acceleration limits and stays zero.
 
 Gains k1, k2, k3 and the limits can be changed at run time (negative or non-finite

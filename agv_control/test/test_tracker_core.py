@@ -176,6 +176,31 @@ def test_stale_pose_stops_at_once_pauses_and_resumes_without_jump() -> None:
     assert np.all(np.diff(taus) > 0) and taus[1] - paused < 0.01 * DT
 
 
+def test_resume_resynchronizes_to_an_agv_that_coasted_ahead() -> None:
+    """While the pose was stale the AGV coasted on: it resumes there, never backwards."""
+    core = line_core()
+    t = 0.0
+    for _ in range(200):  # cruising on the reference
+        out = core.step(t)
+        assert out is not None
+        core.on_pose(sample(t, out.reference.pose, out.reference.v, out.reference.w))
+        t = round(t + DT, 9)
+    while (out := core.step(t)) is not None and out.status is Status.TRACKING:
+        t = round(t + DT, 9)
+    assert out is not None and out.status is Status.STALE
+    ref_paused = core.trajectory.sample(core._tau)  # noqa: SLF001 - the paused reference
+    # the AGV is 0.3 m further along the line than the paused reference, at rest
+    ahead = ref_paused.pose + np.array([0.3 * math.cos(ref_paused.theta),
+                                        0.3 * math.sin(ref_paused.theta), 0.0])
+    t = round(t + DT, 9)
+    core.on_pose(sample(t, ahead, 0.0, 0.0))
+    out = core.step(t)
+    assert out is not None and out.status is Status.TRACKING
+    assert abs(out.error[0]) < 0.01 and abs(out.error[1]) < 1e-6  # e1 ≈ 0: no backing up
+    assert out.v >= 0.0
+    assert core.trajectory.sample(core._tau).x == pytest.approx(ahead[0], abs=0.01)  # noqa: SLF001
+
+
 def test_non_finite_and_lost_poses_stop_immediately() -> None:
     core = line_core(max_pose_covariance_trace=0.5)
     core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
