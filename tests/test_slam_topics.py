@@ -19,7 +19,7 @@ from nav_msgs.msg import Odometry
 
 from agv_msgs_py import conventions as cv
 from agv_msgs_py.conversions import make_twist, odometry_to_planar
-from agv_msgs_py.mcap_io import bag_summary, deserialize, read_messages
+from agv_msgs_py.mcap_io import deserialize, read_messages
 from agv_slam.detector import DetectorConfig
 from agv_slam.evaluation import demo_trajectory, lap_config
 from agv_slam.offline import replay
@@ -103,8 +103,12 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     assert lms and len(lms[-1].poses) >= 4
 
     # --- slam_offline on the recorded bag ------------------------------------------------
-    summary = bag_summary(bag)
-    assert summary["counts"].get(cv.TOPIC_JOINT_STATES, 0) >= len(common)
+    # The recorder is a separate subscriber that may join a little later than the probe:
+    # every matched stamp from its first recorded joint state on must be in the bag.
+    recorded = {m.publish_time_ns for m in read_messages(bag, [cv.TOPIC_JOINT_STATES])}
+    assert recorded, "the bag holds no joint states"
+    inside = [t for t in common if min(recorded) <= t <= max(recorded)]
+    assert len(inside) >= 500 and all(t in recorded for t in inside)
     cfg = lap_config(detection_latency_s=0.3)
     for source in ("bag", "scan"):
         out = tmp_path / f"offline_{source}.mcap"
