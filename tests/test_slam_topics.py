@@ -31,6 +31,8 @@ DRIVE_S = 24.0  # sim time driven: the first straight, a corner, most of the nex
 START_TIMEOUT_S = 40.0  # wall: process start + discovery on a loaded machine
 SLAM_PARAMS = {"use_sim_time": True, "initial_x_m": 0.0, "initial_y_m": -3.0,
                "initial_yaw_rad": 0.0, "detection_latency_s": 0.3}
+RECORDED = (cv.TOPIC_JOINT_STATES, cv.TOPIC_SCAN, cv.TOPIC_LANDMARKS, cv.TOPIC_SLAM_ODOM,
+            cv.TOPIC_GROUND_TRUTH)
 
 
 def _planar(msgs: list[Odometry]) -> dict[int, np.ndarray]:
@@ -55,8 +57,7 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     cmd = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
     recorder = launch("agv_hw_sim", "record", params={
         "use_sim_time": True, "output": str(bag),
-        "topics": [cv.TOPIC_JOINT_STATES, cv.TOPIC_SCAN, cv.TOPIC_LANDMARKS,
-                   cv.TOPIC_SLAM_ODOM, cv.TOPIC_GROUND_TRUTH]})
+        "topics": list(RECORDED)})
     slam = launch("agv_slam", "ekf_slam", params=SLAM_PARAMS)
     detector = launch("agv_slam", "landmark_detector", params={"use_sim_time": True})
     # The sim starts the clock: first wait until the recorder, the detector and ekf_slam
@@ -69,6 +70,12 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     sim = launch("agv_hw_sim", "agv_sim", params={"real_time_factor": RTF, "cmd_timeout_s": 2.0,
                                                    "seed": 4})
     probe.wait_for_count(cv.TOPIC_SLAM_ODOM, 1, START_TIMEOUT_S)
+    # The AGV stands still until the recorder receives every topic (it subscribes after
+    # discovering the publishers, which takes a while on a loaded machine): the bag then
+    # starts at rest at the initial pose, where slam_offline starts too.
+    probe.wait_for(lambda: all(f"first message on {t}" in recorder.log_text()
+                               for t in RECORDED),
+                   START_TIMEOUT_S, "the recorder receiving every topic")
 
     traj = demo_trajectory()
     t0 = _sim_time(probe)
@@ -118,7 +125,8 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
             p = odometry_to_planar(deserialize(bm))
             off[p.stamp_ns] = p.pose
         both = sorted(set(off) & set(live))
-        assert len(both) >= 0.95 * len(live)
+        live_in_bag = [t for t in live if min(recorded) <= t <= max(recorded)]
+        assert len(both) >= 0.95 * len(live_in_bag) and len(both) >= 500
         diff = np.array([np.hypot(*(off[t][:2] - live[t][:2])) for t in both])
         assert diff.max() <= 0.01, (source, diff.max())
         print(f"offline ({source}): max |offline - live| = {diff.max() * 1000:.2f} mm, "

@@ -37,7 +37,8 @@ class RecordConfig:
                                   "(wall clock), bounding what a SIGKILL can lose; 0 = only "
                                   "when chunk_size_bytes is reached [s]", min=0.0, max=3600.0,
                                   read_only=True)
-    discovery_period_s: float = param(0.5, "Period of the topic-graph poll for new topics [s]",
+    discovery_period_s: float = param(0.5, "Period of the topic-graph poll for new topics "
+                                      "(wall clock) [s]",
                                       min=0.05, max=60.0, read_only=True)
 
     def __post_init__(self) -> None:

@@ -2,7 +2,7 @@
 
 Subscribes with ``raw=True`` (CDR bytes, no deserialization) to the ``topics``
 parameter or, if empty, to every topic it discovers (graph polled every
-``discovery_period_s``), and writes them with :class:`agv_msgs_py.mcap_io.McapWriter`.
+``discovery_period_s`` of wall time), and writes them with :class:`agv_msgs_py.mcap_io.McapWriter`.
 
 * QoS: the stack's profile for the topic (``conventions.qos_for_topic``), adapted to the
   publishers on the graph as rosbag2 does: best-effort if any publisher is best-effort,
@@ -26,6 +26,7 @@ import sys
 import time
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -70,7 +71,10 @@ class RecordNode(Node):
         self._counts: dict[str, int] = {}
         self._last_flush = time.monotonic()
         self._discover()
-        self._timer = self.create_timer(cfg.discovery_period_s, self._on_timer)
+        # Graph polling and flushing are wall-clock chores: a steady-clock timer keeps them
+        # running with use_sim_time:=true before /clock starts and after it stops.
+        self._timer = self.create_timer(cfg.discovery_period_s, self._on_timer,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         what = ", ".join(self._wanted) if self._wanted else "every discovered topic"
         self.get_logger().info(f"recording {what} to {self.path}")
 
@@ -123,6 +127,8 @@ class RecordNode(Node):
             self._warn.warn("write", f"cannot write a message on {topic}: {exc}")
             return
         self._counts[topic] += 1
+        if self._counts[topic] == 1:
+            self.get_logger().info(f"first message on {topic}")
         self._maybe_flush()
 
     def _maybe_flush(self) -> None:
