@@ -138,6 +138,7 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
 
         # --- restart it with its stack parameters ---------------------------------------------
         t_restart = stamp_s(probe.messages(GT)[-1])
+        here = odometry_to_planar(probe.messages(GT)[-1]).pose  # where the AGV stands
         sup.restart("ekf_slam")  # the supervisor watches the new process from now on
 
         def new_odom() -> list[Any]:
@@ -152,8 +153,12 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
         assert sup.unclean_stops() == []
 
     gt = {stamp_to_ns(m.header.stamp): odometry_to_planar(m).pose for m in probe.messages(GT)}
+    # The new ekf_slam starts while the AGV stands at ``here``: the tracker cannot move it
+    # before the first new /slam/odom. The probe may see that first estimate late (its
+    # subscription matches the new publisher after DDS discovery, ~1-2 s of wall time on a
+    # loaded machine, while the tracker may already drive), so the fresh start is checked
+    # through the frame it implies: every new estimate is T applied to the truth.
     first_new = odometry_to_planar(new_odom()[0])
-    here = gt[first_new.stamp_ns]
     world_in_new_map = compose(initial, inverse(here))  # T: world -> new map frame
     new = [odometry_to_planar(m) for m in new_odom()]
     err = np.array([np.hypot(*(o.pose[:2] - compose(world_in_new_map, gt[o.stamp_ns])[:2]))
@@ -178,8 +183,9 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
     print(f"\nekf_slam killed at x = {x_kill:.2f} m: reference paused {1e3 * latency:.0f} ms "
           f"(sim) after the last /slam/odom (bound {1e3 * (pose_timeout_s + period_s):.0f} ms "
           f"+ clock step {1e3 * clock_step_s:.0f} ms); AGV at {v0:.2f} m/s stood still after "
-          f"{t_stop:.2f} s\nrestarted: first estimate {np.round(first_new.pose, 4)} (initial "
-          f"{initial}), true pose {np.round(here, 3)}: new map = world moved by "
+          f"{t_stop:.2f} s\nrestarted at true pose {np.round(here, 3)} (initial {initial}); first "
+          f"estimate received {np.round(first_new.pose, 4)} at sim "
+          f"{first_new.stamp_ns * 1e-9 - t_restart:.2f} s after the restart: new map = world moved by "
           f"{np.round(world_in_new_map, 3)}; |new odom - T(truth)| max {1e3 * err.max():.1f} mm;"
           f" {len(lm)} new landmarks, max {1e3 * (lm_err.max() if lm.size else math.nan):.1f} "
           f"mm from T(rods); reference moved {moved:.2f} m; tracking in the new frame, last "
@@ -191,10 +197,13 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
                                         + SCHEDULING_SLACK_S)
     # ... then the drive's 2 m/s^2 wheel-rim deceleration limit plus its 50 ms lag
     assert t_stop <= latency + v0 / 2.0 + 0.25
-    # fresh start at the initial-pose parameters, far from where the AGV really is
-    assert np.hypot(*(first_new.pose[:2] - initial[:2])) < 0.01
-    assert abs(first_new.pose[2] - initial[2]) < 0.01
+    # fresh start at the initial-pose parameters, far from where the AGV really is:
+    # estimates received while it still stood there are the initial pose itself
     assert np.hypot(*(here[:2] - initial[:2])) > 0.5
+    at_rest = [o for o in new if o.stamp_ns in gt
+               and np.hypot(*(gt[o.stamp_ns][:2] - here[:2])) < 1e-3]
+    for o in at_rest:
+        assert np.hypot(*(o.pose[:2] - initial[:2])) < 0.01 and abs(o.pose[2] - initial[2]) < 0.01
     # a consistent SLAM in the re-anchored map frame
     assert err.size > 20 * RESUMED_S and err.max() < 0.03
     near = lm_err < 0.3  # the new map's rods (not box corners taken for one)
