@@ -20,10 +20,28 @@ from ros_harness import NodeProcess, TopicProbe  # noqa: E402
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+class _NextDomain:
+    """Domain IDs 1..100 in turn across this pytest session (domain_coordinator's own
+    selector restarts at 1 for every reservation). A test never inherits the DDS state
+    the previous test left in its domain: participant ports and shared-memory segments of
+    killed processes, whose reuse delayed discovery between a new probe and a new agv_sim
+    by seconds (measured: 1 run in 4 of three test files in a row)."""
+
+    def __init__(self) -> None:
+        self._value = 0
+
+    def __call__(self) -> int:
+        self._value += 1
+        return (self._value - 1) % 100 + 1
+
+
+_DOMAINS = _NextDomain()
+
+
 @pytest.fixture
 def ros_domain() -> Iterator[int]:
     """A ROS_DOMAIN_ID reserved for this test (domain_coordinator), exported to children."""
-    with reserve_domain_id() as did:
+    with reserve_domain_id(_DOMAINS) as did:
         old = os.environ.get("ROS_DOMAIN_ID")
         os.environ["ROS_DOMAIN_ID"] = str(did)
         try:

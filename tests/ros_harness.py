@@ -27,8 +27,15 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from agv_msgs_py.conventions import qos_for_topic
+from agv_msgs_py.conventions import qos_for_topic, with_depth
 from agv_msgs_py.ros_run import loopback_environment, param_literal, resolve_executable
+
+#: Subscription queue depth of the probe (a test recorder).
+PROBE_DEPTH = 1000
+#: Wall time a loaded 2-core machine may add before a node's callback runs (measured:
+#: 10-15 ms beyond the exact bound in about 1 run in 10). Timing bounds stated in sim time
+#: add this × the real-time factor: the sim clock runs on while a process waits for a core.
+SCHEDULING_SLACK_WALL_S = 0.04
 
 
 class NodeProcess:
@@ -135,7 +142,10 @@ class TopicProbe:
                 ch.items.append(Received(time.monotonic(), msg))
                 self._cond.notify_all()
 
-        self.node.create_subscription(msg_type, topic, cb, qos or qos_for_topic(topic))
+        # A deep queue: a probe that stalls on a loaded machine must not lose messages
+        # a reliable publisher still holds (depth does not affect QoS matching).
+        self.node.create_subscription(msg_type, topic, cb,
+                                      qos or with_depth(qos_for_topic(topic), PROBE_DEPTH))
 
     def messages(self, topic: str) -> list[Any]:
         with self._cond:

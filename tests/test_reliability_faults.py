@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from ros_harness import SCHEDULING_SLACK_WALL_S
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
@@ -75,7 +76,11 @@ def cruising(probe: Any, v: float = 0.3) -> bool:
 
 def test_killed_nodes_brake_the_agv_and_restarted_nodes_rejoin(launch: Any, probe: Any) -> None:
     procs = start_stack(launch, probe)
-    probe.wait_for(lambda: cruising(probe), START_TIMEOUT_S + 30.0, "the AGV cruising on the SLAM pose")
+    # ... seen by the probe on /cmd_vel and on /ground_truth (its own DDS discovery of
+    # agv_sim may lag behind the other nodes')
+    probe.wait_for(lambda: cruising(probe) and bool(probe.messages(GT))
+                   and probe.messages(GT)[-1].twist.twist.linear.x > 0.3,
+                   START_TIMEOUT_S + 30.0, "the AGV cruising on the SLAM pose")
 
     # --- ekf_slam killed -------------------------------------------------------------
     n_cmd = len(probe.messages(CMD))
@@ -103,7 +108,8 @@ def test_killed_nodes_brake_the_agv_and_restarted_nodes_rejoin(launch: Any, prob
     print(f"\nekf_slam killed: zero command {1e3 * latency:.0f} ms (sim) after the last pose "
           f"(bound {1e3 * (POSE_TIMEOUT_S + 1 / RATE_HZ):.0f} ms + clock step "
           f"{1e3 * clock_step:.0f} ms); AGV at {v0:.2f} m/s standing still {t_stop:.2f} s after it")
-    assert POSE_TIMEOUT_S < latency <= POSE_TIMEOUT_S + 1.0 / RATE_HZ + clock_step + 1e-6
+    slack = SCHEDULING_SLACK_WALL_S * RTF
+    assert POSE_TIMEOUT_S < latency <= POSE_TIMEOUT_S + 1.0 / RATE_HZ + clock_step + slack
     # braking: the drive's 2 m/s^2 wheel-rim limit plus its 50 ms lag
     assert t_stop <= POSE_TIMEOUT_S + 1.0 / RATE_HZ + clock_step + v0 / 2.0 + 0.25
     assert all(p.alive for n, p in procs.items() if n != "ekf_slam")

@@ -57,7 +57,8 @@ GT, ODOM, REF, CMD = (cv.TOPIC_GROUND_TRUTH, cv.TOPIC_SLAM_ODOM, cv.TOPIC_REFERE
 #: Sim seconds a loaded machine may add to the tracker's reaction: the sim's clock runs on
 #: while the tracker process waits for a core (100 ms of wall time at 2.5x). On an idle
 #: machine the reaction is within pose_timeout + one control period + one clock step
-#: (measured 510 ms for 545 ms), the bound tests/test_reliability_faults.py asserts.
+#: (measured 510 ms for 545 ms), the bound tests/test_reliability_faults.py asserts
+#: (there with ros_harness.SCHEDULING_SLACK_WALL_S).
 SCHEDULING_SLACK_S = 0.1 * RATE
 RESUMED_S = 15.0  # sim seconds of tracking after the restart
 SETTLED_S = 10.0  # ... of which the last 5 s must be back on the reference

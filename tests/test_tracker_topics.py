@@ -34,6 +34,7 @@ from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from ros_harness import SCHEDULING_SLACK_WALL_S
 
 from agv_control.trajectories import make_trajectory
 from agv_control.trigger import BURST
@@ -260,7 +261,7 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any,
     clock_step = MIN_TICK_S * rtf  # agv_sim advances /clock in MIN_TICK_S wall ticks
     print(f"{trigger}: zero command {1e3 * latency:.1f} ms (sim) after the last pose "
           f"(bound {1e3 * (timeout + 1 / rate):.0f} ms + clock step {1e3 * clock_step:.0f} ms)")
-    assert timeout < latency <= timeout + 1.0 / rate + clock_step + 1e-6
+    assert timeout < latency <= timeout + 1.0 / rate + clock_step + SCHEDULING_SLACK_WALL_S * rtf
     moving_before = [c for c in cmds if stamp_s(c) < stamp_s(first_zero)]
     early = [(stamp_s(c), c.twist.linear.x, c.twist.angular.z) for c in moving_before
              if not c.twist.linear.x > 0.0]

@@ -7,7 +7,8 @@ bag's log times scaled by ``rate`` (:mod:`agv_hw_sim.play_core`); with
 with ``use_sim_time:=true`` — play itself always runs on wall time. ``loop`` starts
 again at the end (``/clock`` then jumps back to the bag's start, as with
 ``ros2 bag play --loop --clock``); ``topics`` selects topics. Publisher QoS per topic
-from ``conventions.qos_for_topic`` (latched topics transient-local).
+from ``conventions.qos_for_topic`` (latched topics transient-local), with a queue of
+``PLAY_QUEUE_DEPTH`` so a subscriber that stalls during a fast replay loses nothing.
 
 Exit codes: 0 when the bag has been played (not looping); 1 with a one-line error for
 a missing or corrupt file; 2 for a bad parameter. A truncated file plays its readable
@@ -28,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 
 from agv_hw_sim.play_core import PlayConfig, playback_events
 from agv_msgs_py.config import ConfigError
-from agv_msgs_py.conventions import CLOCK_QOS, TOPIC_CLOCK, qos_for_topic
+from agv_msgs_py.conventions import CLOCK_QOS, TOPIC_CLOCK, qos_for_topic, with_depth
 from agv_msgs_py.conversions import ns_to_stamp
 from agv_msgs_py.mcap_io import (
     BagMessage,
@@ -42,6 +43,8 @@ from agv_msgs_py.node_runtime import run_node
 from agv_msgs_py.parameters import ConfigBinding
 
 #: At the end: wait this long at most for reliable subscribers to acknowledge [s] ...
+#: Publisher queue depth (replaying at ``rate`` 4 is a 200 Hz joint-state burst).
+PLAY_QUEUE_DEPTH = 100
 DRAIN_TIMEOUT_S = 5.0
 #: ... and this long for best-effort ones to read the last samples [s].
 DRAIN_LINGER_S = 0.3
@@ -77,7 +80,8 @@ class PlayNode(Node):
                             f"{', '.join(cfg.topics or summary['topics']) or 'any topic'}")
         self.topics = selected
         self._pubs: dict[str, Any] = {
-            t: self.create_publisher(message_class(in_bag[t]), t, qos_for_topic(t))
+            t: self.create_publisher(message_class(in_bag[t]), t,
+                                     with_depth(qos_for_topic(t), PLAY_QUEUE_DEPTH))
             for t in selected
         }
         self._clock_pub = (self.create_publisher(Clock, TOPIC_CLOCK, CLOCK_QOS)

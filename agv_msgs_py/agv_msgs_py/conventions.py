@@ -42,7 +42,7 @@ RIGHT_WHEEL_JOINT = "right_wheel_joint"
 # lazily so that pure cores can import topic, frame and joint names from this module
 # without importing rclpy.
 _QOS_NAMES = ("SENSOR_QOS", "RELIABLE_QOS", "LATCHED_QOS", "CLOCK_QOS", "TOPIC_QOS",
-              "qos_for_topic")
+              "qos_for_topic", "with_depth")
 
 
 def __getattr__(name: str) -> Any:

@@ -60,3 +60,14 @@ TOPIC_QOS: dict[str, QoSProfile] = {
 def qos_for_topic(topic: str) -> QoSProfile:
     """Return the stack's QoS profile for a topic (reliable if not special)."""
     return TOPIC_QOS.get(topic, RELIABLE_QOS)
+
+
+def with_depth(profile: QoSProfile, depth: int) -> QoSProfile:
+    """``profile`` with a queue of at least ``depth`` (KEEP_LAST); the rest unchanged.
+
+    Depth is not part of QoS matching. Bursty publishers (``play`` at ``rate`` > 1) and
+    test recorders use a deeper queue so that a reliable reader that stalls briefly
+    still gets every message instead of losing the overwritten ones.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(profile.depth, depth),
+                      reliability=profile.reliability, durability=profile.durability)
