@@ -37,7 +37,7 @@ build: install/.stamp
 # (pytest-rerunfailures; reruns are listed in the summary). Override with PYTEST_RERUNS=0.
 PYTEST_RERUNS ?= 1
 test: build
-	$(ENV) python -m pytest --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
+	$(ENV) python -m pytest -rfER --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; fi; exit $$rc; }
 
 test-fast: build

@@ -33,7 +33,7 @@ from agv_msgs_py.ros_run import loopback_environment, param_literal, resolve_exe
 #: Subscription queue depth of the probe (a test recorder).
 PROBE_DEPTH = 1000
 #: Wall time a loaded 2-core machine may add before a node's callback runs (measured:
-#: 10-15 ms beyond the exact bound in about 1 run in 10). Timing bounds stated in sim time
+#: 10-15 ms beyond the exact bound in 1 of 8 runs). Timing bounds stated in sim time
 #: add this × the real-time factor: the sim clock runs on while a process waits for a core.
 SCHEDULING_SLACK_WALL_S = 0.04
 
