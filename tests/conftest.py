@@ -92,3 +92,16 @@ def pytest_runtest_makereport(item: pytest.Item, call: Any) -> Iterator[None]:
     outcome = yield
     rep = outcome.get_result()
     setattr(item, "rep_" + rep.when, rep)
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    """Why each rerun test failed the first time (pytest-rerunfailures shows only that it
+    was rerun): the crash line, so flaky tests leave a trace in CI logs."""
+    reruns = terminalreporter.stats.get("rerun", [])
+    if not reruns:
+        return
+    terminalreporter.section("why tests were rerun")
+    for rep in reruns:
+        crash = getattr(rep.longrepr, "reprcrash", None)
+        why = crash.message if crash is not None else str(rep.longrepr).splitlines()[-1:]
+        terminalreporter.line(f"{rep.nodeid} ({rep.when}): {str(why)[:600]}")
