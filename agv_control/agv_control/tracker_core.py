@@ -80,6 +80,7 @@ from agv_control.trigger import TRIGGERS, ControlTrigger
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
+from agv_msgs_py.geometry import unicycle_arc
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -260,18 +261,6 @@ class TrackerOutput:
     pose_age_s: float | None
     dt_s: float = 0.0  # interval since the previous command (0 for the first) [s]
     refined: bool = False  # re-solved the previous command's instant with a fresher pose
-
-
-def propagate_unicycle(pose: FloatArray, v: float, w: float, dt: float) -> FloatArray:
-    """Exact arc of the unicycle (paper Eq. 1) with constant (V, ω) over ``dt``."""
-    x, y, th = (float(p) for p in pose)
-    dth = w * dt
-    if abs(dth) < 1e-9:
-        mid = th + 0.5 * dth
-        return np.array([x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), th + dth])
-    r = v / w
-    return np.array([x + r * (math.sin(th + dth) - math.sin(th)),
-                     y - r * (math.cos(th + dth) - math.cos(th)), th + dth])
 
 
 #: Weight of the newest interval in the pose trigger's running-mean hold estimate.
@@ -483,7 +472,7 @@ class TrackerCore:
         assert self._pose is not None and age is not None
         pose = self._pose.pose
         if cfg.latency_compensation and age != 0.0:  # to the command time (age < 0: back)
-            pose = propagate_unicycle(pose, self._pose.v, self._pose.w,
+            pose = unicycle_arc(pose, self._pose.v, self._pose.w,
                                       max(-cfg.pose_timeout_s, min(age, cfg.pose_timeout_s)))
         ref = self.trajectory.sample(self._tau)
         e = tracking_error(pose, ref)

@@ -22,18 +22,10 @@ from agv_control.backstepping import (
 )
 from agv_control.limits import max_wheel_speed, saturate_wheel_speeds
 from agv_control.trajectories import ReferenceState, make_trajectory
+from agv_msgs_py.geometry import unicycle_arc
 
 GAINS = Gains(k1=2.0, k2=9.0, k3=2.4)
 R_WHEEL, S_HALF, WHEEL_MAX = 0.1, 0.25, 12.0
-
-
-def unicycle_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
-    """Exact integration of ẋ = v cos θ, ẏ = v sin θ, θ̇ = ω with constant (v, ω)."""
-    x, y, th = pose
-    if abs(w) < 1e-12:
-        return np.array([x + v * dt * math.cos(th), y + v * dt * math.sin(th), th])
-    return np.array([x + v / w * (math.sin(th + w * dt) - math.sin(th)),
-                     y - v / w * (math.cos(th + w * dt) - math.cos(th)), th + w * dt])
 
 
 # --- Eq. (3) -------------------------------------------------------------------------------

@@ -20,19 +20,11 @@ from agv_control.tracker_core import (
 )
 from agv_control.trajectories import make_trajectory
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
+from agv_msgs_py.geometry import unicycle_arc
 
 YAML = Path(__file__).resolve().parents[1] / "config" / "backstepping_tracker.yaml"
 ZERO_COV = np.zeros((3, 3))
 DT = 0.02  # 50 Hz
-
-
-def unicycle_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
-    """Exact integration of the unicycle with constant (v, ω) over dt."""
-    x, y, th = pose
-    if abs(w) < 1e-12:
-        return np.array([x + v * dt * math.cos(th), y + v * dt * math.sin(th), th])
-    return np.array([x + v / w * (math.sin(th + w * dt) - math.sin(th)),
-                     y - v / w * (math.cos(th + w * dt) - math.cos(th)), th + w * dt])
 
 
 def sample(t: float, pose: np.ndarray, v: float = 0.0, w: float = 0.0,
