@@ -15,27 +15,18 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from domain_coordinator import domain_id as reserve_domain_id  # noqa: E402
+from domain_coordinator.impl import default_selector  # noqa: E402
 from ros_harness import NodeProcess, TopicProbe  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-class _NextDomain:
-    """Domain IDs 1..100 in turn across this pytest session (domain_coordinator's own
-    selector restarts at 1 for every reservation). A test never inherits the DDS state
-    the previous test left in its domain: participant ports and shared-memory segments of
-    killed processes, whose reuse delayed discovery between a new probe and a new agv_sim
-    by seconds (measured: 1 run in 4 of three test files in a row)."""
-
-    def __init__(self) -> None:
-        self._value = 0
-
-    def __call__(self) -> int:
-        self._value += 1
-        return (self._value - 1) % 100 + 1
-
-
-_DOMAINS = _NextDomain()
+#: One domain_coordinator selector for the whole session: domain IDs 1..100 in turn. Its
+#: ``domain_id()`` makes a fresh selector, starting at 1, for every reservation, so every
+#: test got domain 1 and met the DDS state the previous test left there (participant ports
+#: and shared-memory segments of killed processes), which delayed discovery between a new
+#: probe and a new agv_sim by seconds (1 run in 4 of three test files in a row).
+_DOMAINS = default_selector()
 
 
 @pytest.fixture

@@ -114,8 +114,10 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     # every matched stamp from its first recorded joint state on must be in the bag.
     recorded = {m.publish_time_ns for m in read_messages(bag, [cv.TOPIC_JOINT_STATES])}
     assert recorded, "the bag holds no joint states"
-    inside = [t for t in common if min(recorded) <= t <= max(recorded)]
+    first, last = min(recorded), max(recorded)
+    inside = [t for t in common if first <= t <= last]
     assert len(inside) >= 500 and all(t in recorded for t in inside)
+    live_in_bag = [t for t in live if first <= t <= last]
     cfg = lap_config(detection_latency_s=0.3)
     for source in ("bag", "scan"):
         out = tmp_path / f"offline_{source}.mcap"
@@ -125,7 +127,6 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
             p = odometry_to_planar(deserialize(bm))
             off[p.stamp_ns] = p.pose
         both = sorted(set(off) & set(live))
-        live_in_bag = [t for t in live if min(recorded) <= t <= max(recorded)]
         assert len(both) >= 0.95 * len(live_in_bag) and len(both) >= 500
         diff = np.array([np.hypot(*(off[t][:2] - live[t][:2])) for t in both])
         assert diff.max() <= 0.01, (source, diff.max())

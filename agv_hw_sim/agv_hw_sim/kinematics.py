@@ -44,12 +44,12 @@ def _check_geometry(wheel_radius_m: float, half_separation_m: float) -> None:
 
 def wheel_rates_to_twist(phidot_r: float, phidot_l: float, wheel_radius_m: float,
                          half_separation_m: float) -> tuple[float, float]:
-    """Wheel rates [rad/s] → (V [m/s], ω [rad/s]); paper Eq. (1) with the 1/s fix."""
-    _check_geometry(wheel_radius_m, half_separation_m)
-    v = 0.5 * wheel_radius_m * (phidot_r + phidot_l)
-    # Eq. (1) prints r/2 here; the ω row needs r/(2s) to be an angular rate.
-    w = 0.5 * wheel_radius_m * (phidot_r - phidot_l) / half_separation_m
-    return float(v), float(w)
+    """Wheel rates [rad/s] → (V [m/s], ω [rad/s]); paper Eq. (1) with the 1/s fix.
+
+    Eq. (1) and Eq. (2) are one linear map (rates in, rates out; or increments in,
+    increments out): :func:`wheel_increments_to_motion` computes it for both.
+    """
+    return wheel_increments_to_motion(phidot_r, phidot_l, wheel_radius_m, half_separation_m)
 
 
 def twist_to_wheel_rates(v: float, w: float, wheel_radius_m: float,
@@ -66,7 +66,7 @@ def wheel_increments_to_motion(d_phi_r: float, d_phi_l: float, wheel_radius_m: f
     """Wheel angle increments [rad] → (Δs [m], Δθ [rad]); paper Eq. (2) with the 1/s fix."""
     _check_geometry(wheel_radius_m, half_separation_m)
     ds = 0.5 * wheel_radius_m * (d_phi_r + d_phi_l)
-    # As in Eq. (1): the printed r/2 becomes r/(2s) in the Δθ row.
+    # Eq. (1)/(2) print r/2 here; the ω / Δθ row needs r/(2s) to be an angle (rate).
     dtheta = 0.5 * wheel_radius_m * (d_phi_r - d_phi_l) / half_separation_m
     return float(ds), float(dtheta)
 

@@ -216,10 +216,16 @@ def _check_encapsulation(data: bytes) -> None:
                        f"{bytes(data[:2]).hex() or 'missing'})")
 
 
-def _string(data: bytes, pos: int) -> tuple[str, int]:
+def _length(data: bytes, pos: int) -> tuple[int, int]:
+    """The uint32 length of a string or sequence at the next 4-aligned position after
+    ``pos``: (length, position after it)."""
     pos += -(pos - _BODY) % 4
     (n,) = _U32.unpack_from(data, pos)
-    pos += 4
+    return n, pos + 4
+
+
+def _string(data: bytes, pos: int) -> tuple[str, int]:
+    n, pos = _length(data, pos)
     end = pos + n
     if n == 0 or end > len(data) or data[end - 1] != 0:
         raise CdrError(f"bad string at byte {pos - 4} (length {n})")
@@ -237,9 +243,7 @@ def _header(data: bytes) -> tuple[CdrHeader, int]:
 
 def _array(data: bytes, pos: int, dtype: type, size: int) -> tuple[npt.NDArray, int]:
     """A sequence of ``size``-byte numbers at ``pos``: (read-only view, next position)."""
-    pos += -(pos - _BODY) % 4
-    (n,) = _U32.unpack_from(data, pos)
-    pos += 4
+    n, pos = _length(data, pos)
     if n:
         pos += -(pos - _BODY) % size
     end = pos + n * size
@@ -253,9 +257,7 @@ def decode_joint_state(data: bytes) -> CdrJointState:
     _check_encapsulation(data)
     header, pos = _header(data)
     try:
-        pos += -(pos - _BODY) % 4
-        (n,) = _U32.unpack_from(data, pos)
-        pos += 4
+        n, pos = _length(data, pos)
         if n > len(data):
             raise CdrError(f"{n} joint names in {len(data)} bytes")
         names = []
@@ -289,9 +291,7 @@ def decode_pose_array(data: bytes) -> CdrPoseArray:
     _check_encapsulation(data)
     header, pos = _header(data)
     try:
-        pos += -(pos - _BODY) % 4
-        (n,) = _U32.unpack_from(data, pos)
-        pos += 4
+        n, pos = _length(data, pos)
         if n:
             pos += -(pos - _BODY) % 8
         if pos + 56 * n > len(data):
