@@ -76,10 +76,18 @@ from agv_control.trajectories import (
     make_trajectory,
 )
 from agv_control.trajectories import trajectory_parameter_names as _traj_names
+from agv_control.safety import (
+    ErrorAllowance,
+    Fault,
+    LatencyWindow,
+    pose_jump,
+    rate_limited,
+    time_scale_for_latency,
+)
 from agv_control.trigger import TRIGGERS, ControlTrigger
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
-from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
+from agv_msgs_py.conventions import TOPIC_SLAM_ODOM, TOPIC_SLAM_STATUS
 from agv_msgs_py.geometry import unicycle_arc
 
 FloatArray = npt.NDArray[np.float64]
@@ -97,6 +105,9 @@ class TrackerConfig:
     # --- I/O and timing ---
     pose_topic: str = param(TOPIC_SLAM_ODOM, "nav_msgs/Odometry pose source (/ground_truth for "
                             "a perfect-pose run)", read_only=True)
+    estimator_status_topic: str = param(TOPIC_SLAM_STATUS, "diagnostic_msgs/DiagnosticStatus "
+                                        "of the pose source: level ERROR latches a stop ('' = "
+                                        "none, e.g. for /ground_truth)", read_only=True)
     control_trigger: str = param("pose", "When a command is computed: 'pose' = at once for "
                                  "every new pose (lowest latency, irregular period; a watchdog "
                                  "at rate_hz fills gaps) | 'timer' = fixed rate_hz timer "
@@ -116,6 +127,32 @@ class TrackerConfig:
                                   "paused [s]", min=0.001, max=10.0)
     max_pose_covariance_trace: float = param(1.0, "Pose covariance trace (x, y, yaw: m^2 + rad^2)"
                                              " above this means lost -> zero command", min=0.0)
+    # --- safety that does not trust the estimator (agv_control.safety) ---
+    max_following_error_m: float = param(0.15, "Following-error limit: |(e1, e2)| above it "
+                                         "(or growing by more than half of it above its lowest "
+                                         "value since a (re)join) latches a stop [m] (0: off)",
+                                         min=0.0, max=100.0)
+    max_heading_error_rad: float = param(0.6, "Heading following-error limit on |e3| (same "
+                                         "rule) [rad] (0: off)", min=0.0, max=math.pi)
+    max_pose_jump_m: float = param(0.1, "A pose farther than this from the previous one moved "
+                                   "along its own twist latches a stop [m] (0: off)", min=0.0)
+    max_pose_jump_rad: float = param(0.2, "Same for the heading [rad] (0: off)", min=0.0,
+                                     max=math.pi)
+    resume_delay_s: float = param(0.5, "After a stop, the pose must be fresh, valid and "
+                                  "jump-free this long, with the AGV at rest, before the "
+                                  "reference is re-joined [s]", min=0.0, max=60.0)
+    rest_speed_m_s: float = param(0.02, "|V| of the pose twist below which the AGV is at rest "
+                                  "[m/s]", min=0.0)
+    rest_angular_speed_rad_s: float = param(0.05, "|w| of the pose twist below which the AGV "
+                                            "is at rest [rad/s]", min=0.0)
+    max_rejoin_offset_m: float = param(0.5, "A (re)join only from within this distance of the "
+                                       "trajectory (else off_path: held until it is) [m]",
+                                       min=0.0)
+    latency_budget_s: float = param(0.15, "Overload: when poses arrive later than this after "
+                                    "their stamp, the reference speed and the k1, k3 gains are "
+                                    "scaled by budget/latency [s] (0: off)", min=0.0, max=10.0)
+    latency_window_s: float = param(2.0, "The latency is the largest over this window [s]",
+                                    min=0.01, max=600.0)
     latency_compensation: bool = param(True, "Propagate the pose to the command time with its "
                                        "own twist (bounded by pose_timeout_s)")
     feedforward_lead_s: float = param(robot.MOTOR_TIME_CONSTANT_S, "Extra lead of the "
@@ -227,7 +264,13 @@ class Status(StrEnum):
     STALE = "stale"
     INVALID = "invalid"
     LOST = "lost"
+    HOLD = "hold"  # stopped; waiting for a trustworthy pose and the AGV at rest to re-join
+    FAULT = "fault"  # a latched safety stop (TrackerOutput.cause says which)
     FINISHED = "finished"
+
+
+#: Estimator status levels (diagnostic_msgs/DiagnosticStatus): ERROR and above stop the AGV.
+ESTIMATOR_ERROR_LEVEL = 2
 
 
 @dataclass(frozen=True)
@@ -261,6 +304,10 @@ class TrackerOutput:
     pose_age_s: float | None
     dt_s: float = 0.0  # interval since the previous command (0 for the first) [s]
     refined: bool = False  # re-solved the previous command's instant with a fresher pose
+    cause: str | None = None  # the latched fault (Fault value) while status is FAULT/HOLD
+    detail: str = ""  # a human-readable reason for the cause
+    time_scale: float = 1.0  # overload time scale g of the closed loop (1 = nominal)
+    latency_s: float = 0.0  # the largest pose latency of the window [s]
 
 
 #: Weight of the newest interval in the pose trigger's running-mean hold estimate.
@@ -279,11 +326,14 @@ class _StepState(NamedTuple):
     ramp_s: float | None
     ramp_t: float
     hold_s: float
-    resync: bool
+    time_scale: float
 
 
 #: How far ahead of the paused reference a resume looks for the AGV [s of trajectory time].
 RESYNC_WINDOW_S = 10.0
+#: How far back of the paused reference it looks (a following-error stop leaves the AGV
+#: behind) [s of trajectory time].
+RESYNC_BACK_S = 2.0
 #: Trajectory-time resolution of that search [s].
 RESYNC_STEP_S = 0.01
 
@@ -294,6 +344,65 @@ class TrackerCore:
     def __init__(self, config: TrackerConfig, trajectory: PathTrajectory | None = None) -> None:
         self.config = config
         self.trajectory = trajectory if trajectory is not None else build_trajectory(config)
+        self.reset()
+
+    # --- inputs ---
+    def update_config(self, config: TrackerConfig) -> None:
+        """Run-time parameter change (gains, limits, timeouts; the trajectory is read-only)."""
+        self.config = config
+        self._pos_allowance.limit = config.max_following_error_m
+        self._pos_allowance.margin = 0.5 * config.max_following_error_m
+        self._yaw_allowance.limit = config.max_heading_error_rad
+        self._yaw_allowance.margin = 0.5 * config.max_heading_error_rad
+        self._latency.window_s = config.latency_window_s
+
+    def on_pose(self, sample: PoseSample) -> Status:
+        """Store a pose measurement; returns TRACKING if usable, else INVALID/LOST/FAULT."""
+        self._new_pose = True
+        arrival = sample.stamp_s if sample.received_s is None else sample.received_s
+        finite = (math.isfinite(sample.stamp_s) and bool(np.all(np.isfinite(sample.pose)))
+                  and math.isfinite(sample.v) and math.isfinite(sample.w)
+                  and math.isfinite(arrival))
+        if not finite:
+            self._pose_problem = Status.INVALID
+            self._trusted_since_s = None
+            return Status.INVALID
+        self._latency.add(arrival, max(0.0, arrival - sample.stamp_s))
+        cov = np.asarray(sample.covariance, dtype=float)
+        trace = float(np.trace(cov)) if cov.size else 0.0
+        if not math.isfinite(trace) or trace > self.config.max_pose_covariance_trace:
+            self._pose_problem = Status.LOST
+            self._trusted_since_s = None
+            return Status.LOST
+        jumped = self._check_jump(sample)
+        self._pose = sample
+        self._pose_problem = None
+        if jumped or self._trusted_since_s is None:
+            self._trusted_since_s = arrival
+        return Status.FAULT if jumped else Status.TRACKING
+
+    def on_estimator_status(self, level: int, message: str = "") -> None:
+        """The pose source's own health (DiagnosticStatus level: 0 OK, 1 WARN, 2 ERROR, 3 STALE).
+
+        ERROR latches an ``estimator_status`` stop; the AGV re-joins only after OK/WARN.
+        """
+        self._estimator_error = level == ESTIMATOR_ERROR_LEVEL
+        self._estimator_message = message
+        if self._estimator_error:
+            self._latch(Fault.ESTIMATOR, f"the pose source reports an error: {message}")
+
+    @property
+    def pose_problem(self) -> Status | None:
+        return self._pose_problem
+
+    @property
+    def fault(self) -> tuple[Fault, str] | None:
+        """The latched fault and its reason (None when none is latched)."""
+        return self._fault
+
+    def reset(self) -> None:
+        """Forget the pose and restart the trajectory (e.g. after the clock jumped back)."""
+        cfg = self.config
         self._pose: PoseSample | None = None
         self._pose_problem: Status | None = None
         self._start_at_s: float | None = None
@@ -302,60 +411,29 @@ class TrackerCore:
         self._cmd = (0.0, 0.0)
         self._ramp_s: float | None = None  # resume ramp duration T (None: no ramp)
         self._ramp_t = 0.0  # time into the resume ramp [s]
-        self._hold_s = 1.0 / config.rate_hz  # expected hold of a command [s]
-        self._resync = False  # on resume: move tau to the AGV's along-track position
+        self._hold_s = 1.0 / cfg.rate_hz  # expected hold of a command [s]
         self._new_pose = False  # on_pose() was called since the last command
         self._undo: _StepState | None = None  # state before the last command (re-solve)
-
-    # --- inputs ---
-    def update_config(self, config: TrackerConfig) -> None:
-        """Run-time parameter change (gains, limits, timeouts; the trajectory is read-only)."""
-        self.config = config
-
-    def on_pose(self, sample: PoseSample) -> Status:
-        """Store a pose measurement; returns TRACKING if usable, else INVALID/LOST."""
-        self._new_pose = True
-        finite = (math.isfinite(sample.stamp_s) and bool(np.all(np.isfinite(sample.pose)))
-                  and math.isfinite(sample.v) and math.isfinite(sample.w))
-        if not finite:
-            self._pose_problem = Status.INVALID
-            return Status.INVALID
-        cov = np.asarray(sample.covariance, dtype=float)
-        trace = float(np.trace(cov)) if cov.size else 0.0
-        if not math.isfinite(trace) or trace > self.config.max_pose_covariance_trace:
-            self._pose_problem = Status.LOST
-            return Status.LOST
-        self._pose = sample
-        self._pose_problem = None
-        return Status.TRACKING
-
-    @property
-    def pose_problem(self) -> Status | None:
-        return self._pose_problem
-
-    def reset(self) -> None:
-        """Forget the pose and restart the trajectory (e.g. after the clock jumped back)."""
-        self._pose = None
-        self._pose_problem = None
-        self._start_at_s = None
-        self._last_step_s = None
-        self._tau = 0.0
-        self._cmd = (0.0, 0.0)
-        self._ramp_s = None
-        self._ramp_t = 0.0
-        self._hold_s = 1.0 / self.config.rate_hz
-        self._resync = False
-        self._new_pose = False
-        self._undo = None
+        self._must_rejoin = False  # stopped: re-join the reference from rest before driving
+        self._fault: tuple[Fault, str] | None = None
+        self._trusted_since_s: float | None = None  # pose good (fresh, no jump) since
+        self._estimator_error = False
+        self._estimator_message = ""
+        self._pos_allowance = ErrorAllowance(cfg.max_following_error_m,
+                                             0.5 * cfg.max_following_error_m)
+        self._yaw_allowance = ErrorAllowance(cfg.max_heading_error_rad,
+                                             0.5 * cfg.max_heading_error_rad)
+        self._latency = LatencyWindow(cfg.latency_window_s)
+        self._time_scale = 1.0
 
     # --- step state (for re-solving an instant) ---
     def _save(self) -> _StepState:
         return _StepState(self._last_step_s, self._start_at_s, self._tau, self._cmd,
-                          self._ramp_s, self._ramp_t, self._hold_s, self._resync)
+                          self._ramp_s, self._ramp_t, self._hold_s, self._time_scale)
 
     def _restore(self, st: _StepState) -> None:
         (self._last_step_s, self._start_at_s, self._tau, self._cmd, self._ramp_s,
-         self._ramp_t, self._hold_s, self._resync) = st
+         self._ramp_t, self._hold_s, self._time_scale) = st
 
     def _hold_estimate_s(self, dt: float) -> float:
         """Expected hold h of the command about to go out [s] (feedforward at t + ½h).
@@ -370,40 +448,99 @@ class TrackerCore:
             self._hold_s += HOLD_MEAN_WEIGHT * (min(dt, period) - self._hold_s)
         return min(self._hold_s, period)
 
+    # --- safety ---
+    def _latch(self, fault: Fault, detail: str) -> None:
+        """Latch a stop (the first cause is kept until the AGV re-joins)."""
+        if self._fault is None or self._fault[0] is Fault.OFF_PATH:
+            self._fault = (fault, detail)
+        self._trusted_since_s = None  # trust starts again with the next good pose
+        self._stop()
+
+    def _check_jump(self, sample: PoseSample) -> bool:
+        """Latch ``pose_jump`` when ``sample`` is implausibly far from the previous pose."""
+        cfg, prev = self.config, self._pose
+        if prev is None or (cfg.max_pose_jump_m <= 0.0 and cfg.max_pose_jump_rad <= 0.0):
+            return False
+        dt = sample.stamp_s - prev.stamp_s
+        if not 0.0 <= dt <= cfg.pose_timeout_s:
+            return False  # out of order or after a gap: nothing to compare with
+        d_pos, d_yaw = pose_jump(prev.pose, prev.v, prev.w, dt, sample.pose)
+        if ((cfg.max_pose_jump_m > 0.0 and d_pos > cfg.max_pose_jump_m)
+                or (cfg.max_pose_jump_rad > 0.0 and d_yaw > cfg.max_pose_jump_rad)):
+            self._latch(Fault.POSE_JUMP, f"the pose jumped {d_pos:.3f} m / {d_yaw:.3f} rad "
+                                         f"from where its own twist put it over {dt:.3f} s")
+            return True
+        return False
+
+    def _update_time_scale(self, now_s: float, dt: float) -> float:
+        """Overload time scale g (rate-limited so the reference accelerates within limits)."""
+        cfg = self.config
+        target = time_scale_for_latency(self._latency.maximum(now_s), cfg.latency_budget_s)
+        up = cfg.ramp_accel_m_s2 / cfg.cruise_speed_m_s
+        down = cfg.max_linear_accel_m_s2 / cfg.cruise_speed_m_s
+        self._time_scale = rate_limited(self._time_scale, target, max(dt, 0.0), up, down)
+        return self._time_scale
+
+    def _rejoin_point(self, pose: FloatArray) -> tuple[float, float]:
+        """(trajectory time, distance [m]) of the reference point a re-join would start at.
+
+        While stopped the AGV coasted until the drive stopped it, so it stands *ahead* of
+        the paused reference (or, after a following-error stop, behind it); resuming there
+        would drive it backwards (e1 < 0) or make it chase the reference (e1 > 0). The
+        reference resumes instead at the point nearest to the AGV within
+        ``RESYNC_BACK_S`` before and ``RESYNC_WINDOW_S`` after the paused trajectory time
+        (a short window, so a closed loop never jumps to another lap).
+        """
+        begin = max(0.0, self._tau - RESYNC_BACK_S)
+        end = min(self.trajectory.duration_s, self._tau + RESYNC_WINDOW_S)
+        if end <= begin:
+            ref = self.trajectory.sample(self._tau)
+            return self._tau, math.hypot(ref.x - pose[0], ref.y - pose[1])
+        ts = np.arange(begin, end, RESYNC_STEP_S)
+        xy = self.trajectory.sample_many(ts)[:, :2]
+        d2 = (xy[:, 0] - pose[0]) ** 2 + (xy[:, 1] - pose[1]) ** 2
+        k = int(np.argmin(d2))
+        return float(ts[k]), float(math.sqrt(d2[k]))
+
+    def _stop(self) -> None:
+        """Tracking interrupted: the next drive re-joins the reference from rest."""
+        self._must_rejoin = True
+        v_r = self.trajectory.sample(self._tau).v
+        if self._start_at_s is not None and self._tau > 0.0 and v_r > 0.0:
+            self._ramp_s = max(math.pi * v_r / (2.0 * self.config.ramp_accel_m_s2), 1e-3)
+            self._ramp_t = 0.0
+
+    def _may_rejoin(self, now_s: float) -> bool:
+        """Re-join now? (pose trustworthy for ``resume_delay_s``, AGV at rest, near the path,
+        estimator not in error); on success the reference restarts from rest at the
+        re-join point."""
+        cfg = self.config
+        pose = self._pose
+        if self._estimator_error or pose is None or self._trusted_since_s is None:
+            return False
+        if now_s - self._trusted_since_s < cfg.resume_delay_s:
+            return False
+        if abs(pose.v) > cfg.rest_speed_m_s or abs(pose.w) > cfg.rest_angular_speed_rad_s:
+            return False
+        tau, offset = self._rejoin_point(pose.pose)
+        if offset > cfg.max_rejoin_offset_m:
+            self._fault = (Fault.OFF_PATH, f"the AGV stands {offset:.2f} m from the trajectory "
+                                           f"(max_rejoin_offset_m {cfg.max_rejoin_offset_m} m):"
+                                           " held until it is brought back")
+            return False
+        self._tau = tau
+        self._fault = None
+        self._must_rejoin = False
+        self._pos_allowance.rejoin()
+        self._yaw_allowance.rejoin()
+        return True
+
     # --- tick ---
     def _time_rate(self, t: float) -> float:
         """λ at time ``t`` into the resume ramp (1 without a ramp)."""
         if self._ramp_s is None or t >= self._ramp_s:
             return 1.0
         return 0.5 * (1.0 - math.cos(math.pi * max(t, 0.0) / self._ramp_s))
-
-    def _pause(self) -> None:
-        """Tracking interrupted: the next resume restarts the reference from rest."""
-        if self._start_at_s is None or self._tau <= 0.0:
-            return
-        self._resync = True
-        v_r = self.trajectory.sample(self._tau).v
-        if v_r > 0.0:
-            self._ramp_s = max(math.pi * v_r / (2.0 * self.config.ramp_accel_m_s2), 1e-3)
-            self._ramp_t = 0.0
-
-    def _resync_to(self, pose: npt.NDArray[np.float64]) -> None:
-        """On resume, move trajectory time forward to the AGV's along-track position.
-
-        While the pose was stale the AGV kept its last command until the drive's timeout
-        and brakes stopped it, so it stands *ahead* of the paused reference; resuming
-        there would drive it backwards (e1 < 0). The reference resumes instead at the
-        point of the next ``RESYNC_WINDOW_S`` of trajectory nearest to the AGV (forward
-        only, so a closed loop never jumps to another lap).
-        """
-        self._resync = False
-        end = min(self.trajectory.duration_s, self._tau + RESYNC_WINDOW_S)
-        if end <= self._tau:
-            return
-        ts = np.arange(self._tau, end, RESYNC_STEP_S)
-        xy = self.trajectory.sample_many(ts)[:, :2]
-        d2 = (xy[:, 0] - pose[0]) ** 2 + (xy[:, 1] - pose[1]) ** 2
-        self._tau = float(ts[int(np.argmin(d2))])
 
     def _pose_status(self, now_s: float) -> tuple[Status, float | None]:
         if self._pose_problem is not None:
@@ -443,47 +580,70 @@ class TrackerCore:
         dt_lim = min(dt, 2.0 / cfg.rate_hz)  # accel limiter: ignore clock jumps
         hold = self._hold_estimate_s(dt)
         pose_status, age = self._pose_status(now_s)
+        g = self._update_time_scale(now_s, dt_lim)
         if pose_status is Status.TRACKING and self._start_at_s is None:
             self._start_at_s = now_s + cfg.start_delay_s
+            assert self._pose is not None
+            start = self.trajectory.sample(0.0)
+            offset = math.hypot(start.x - self._pose.pose[0], start.y - self._pose.pose[1])
+            if offset > cfg.max_rejoin_offset_m:
+                self._latch(Fault.OFF_PATH, f"the AGV starts {offset:.2f} m from the trajectory"
+                                            f" (max_rejoin_offset_m {cfg.max_rejoin_offset_m} m)")
         duration = self.trajectory.duration_s
 
         if self._tau >= duration and self._start_at_s is not None:
             return self._brake(Status.FINISHED, dt_lim, age, dt)
         if pose_status is not Status.TRACKING:
+            self._trusted_since_s = None
             status = Status.WAITING if self._start_at_s is None else pose_status
-            self._pause()
+            if self._start_at_s is not None:
+                self._stop()
             self._cmd = (0.0, 0.0)
             return self._output(0.0, 0.0, status, None, 1.0, age, dt)
-        assert self._start_at_s is not None
+        assert self._start_at_s is not None and self._pose is not None and age is not None
+        if self._estimator_error and self._fault is None:
+            self._latch(Fault.ESTIMATOR, f"the pose source reports an error: "
+                                         f"{self._estimator_message}")
+        if self._must_rejoin and not self._may_rejoin(now_s):
+            self._cmd = (0.0, 0.0)
+            status = Status.HOLD if self._fault is None else Status.FAULT
+            return self._output(0.0, 0.0, status, None, 1.0, age, dt)
         if now_s < self._start_at_s:
             self._cmd = (0.0, 0.0)
             return self._output(0.0, 0.0, Status.START_DELAY, None, 1.0, age, dt)
-        if self._resync and self._pose is not None:
-            self._resync_to(self._pose.pose)
         step = min(dt, now_s - self._start_at_s)
         lam_mid = self._time_rate(self._ramp_t + 0.5 * step)  # λ over the past interval
         self._ramp_t += step
-        self._tau = min(duration, self._tau + lam_mid * step)
+        self._tau = min(duration, self._tau + lam_mid * g * step)
         if self._ramp_s is not None and self._ramp_t >= self._ramp_s:
             self._ramp_s = None
         if self._tau >= duration:
             return self._brake(Status.FINISHED, dt_lim, age, dt)
 
-        assert self._pose is not None and age is not None
         pose = self._pose.pose
         if cfg.latency_compensation and age != 0.0:  # to the command time (age < 0: back)
             pose = unicycle_arc(pose, self._pose.v, self._pose.w,
-                                      max(-cfg.pose_timeout_s, min(age, cfg.pose_timeout_s)))
+                                max(-cfg.pose_timeout_s, min(age, cfg.pose_timeout_s)))
         ref = self.trajectory.sample(self._tau)
         e = tracking_error(pose, ref)
+        if (self._pos_allowance.exceeded(math.hypot(e[0], e[1]))
+                or self._yaw_allowance.exceeded(e[2])):
+            self._latch(Fault.FOLLOWING_ERROR,
+                        f"following error |e| = {math.hypot(e[0], e[1]):.3f} m, |e3| = "
+                        f"{abs(e[2]):.3f} rad above the allowed {self._pos_allowance.bound:.3f}"
+                        f" m / {self._yaw_allowance.bound:.3f} rad")
+            self._cmd = (0.0, 0.0)
+            return self._output(0.0, 0.0, Status.FAULT, e, 1.0, age, dt)
         # The command is held until the next one (h): feed forward (V_r, w_r) of the middle
         # of the hold interval (removes the half-hold lag of the zero-order hold), plus a
-        # lead; scaled by the time rate λ while a resume ramp runs.
+        # lead; scaled by the time rate λ while a resume ramp runs and by the overload time
+        # scale g (which scales k1 and k3 too: the loop runs in time g·t).
         lead = 0.5 * hold + cfg.feedforward_lead_s
         lam = self._time_rate(self._ramp_t + lead)
-        ff = self.trajectory.sample(min(duration, self._tau + lam * lead))
-        v, w = control_law(e, lam * ff.v, lam * ff.w, cfg.gains)
-        lam_now = self._time_rate(self._ramp_t)
+        ff = self.trajectory.sample(min(duration, self._tau + lam * g * lead))
+        gains = cfg.gains if g == 1.0 else Gains(g * cfg.k1, cfg.k2, g * cfg.k3)
+        v, w = control_law(e, lam * g * ff.v, lam * g * ff.w, gains)
+        lam_now = self._time_rate(self._ramp_t) * g
         ref = ReferenceState(ref.x, ref.y, ref.theta, lam_now * ref.v, lam_now * ref.w, ref.t)
         v, w, scale = saturate_wheel_speeds(v, w, cfg.max_wheel_speed_rad_s, cfg.wheel_radius_m,
                                             cfg.half_separation_m)
@@ -491,7 +651,8 @@ class TrackerCore:
                                   cfg.max_linear_accel_m_s2, cfg.max_angular_accel_rad_s2)
         self._cmd = (v, w)
         return TrackerOutput(v, w, Status.TRACKING, self._tau, ref, e, lyapunov(e, cfg.k2),
-                             scale, age, dt)
+                             scale, age, dt, time_scale=g,
+                             latency_s=self._latency.maximum(now_s))
 
     def _brake(self, status: Status, dt_lim: float, age: float | None,
                dt: float) -> TrackerOutput:
@@ -505,8 +666,11 @@ class TrackerCore:
 
     def _output(self, v: float, w: float, status: Status, e: FloatArray | None, scale: float,
                 age: float | None, dt: float) -> TrackerOutput:
+        cause, detail = self._fault if self._fault is not None else (None, "")
         return TrackerOutput(v, w, status, self._tau, self.trajectory.sample(self._tau), e,
-                             None, scale, age, dt)
+                             None, scale, age, dt, cause=cause, detail=detail,
+                             time_scale=self._time_scale,
+                             latency_s=self._latency.maximum(self._last_step_s or 0.0))
 
     @property
     def command(self) -> tuple[float, float]:

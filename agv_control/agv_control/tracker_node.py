@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -65,9 +66,13 @@ from agv_msgs_py.conventions import (
     TOPIC_CMD_VEL,
     TOPIC_REFERENCE_PATH,
     TOPIC_REFERENCE_POSE,
+    TOPIC_TRACKER_STATUS,
     TOPIC_TRACKING_ERROR,
+    qos_for_topic,
 )
 from agv_msgs_py.conversions import (
+    diagnostic_level,
+    make_diagnostic_status,
     make_path,
     make_pose_stamped,
     make_twist,
@@ -79,6 +84,12 @@ from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
 
 NODE_NAME = "backstepping_tracker"
+#: DiagnosticStatus level of each tracker status (0 OK, 1 WARN, 2 ERROR).
+STATUS_LEVEL = {Status.WAITING: 0, Status.START_DELAY: 0, Status.TRACKING: 0,
+                Status.FINISHED: 0, Status.STALE: 1, Status.HOLD: 1, Status.INVALID: 2,
+                Status.LOST: 2, Status.FAULT: 2}
+#: Period of the /tracker/status heartbeat [s] (it is also sent on every change).
+STATUS_PERIOD_S = 1.0
 
 
 class BacksteppingTrackerNode(Node):
@@ -100,6 +111,15 @@ class BacksteppingTrackerNode(Node):
         self._scheduler = CommandScheduler(cfg.control_trigger, cfg.rate_hz, cfg.max_rate_hz)
         self._pose_trigger = self._scheduler.trigger is ControlTrigger.POSE
         self.create_subscription(Odometry, cfg.pose_topic, self._on_pose, SENSOR_QOS)
+        if cfg.estimator_status_topic:
+            self.create_subscription(DiagnosticStatus, cfg.estimator_status_topic,
+                                     self._on_estimator_status,
+                                     qos_for_topic(cfg.estimator_status_topic))
+        self._status_pub = self.create_publisher(DiagnosticStatus, TOPIC_TRACKER_STATUS,
+                                                 qos_for_topic(TOPIC_TRACKER_STATUS))
+        self._status_key: tuple[object, ...] | None = None
+        self._last_out: TrackerOutput | None = None
+        self.create_timer(STATUS_PERIOD_S, self._publish_status)
         self._publish_path()
         # timer trigger: the control timer; pose trigger: the watchdog (restarted per command)
         self._timer = self.create_timer(1.0 / cfg.rate_hz, self._on_timer)
@@ -130,12 +150,18 @@ class BacksteppingTrackerNode(Node):
         elif status is Status.LOST:
             self._warn.warn("lost_pose", "pose covariance trace above max_pose_covariance_trace:"
                                          " commanding zero")
+        elif status is Status.FAULT and self._core.fault is not None:
+            cause, detail = self._core.fault
+            self._warn.warn(cause.value, f"{detail}: stopping")
         if not self._pose_trigger:
             return
         if self._scheduler.on_pose(now_ns * 1e-9):
             self._control(now_ns, pose_triggered=True)
         elif self._scheduler.pending and self._cap_timer.is_canceled():
             self._cap_timer.reset()  # serve this pose one cap period from now
+
+    def _on_estimator_status(self, msg: DiagnosticStatus) -> None:
+        self._core.on_estimator_status(diagnostic_level(msg), msg.message)
 
     def _on_timer(self) -> None:
         now_ns = self._now_ns()
@@ -199,11 +225,20 @@ class BacksteppingTrackerNode(Node):
 
     def _report(self, out: TrackerOutput) -> None:
         status = out.status
+        self._last_out = out
         if status is Status.STALE:
             age = out.pose_age_s if out.pose_age_s is not None else math.nan
             self._warn.warn("stale_pose", f"pose is {age:.3f} s old (> pose_timeout_s): "
                                           f"commanding zero, trajectory time paused at "
                                           f"{out.trajectory_time_s:.2f} s")
+        if status is Status.FAULT and out.cause is not None:
+            self._warn.warn(out.cause, f"{out.detail}: commanding zero until the pose is "
+                                       "trustworthy, the AGV at rest and near the trajectory")
+        if out.time_scale < 1.0 and status is Status.TRACKING:
+            self._warn.warn("overload", f"poses arrive up to {out.latency_s:.3f} s after their "
+                                        f"stamp (latency_budget_s "
+                                        f"{self._binding.config.latency_budget_s} s): cannot keep"
+                                        f" up, closed loop slowed to {out.time_scale:.2f}x")
         if out.saturation_scale < 1.0:
             self._warn.warn("saturation", f"wheel speed limit: command scaled by "
                                           f"{out.saturation_scale:.3f}")
@@ -215,6 +250,27 @@ class BacksteppingTrackerNode(Node):
                 self.get_logger().info(f"tracking from trajectory time "
                                        f"{out.trajectory_time_s:.2f} s")
             self._last_status = status
+        key = (status, out.cause, out.time_scale < 1.0)
+        if key != self._status_key:
+            self._publish_status()
+
+    def _publish_status(self) -> None:
+        """/tracker/status: on every change of status, cause or overload, and at 1 Hz."""
+        out = self._last_out
+        if out is None:
+            return
+        self._status_key = (out.status, out.cause, out.time_scale < 1.0)
+        level = STATUS_LEVEL[out.status]
+        if out.status is Status.TRACKING and out.time_scale < 1.0:
+            level = 1
+        text = out.status.value if out.cause is None else f"{out.status.value}: {out.cause}"
+        if out.status is Status.TRACKING and out.time_scale < 1.0:
+            text = f"overload: slowed to {out.time_scale:.2f}x"
+        self._status_pub.publish(make_diagnostic_status(
+            level, NODE_NAME, text, values={
+                "status": out.status.value, "cause": out.cause or "", "detail": out.detail,
+                "time_scale": f"{out.time_scale:.3f}", "latency_s": f"{out.latency_s:.3f}",
+                "trajectory_time_s": f"{out.trajectory_time_s:.3f}"}))
 
 
 def main() -> int:

@@ -10,8 +10,9 @@
 #
 # Time: node clock (set use_sim_time: true with /clock from agv_sim or a bag). Trajectory time
 # starts at the first valid pose (+ start_delay_s) and PAUSES while the pose is stale
-# (> pose_timeout_s), non-finite or lost (covariance trace > max_pose_covariance_trace): the AGV
-# gets zero at once and resumes from the reference where it stopped, without a jump ahead.
+# (> pose_timeout_s), non-finite or lost (covariance trace > max_pose_covariance_trace), and on a
+# latched safety stop (following error, pose jump, estimator error): the AGV gets zero at once
+# and re-joins the reference from rest, at the nearest point ahead, once the pose is trustworthy.
 # After the trajectory: brake to zero within the acceleration limits, then publish zero.
 #
 # When commands are computed (control_trigger) — fixed rate vs latency:
@@ -29,6 +30,7 @@
 backstepping_tracker:
   ros__parameters:
     pose_topic: /slam/odom          # nav_msgs/Odometry; /ground_truth for a perfect-pose run
+    estimator_status_topic: /slam/status  # DiagnosticStatus of the pose source ('' = none)
     control_trigger: pose           # pose | timer (see above)
     rate_hz: 50.0                   # timer: /cmd_vel rate; pose: watchdog = slowest rate [Hz]
     max_rate_hz: 200.0              # pose: cap on pose-triggered commands [Hz] (>= rate_hz)
@@ -38,6 +40,20 @@ backstepping_tracker:
     max_pose_covariance_trace: 1.0  # [m^2 + rad^2] above -> lost -> zero
     latency_compensation: true      # propagate the pose to the command time with its own twist
     feedforward_lead_s: 0.05        # [s] (V_r, w_r) lead = drive's motor time constant (0: ideal)
+
+    # Safety that does not trust the estimator (latched stops, docs/safety.md); 0 disables one.
+    max_following_error_m: 0.15     # |(e1, e2)| limit (may not grow > half of it during a re-join)
+    max_heading_error_rad: 0.6      # |e3| limit, same rule
+    max_pose_jump_m: 0.1            # pose vs the previous one moved along its own twist
+    max_pose_jump_rad: 0.2
+    resume_delay_s: 0.5             # trustworthy pose this long, AGV at rest, before a re-join
+    rest_speed_m_s: 0.02            # at rest: |V| and |w| of the pose twist below these
+    rest_angular_speed_rad_s: 0.05
+    max_rejoin_offset_m: 0.5        # re-join (and start) only this close to the trajectory
+    # Overload: poses later than latency_budget_s scale the closed loop (reference speed, k1, k3)
+    # by budget / latency (largest latency over latency_window_s); 0 disables.
+    latency_budget_s: 0.15
+    latency_window_s: 2.0
 
     k1: 2.0                         # [1/s]
     k2: 9.0                         # [1/m^2]

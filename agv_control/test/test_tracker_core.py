@@ -93,6 +93,13 @@ def ideal(**changes: object) -> TrackerConfig:
     return TrackerConfig(**{"feedforward_lead_s": 0.0, **changes})  # type: ignore[arg-type]
 
 
+#: The safety checks off, for tests of other features that teleport the pose or start far off.
+UNGUARDED: dict[str, object] = {"max_following_error_m": 0.0, "max_heading_error_rad": 0.0,
+                                "max_pose_jump_m": 0.0, "max_pose_jump_rad": 0.0,
+                                "resume_delay_s": 0.0, "max_rejoin_offset_m": 100.0,
+                                "latency_budget_s": 0.0}
+
+
 def line_core(**changes: object) -> TrackerCore:
     return TrackerCore(ideal(**{"trajectory": "line", "length_m": 5.0, **changes}))
 
@@ -153,6 +160,14 @@ def test_stale_pose_stops_at_once_pauses_and_resumes_without_jump() -> None:
     v_cruise = core.trajectory.sample(paused).v
     ramp_s = math.pi * v_cruise / (2 * cfg.ramp_accel_m_s2)
     pose = core.trajectory.sample(paused).pose
+    # first the pose must be trustworthy for resume_delay_s with the AGV at rest: held at zero
+    t_fresh = t
+    while t - t_fresh < cfg.resume_delay_s - 1e-9:
+        core.on_pose(sample(t, pose, 0.0, 0.0))
+        out = core.step(t)
+        assert out is not None and out.status is Status.HOLD and (out.v, out.w) == (0.0, 0.0)
+        assert out.trajectory_time_s == paused
+        t = round(t + DT, 9)
     ref_v, taus = [], [paused]
     for _ in range(int(ramp_s / DT) + 10):
         core.on_pose(sample(t, pose, 0.0, 0.0))
@@ -185,16 +200,23 @@ def test_resume_resynchronizes_to_an_agv_that_coasted_ahead() -> None:
     ahead = ref_paused.pose + np.array([0.3 * math.cos(ref_paused.theta),
                                         0.3 * math.sin(ref_paused.theta), 0.0])
     t = round(t + DT, 9)
-    core.on_pose(sample(t, ahead, 0.0, 0.0))
-    out = core.step(t)
-    assert out is not None and out.status is Status.TRACKING
+    t_fresh = t
+    while True:  # held until the pose has been trustworthy for resume_delay_s
+        core.on_pose(sample(t, ahead, 0.0, 0.0))
+        out = core.step(t)
+        assert out is not None
+        if out.status is not Status.HOLD:
+            break
+        t = round(t + DT, 9)
+    assert t - t_fresh == pytest.approx(core.config.resume_delay_s, abs=DT)
+    assert out.status is Status.TRACKING
     assert abs(out.error[0]) < 0.01 and abs(out.error[1]) < 1e-6  # e1 ≈ 0: no backing up
     assert out.v >= 0.0
     assert core.trajectory.sample(core._tau).x == pytest.approx(ahead[0], abs=0.01)  # noqa: SLF001
 
 
 def test_non_finite_and_lost_poses_stop_immediately() -> None:
-    core = line_core(max_pose_covariance_trace=0.5)
+    core = line_core(max_pose_covariance_trace=0.5, **UNGUARDED)
     core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
     assert core.step(0.0).status is Status.TRACKING  # type: ignore[union-attr]
     assert core.on_pose(sample(0.02, [math.nan, 0.0, 0.0])) is Status.INVALID
@@ -211,7 +233,7 @@ def test_non_finite_and_lost_poses_stop_immediately() -> None:
 
 def test_latency_compensation_propagates_the_pose_with_its_twist() -> None:
     for on in (True, False):
-        core = line_core(latency_compensation=on)
+        core = line_core(latency_compensation=on, **UNGUARDED)
         core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
         core.step(0.0)
         # pose 0.1 s old, driving +x at 0.5 m/s: now it is 5 cm further
@@ -361,7 +383,7 @@ def test_trigger_parameters_are_checked() -> None:
 
 def test_acceleration_limit_uses_the_actual_interval() -> None:
     """Far behind the reference, V climbs at exactly a·dt for each irregular dt."""
-    core = line_core(max_linear_accel_m_s2=1.0)
+    core = line_core(max_linear_accel_m_s2=1.0, **UNGUARDED)
     core.on_pose(sample(0.0, [-1.0, 0.0, 0.0]))
     out = core.step(0.0)
     assert out is not None and out.v == 0.0  # first command: no interval to accelerate over
@@ -427,7 +449,7 @@ def test_same_instant_pose_re_solves_that_instant() -> None:
 
 
 def test_invalid_pose_at_the_same_instant_stops_at_once() -> None:
-    core = line_core()
+    core = line_core(**UNGUARDED)
     core.on_pose(sample(0.0, [0.0, 0.0, 0.0]))
     core.step(0.0)
     core.on_pose(sample(0.02, [-0.2, 0.0, 0.0]))

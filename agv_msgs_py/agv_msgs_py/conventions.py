@@ -26,6 +26,9 @@ TOPIC_REFERENCE_POSE = "/reference_pose"
 TOPIC_REFERENCE_PATH = "/reference_path"
 TOPIC_TRACKING_ERROR = "/tracking_error"
 TOPIC_WORLD_MARKERS = "/world/markers"
+#: Health of the estimator and of the tracker (diagnostic_msgs/DiagnosticStatus, latched).
+TOPIC_SLAM_STATUS = "/slam/status"
+TOPIC_TRACKER_STATUS = "/tracker/status"
 
 # --- frames (REP 105) -------------------------------------------------------------
 FRAME_MAP = "map"

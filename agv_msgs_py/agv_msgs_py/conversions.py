@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (
     Point,
     Pose,
@@ -432,3 +433,24 @@ def make_segment_marker(
             pts.append(p)
     m.points = pts
     return m
+
+
+# --- health -------------------------------------------------------------------------------
+def make_diagnostic_status(level: int, name: str, message: str, hardware_id: str = "",
+                           values: dict[str, object] | None = None) -> DiagnosticStatus:
+    """diagnostic_msgs/DiagnosticStatus (level 0 OK, 1 WARN, 2 ERROR, 3 STALE); values as text."""
+    return DiagnosticStatus(level=bytes([int(level)]), name=name, message=message,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key=str(k), value=str(v))
+                                    for k, v in (values or {}).items()])
+
+
+def diagnostic_level(msg: DiagnosticStatus) -> int:
+    """The level of a DiagnosticStatus as an int (rclpy holds the byte as bytes)."""
+    level = msg.level
+    return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+
+
+def diagnostic_values(msg: DiagnosticStatus) -> dict[str, str]:
+    """The key/value pairs of a DiagnosticStatus."""
+    return {kv.key: kv.value for kv in msg.values}
