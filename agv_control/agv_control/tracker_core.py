@@ -69,13 +69,6 @@ from agv_control.limits import (
     max_wheel_speed,
     saturate_wheel_speeds,
 )
-from agv_control.trajectories import (
-    KINDS,
-    PathTrajectory,
-    ReferenceState,
-    make_trajectory,
-)
-from agv_control.trajectories import trajectory_parameter_names as _traj_names
 from agv_control.safety import (
     ErrorAllowance,
     Fault,
@@ -84,6 +77,13 @@ from agv_control.safety import (
     rate_limited,
     time_scale_for_latency,
 )
+from agv_control.trajectories import (
+    KINDS,
+    PathTrajectory,
+    ReferenceState,
+    make_trajectory,
+)
+from agv_control.trajectories import trajectory_parameter_names as _traj_names
 from agv_control.trigger import TRIGGERS, ControlTrigger
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
