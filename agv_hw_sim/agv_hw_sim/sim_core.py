@@ -128,7 +128,8 @@ class CommandGate:
     """Latest velocity command with a timeout: non-finite commands are rejected.
 
     Times are sim time [s]. Before the first command, or ``timeout_s`` after the last
-    accepted one, the command is (0, 0) — the drive then brakes at its limits.
+    accepted one (after its stamp, for stamped commands), the command is (0, 0) — the
+    drive then brakes at its limits.
     """
 
     def __init__(self, timeout_s: float) -> None:
@@ -137,11 +138,22 @@ class CommandGate:
         self._w = 0.0
         self._t: float | None = None
 
-    def offer(self, v: float, w: float, now_s: float) -> bool:
-        """Store (v [m/s], ω [rad/s]) received at ``now_s``; False (ignored) if non-finite."""
+    def offer(self, v: float, w: float, now_s: float, stamp_s: float | None = None) -> bool:
+        """Store (v [m/s], ω [rad/s]) received at ``now_s``; False (ignored) if non-finite.
+
+        ``stamp_s`` (a TwistStamped's header stamp, as diff_drive_controller does): the
+        command's age counts from its stamp (one from the future counts from ``now_s``),
+        so a command computed on a lagging clock times out; one stamped before the last
+        accepted command is ignored (out of order).
+        """
         if not (math.isfinite(v) and math.isfinite(w)):
             return False
-        self._v, self._w, self._t = float(v), float(w), float(now_s)
+        t = float(now_s)
+        if stamp_s is not None and math.isfinite(stamp_s):
+            t = min(t, float(stamp_s))
+            if self._t is not None and t < self._t:
+                return False
+        self._v, self._w, self._t = float(v), float(w), t
         return True
 
     def is_fresh(self, now_s: float) -> bool:

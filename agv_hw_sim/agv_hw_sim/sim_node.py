@@ -34,6 +34,7 @@ from agv_msgs_py.conversions import (
     make_scan,
     make_segment_marker,
     ns_to_stamp,
+    stamp_to_ns,
     twist_to_unicycle,
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, parameter_help, run_node
@@ -126,7 +127,9 @@ class AgvSimNode(Node):
     # --- inputs ------------------------------------------------------------------------
     def _on_cmd(self, msg: Twist | TwistStamped) -> None:
         v, w = twist_to_unicycle(msg)
-        if not self._gate.offer(v, w, self.sim.time_s):
+        stamp_ns = stamp_to_ns(msg.header.stamp) if isinstance(msg, TwistStamped) else 0
+        stamp_s = (stamp_ns - self._epoch_ns) * 1e-9 if stamp_ns else None
+        if not self._gate.offer(v, w, self.sim.time_s, stamp_s):
             self._warner.warn("non_finite_cmd", f"ignoring non-finite /cmd_vel v={v}, w={w}")
             return
         drv = self.sim.config.drive

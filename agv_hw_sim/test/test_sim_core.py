@@ -183,3 +183,16 @@ def test_parameters_nested_or_dotted() -> None:
         sim_config_from_parameters({"drive": {"wheel_radius": 0.1}})
     with pytest.raises(ConfigError, match="physics_rate"):
         sim_config_from_parameters({"physics_rate": 100.0})
+
+
+def test_stamped_commands_age_from_their_stamp() -> None:
+    """diff_drive_controller semantics: a TwistStamped computed on a lagging clock is stale."""
+    gate = CommandGate(timeout_s=0.5)
+    assert gate.offer(0.4, 0.1, now_s=10.0, stamp_s=9.8)
+    assert gate.command(10.25) == (0.4, 0.1)  # 0.45 s after its stamp: still in force
+    assert gate.command(10.35) == (0.0, 0.0)  # 0.55 s after its stamp: brake
+    assert gate.offer(0.2, 0.0, now_s=11.0, stamp_s=10.4)  # arrives 0.6 s late: stale at once
+    assert gate.command(11.0) == (0.0, 0.0)
+    assert not gate.offer(0.3, 0.0, now_s=11.1, stamp_s=10.3)  # older than the last: ignored
+    assert gate.offer(0.3, 0.0, now_s=11.2, stamp_s=12.0)  # from the future: counts from now
+    assert gate.command(11.65) == (0.3, 0.0) and gate.command(11.75) == (0.0, 0.0)

@@ -534,12 +534,14 @@ class EkfSlam:
         d2 = mahalanobis_table(z, zhat, S)
         return associate_nearest_neighbour(d2, c.association_gate_chi2, c.new_landmark_chi2)
 
-    def observe(self, z: npt.ArrayLike, stamp_s: float) -> ObservationReport:
+    def observe(self, z: npt.ArrayLike, stamp_s: float, allow_new: bool = True
+                ) -> ObservationReport:
         """Associate, update and map one set of (range, bearing) detections taken now.
 
         Matches are applied one at a time (each re-linearized at the updated estimate);
         new candidates go through the tentative list and enter the state after
-        ``min_sightings`` sightings, initialized from the latest one.
+        ``min_sightings`` sightings, initialized from the latest one. ``allow_new`` False
+        (an inconsistent filter) refuses the new candidates instead.
         """
         c = self._cfg
         zz = np.asarray(z, dtype=float).reshape(-1, 2)
@@ -556,7 +558,9 @@ class EkfSlam:
         ambiguous = len(assoc.ambiguous)
         initialized: list[int] = []
         tentative = 0
-        if assoc.new:
+        if assoc.new and not allow_new:
+            refused += len(assoc.new)
+        elif assoc.new:
             cand = zz[list(assoc.new)]
             pts = self.observation_to_map(cand)
             lms = self.landmarks()

@@ -30,6 +30,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -46,11 +47,13 @@ from agv_msgs_py.conventions import (
     TOPIC_SLAM_MARKERS,
     TOPIC_SLAM_ODOM,
     TOPIC_SLAM_PATH,
+    TOPIC_SLAM_STATUS,
     qos_for_topic,
 )
 from agv_msgs_py.conversions import (
     ConversionError,
     landmark_array_to_points,
+    make_diagnostic_status,
     make_header,
     make_landmark_array,
     make_landmark_markers,
@@ -62,6 +65,7 @@ from agv_msgs_py.conversions import (
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
+from agv_slam.consistency import Health, Level
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import (
     FrameError,
@@ -109,6 +113,9 @@ class EkfSlamNode(Node):
                                                   qos_for_topic(TOPIC_SLAM_MARKERS))
         self._pub_path = self.create_publisher(Path, TOPIC_SLAM_PATH,
                                                qos_for_topic(TOPIC_SLAM_PATH))
+        self._pub_status = self.create_publisher(DiagnosticStatus, TOPIC_SLAM_STATUS,
+                                                 qos_for_topic(TOPIC_SLAM_STATUS))
+        self._health_key: tuple[Level, str] | None = None
         self.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_joint_states,
                                  qos_for_topic(TOPIC_JOINT_STATES))
         self.create_subscription(PoseArray, TOPIC_LANDMARKS, self._on_landmarks,
@@ -131,6 +138,9 @@ class EkfSlamNode(Node):
     def _flush_warnings(self) -> None:
         for cause, message in self._pipe.drain_warnings():
             self._warner.warn(cause, message)
+        health = self._pipe.health()
+        if (health.level, health.cause) != self._health_key:
+            self._publish_status(health)
         if self._pipe.stats.resets != self._resets:
             self._resets = self._pipe.stats.resets
             self._path.clear()
@@ -175,7 +185,21 @@ class EkfSlamNode(Node):
         if not self._path or float(np.hypot(*(est.pose[:2] - self._path[-1][0][:2]))) >= spacing:
             self._path.append((est.pose.copy(), make_pose_stamped(est.stamp_ns, FRAME_MAP, est.pose)))
 
+    def _publish_status(self, health: Health) -> None:
+        """/slam/status (DiagnosticStatus): on every change of level or cause, and per timer."""
+        self._health_key = (health.level, health.cause)
+        if health.level >= Level.WARN:
+            self._warner.warn(health.cause, health.message)
+        st = self._pipe.stats
+        self._pub_status.publish(make_diagnostic_status(
+            int(health.level), NODE_NAME, health.message, values={
+                "cause": health.cause, "nis_mean": f"{health.nis_mean:.3f}",
+                "nis_bound": f"{health.nis_bound:.3f}", "late_share": f"{health.late_share:.3f}",
+                "landmarks": self._pipe.ekf.n_landmarks, "late_detections": st.late_detections,
+                "detections_applied": st.detections_applied, "resets": st.resets}))
+
     def _on_timer(self) -> None:
+        self._publish_status(self._pipe.health())
         if self._last is None:
             return
         stamp = self._last.stamp_ns

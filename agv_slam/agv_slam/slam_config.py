@@ -102,6 +102,19 @@ class SlamConfig:
     time_jump_reset_s: float = param(
         1.0, "A joint state older than the newest by more than this resets the filter "
         "(bag loop); a smaller step back is dropped as late [s]", min=1e-3, max=1e6)
+    # --- consistency monitor (agv_slam.consistency; /slam/status) ---------------------------
+    nis_window: int = param(50, "Landmark updates in the windowed NIS test", min=2, max=100000)
+    nis_min_updates: int = param(20, "Updates the window needs before it is judged", min=1,
+                                 max=100000)
+    nis_probability: float = param(0.999, "Quantile of chi^2(2 n) above which the window's NIS "
+                                   "sum means inconsistent (status ERROR)", min=0.5, max=0.999999)
+    lost_covariance_trace_m2: float = param(1.0, "Robot position covariance trace above which "
+                                            "the filter is lost (status ERROR) [m^2]", min=0.0)
+    late_share_warn: float = param(0.2, "Share of the window's detections dropped as late above "
+                                   "which the status warns that the machine cannot keep up",
+                                   min=0.0, max=1.0)
+    freeze_map_on_error: bool = param(True, "No new landmarks enter the map while the status is "
+                                      "ERROR (an inconsistent or lost filter would map ghosts)")
     # --- outputs (node) ---------------------------------------------------------------------
     path_max_length: int = param(2000, "Poses kept in /slam/path", min=2, max=1_000_000)
     path_min_spacing_m: float = param(0.05, "Distance between stored path poses [m]",
@@ -119,6 +132,8 @@ class SlamConfig:
                               f"{self.association_gate_chi2}")
         if self.left_wheel_joint == self.right_wheel_joint:
             raise ConfigError("right_wheel_joint", "must differ from left_wheel_joint")
+        if self.nis_min_updates > self.nis_window:
+            raise ConfigError("nis_min_updates", f"exceeds nis_window {self.nis_window}")
         if self.initial_landmark_capacity > self.max_landmarks:
             raise ConfigError("initial_landmark_capacity",
                               f"exceeds max_landmarks {self.max_landmarks}")

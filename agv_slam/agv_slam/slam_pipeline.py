@@ -56,6 +56,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.conventions import FRAME_BASE_LINK
+from agv_slam.consistency import ConsistencyMonitor, Health, Level
 from agv_slam.ekf import (
     EkfSlam,
     RobotBlock,
@@ -176,6 +177,7 @@ class SlamPipeline:
 
     def __post_init__(self) -> None:
         self.ekf = EkfSlam(self.config)
+        self.monitor = self._make_monitor(self.config)
         self.warnings: list[tuple[str, str]] = []
         self.map_version = 0
         self.map_stamp_ns = 0
@@ -195,14 +197,25 @@ class SlamPipeline:
         self._twist = (0.0, 0.0)
 
     # --- configuration -----------------------------------------------------------------
+    @staticmethod
+    def _make_monitor(c: SlamConfig) -> ConsistencyMonitor:
+        return ConsistencyMonitor(c.nis_window, c.nis_min_updates, c.nis_probability,
+                                  c.lost_covariance_trace_m2, c.late_share_warn)
+
     def set_config(self, config: SlamConfig) -> None:
         """Apply changed live parameters (noise, gates, geometry); the state is kept."""
         self.config = config
         self.ekf.set_config(config)
+        self.monitor = self._make_monitor(config)
+
+    def health(self) -> Health:
+        """The consistency monitor's verdict (agv_slam.consistency)."""
+        return self.monitor.health()
 
     def reset(self, reason: str) -> None:
         """Start over: empty map, initial pose, no buffered events."""
         self.ekf.reset()
+        self.monitor.clear()
         self._clear()
         self.stats.resets += 1
         self.map_version += 1
@@ -332,6 +345,7 @@ class SlamPipeline:
             late_ns = max(self._committed.stamp_ns - stamp_ns, horizon - stamp_ns)
         if late_ns > 0:
             self.stats.late_detections += 1
+            self.monitor.on_late()
             self._warn("late_detection",
                        f"dropped landmarks {late_ns * 1e-9:.3f} s older than the filter accepts "
                        "(the last applied detection, or detection_latency_s behind the newest "
@@ -373,6 +387,8 @@ class SlamPipeline:
                                                                        stamp_ns)
         if k:
             self.stats.late_detections += k
+            for _ in range(k):
+                self.monitor.on_late()
             del self._pending_stamps[:k]
             del self._pending_dets[:k]
 
@@ -402,12 +418,15 @@ class SlamPipeline:
         """Update the committed filter (which is at ``det.stamp_ns``) with a detection."""
         self._last_detection_ns = det.stamp_ns
         self._corrected = True
+        allow_new = not (self.config.freeze_map_on_error
+                         and self.monitor.health().level >= Level.ERROR)
         try:
-            rep = self.ekf.observe(det.z, det.stamp_ns * 1e-9)
+            rep = self.ekf.observe(det.z, det.stamp_ns * 1e-9, allow_new=allow_new)
         except SlamError as exc:
             self.stats.errors += 1
             self._warn("update_error", str(exc))
             return
+        self.monitor.on_updates(rep.nis)
         self.stats.detections_applied += 1
         self.stats.observations_updated += len(rep.updated)
         self.stats.landmarks_initialized += len(rep.initialized)
@@ -457,5 +476,7 @@ class SlamPipeline:
         """The cached robot block at the newest wheel state, as an estimate."""
         assert self._head is not None and self._newest is not None
         self._corrected = False
-        return PoseEstimate(self._newest.stamp_ns, block_pose(self._head),
-                            block_covariance(self._head), self._twist[0], self._twist[1])
+        cov = block_covariance(self._head)
+        self.monitor.on_pose_covariance(float(cov[0, 0] + cov[1, 1]))
+        return PoseEstimate(self._newest.stamp_ns, block_pose(self._head), cov,
+                            self._twist[0], self._twist[1])

@@ -32,6 +32,13 @@ ekf_slam:
     max_predict_step_s: 0.1                 # A longer joint-state gap is predicted in steps
     max_plausible_wheel_speed_rad_s: 24.0   # faster = encoder reset/jump -> resync
     time_jump_reset_s: 1.0                  # [s] a bigger step back in time resets
+    # Consistency monitor -> /slam/status (DiagnosticStatus; the tracker stops on ERROR)
+    nis_window: 50                          # updates in the windowed NIS test
+    nis_min_updates: 20                     # before the window is judged
+    nis_probability: 0.999                  # chi^2(2 n) quantile: above -> inconsistent (ERROR)
+    lost_covariance_trace_m2: 1.0           # [m^2] position covariance trace above -> lost (ERROR)
+    late_share_warn: 0.2                    # share of late-dropped detections -> WARN (overload)
+    freeze_map_on_error: true               # no new landmarks while ERROR
     path_max_length: 2000                   # Poses kept in /slam/path
     path_min_spacing_m: 0.05                # Distance between stored path poses
     publish_rate_hz: 2.0                    # Rate of /slam/path and /slam/markers

@@ -1,0 +1,107 @@
+"""Consistency and load monitor of the EKF: pure Python, no rclpy.
+
+* **Consistency**: the normalized innovation squared (NIS) of the last ``window``
+  landmark updates, summed, is χ²(2·n) distributed for a consistent filter; above its
+  ``probability`` quantile the filter is over-confident (ERROR: the tracker stops, no new
+  landmarks enter the map). Below the quantile again it is OK.
+* **Lost**: the robot's position covariance trace above ``lost_trace_m2`` (ERROR).
+* **Load**: the share of detections dropped as late over the last ``window`` detections
+  above ``late_share`` (WARN: the machine cannot keep up; the estimate still holds).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from enum import IntEnum
+from statistics import NormalDist
+
+
+class Level(IntEnum):
+    """diagnostic_msgs/DiagnosticStatus levels."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """χ² quantile by the Wilson–Hilferty cube-root approximation (rel. error < 1e-3 at dof ≥ 10)."""
+    if dof <= 0:
+        raise ValueError(f"dof must be > 0, got {dof}")
+    if dof == 2:
+        return -2.0 * math.log(1.0 - probability)
+    z = NormalDist().inv_cdf(probability)
+    c = 2.0 / (9.0 * dof)
+    return dof * (1.0 - c + z * math.sqrt(c)) ** 3
+
+
+@dataclass(frozen=True)
+class Health:
+    """The monitor's verdict: a level, the cause (``""`` when OK) and the figures."""
+
+    level: Level
+    cause: str
+    message: str
+    nis_mean: float  # mean NIS over the window (2 for a consistent filter; nan: too few)
+    nis_bound: float  # mean NIS above which the window is inconsistent
+    late_share: float  # share of the window's detections that were dropped as late
+
+
+class ConsistencyMonitor:
+    """Windowed NIS test, lost test and late-detection share (see the module docstring)."""
+
+    def __init__(self, window: int = 50, min_updates: int = 20, probability: float = 0.999,
+                 lost_trace_m2: float = 1.0, late_share: float = 0.2) -> None:
+        self.window = window
+        self.min_updates = min_updates
+        self.probability = probability
+        self.lost_trace_m2 = lost_trace_m2
+        self.late_share_limit = late_share
+        self._nis: deque[float] = deque(maxlen=window)
+        self._late: deque[bool] = deque(maxlen=window)
+        self._trace = 0.0
+        self._bounds: dict[int, float] = {}
+
+    def clear(self) -> None:
+        self._nis.clear()
+        self._late.clear()
+        self._trace = 0.0
+
+    def on_updates(self, nis: tuple[float, ...] | list[float]) -> None:
+        """NIS values of the updates of one applied detection set."""
+        self._nis.extend(float(v) for v in nis if math.isfinite(v))
+        self._late.append(False)
+
+    def on_late(self) -> None:
+        """A detection set was dropped as late."""
+        self._late.append(True)
+
+    def on_pose_covariance(self, trace_xy_m2: float) -> None:
+        self._trace = trace_xy_m2
+
+    def _mean_bound(self, n: int) -> float:
+        if n not in self._bounds:
+            self._bounds[n] = chi2_quantile(self.probability, 2 * n) / n
+        return self._bounds[n]
+
+    def health(self) -> Health:
+        """The current verdict."""
+        n = len(self._nis)
+        mean = sum(self._nis) / n if n else math.nan
+        bound = self._mean_bound(n) if n >= self.min_updates else math.inf
+        late = sum(self._late) / len(self._late) if self._late else 0.0
+        if not math.isfinite(self._trace) or self._trace > self.lost_trace_m2:
+            return Health(Level.ERROR, "lost", f"position covariance trace {self._trace:.3g} m^2 "
+                          f"above {self.lost_trace_m2:g} m^2", mean, bound, late)
+        if n >= self.min_updates and mean > bound:
+            return Health(Level.ERROR, "inconsistent",
+                          f"mean NIS {mean:.2f} of the last {n} updates above its "
+                          f"{self.probability:g} bound {bound:.2f} (2 when consistent)",
+                          mean, bound, late)
+        if late > self.late_share_limit:
+            return Health(Level.WARN, "overload",
+                          f"{100 * late:.0f} % of the last {len(self._late)} detections "
+                          "arrived too late to be applied: cannot keep up", mean, bound, late)
+        return Health(Level.OK, "", "ok", mean, bound, late)
