@@ -27,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from agv_msgs_py.conventions import qos_for_topic, with_depth
+from agv_msgs_py.qos import qos_for_topic, with_depth
 from agv_msgs_py.ros_run import loopback_environment, param_literal, resolve_executable
 
 #: Subscription queue depth of the probe (a test recorder).

@@ -7,8 +7,9 @@ import time
 import pytest
 from rosgraph_msgs.msg import Clock
 
-from agv_msgs_py.conventions import CLOCK_QOS, TOPIC_CLOCK
+from agv_msgs_py.conventions import TOPIC_CLOCK
 from agv_msgs_py.conversions import ns_to_stamp
+from agv_msgs_py.qos import CLOCK_QOS
 
 pytestmark = pytest.mark.integration
 

@@ -28,6 +28,7 @@ from sensor_msgs.msg import JointState, LaserScan
 
 from agv_msgs_py import conventions as cv
 from agv_msgs_py import conversions as conv
+from agv_msgs_py import qos
 from agv_msgs_py.mcap_io import (
     BagMessage,
     McapTruncatedWarning,
@@ -240,7 +241,7 @@ def test_play_timing_rate_loop_and_topic_selection(launch: Any, probe: Any,
                     t, cv.FRAME_LASER, np.ones(361), -math.pi / 2, math.pi / 360, 0.05, 20.0), t)
     probe.watch(cv.TOPIC_JOINT_STATES, JointState)
     probe.watch(cv.TOPIC_SCAN, LaserScan)
-    probe.watch(cv.TOPIC_CLOCK, Clock, cv.CLOCK_QOS)
+    probe.watch(cv.TOPIC_CLOCK, Clock, qos.CLOCK_QOS)
     play = launch("agv_hw_sim", "play", params={
         "input": str(bag), "rate": 2.0, "loop": True, "topics": [cv.TOPIC_JOINT_STATES],
         "wait_for_subscribers": True, "start_delay_s": 1.5})

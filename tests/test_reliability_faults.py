@@ -31,6 +31,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
 from agv_msgs_py import conventions as cv
+from agv_msgs_py import qos
 from agv_msgs_py.conversions import odometry_to_planar, stamp_to_ns
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -156,12 +157,12 @@ class ScanRelay:
 
     def __init__(self, probe: Any, mode: str, delay_s: float = 0.1) -> None:
         self.mode, self.delay_ns = mode, int(delay_s * 1e9)
-        self.pub = probe.publisher("/scan_relay", LaserScan, cv.SENSOR_QOS)
+        self.pub = probe.publisher("/scan_relay", LaserScan, qos.SENSOR_QOS)
         self.held: collections.deque[tuple[int, LaserScan]] = collections.deque()
         self.n_in = self.n_out = 0
         self.lock = threading.Lock()
-        probe.node.create_subscription(LaserScan, cv.TOPIC_SCAN, self.on_scan, cv.SENSOR_QOS)
-        probe.node.create_subscription(Clock, cv.TOPIC_CLOCK, self.on_clock, cv.CLOCK_QOS)
+        probe.node.create_subscription(LaserScan, cv.TOPIC_SCAN, self.on_scan, qos.SENSOR_QOS)
+        probe.node.create_subscription(Clock, cv.TOPIC_CLOCK, self.on_clock, qos.CLOCK_QOS)
 
     def on_scan(self, msg: LaserScan) -> None:
         with self.lock:

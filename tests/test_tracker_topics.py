@@ -40,6 +40,7 @@ from agv_control.trajectories import make_trajectory
 from agv_control.trigger import BURST
 from agv_hw_sim.sim_node import MIN_TICK_S
 from agv_msgs_py import conventions as cv
+from agv_msgs_py import qos
 from agv_msgs_py.conversions import (
     make_odometry,
     odometry_to_planar,
@@ -230,7 +231,7 @@ def test_pose_loss_stops_within_timeout_and_resumes(launch: Any, probe: Any,
             relay_pub.publish(msg)
             relay["last_stamp"] = stamp_s(msg)
 
-    probe.node.create_subscription(Odometry, GT, relay_cb, cv.RELIABLE_QOS)
+    probe.node.create_subscription(Odometry, GT, relay_cb, qos.RELIABLE_QOS)
     start_stack(launch, probe, rtf, traj,
                 {"pose_topic": RELAY, "cmd_vel_stamped": True, "pose_timeout_s": timeout,
                  "rate_hz": rate, "control_trigger": trigger}, sim={"use_twist_stamped": True})

@@ -7,7 +7,7 @@ bag's log times scaled by ``rate`` (:mod:`agv_hw_sim.play_core`); with
 with ``use_sim_time:=true`` — play itself always runs on wall time. ``loop`` starts
 again at the end (``/clock`` then jumps back to the bag's start, as with
 ``ros2 bag play --loop --clock``); ``topics`` selects topics. Publisher QoS per topic
-from ``conventions.qos_for_topic`` (latched topics transient-local), with a queue of
+from ``qos.qos_for_topic`` (latched topics transient-local), with a queue of
 ``PLAY_QUEUE_DEPTH`` so a subscriber that stalls during a fast replay loses nothing.
 
 Exit codes: 0 when the bag has been played (not looping); 1 with a one-line error for
@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 
 from agv_hw_sim.play_core import PlayConfig, playback_events
 from agv_msgs_py.config import ConfigError
-from agv_msgs_py.conventions import CLOCK_QOS, TOPIC_CLOCK, qos_for_topic, with_depth
+from agv_msgs_py.conventions import TOPIC_CLOCK
 from agv_msgs_py.conversions import ns_to_stamp
 from agv_msgs_py.mcap_io import (
     BagMessage,
@@ -41,6 +41,7 @@ from agv_msgs_py.mcap_io import (
 )
 from agv_msgs_py.node_runtime import run_node
 from agv_msgs_py.parameters import ConfigBinding
+from agv_msgs_py.qos import CLOCK_QOS, qos_for_topic, with_depth
 
 #: At the end: wait this long at most for reliable subscribers to acknowledge [s] ...
 #: Publisher queue depth (replaying at ``rate`` 4 is a 200 Hz joint-state burst).

@@ -4,7 +4,7 @@ Subscribes with ``raw=True`` (CDR bytes, no deserialization) to the ``topics``
 parameter or, if empty, to every topic it discovers (graph polled every
 ``discovery_period_s`` of wall time), and writes them with :class:`agv_msgs_py.mcap_io.McapWriter`.
 
-* QoS: the stack's profile for the topic (``conventions.qos_for_topic``), adapted to the
+* QoS: the stack's profile for the topic (``qos.qos_for_topic``), adapted to the
   publishers on the graph as rosbag2 does: best-effort if any publisher is best-effort,
   transient-local (latched topics such as /reference_path, /world/markers) when every
   publisher offers it, so the latched message is still received; queue depth 100. The
@@ -31,10 +31,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from agv_hw_sim.record_core import RECORD_QUEUE_DEPTH, RecordConfig, output_path, topics_to_record
-from agv_msgs_py.conventions import qos_for_topic
 from agv_msgs_py.mcap_io import McapError, McapWriter, message_class, qos_profiles_yaml
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
+from agv_msgs_py.qos import qos_for_topic
 
 
 def subscription_qos(topic: str, offered: list[QoSProfile]) -> QoSProfile:

@@ -1,7 +1,7 @@
-"""The one place for topic names, frame ids, joint names and QoS profiles.
+"""The one place for topic names, frame ids and joint names (QoS: :mod:`agv_msgs_py.qos`).
 
-Every node imports these constants instead of spelling a topic, a frame or a QoS
-profile itself. Frames follow REP 105 (``map`` → ``odom`` → ``base_link`` →
+Every node imports these constants instead of spelling a topic, a frame or a joint
+name itself. Frames follow REP 105 (``map`` → ``odom`` → ``base_link`` →
 ``laser``), units and axes REP 103 (x forward, y left, z up, yaw counter-clockwise,
 SI units), ranges REP 117 (``+inf`` = no return), QoS REP 2003 (sensor data
 best-effort, state reliable, maps and paths transient-local).
@@ -37,10 +37,12 @@ FRAME_LASER = "laser"
 LEFT_WHEEL_JOINT = "left_wheel_joint"
 RIGHT_WHEEL_JOINT = "right_wheel_joint"
 
-# --- QoS (REP 2003) ----------------------------------------------------------------
-# The profiles live in agv_msgs_py.qos (which imports rclpy); they are re-exported here
-# lazily so that pure cores can import topic, frame and joint names from this module
-# without importing rclpy.
+# --- QoS (REP 2003): import it from agv_msgs_py.qos ---------------------------------------
+# Transitional: this lazy re-export only serves callers that still import QoS from here
+# (agv_control/tracker_node.py, agv_slam/ekf_node.py, agv_slam/detector_node.py,
+# agv_hw_sim/sim_node.py, agv_msgs_py/mcap_io.py, bench/soak.py). It is the one edge that
+# closes the cycle conventions -> qos -> conventions: delete it, and its entry in
+# agv_msgs_py/test/test_import_graph.py, once they import from agv_msgs_py.qos.
 _QOS_NAMES = ("SENSOR_QOS", "RELIABLE_QOS", "LATCHED_QOS", "CLOCK_QOS", "TOPIC_QOS",
               "qos_for_topic", "with_depth")
 

@@ -1,4 +1,4 @@
-"""QoS profiles of the stack (REP 2003); re-exported by :mod:`agv_msgs_py.conventions`."""
+"""QoS profiles of the stack (REP 2003): the one place callers import them from."""
 
 from __future__ import annotations
 

@@ -24,7 +24,6 @@ from std_msgs.msg import Empty, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from agv_msgs_py import conversions as cv
-from agv_msgs_py.conventions import LATCHED_QOS, SENSOR_QOS
 from agv_msgs_py.mcap_io import (
     BagMessage,
     McapError,
@@ -41,6 +40,7 @@ from agv_msgs_py.mcap_io import (
     read_messages,
 )
 from agv_msgs_py.msg_definitions import SEPARATOR, message_definition, msg_type_text
+from agv_msgs_py.qos import LATCHED_QOS, SENSOR_QOS
 
 SEC = 1_000_000_000
 

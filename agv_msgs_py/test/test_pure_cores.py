@@ -32,8 +32,13 @@ def test_cores_do_not_import_rclpy_or_messages() -> None:
     assert res.stdout.strip() == "", f"cores pulled in: {res.stdout.strip()}"
 
 
-def test_conventions_still_exports_qos_lazily() -> None:
-    from agv_msgs_py import conventions
+def test_qos_profiles_per_topic() -> None:
+    from agv_msgs_py import conventions, qos
 
-    assert conventions.qos_for_topic(conventions.TOPIC_SCAN) is conventions.SENSOR_QOS
-    assert conventions.LATCHED_QOS.depth == 1
+    assert qos.qos_for_topic(conventions.TOPIC_SCAN) is qos.SENSOR_QOS
+    assert qos.qos_for_topic(conventions.TOPIC_CMD_VEL) is qos.RELIABLE_QOS
+    assert qos.qos_for_topic(conventions.TOPIC_WORLD_MARKERS) is qos.LATCHED_QOS
+    assert qos.LATCHED_QOS.depth == 1
+    assert qos.with_depth(qos.LATCHED_QOS, 100).depth == 100
+    # The transitional re-export (until every caller imports from qos) is the same object.
+    assert conventions.RELIABLE_QOS is qos.RELIABLE_QOS
