@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from agv_control.trajectories import ParametricPath, PathTrajectory, TrajectoryError
+from agv_control.paths import ParametricPath, TrajectoryError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -234,24 +234,3 @@ def time_parametrize(path: Any, length_m: float, max_speed_m_s: float, max_accel
     for i in range(n - 2, -1, -1):
         v[i] = min(v[i], math.sqrt(v[i + 1] * v[i + 1] + two_a_ds))
     return TabulatedProfile(s, v)
-
-
-def waypoint_trajectory(p: Mapping[str, Any], origin: tuple[float, float, float],
-                        laps: int) -> PathTrajectory:
-    """The ``waypoints`` kind of :func:`agv_control.trajectories.make_trajectory`."""
-    file = str(p.get("waypoints_file", "") or "")
-    pts = load_waypoints(file) if file else waypoints_from_flat(p.get("waypoints", ()))
-    closed = bool(p.get("waypoints_closed", False))
-    path = spline_path(pts, closed)
-    if laps > 1 and not closed:
-        raise TrajectoryError("laps", f"open waypoint paths need laps = 1, got {laps}")
-    a_lat = float(p.get("max_lateral_accel_m_s2", 0.3))
-    step = float(p.get("path_step_m", 0.05))
-    for name, val in (("max_lateral_accel_m_s2", a_lat), ("path_step_m", step)):
-        if not (val > 0.0 and math.isfinite(val)):
-            raise TrajectoryError(name, f"must be a finite number > 0, got {val}")
-    total = laps * path.length_m
-    profile = time_parametrize(path, total, float(p["cruise_speed_m_s"]),
-                               float(p["ramp_accel_m_s2"]), a_lat, step,
-                               lap_length_m=path.length_m if laps > 1 else None)
-    return PathTrajectory("waypoints", path, profile, laps, origin, mirror=bool(p["clockwise"]))

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from agv_control.paths import TrajectoryError
 from agv_control.trajectories import (
     KINDS,
     RaisedCosineProfile,
     ReferenceState,
-    TrajectoryError,
     make_trajectory,
     trajectory_from_parameters,
 )

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agv_control.trajectories import TrajectoryError, make_trajectory
+from agv_control.paths import TrajectoryError
+from agv_control.trajectories import make_trajectory
 from agv_control.waypoints import load_waypoints, spline_path, waypoints_from_flat
 
 PTS = [(0.0, 0.0), (3.0, 0.0), (5.0, 2.0), (5.0, 5.0), (2.0, 6.0)]

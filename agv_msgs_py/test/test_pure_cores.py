@@ -13,7 +13,8 @@ CORES = [
     "agv_hw_sim.drive", "agv_hw_sim.sim_core", "agv_hw_sim.play_core", "agv_hw_sim.record_core",
     "agv_slam.detector", "agv_slam.ekf", "agv_slam.association", "agv_slam.slam_config",
     "agv_slam.slam_pipeline",
-    "agv_control.trajectories", "agv_control.waypoints", "agv_control.backstepping",
+    "agv_control.paths", "agv_control.trajectories", "agv_control.waypoints",
+    "agv_control.backstepping",
     "agv_control.limits", "agv_control.trigger", "agv_control.tracker_core",
 ]
 
