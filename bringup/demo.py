@@ -30,11 +30,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-BRINGUP_DIR = Path(__file__).resolve().parent
-if str(BRINGUP_DIR) not in sys.path:
-    sys.path.insert(0, str(BRINGUP_DIR))
+if not __package__:  # `python bringup/demo.py`: the repo root makes `bringup` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import supervisor as sv  # noqa: E402
+from bringup import supervisor as sv  # noqa: E402
 
 EXIT_BAD_OPTIONS = 2
 #: Topics that must carry data once the whole stack is up.
@@ -262,7 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return sv.EXIT_FAILED
     print(f"[demo] run took {wall_s:.1f} s wall; bag {plan.bag}", flush=True)
 
-    import report
+    from bringup import report
 
     title = f"{plan.trajectory}, pose source {args.pose_source}, {args.rate:g}x real time"
     rargs = [str(plan.bag), "--out", args.output, "--params-file", str(params_file),

@@ -25,11 +25,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-BRINGUP_DIR = Path(__file__).resolve().parent
-if str(BRINGUP_DIR) not in sys.path:
-    sys.path.insert(0, str(BRINGUP_DIR))
+if not __package__:  # `python bringup/report.py`: the repo root makes `bringup` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import metrics as mt  # noqa: E402
+from bringup import metrics as mt  # noqa: E402
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -12,11 +11,11 @@ import pytest
 
 # Loopback only, for this process and every process it starts (set before rclpy.init).
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from domain_coordinator import domain_id as reserve_domain_id  # noqa: E402
 from domain_coordinator.impl import default_selector  # noqa: E402
-from ros_harness import NodeProcess, TopicProbe  # noqa: E402
+
+from tests.ros_harness import NodeProcess, TopicProbe  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "bringup"))
+from bringup import param_reference
 
-import param_reference  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_parameter_reference_is_current() -> None:

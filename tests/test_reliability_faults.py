@@ -26,13 +26,13 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
-from ros_harness import SCHEDULING_SLACK_WALL_S
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
 from agv_msgs_py import conventions as cv
 from agv_msgs_py import qos
 from agv_msgs_py.conversions import odometry_to_planar, stamp_to_ns
+from tests.ros_harness import SCHEDULING_SLACK_WALL_S
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bringup"))
-
-import metrics as mt  # noqa: E402
+from bringup import metrics as mt
 
 
 def test_interpolate_poses_linear_with_yaw_across_pi_and_nan_outside() -> None:
@@ -158,7 +155,7 @@ def _write_synthetic_bag(path: Path) -> np.ndarray:
 
 
 def test_report_on_a_synthetic_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    import report
+    from bringup import report
 
     bag = tmp_path / "run.mcap"
     _write_synthetic_bag(bag)
@@ -197,10 +194,9 @@ def test_report_on_a_synthetic_bag(tmp_path: Path, capsys: pytest.CaptureFixture
 
 def test_report_refuses_a_bag_without_ground_truth(tmp_path: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    import report
-
     from agv_msgs_py.conversions import make_pose_stamped
     from agv_msgs_py.mcap_io import McapWriter
+    from bringup import report
 
     bag = tmp_path / "noground.mcap"
     with McapWriter(bag) as w:

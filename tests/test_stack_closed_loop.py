@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import threading
 import time
 from pathlib import Path
@@ -34,13 +33,11 @@ import numpy as np
 import pytest
 import yaml
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT / "bringup"))
+from bringup import demo, report
+from bringup import metrics as mt
+from bringup import supervisor as sv
 
-import demo  # noqa: E402
-import metrics as mt  # noqa: E402
-import report  # noqa: E402
-import supervisor as sv  # noqa: E402
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -18,7 +18,6 @@ than ``detection_latency_s``.
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -31,11 +30,9 @@ from nav_msgs.msg import Odometry
 from agv_msgs_py import conventions as cv
 from agv_msgs_py.conversions import landmark_array_to_points, odometry_to_planar
 from agv_msgs_py.mcap_io import bag_summary, deserialize, read_messages
+from bringup import supervisor as sv
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT / "bringup"))
-
-import supervisor as sv  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -23,7 +23,6 @@ While the AGV cruises on the first straight, ekf_slam gets SIGKILL:
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -40,13 +39,11 @@ from agv_msgs_py.conversions import (
     stamp_to_ns,
 )
 from agv_msgs_py.geometry import compose, transform_points
+from bringup import demo
+from bringup import metrics as mt
+from bringup import supervisor as sv
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT / "bringup"))
-
-import demo  # noqa: E402
-import metrics as mt  # noqa: E402
-import supervisor as sv  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

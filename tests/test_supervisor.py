@@ -16,10 +16,7 @@ from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO_ROOT / "bringup"))
-
-from supervisor import (  # noqa: E402
+from bringup.supervisor import (
     NodeDied,
     NodeSpec,
     Supervisor,
@@ -27,6 +24,8 @@ from supervisor import (  # noqa: E402
     default_stack,
     param_literal,
 )
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # A stand-in node: ``standin.py <topic|-> [marker_file]`` publishes std_msgs/String on
 # <topic> at 20 Hz (or nothing for "-"), and on SIGINT writes "SIGINT" to marker_file.
@@ -140,8 +139,7 @@ def test_names_a_topic_that_never_appeared(ros_domain: int, tmp_path: Path,
 
 DRIVER = textwrap.dedent("""
     import sys
-    sys.path.insert(0, {bringup!r})
-    from supervisor import NodeSpec, Supervisor, sigterm_as_interrupt
+    from bringup.supervisor import NodeSpec, Supervisor, sigterm_as_interrupt
     specs = [NodeSpec(n, "s", "s", publishes=("/" + n,),
                       command=(sys.executable, {standin!r}, "/" + n, {tmp!r} + "/" + n + ".sigint"))
              for n in ("first", "second")]
@@ -161,10 +159,12 @@ DRIVER = textwrap.dedent("""
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_forwards_ctrl_c_to_every_node(ros_domain: int, tmp_path: Path, standin: Path,
                                        sig: signal.Signals) -> None:
-    code = DRIVER.format(bringup=str(REPO_ROOT / "bringup"), standin=str(standin),
-                         tmp=str(tmp_path), domain=ros_domain)
+    code = DRIVER.format(standin=str(standin), tmp=str(tmp_path), domain=ros_domain)
+    # The driver imports `bringup` from the repo root, as pytest does (pytest.ini pythonpath).
+    path = os.pathsep.join(p for p in (str(REPO_ROOT), os.environ.get("PYTHONPATH", "")) if p)
     drv = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+                           stderr=subprocess.STDOUT, text=True,
+                           env={**os.environ, "PYTHONPATH": path})
     lines: queue.Queue[str] = queue.Queue()
     assert drv.stdout is not None
     reader = threading.Thread(target=lambda: [lines.put(ln) for ln in drv.stdout], daemon=True)
@@ -219,10 +219,9 @@ def _node_configs() -> dict[str, list[tuple[str, type]]]:
 
 
 def test_stack_yaml_is_valid_for_every_node_and_consistent() -> None:
-    import demo
-    from supervisor import DEFAULT_PARAMS_FILE, load_stack
-
     from agv_msgs_py.config import config_from_mapping
+    from bringup import demo
+    from bringup.supervisor import DEFAULT_PARAMS_FILE, load_stack
 
     stack = load_stack(DEFAULT_PARAMS_FILE)
     assert sorted(stack) == sorted(s.name for s in default_stack())
@@ -244,8 +243,8 @@ def test_stack_yaml_is_valid_for_every_node_and_consistent() -> None:
 
 
 def test_demo_plan_starts_sim_and_ekf_at_the_trajectory_start(tmp_path: Path) -> None:
-    import demo
-    from supervisor import DEFAULT_PARAMS_FILE, load_stack
+    from bringup import demo
+    from bringup.supervisor import DEFAULT_PARAMS_FILE, load_stack
 
     stack = load_stack(DEFAULT_PARAMS_FILE)
     args = demo.parse_args(["--trajectory", "circle", "--pose-source", "ground_truth",
@@ -266,7 +265,7 @@ def test_demo_plan_starts_sim_and_ekf_at_the_trajectory_start(tmp_path: Path) ->
 
 
 def test_trajectory_end_needs_the_end_pose_late_enough_and_the_tail() -> None:
-    import demo
+    from bringup import demo
 
     end = demo.TrajectoryEnd((0.0, -3.0, 0.0), duration_s=70.0, tail_s=1.0)
     end.on_reference(10.0, (0.0, -3.0, 0.0))  # the start of a loop = its end pose

@@ -34,7 +34,6 @@ from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from ros_harness import SCHEDULING_SLACK_WALL_S
 
 from agv_control.trajectories import make_trajectory
 from agv_control.trigger import BURST
@@ -49,6 +48,7 @@ from agv_msgs_py.conversions import (
     stamp_to_ns,
 )
 from agv_msgs_py.geometry import wrap_angle
+from tests.ros_harness import SCHEDULING_SLACK_WALL_S
 
 pytestmark = pytest.mark.integration
 

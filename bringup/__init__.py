@@ -1,0 +1,1 @@
+"""The launch-less bringup of the stack: supervisor, demo, report, metrics, parameter reference."""
