@@ -14,7 +14,8 @@ import dataclasses
 import time
 
 import numpy as np
-from bench_common import Row, SectionResult, fmt_us, percentile_us
+
+from bench.bench_common import Row, SectionResult, fmt_us, percentile_us
 
 TARGET_US = 100.0
 
@@ -84,7 +85,7 @@ def run(quick: bool = False) -> SectionResult:
 
 
 if __name__ == "__main__":
-    from bench_common import format_table
+    from bench.bench_common import format_table
 
     r = run()
     print(format_table(r.rows))

@@ -31,8 +31,9 @@ import tracemalloc
 from dataclasses import dataclass
 
 import numpy as np
-from bench_common import Row, SectionResult, fmt_bytes, fmt_us
-from dense_ekf import DenseEkfSlam
+
+from bench.bench_common import REPO_ROOT, Row, SectionResult, fmt_bytes, fmt_us
+from bench.dense_ekf import DenseEkfSlam
 
 SIZES = (10, 50, 100, 200, 500, 1000)
 N_OBS = 10
@@ -249,9 +250,9 @@ def blas_threads() -> str:
 def bench_size_default_threads(n: int, quick: bool) -> dict[str, object]:
     """:func:`bench_size` in a child process with the BLAS thread limit removed."""
     env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARS}
-    cmd = [sys.executable, os.path.abspath(__file__), "--size", str(n)]
+    cmd = [sys.executable, "-m", "bench.bench_ekf", "--size", str(n)]
     out = subprocess.run(cmd + (["--quick"] if quick else []), env=env, capture_output=True,
-                         text=True, timeout=600, check=True)
+                         text=True, timeout=600, check=True, cwd=REPO_ROOT)
     return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
 
 
@@ -307,7 +308,7 @@ def run(quick: bool = False) -> SectionResult:
 if __name__ == "__main__":
     import sys
 
-    from bench_common import format_table
+    from bench.bench_common import format_table
 
     if "--size" in sys.argv:  # one size, JSON out (used for the default-BLAS-threads run)
         n = int(sys.argv[sys.argv.index("--size") + 1])

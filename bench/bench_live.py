@@ -43,7 +43,8 @@ import time
 from typing import Any
 
 import numpy as np
-from bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
+
+from bench.bench_common import OUT_DIR, Row, SectionResult
 
 TARGET_LATENCY_MS = 5.0
 TARGET_CPU_PCT = 50.0
@@ -51,8 +52,7 @@ ROBOT_NODES = ("landmark_detector", "ekf_slam", "backstepping_tracker")
 
 
 def _bringup() -> Any:
-    sys.path.insert(0, str(REPO_ROOT / "bringup"))
-    import supervisor as sv  # bringup/supervisor.py
+    from bringup import supervisor as sv
 
     return sv
 
@@ -279,7 +279,7 @@ def run(quick: bool = False, domain_id: int | None = None) -> SectionResult:
 if __name__ == "__main__":
     import json
 
-    from bench_common import format_table
+    from bench.bench_common import format_table
 
     did = int(sys.argv[sys.argv.index("--domain-id") + 1]) if "--domain-id" in sys.argv else None
     r = run(quick="--quick" in sys.argv, domain_id=did)

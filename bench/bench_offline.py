@@ -22,7 +22,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
+from bench.bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
 
 TARGET_X = 200.0
 PARAMS_FILE = REPO_ROOT / "bringup" / "stack.yaml"
@@ -320,7 +320,7 @@ def run(quick: bool = False) -> SectionResult:
 if __name__ == "__main__":
     import sys
 
-    from bench_common import format_table
+    from bench.bench_common import format_table
 
     r = run(quick="--quick" in sys.argv)
     print(format_table(r.rows))

@@ -17,7 +17,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from bench_common import Row, SectionResult, fmt_us, time_batched
+
+from bench.bench_common import Row, SectionResult, fmt_us, time_batched
 
 
 def _scan_msg():  # type: ignore[no-untyped-def]
@@ -90,6 +91,6 @@ def run(quick: bool = False) -> SectionResult:
 
 
 if __name__ == "__main__":
-    from bench_common import format_table
+    from bench.bench_common import format_table
 
     print(format_table(run().rows))

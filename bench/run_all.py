@@ -33,9 +33,10 @@ import time  # noqa: E402
 import traceback  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+if not __package__:  # `python bench/run_all.py`: the repo root makes `bench` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_common import (  # noqa: E402
+from bench.bench_common import (  # noqa: E402
     OUT_DIR,
     SectionResult,
     format_table,
@@ -60,19 +61,19 @@ def run_section(name: str, args: argparse.Namespace) -> SectionResult:
     t0 = time.perf_counter()
     try:
         if name == "detector":
-            import bench_detector as m
+            from bench import bench_detector as m
             res = m.run(quick=args.quick)
         elif name == "ekf":
-            import bench_ekf as m
+            from bench import bench_ekf as m
             res = m.run(quick=args.quick)
         elif name == "rclpy":
-            import bench_rclpy as m
+            from bench import bench_rclpy as m
             res = m.run(quick=args.quick)
         elif name == "offline":
-            import bench_offline as m
+            from bench import bench_offline as m
             res = m.run(quick=args.quick)
         else:
-            import bench_live as m
+            from bench import bench_live as m
             saved = dict(os.environ)
             _live_environment()
             try:

@@ -17,19 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-sys.path.insert(0, str(BENCH))
+from bench import bench_common, bench_ekf, bench_live
+from bench.dense_ekf import DenseEkfSlam
 
-import bench_common  # noqa: E402
-import bench_ekf  # noqa: E402
-import bench_live  # noqa: E402
-from dense_ekf import DenseEkfSlam  # noqa: E402
+BENCH = Path(__file__).resolve().parents[1] / "bench"
 
 
 def test_bench_modules_import() -> None:
-    import bench_detector
-    import bench_offline
-    import bench_rclpy
+    from bench import bench_detector, bench_offline, bench_rclpy
 
     for mod in (bench_detector, bench_ekf, bench_rclpy, bench_offline, bench_live):
         assert callable(mod.run)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,13 +23,16 @@ CORES = [
 def test_cores_do_not_import_rclpy_or_messages() -> None:
     code = (
         "import sys\n"
-        f"sys.path[:0] = {[str(REPO / p) for p in ('agv_msgs_py', 'agv_hw_sim', 'agv_slam', 'agv_control')]!r}\n"
         f"for m in {CORES!r}: __import__(m)\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
         "('rclpy', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'rosgraph_msgs'))\n"
         "print(','.join(bad))\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    # A fresh interpreter with the source packages first on its path, as in pytest.ini.
+    src = [str(REPO / p) for p in ("agv_msgs_py", "agv_hw_sim", "agv_slam", "agv_control")]
+    path = os.pathsep.join(p for p in [*src, os.environ.get("PYTHONPATH", "")] if p)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "PYTHONPATH": path})
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "", f"cores pulled in: {res.stdout.strip()}"
 
