@@ -1,1 +1,1 @@
-"""Benchmarks (``make bench``), the soak (``make soak``) and the dense EKF-SLAM oracle."""
+"""Benchmarks, the soak, and test support kept out of the packages (dense_ekf, evaluation)."""

@@ -21,8 +21,8 @@ from agv_msgs_py import conventions as cv
 from agv_msgs_py.conversions import make_twist, odometry_to_planar
 from agv_msgs_py.mcap_io import deserialize, read_messages
 from agv_slam.detector import DetectorConfig
-from agv_slam.evaluation import demo_trajectory, lap_config
 from agv_slam.offline import replay
+from bench.evaluation import demo_trajectory, lap_config
 
 pytestmark = pytest.mark.integration
 

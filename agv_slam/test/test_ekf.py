@@ -10,7 +10,6 @@ import pytest
 
 from agv_hw_sim.kinematics import integrate_pose
 from agv_msgs_py.config import ConfigError
-from agv_slam import evaluation as ev
 from agv_slam.association import (
     TentativeLandmarks,
     associate_nearest_neighbour,
@@ -18,6 +17,7 @@ from agv_slam.association import (
 )
 from agv_slam.ekf import EkfSlam, SlamError, motion_model
 from agv_slam.slam_config import SlamConfig, chi2_2dof_quantile
+from bench import evaluation as ev
 
 R_WHEEL, HALF_SEP = 0.1, 0.25
 

@@ -12,9 +12,9 @@ from agv_hw_sim.lidar import LidarConfig
 from agv_msgs_py.conventions import FRAME_LASER, LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
 from agv_msgs_py.conversions import make_joint_state, make_scan, odometry_to_planar
 from agv_msgs_py.mcap_io import McapWriter, deserialize, read_messages
-from agv_slam import evaluation as ev
 from agv_slam.detector import DetectorConfig
 from agv_slam.offline import main, replay
+from bench import evaluation as ev
 
 MS = 1_000_000
 

@@ -20,7 +20,6 @@ from agv_msgs_py.conversions import (
     wheel_state,
 )
 from agv_msgs_py.mcap_io import BagMessage
-from agv_slam import evaluation as ev
 from agv_slam.cdr import (
     CdrError,
     decode_joint_state,
@@ -34,6 +33,7 @@ from agv_slam.cdr import (
 from agv_slam.detector import DetectorConfig
 from agv_slam.detector_node import landmarks_from_scan
 from agv_slam.offline import detect_in_scan, wheel_tuple
+from bench import evaluation as ev
 
 MS = 1_000_000
 
