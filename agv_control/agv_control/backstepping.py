@@ -40,12 +40,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from agv_control.errors import AgvControlError
 from agv_msgs_py.geometry import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 
 
-class ControlError(ValueError):
+class ControlError(AgvControlError, ValueError):
     """Invalid controller input (non-finite error, k2 ≤ 0 …)."""
 
 

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import math
 
+from agv_control.errors import AgvControlError
 
-class LimitError(ValueError):
+
+class LimitError(AgvControlError, ValueError):
     """Invalid limit (non-positive, non-finite)."""
 
 

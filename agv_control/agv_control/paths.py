@@ -15,12 +15,13 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from agv_control.errors import AgvControlError
 from agv_msgs_py.config import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 
 
-class TrajectoryError(ConfigError):
+class TrajectoryError(AgvControlError, ConfigError):
     """A trajectory cannot be built from its parameters (names the parameter)."""
 
 

@@ -20,6 +20,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from agv_hw_sim.errors import AgvHwSimError
 from agv_msgs_py.geometry import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
@@ -30,7 +31,7 @@ _SMALL_TURN_RAD = 1e-9
 INTEGRATION_METHODS = ("exact", "paper")
 
 
-class KinematicsError(ValueError):
+class KinematicsError(AgvHwSimError, ValueError):
     """Invalid kinematic parameter (non-positive radius or separation, unknown method)."""
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from agv_hw_sim.errors import AgvHwSimError
 from agv_msgs_py.robot import ROD_DIAMETER_M
 
 FloatArray = npt.NDArray[np.float64]
@@ -35,7 +36,7 @@ FloatArray = npt.NDArray[np.float64]
 DEFAULT_WORLD_RESOURCE = "default_world.yaml"
 
 
-class WorldError(ValueError):
+class WorldError(AgvHwSimError, ValueError):
     """A world file is missing, malformed or geometrically invalid."""
 
 

@@ -31,10 +31,12 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
+from agv_msgs_py.errors import AgvMsgsError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(AgvMsgsError, ValueError):
     """A configuration value is invalid; ``parameter`` names the offending parameter."""
 
     def __init__(self, parameter: str, reason: str) -> None:

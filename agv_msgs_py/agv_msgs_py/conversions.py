@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState, LaserScan
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.geometry import covariance_ellipse, quaternion_to_yaw, yaw_to_quaternion
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,7 +38,7 @@ FloatArray = npt.NDArray[np.float64]
 _POSE2D_IDX = (0, 1, 5)
 
 
-class ConversionError(ValueError):
+class ConversionError(AgvMsgsError, ValueError):
     """A message cannot be converted (missing joint, inconsistent arrays …)."""
 
 

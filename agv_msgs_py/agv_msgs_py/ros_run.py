@@ -23,8 +23,10 @@ from typing import Any
 
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
+from agv_msgs_py.errors import AgvMsgsError
 
-class ExecutableNotFound(LookupError):
+
+class ExecutableNotFound(AgvMsgsError, LookupError):
     """``<pkg> <executable>`` does not resolve as ``ros2 run`` would."""
 
 

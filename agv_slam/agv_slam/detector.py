@@ -35,6 +35,7 @@ import numpy.typing as npt
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import FRAME_LASER
 from agv_msgs_py.robot import LASER_MIN_RANGE_M, ROD_DIAMETER_M
+from agv_slam.errors import AgvSlamError
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -44,7 +45,7 @@ RealArray = npt.NDArray[np.floating[Any]]
 MAX_SCAN_SPAN_RAD = 2.0 * math.pi + 1e-6
 
 
-class ScanError(ValueError):
+class ScanError(AgvSlamError, ValueError):
     """A scan is inconsistent (angles vs ranges, bad increment ...).
 
     ``cause`` is a short stable key (for per-cause throttled warnings).

@@ -54,6 +54,7 @@ from agv_slam.association import (
     associate_nearest_neighbour,
     mahalanobis_table,
 )
+from agv_slam.errors import AgvSlamError
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -67,7 +68,7 @@ def _wrap(a: FloatArray) -> FloatArray:
     return np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
 
 
-class SlamError(Exception):
+class SlamError(AgvSlamError):
     """An EKF-SLAM operation failed; ``context`` holds the values involved."""
 
     def __init__(self, message: str, **context: Any) -> None:

@@ -1,0 +1,11 @@
+"""The one base class of every error agv_msgs_py raises."""
+
+from __future__ import annotations
+
+
+class AgvMsgsError(Exception):
+    """Base of agv_msgs_py's errors (configuration, message conversion, bag I/O, ``ros2 run`` resolution).
+
+    Each error also keeps the built-in class callers catch it as (``ValueError`` for an
+    invalid value, ...), so ``except AgvMsgsError`` and ``except ValueError`` both work.
+    """
