@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 class AgvMsgsError(Exception):
-    """Base of agv_msgs_py's errors (configuration, message conversion, bag I/O, ``ros2 run`` resolution).
+    """Base of agv_msgs_py's errors (configuration, conversions, bags, ``ros2 run``).
 
     Each error also keeps the built-in class callers catch it as (``ValueError`` for an
     invalid value, ...), so ``except AgvMsgsError`` and ``except ValueError`` both work.
