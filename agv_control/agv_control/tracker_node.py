@@ -48,6 +48,7 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 
+from agv_control.errors import AgvControlError
 from agv_control.tracker_core import (
     PoseSample,
     Status,
@@ -60,15 +61,11 @@ from agv_control.trigger import CommandScheduler, ControlTrigger
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
     FRAME_MAP,
-    LATCHED_QOS,
-    RELIABLE_QOS,
-    SENSOR_QOS,
     TOPIC_CMD_VEL,
     TOPIC_REFERENCE_PATH,
     TOPIC_REFERENCE_POSE,
     TOPIC_TRACKER_STATUS,
     TOPIC_TRACKING_ERROR,
-    qos_for_topic,
 )
 from agv_msgs_py.conversions import (
     diagnostic_level,
@@ -82,6 +79,7 @@ from agv_msgs_py.conversions import (
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
+from agv_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, qos_for_topic
 
 NODE_NAME = "backstepping_tracker"
 #: DiagnosticStatus level of each tracker status (0 OK, 1 WARN, 2 ERROR).
@@ -192,7 +190,7 @@ class BacksteppingTrackerNode(Node):
             return  # use_sim_time and no /clock yet
         try:
             out = self._core.step(now_ns * 1e-9)
-        except ValueError as exc:  # ControlError and friends: never drive blind
+        except AgvControlError as exc:  # ControlError and friends: never drive blind
             self._warn.warn("control_error", f"{exc}: commanding zero")
             self._publish_cmd(now_ns, 0.0, 0.0)
             self._commanded(now_ns, pose_triggered)

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 from enum import StrEnum
 
+from agv_control.errors import AgvControlError
+
 
 class ControlTrigger(StrEnum):
     POSE = "pose"
@@ -40,12 +42,16 @@ BURST = 3
 _EPS_S = 1e-6
 
 
+class TriggerError(AgvControlError, ValueError):
+    """A rate cap or trigger that cannot work (non-positive rate, empty bucket)."""
+
+
 class RateCap:
     """Token bucket: ``rate_hz`` tokens per second of node clock, at most ``burst`` stored."""
 
     def __init__(self, rate_hz: float, burst: int = BURST) -> None:
         if not rate_hz > 0.0 or burst < 1:
-            raise ValueError(f"rate cap needs rate_hz > 0 and burst >= 1, got {rate_hz}, {burst}")
+            raise TriggerError(f"rate cap needs rate_hz > 0 and burst >= 1, got {rate_hz}, {burst}")
         self.rate_hz = rate_hz
         self.burst = burst
         self._tokens = float(burst)

@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from agv_hw_sim.drive import DifferentialDrive, DriveConfig
 from agv_hw_sim.encoders import EncoderConfig, WheelEncoders
+from agv_hw_sim.errors import AgvHwSimError
 from agv_hw_sim.kinematics import integrate_pose
 from agv_hw_sim.lidar import LidarConfig, simulate_scan
 from agv_hw_sim.world import World
@@ -32,7 +33,7 @@ from agv_msgs_py.conventions import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
 FloatArray = npt.NDArray[np.float64]
 
 
-class SimulationError(ValueError):
+class SimulationError(AgvHwSimError, ValueError):
     """An invalid input to the simulator (non-finite command, bad time step)."""
 
 

@@ -26,6 +26,7 @@ from agv_hw_sim.kinematics import twist_to_wheel_rates
 from agv_hw_sim.sim_core import SUB_CONFIGS, AgvSimulator, CommandGate, SimConfig
 from agv_hw_sim.world import World, WorldError, default_world, load_world
 from agv_msgs_py import conventions as cv
+from agv_msgs_py import qos
 from agv_msgs_py.config import ConfigError
 from agv_msgs_py.conversions import (
     make_joint_state,
@@ -84,16 +85,16 @@ class AgvSimNode(Node):
         # Stamps: sim time from 0 when this node publishes /clock, else the system clock.
         self._epoch_ns = 0 if cfg.publish_clock else self.get_clock().now().nanoseconds
 
-        self._pub_scan = self.create_publisher(LaserScan, cv.TOPIC_SCAN, cv.SENSOR_QOS)
-        self._pub_js = self.create_publisher(JointState, cv.TOPIC_JOINT_STATES, cv.RELIABLE_QOS)
-        self._pub_gt = self.create_publisher(Odometry, cv.TOPIC_GROUND_TRUTH, cv.RELIABLE_QOS)
-        self._pub_clock = (self.create_publisher(Clock, cv.TOPIC_CLOCK, cv.CLOCK_QOS)
+        self._pub_scan = self.create_publisher(LaserScan, cv.TOPIC_SCAN, qos.SENSOR_QOS)
+        self._pub_js = self.create_publisher(JointState, cv.TOPIC_JOINT_STATES, qos.RELIABLE_QOS)
+        self._pub_gt = self.create_publisher(Odometry, cv.TOPIC_GROUND_TRUTH, qos.RELIABLE_QOS)
+        self._pub_clock = (self.create_publisher(Clock, cv.TOPIC_CLOCK, qos.CLOCK_QOS)
                            if cfg.publish_clock else None)
         self._pub_world = self.create_publisher(MarkerArray, cv.TOPIC_WORLD_MARKERS,
-                                                cv.LATCHED_QOS)
+                                                qos.LATCHED_QOS)
         cmd_type = TwistStamped if cfg.use_twist_stamped else Twist
         self.create_subscription(cmd_type, cv.TOPIC_CMD_VEL, self._on_cmd,
-                                 cv.qos_for_topic(cv.TOPIC_CMD_VEL))
+                                 qos.qos_for_topic(cv.TOPIC_CMD_VEL))
 
         self._pub_world.publish(self._world_markers())
         self._wall_anchor: float | None = None  # set on the first tick

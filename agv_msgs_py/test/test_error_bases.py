@@ -25,9 +25,7 @@ BASES: dict[str, type[Exception]] = {
 NOT_YET_DERIVED = {
     "agv_msgs_py.mcap_io.McapError",
     "agv_msgs_py.msg_definitions.MessageDefinitionError",
-    "agv_hw_sim.sim_core.SimulationError",
     "agv_slam.cdr.CdrError",
-    "agv_slam.slam_pipeline.FrameError",
 }
 
 

@@ -48,7 +48,6 @@ from agv_msgs_py.conventions import (
     TOPIC_SLAM_ODOM,
     TOPIC_SLAM_PATH,
     TOPIC_SLAM_STATUS,
-    qos_for_topic,
 )
 from agv_msgs_py.conversions import (
     ConversionError,
@@ -65,6 +64,7 @@ from agv_msgs_py.conversions import (
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
+from agv_msgs_py.qos import qos_for_topic
 from agv_slam.consistency import Health, Level
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import (

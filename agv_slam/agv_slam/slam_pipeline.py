@@ -65,6 +65,7 @@ from agv_slam.ekf import (
     block_pose,
     range_bearing_from_points,
 )
+from agv_slam.errors import AgvSlamError
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -77,7 +78,7 @@ _MAX_PENDING_DETECTIONS = 256
 _ENCODER_SLACK_RAD = 0.02
 
 
-class FrameError(ValueError):
+class FrameError(AgvSlamError, ValueError):
     """Detections in a frame the pipeline cannot place (not the laser, not base_link)."""
 
 
