@@ -175,7 +175,7 @@ def analyse(rec: Recorder, scan_period_ns: int) -> dict[str, Any]:
 def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int | None,
                rtf: float = 1.0) -> dict[str, Any]:
     """Bring the stack up with an LMS at ``laser_rate_hz``, measure for ``window_s`` wall s."""
-    from geometry_msgs.msg import PoseArray, Twist
+    from geometry_msgs.msg import PoseArray, TwistStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState, LaserScan
 
@@ -191,7 +191,7 @@ def run_config(label: str, laser_rate_hz: float, window_s: float, domain_id: int
     rec = Recorder()
     topics = {"/scan": (LaserScan, True), "/landmarks": (PoseArray, True),
               "/slam/landmarks": (PoseArray, True), "/joint_states": (JointState, True),
-              "/slam/odom": (Odometry, True), "/cmd_vel": (Twist, False)}
+              "/slam/odom": (Odometry, True), "/cmd_vel": (TwistStamped, False)}
     t_up = time.monotonic()
     with sv.reserved_domain(domain_id) as did, sv.Supervisor(
             specs, domain_id=did, log_dir=out / "logs", params_file=sv.DEFAULT_PARAMS_FILE,

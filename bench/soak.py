@@ -58,11 +58,10 @@ from typing import Any
 import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-for _p in (REPO_ROOT / "bringup", REPO_ROOT / "bench"):
-    if str(_p) not in sys.path:
-        sys.path.insert(0, str(_p))
+if not __package__:  # `python bench/soak.py`: the repo root makes `bringup` importable
+    sys.path.insert(0, str(REPO_ROOT))
 
-import supervisor as sv  # noqa: E402  (bringup/supervisor.py)
+from bringup import supervisor as sv  # noqa: E402
 
 #: Two map landmarks closer than this are one rod mapped twice [m] (rods are >= 2.8 m apart).
 DUPLICATE_M = 1.0
@@ -74,7 +73,18 @@ RSS_GROWTH_LIMIT_MB = 16.0
 LATENCY_DRIFT = 2.0
 #: Warning causes a loaded, shared machine produces by itself (counted, not failed).
 LOAD_WARNINGS = {"behind_real_time", "stale_pose", "late_detection", "late_joint_state",
-                 "saturation"}
+                 "saturation", "overload"}
+#: Safety stops: the stack protecting itself. Unexpected when it should track (``--expect
+#: track``), counted when it is over capacity (``--expect safe``).
+SAFETY_WARNINGS = {"following_error", "pose_jump", "estimator_status", "off_path",
+                   "inconsistent", "lost"}
+#: Over capacity the AGV must never move this far from its reference [m] (true pose).
+SAFE_MOVING_ERROR_M = 0.3
+#: When the machine keeps up: tracking |e| and SLAM error bounds [m].
+TRACK_ERROR_M = 0.10
+TRACK_SLAM_ERROR_M = 0.03
+#: The true pose moves faster than this: the AGV is moving [m/s].
+MOVING_SPEED_M_S = 0.02
 #: The demo's real-time factor: the stack's sim-time timeouts are tuned for it.
 DEMO_RATE = 1.5
 NODES = ("record", "agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker")
@@ -109,6 +119,12 @@ def odometry_xy(data: bytes) -> tuple[float, float]:
     """pose.pose.position (x, y) of a serialized nav_msgs/Odometry."""
     x, y = cdr_doubles_after_header(data, 1, 2)
     return x, y
+
+
+def odometry_speed(data: bytes) -> float:
+    """|twist.twist.linear.x| of a serialized nav_msgs/Odometry (after pose + covariance)."""
+    (v,) = cdr_doubles_after_header(data, 1, 1, skip=7 + 36)
+    return abs(v)
 
 
 def position_error(data: bytes) -> float:
@@ -173,6 +189,13 @@ class Sampler:
         self.scan_t: dict[int, float] = {}
         self.js_t: dict[int, float] = {}
         self.gt: dict[int, tuple[float, float]] = {}
+        self._prev_gt: tuple[int, float, float, float] | None = None  # stamp, x, y, speed
+        self._refs: list[tuple[int, float, float]] = []  # (stamp, x, y) not yet compared
+        self.true_err: list[float] = []  # |reference − true position| at reference stamps
+        self.true_err_moving: list[float] = []  # ... while the AGV moves
+        self.trajectory_time_s = 0.0  # the tracker's, from /tracker/status
+        self.statuses: dict[str, dict[str, int]] = {"/tracker/status": {},
+                                                    "/slam/status": {}}
         self.det_lat: list[float] = []
         self.ekf_lat: list[float] = []
         self.slam_err: list[float] = []
@@ -216,9 +239,45 @@ class Sampler:
     def on_ground_truth(self, data: bytes) -> None:
         s = cdr_stamp_ns(data)
         xy = odometry_xy(data)
+        speed = odometry_speed(data)
         with self.lock:
             self.gt[s] = xy
             self._prune(self.gt, s)
+            self._compare_references((s, xy[0], xy[1], speed))
+
+    def _compare_references(self, gt: tuple[int, float, float, float]) -> None:
+        """|reference − true position| for every reference stamped up to this ground truth,
+        the truth linearly interpolated between this ground truth and the one before."""
+        prev = self._prev_gt or gt
+        keep = []
+        for s, x, y in self._refs:
+            if s > gt[0]:
+                keep.append((s, x, y))
+                continue
+            f = 0.0 if gt[0] == prev[0] else min(1.0, max(0.0, (s - prev[0]) / (gt[0] - prev[0])))
+            gx, gy = prev[1] + f * (gt[1] - prev[1]), prev[2] + f * (gt[2] - prev[2])
+            e = math.hypot(x - gx, y - gy)
+            self.true_err.append(e)
+            if max(prev[3], gt[3]) > MOVING_SPEED_M_S:
+                self.true_err_moving.append(e)
+        self._refs = keep
+        self._prev_gt = gt
+
+    def on_reference(self, data: bytes) -> None:
+        s = cdr_stamp_ns(data)
+        x, y = cdr_doubles_after_header(data, 0, 2)
+        with self.lock:
+            self._refs.append((s, x, y))
+
+    def on_status(self, topic: str, msg: Any) -> None:
+        from agv_msgs_py.conversions import diagnostic_level
+
+        key = f"{diagnostic_level(msg)}: {msg.message.split(' (')[0][:60]}"
+        with self.lock:
+            self.statuses[topic][key] = self.statuses[topic].get(key, 0) + 1
+            for kv in msg.values:
+                if kv.key == "trajectory_time_s":
+                    self.trajectory_time_s = float(kv.value)
 
     def on_slam_odom(self, data: bytes) -> None:
         s, t = cdr_stamp_ns(data), time.monotonic()
@@ -256,6 +315,8 @@ class Sampler:
     def take_window(self) -> dict[str, Any]:
         """Statistics since the last call (counts are differences)."""
         with self.lock:
+            true_all, true_moving, self.true_err, self.true_err_moving = (
+                self.true_err, self.true_err_moving, [], [])
             det, ekf, self.det_lat, self.ekf_lat = self.det_lat, self.ekf_lat, [], []
             se, te, self.slam_err, self.track_err = self.slam_err, self.track_err, [], []
             counts = dict(self.counts)
@@ -265,29 +326,38 @@ class Sampler:
                 "slam_error_m": {"rms": round(float(np.sqrt(np.mean(np.square(se)))), 4) if se
                                  else math.nan, "max": round(max(se), 4) if se else math.nan},
                 "tracking_error_max_m": round(max(te), 4) if te else math.nan,
+                "true_error_max_m": round(max(true_all), 4) if true_all else math.nan,
+                "true_error_moving_max_m": round(max(true_moving), 4) if true_moving else 0.0,
                 "counts": counts, "sim_time_s": sim_ns * 1e-9, "map": last_map}
 
 
 def subscribe_raw(probe: Any, sampler: Sampler) -> None:
     """Raw (CDR, no deserialization) subscriptions on the soak's probe node."""
-    from geometry_msgs.msg import PoseArray, Twist, Vector3Stamped
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped, Vector3Stamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState, LaserScan
 
     from agv_msgs_py import conventions as cv
+    from agv_msgs_py import qos
 
     node = probe.node
-    for topic, typ, cb, qos in (
-            (cv.TOPIC_SCAN, LaserScan, sampler.on_scan, cv.SENSOR_QOS),
-            (cv.TOPIC_LANDMARKS, PoseArray, sampler.on_landmarks, cv.RELIABLE_QOS),
-            (cv.TOPIC_JOINT_STATES, JointState, sampler.on_joint_states, cv.RELIABLE_QOS),
-            (cv.TOPIC_GROUND_TRUTH, Odometry, sampler.on_ground_truth, cv.RELIABLE_QOS),
-            (cv.TOPIC_SLAM_ODOM, Odometry, sampler.on_slam_odom, cv.RELIABLE_QOS),
-            (cv.TOPIC_CMD_VEL, Twist, sampler.on_cmd, cv.RELIABLE_QOS),
+    for topic, typ, cb, qos_ in (
+            (cv.TOPIC_SCAN, LaserScan, sampler.on_scan, qos.SENSOR_QOS),
+            (cv.TOPIC_LANDMARKS, PoseArray, sampler.on_landmarks, qos.RELIABLE_QOS),
+            (cv.TOPIC_JOINT_STATES, JointState, sampler.on_joint_states, qos.RELIABLE_QOS),
+            (cv.TOPIC_GROUND_TRUTH, Odometry, sampler.on_ground_truth, qos.RELIABLE_QOS),
+            (cv.TOPIC_SLAM_ODOM, Odometry, sampler.on_slam_odom, qos.RELIABLE_QOS),
+            (cv.TOPIC_CMD_VEL, TwistStamped, sampler.on_cmd, qos.RELIABLE_QOS),
             (cv.TOPIC_TRACKING_ERROR, Vector3Stamped, sampler.on_tracking_error,
-             cv.RELIABLE_QOS)):
-        node.create_subscription(typ, topic, cb, qos, raw=True)
-    node.create_subscription(PoseArray, cv.TOPIC_SLAM_LANDMARKS, sampler.on_map, cv.RELIABLE_QOS)
+             qos.RELIABLE_QOS),
+            (cv.TOPIC_REFERENCE_POSE, PoseStamped, sampler.on_reference, qos.RELIABLE_QOS)):
+        node.create_subscription(typ, topic, cb, qos_, raw=True)
+    node.create_subscription(PoseArray, cv.TOPIC_SLAM_LANDMARKS, sampler.on_map, qos.RELIABLE_QOS)
+    for topic in (cv.TOPIC_TRACKER_STATUS, cv.TOPIC_SLAM_STATUS):
+        node.create_subscription(DiagnosticStatus, topic,
+                                 lambda m, t=topic: sampler.on_status(t, m),
+                                 qos.qos_for_topic(topic))
 
 
 def warning_counts(log_text: str) -> dict[str, int]:
@@ -357,15 +427,14 @@ def build_specs(args: argparse.Namespace, stack: dict[str, dict[str, Any]], bag:
         "backstepping_tracker": {"laps": laps},
     }
     if not args.keep_timeouts:
-        # Same wall-time slack as the demo at DEMO_RATE: sim-time deadlines scale with rate.
+        # The EKF's buffering horizon (how late a detection may arrive and still be applied
+        # at its own stamp) scales with the rate: a larger one changes no safety deadline.
+        # The safety deadlines (pose_timeout_s, cmd_timeout_s) are physics: the AGV moves
+        # in sim time, so they stay as in the stack whatever the rate.
         k = max(1.0, args.rate / DEMO_RATE)
         slam = stack.get("ekf_slam", {})
-        sim = stack.get("agv_sim", {})
-        overrides["agv_sim"]["cmd_timeout_s"] = round(k * float(sim.get("cmd_timeout_s", 0.5)), 4)
         overrides["ekf_slam"]["detection_latency_s"] = round(
             k * float(slam.get("detection_latency_s", 0.1)), 4)
-        overrides["backstepping_tracker"]["pose_timeout_s"] = round(
-            k * float(tracker.get("pose_timeout_s", 0.25)), 4)
     specs = [replace(s, params={**s.params, **overrides.get(s.name, {})})
              for s in sv.default_stack() if not (args.no_record and s.name == "record")]
     return specs, float(traj.duration_s)
@@ -406,6 +475,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                    "real_time_factor")} for s in specs}
     sampler = Sampler(np.asarray(rods, dtype=float))
     report: dict[str, Any] = {"duration_wall_s": args.duration, "rate": args.rate,
+                              "expect": args.expect,
+                              "rods": np.asarray(rods, dtype=float).tolist(),
                               "window_s": args.window, "trajectory_s": round(traj_s, 1),
                               "overrides": overrides,
                               "nodes": [s.name for s in specs], "windows": []}
@@ -457,7 +528,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             print(f"[soak] {w['wall_s']:6.0f} s wall, sim {w['sim_time_s']:7.1f} s "
                   f"(x{w['achieved_rate']:.2f}): det p95 {w['detector_latency_ms']['p95']} ms, "
                   f"ekf p95 {w['ekf_latency_ms']['p95']} ms, slam err max "
-                  f"{w['slam_error_m']['max']} m, |e| max {w['tracking_error_max_m']} m, "
+                  f"{w['slam_error_m']['max']} m, |e| max {w['tracking_error_max_m']} m "
+                  f"(true, moving {w['true_error_moving_max_m']} m), "
                   f"map {w['map']['n']} ({w['map']['duplicates']} dup); {rss}", flush=True)
         report["died"] = died
         sup.stop()
@@ -466,6 +538,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                               for name, p in sup.processes.items()}
     report["wall_total_s"] = round(time.monotonic() - t_start, 1)
     report["duplicate_map_messages"] = sampler.duplicate_events
+    report["statuses"] = sampler.statuses
+    report["trajectory_time_s"] = sampler.trajectory_time_s
     report["worst_map"] = sampler.worst_map
     if bag.exists():
         try:
@@ -502,20 +576,49 @@ def evaluate(report: dict[str, Any]) -> list[str]:
                                        "worst_max": max(w[key]["max"] for w in wins)}
             if math.isfinite(first) and last > LATENCY_DRIFT * first + 2.0:
                 fails.append(f"{key}: p95 drifted {first} -> {last} ms")
+    expect = report.get("expect", "track")
+    expected = LOAD_WARNINGS | (SAFETY_WARNINGS if expect == "safe" else set())
+    summary["warnings_safety"] = {}
     for node, causes in report.get("warnings", {}).items():
         for cause, n in causes.items():
-            (summary["warnings_load"] if cause in LOAD_WARNINGS
+            if cause in SAFETY_WARNINGS:
+                summary["warnings_safety"].setdefault(node, {})[cause] = n
+            (summary["warnings_load"] if cause in expected
              else summary["warnings_unexpected"]).setdefault(node, {})[cause] = n
     if summary["warnings_unexpected"]:
         fails.append(f"unexpected warnings: {summary['warnings_unexpected']}")
     if report["worst_map"]["duplicates"] or report["duplicate_map_messages"]:
         fails.append(f"duplicate landmarks: {report['worst_map']}")
+    if report["worst_map"]["spurious"]:
+        fails.append(f"spurious landmarks: {report['worst_map']}")
     if wins:
         summary["map_final"] = wins[-1]["map"]
         se = [w["slam_error_m"]["max"] for w in wins if math.isfinite(w["slam_error_m"]["max"])]
         te = [w["tracking_error_max_m"] for w in wins if math.isfinite(w["tracking_error_max_m"])]
+        tm = [w["true_error_moving_max_m"] for w in wins]
         summary["slam_error_max_m"] = max(se) if se else math.nan
         summary["tracking_error_max_m"] = max(te) if te else math.nan
+        summary["true_error_moving_max_m"] = max(tm) if tm else math.nan
+        summary["trajectory_time_s"] = report.get("trajectory_time_s")
+        overloaded = any(cause == "overload" for causes in report.get("warnings", {}).values()
+                         for cause in causes)
+        summary["overload_reported"] = overloaded
+        if expect == "safe":
+            if summary["true_error_moving_max_m"] > SAFE_MOVING_ERROR_M:
+                fails.append(f"the AGV moved {summary['true_error_moving_max_m']} m from its "
+                             f"reference (> {SAFE_MOVING_ERROR_M} m)")
+            if not overloaded:
+                fails.append("over capacity, but no node reported [overload]")
+        else:
+            if summary["map_final"]["n"] != len(report.get("rods", [])):
+                fails.append(f"map {summary['map_final']['n']} landmarks for "
+                             f"{len(report.get('rods', []))} rods")
+            worst_e = max(summary["tracking_error_max_m"], summary["true_error_moving_max_m"])
+            if not worst_e <= TRACK_ERROR_M:
+                fails.append(f"tracking |e| up to {worst_e} m (> {TRACK_ERROR_M} m)")
+            if not summary["slam_error_max_m"] <= TRACK_SLAM_ERROR_M:
+                fails.append(f"SLAM error up to {summary['slam_error_max_m']} m "
+                             f"(> {TRACK_SLAM_ERROR_M} m)")
         summary["achieved_rate"] = {"min": min(w["achieved_rate"] for w in wins),
                                     "mean": round(float(np.mean([w["achieved_rate"]
                                                                  for w in wins])), 2)}
@@ -539,7 +642,12 @@ def print_report(report: dict[str, Any]) -> None:
         print(f"{key}: p95 first {v['first_p95']} ms, last {v['last_p95']} ms, worst "
               f"{v['worst_p95']} ms, worst max {v['worst_max']} ms")
     print(f"SLAM error max {s.get('slam_error_max_m')} m, tracking |e| max "
-          f"{s.get('tracking_error_max_m')} m, final map {s.get('map_final')}")
+          f"{s.get('tracking_error_max_m')} m (tracker), true |e| while moving max "
+          f"{s.get('true_error_moving_max_m')} m, final map {s.get('map_final')}")
+    print(f"trajectory time reached {s.get('trajectory_time_s')} s of "
+          f"{report.get('trajectory_s')} s; overload reported: {s.get('overload_reported')}")
+    print(f"statuses seen: {report.get('statuses')}")
+    print(f"safety stops: {s.get('warnings_safety')}")
     print(f"warnings (load, expected): {s['warnings_load']}")
     print(f"warnings (unexpected): {s['warnings_unexpected']}")
     if report.get("bag"):
@@ -559,6 +667,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="keep the stack's sim-time detection_latency_s / pose_timeout_s / "
                          "cmd_timeout_s (default: scaled by rate / 1.5, the demo's wall slack)")
     ap.add_argument("--keep-bag", action="store_true", help="keep <out>/soak.mcap")
+    ap.add_argument("--expect", choices=("track", "safe"), default="track",
+                    help="track (default): the machine keeps up, so |e| <= 10 cm, SLAM <= 3 cm, "
+                         "map = the rods, no safety stop; safe: over capacity, so the AGV never "
+                         "moves more than 0.3 m from its reference, the map stays clean and "
+                         "the stack reports [overload]")
     ap.add_argument("--domain-id", type=int, default=None)
     return ap.parse_args(argv)
 

@@ -25,7 +25,8 @@ agv_sim:
     real_time_factor: 1.5            # demo.py --rate (60 s wall for the 70 s loop)
     physics_rate_hz: 200.0
     joint_states_rate_hz: 50.0
-    cmd_timeout_s: 0.5
+    cmd_timeout_s: 0.5               # [s] after a command's stamp (TwistStamped) -> brake
+    use_twist_stamped: true          # as diff_drive_controller in Jazzy: stale commands time out
     world_file: ''                   # '' = built-in hall (agv_hw_sim/worlds/default_world.yaml)
     initial_x_m: 0.0                 # = trajectory start
     initial_y_m: -3.0
@@ -73,6 +74,7 @@ backstepping_tracker:
   ros__parameters:
     use_sim_time: true
     pose_topic: /slam/odom           # demo.py --pose-source ground_truth -> /ground_truth
+    cmd_vel_stamped: true            # TwistStamped, stamped with the command time
     rate_hz: 50.0
     pose_timeout_s: 0.5              # [s] sim time; 0.33 s of wall time at 1.5x
     k1: 2.0

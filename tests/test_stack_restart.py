@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseArray, PoseStamped, Twist, Vector3Stamped
+from geometry_msgs.msg import PoseArray, PoseStamped, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 
 from agv_msgs_py import conventions as cv
@@ -85,7 +85,7 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
     clock_step_s = 0.01 * RATE  # agv_sim advances /clock in 10 ms wall ticks
     initial = np.array([ekf_spec.params[k] for k in ("initial_x_m", "initial_y_m",
                                                      "initial_yaw_rad")], dtype=float)
-    for topic, typ in ((GT, Odometry), (ODOM, Odometry), (REF, PoseStamped), (CMD, Twist),
+    for topic, typ in ((GT, Odometry), (ODOM, Odometry), (REF, PoseStamped), (CMD, TwistStamped),
                        (cv.TOPIC_SLAM_LANDMARKS, PoseArray),
                        (cv.TOPIC_TRACKING_ERROR, Vector3Stamped)):
         probe.watch(topic, typ)
@@ -115,7 +115,7 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
         sup.wait_until(lambda: bool(paused()), 10.0, "the tracker's reference pausing")
         t_last_pose = max(stamp_s(m) for m in probe.messages(ODOM))
         latency = stamp_s(paused()[0]) - t_last_pose
-        sup.wait_until(lambda: any(c.linear.x == 0.0 and c.angular.z == 0.0
+        sup.wait_until(lambda: any(c.twist.linear.x == 0.0 and c.twist.angular.z == 0.0
                                    for c in probe.messages(CMD)[n_cmd:]), 10.0, "zero /cmd_vel")
         v0 = max(m.twist.twist.linear.x for m in probe.messages(GT)[-60:])
 

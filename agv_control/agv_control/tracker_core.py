@@ -327,6 +327,8 @@ class _StepState(NamedTuple):
     ramp_t: float
     hold_s: float
     time_scale: float
+    must_rejoin: bool
+    bounds: tuple[float | None, float | None]  # the following-error allowances' bounds
 
 
 #: How far ahead of the paused reference a resume looks for the AGV [s of trajectory time].
@@ -429,11 +431,16 @@ class TrackerCore:
     # --- step state (for re-solving an instant) ---
     def _save(self) -> _StepState:
         return _StepState(self._last_step_s, self._start_at_s, self._tau, self._cmd,
-                          self._ramp_s, self._ramp_t, self._hold_s, self._time_scale)
+                          self._ramp_s, self._ramp_t, self._hold_s, self._time_scale,
+                          self._must_rejoin,
+                          (self._pos_allowance.bound, self._yaw_allowance.bound))
 
     def _restore(self, st: _StepState) -> None:
+        """Back to before the last command; a fault latched since stays latched."""
         (self._last_step_s, self._start_at_s, self._tau, self._cmd, self._ramp_s,
-         self._ramp_t, self._hold_s, self._time_scale) = st
+         self._ramp_t, self._hold_s, self._time_scale, must_rejoin,
+         (self._pos_allowance.bound, self._yaw_allowance.bound)) = st
+        self._must_rejoin = must_rejoin or self._fault is not None
 
     def _hold_estimate_s(self, dt: float) -> float:
         """Expected hold h of the command about to go out [s] (feedforward at t + ½h).
@@ -505,8 +512,11 @@ class TrackerCore:
     def _stop(self) -> None:
         """Tracking interrupted: the next drive re-joins the reference from rest."""
         self._must_rejoin = True
+
+    def _ramp_from_rest(self) -> None:
+        """Restart the reference from rest: λ rises 0 → 1 within the trajectory's ramps."""
         v_r = self.trajectory.sample(self._tau).v
-        if self._start_at_s is not None and self._tau > 0.0 and v_r > 0.0:
+        if self._tau > 0.0 and v_r > 0.0:
             self._ramp_s = max(math.pi * v_r / (2.0 * self.config.ramp_accel_m_s2), 1e-3)
             self._ramp_t = 0.0
 
@@ -529,6 +539,7 @@ class TrackerCore:
                                            " held until it is brought back")
             return False
         self._tau = tau
+        self._ramp_from_rest()
         self._fault = None
         self._must_rejoin = False
         self._pos_allowance.rejoin()

@@ -276,8 +276,8 @@ def test_overload_slows_the_closed_loop_and_keeps_it_on_the_path(
     assert worst <= bound_m
     assert core._time_scale == pytest.approx(cfg.latency_budget_s / latency, rel=0.15)  # noqa: SLF001
     assert tau > 2.0  # it still makes progress
-    # at the stack's pose_timeout_s = 0.5 s the two worse cases stand still instead
+    # at the stack's pose_timeout_s = 0.5 s poses that old stop it too: it stays as close
     if latency > 0.5:
-        worst, tau, _ = delayed_loop(TrackerConfig(pose_timeout_s=0.5), pose_delay_s,
-                                     cmd_delay_s, bunch_s, t_end=10.0)
-        assert worst == 0.0 and tau == 0.0
+        worst, _, _ = delayed_loop(TrackerConfig(pose_timeout_s=0.5), pose_delay_s,
+                                   cmd_delay_s, bunch_s, t_end=20.0)
+        assert worst <= bound_m
