@@ -272,7 +272,13 @@ class Sampler:
     def on_status(self, topic: str, msg: Any) -> None:
         from agv_msgs_py.conversions import diagnostic_level
 
-        key = f"{diagnostic_level(msg)}: {msg.message.split(' (')[0][:60]}"
+        values = {kv.key: kv.value for kv in msg.values}
+        what = values.get("status", "") or values.get("cause", "") or "ok"
+        if values.get("status") and values.get("cause"):
+            what += f": {values['cause']}"
+        elif values.get("status") == "tracking" and diagnostic_level(msg) == 1:
+            what = "tracking, slowed (overload)"
+        key = f"{diagnostic_level(msg)}: {what}"
         with self.lock:
             self.statuses[topic][key] = self.statuses[topic].get(key, 0) + 1
             for kv in msg.values:

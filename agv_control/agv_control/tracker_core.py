@@ -333,6 +333,10 @@ class _StepState(NamedTuple):
 
 #: How far ahead of the paused reference a resume looks for the AGV [s of trajectory time].
 RESYNC_WINDOW_S = 10.0
+#: Latched faults in a row double the resume delay, up to this factor.
+MAX_RESUME_BACKOFF = 16.0
+#: Tracking this long without a fault forgets the faults in a row [s].
+STREAK_RESET_S = 10.0
 #: How far back of the paused reference it looks (a following-error stop leaves the AGV
 #: behind) [s of trajectory time].
 RESYNC_BACK_S = 2.0
@@ -427,6 +431,8 @@ class TrackerCore:
                                              0.5 * cfg.max_heading_error_rad)
         self._latency = LatencyWindow(cfg.latency_window_s)
         self._time_scale = 1.0
+        self._fault_streak = 0  # latched faults since the AGV last tracked STREAK_RESET_S
+        self._tracking_since_s: float | None = None
 
     # --- step state (for re-solving an instant) ---
     def _save(self) -> _StepState:
@@ -458,6 +464,8 @@ class TrackerCore:
     # --- safety ---
     def _latch(self, fault: Fault, detail: str) -> None:
         """Latch a stop (the first cause is kept until the AGV re-joins)."""
+        if self._fault is None:
+            self._fault_streak += 1
         if self._fault is None or self._fault[0] is Fault.OFF_PATH:
             self._fault = (fault, detail)
         self._trusted_since_s = None  # trust starts again with the next good pose
@@ -512,6 +520,7 @@ class TrackerCore:
     def _stop(self) -> None:
         """Tracking interrupted: the next drive re-joins the reference from rest."""
         self._must_rejoin = True
+        self._tracking_since_s = None
 
     def _ramp_from_rest(self) -> None:
         """Restart the reference from rest: λ rises 0 → 1 within the trajectory's ramps."""
@@ -519,6 +528,12 @@ class TrackerCore:
         if self._tau > 0.0 and v_r > 0.0:
             self._ramp_s = max(math.pi * v_r / (2.0 * self.config.ramp_accel_m_s2), 1e-3)
             self._ramp_t = 0.0
+
+    def resume_delay_s(self) -> float:
+        """``resume_delay_s``, doubled for each latched fault in a row (at most
+        ``MAX_RESUME_BACKOFF`` ×): a blocked AGV does not bump on and on."""
+        n = max(0, self._fault_streak - 1)
+        return self.config.resume_delay_s * min(2.0 ** n, MAX_RESUME_BACKOFF)
 
     def _may_rejoin(self, now_s: float) -> bool:
         """Re-join now? (pose trustworthy for ``resume_delay_s``, AGV at rest, near the path,
@@ -528,7 +543,7 @@ class TrackerCore:
         pose = self._pose
         if self._estimator_error or pose is None or self._trusted_since_s is None:
             return False
-        if now_s - self._trusted_since_s < cfg.resume_delay_s:
+        if now_s - self._trusted_since_s < self.resume_delay_s():
             return False
         if abs(pose.v) > cfg.rest_speed_m_s or abs(pose.w) > cfg.rest_angular_speed_rad_s:
             return False
@@ -661,6 +676,10 @@ class TrackerCore:
         v, w = limit_acceleration(v, w, self._cmd[0], self._cmd[1], dt_lim,
                                   cfg.max_linear_accel_m_s2, cfg.max_angular_accel_rad_s2)
         self._cmd = (v, w)
+        if self._tracking_since_s is None:
+            self._tracking_since_s = now_s
+        elif now_s - self._tracking_since_s >= STREAK_RESET_S:
+            self._fault_streak = 0
         return TrackerOutput(v, w, Status.TRACKING, self._tau, ref, e, lyapunov(e, cfg.k2),
                              scale, age, dt, time_scale=g,
                              latency_s=self._latency.maximum(now_s))

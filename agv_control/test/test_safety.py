@@ -281,3 +281,24 @@ def test_overload_slows_the_closed_loop_and_keeps_it_on_the_path(
         worst, _, _ = delayed_loop(TrackerConfig(pose_timeout_s=0.5), pose_delay_s,
                                    cmd_delay_s, bunch_s, t_end=20.0)
         assert worst <= bound_m
+
+
+def test_faults_in_a_row_back_off_the_resume_delay() -> None:
+    """A blocked AGV: each re-join trips again, and each fault in a row doubles the delay."""
+    core = line_core()
+    t = cruise(core, 0.0, 4.0)
+    stuck = core.trajectory.sample(core._tau).pose  # noqa: SLF001
+    delays = []
+    t_fault = None
+    while len(delays) < 4 and t < 60.0:
+        core.on_pose(sample(t, stuck))
+        out = core.step(t)
+        assert out is not None
+        if out.status is Status.FAULT and t_fault is None:
+            t_fault = t
+        elif out.status is Status.TRACKING and t_fault is not None:
+            delays.append(round(t - t_fault, 2))
+            t_fault = None
+        t = round(t + DT, 9)
+    base = core.config.resume_delay_s
+    assert delays == pytest.approx([base, 2 * base, 4 * base, 8 * base], abs=2 * DT)
