@@ -67,7 +67,7 @@ params-doc: build
 	$(ENV) python bringup/param_reference.py --write
 
 # Pure cores (no rclpy): type-checked strictly enough to matter.
-CORE_MODULES := agv_msgs_py/agv_msgs_py/{geometry,config,robot,conventions}.py \
+CORE_MODULES := agv_msgs_py/agv_msgs_py/{geometry,diff_drive,config,robot,conventions}.py \
   agv_hw_sim/agv_hw_sim/{kinematics,world,lidar,encoders,drive,sim_core,play_core,record_core}.py \
   agv_slam/agv_slam/{detector,ekf,association,slam_config,slam_pipeline}.py \
   agv_control/agv_control/{trajectories,waypoints,backstepping,limits,trigger,tracker_core}.py

@@ -18,7 +18,6 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState, LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
 
-from agv_hw_sim.kinematics import integrate_wheel_angles, wheel_rates_to_twist
 from agv_hw_sim.lidar import LidarConfig, beam_angles, raycast, sensor_pose_in_map
 from agv_hw_sim.world import default_world
 from agv_msgs_py import conventions as cv
@@ -30,6 +29,7 @@ from agv_msgs_py.conversions import (
     stamp_to_ns,
     wheel_state,
 )
+from agv_msgs_py.diff_drive import integrate_wheel_angles, wheel_rates_to_twist
 from agv_msgs_py.robot import ENCODER_TICKS_PER_REV, WHEEL_RADIUS_M, WHEEL_SEPARATION_M
 
 pytestmark = pytest.mark.integration

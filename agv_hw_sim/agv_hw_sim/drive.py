@@ -3,7 +3,7 @@
 Pure numpy. Per step of ``dt`` [s]:
 
 1. target wheel rates from the inverse of paper Eq. (1)
-   (:func:`agv_hw_sim.kinematics.twist_to_wheel_rates`);
+   (:func:`agv_msgs_py.diff_drive.twist_to_wheel_rates`);
 2. speed saturation: if a wheel exceeds ``max_wheel_speed_rad_s`` both targets are
    scaled by the same factor, which preserves the curvature ω/V of the command;
 3. first-order motor lag, τ·φ̈ = φ̇_target − φ̇, discretized exactly
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_hw_sim.kinematics import twist_to_wheel_rates, wheel_rates_to_twist
 from agv_msgs_py import robot
 from agv_msgs_py.config import param, validate_fields
+from agv_msgs_py.diff_drive import twist_to_wheel_rates, wheel_rates_to_twist
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Pure numpy (no rclpy): the ``agv_sim`` node only feeds commands, calls
 :meth:`AgvSimulator.step` at the physics rate and converts the state to messages.
 
 Ground truth integrates the true (rolling) wheel increments with the exact arc of
-paper Eq. (1)/(2) (:func:`agv_hw_sim.kinematics.integrate_pose`); the encoders count
+paper Eq. (1)/(2) (:func:`agv_msgs_py.diff_drive.integrate_pose`); the encoders count
 the same increments (plus optional slip) and quantize them to ticks, so dead
 reckoning of the encoder angles reproduces ground truth up to quantization.
 Noise is reproducible: one seed, independent streams for the LMS and the encoders.
@@ -23,11 +23,11 @@ import numpy.typing as npt
 
 from agv_hw_sim.drive import DifferentialDrive, DriveConfig
 from agv_hw_sim.encoders import EncoderConfig, WheelEncoders
-from agv_hw_sim.kinematics import integrate_pose
 from agv_hw_sim.lidar import LidarConfig, simulate_scan
 from agv_hw_sim.world import World
 from agv_msgs_py.config import ConfigError, config_from_mapping, param, validate_fields
 from agv_msgs_py.conventions import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT
+from agv_msgs_py.diff_drive import integrate_pose
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from agv_hw_sim.drive import DifferentialDrive, DriveConfig, saturate_wheel_rates
-from agv_hw_sim.kinematics import wheel_rates_to_twist
 from agv_msgs_py.config import ConfigError
+from agv_msgs_py.diff_drive import wheel_rates_to_twist
 
 DT = 0.005
 

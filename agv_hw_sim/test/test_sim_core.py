@@ -11,7 +11,6 @@ import pytest
 
 from agv_hw_sim.drive import DriveConfig
 from agv_hw_sim.encoders import EncoderConfig
-from agv_hw_sim.kinematics import integrate_wheel_angles
 from agv_hw_sim.lidar import LidarConfig, beam_angles, raycast, sensor_pose_in_map
 from agv_hw_sim.sim_core import (
     AgvSimulator,
@@ -22,6 +21,7 @@ from agv_hw_sim.sim_core import (
 )
 from agv_hw_sim.world import default_world
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
+from agv_msgs_py.diff_drive import integrate_wheel_angles
 
 DT = 0.005
 #: A scripted (duration [s], v [m/s], ω [rad/s]) sequence with a saturating segment.

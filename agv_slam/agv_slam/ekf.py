@@ -4,7 +4,7 @@ State ``x = [X, Y, θ | X1, Y1, …, Xn, Yn]`` in the map frame [m, rad], covari
 
 * **Prediction** (Eq. 7-8) from the wheel-angle increments ``u = (Δφ_r, Δφ_l)``:
   ``Δs = r/2·(Δφ_r + Δφ_l)``, ``Δθ = r/(2s)·(Δφ_r − Δφ_l)`` (the paper prints ``r/2``
-  in the Δθ row; the ``1/s`` is needed, as in ``agv_hw_sim.kinematics``). The pose moves
+  in the Δθ row; the ``1/s`` is needed, as in ``agv_msgs_py.diff_drive``). The pose moves
   along the exact arc (chord ``Δs·sin(Δθ/2)/(Δθ/2)`` at heading ``θ + Δθ/2``; Eq. 2 as
   printed uses ``θ + Δθ``, a first-order approximation of it). ``A_k = I + Fxᵀ A_x Fx``
   only touches the robot block, so ``P_RR ← A_x P_RR A_xᵀ + W Q Wᵀ`` and

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.diff_drive import integrate_pose
 from agv_msgs_py.geometry import wrap_angles
 from agv_slam.ekf import wheel_increment_variance
 from agv_slam.slam_config import SlamConfig
@@ -97,8 +98,6 @@ def synthetic_lap(cfg: SlamConfig, rng: np.random.Generator, *, wheel_rate_hz: f
     if sample_initial_pose:
         sig = np.array([cfg.initial_sigma_xy_m, cfg.initial_sigma_xy_m, cfg.initial_sigma_yaw_rad])
         p0 = p0 + rng.normal(0.0, 1.0, 3) * sig
-    from agv_hw_sim.kinematics import integrate_pose
-
     poses = np.empty((ts.size, 3))
     poses[0] = p0
     for k in range(1, ts.size):

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from agv_hw_sim.kinematics import integrate_pose
 from agv_msgs_py.config import ConfigError
+from agv_msgs_py.diff_drive import integrate_pose
 from agv_slam import evaluation as ev
 from agv_slam.association import (
     TentativeLandmarks,

@@ -1,4 +1,5 @@
-"""Paper Eq. (1)/(2) with the 1/s fix: hand-derived values and the exact-vs-paper step."""
+"""The diff-drive model: Eq. (1)/(2) with the 1/s fix, the exact arc and its Jacobians,
+hand-derived values."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from agv_hw_sim.kinematics import (
-    KinematicsError,
+from agv_msgs_py.diff_drive import (
+    DiffDriveError,
     integrate_pose,
     integrate_wheel_angles,
     twist_to_wheel_rates,
@@ -121,11 +122,11 @@ def test_heading_is_wrapped() -> None:
 
 
 def test_invalid_inputs_raise() -> None:
-    with pytest.raises(KinematicsError, match="unknown integration method"):
+    with pytest.raises(DiffDriveError, match="unknown integration method"):
         integrate_pose([0.0, 0.0, 0.0], 1.0, 1.0, R, S, method="euler")
-    with pytest.raises(KinematicsError, match="wheel_radius_m"):
+    with pytest.raises(DiffDriveError, match="wheel_radius_m"):
         wheel_rates_to_twist(1.0, 1.0, 0.0, S)
-    with pytest.raises(KinematicsError, match="half_separation_m"):
+    with pytest.raises(DiffDriveError, match="half_separation_m"):
         twist_to_wheel_rates(1.0, 1.0, R, -0.1)
-    with pytest.raises(KinematicsError, match="differ in length"):
+    with pytest.raises(DiffDriveError, match="differ in length"):
         integrate_wheel_angles([0, 0, 0], [0.0, 1.0], [0.0], R, S)
