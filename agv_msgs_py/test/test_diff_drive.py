@@ -10,6 +10,7 @@ import pytest
 
 from agv_msgs_py.diff_drive import (
     DiffDriveError,
+    arc_jacobians,
     integrate_pose,
     integrate_wheel_angles,
     twist_to_wheel_rates,
@@ -130,3 +131,42 @@ def test_invalid_inputs_raise() -> None:
         twist_to_wheel_rates(1.0, 1.0, R, -0.1)
     with pytest.raises(DiffDriveError, match="differ in length"):
         integrate_wheel_angles([0, 0, 0], [0.0, 1.0], [0.0], R, S)
+
+
+# --- the arc's Jacobians (Eq. 7-8) -----------------------------------------------------------
+@pytest.mark.parametrize("d_r, d_l", [(0.1, 0.1), (0.12, 0.08), (-0.05, 0.2), (0.3, -0.3),
+                                      (1e-9, 0.0)])
+def test_arc_jacobians_mean_is_the_exact_arc_of_integrate_pose(d_r: float, d_l: float) -> None:
+    pose = np.array([1.0, -2.0, 2.9])
+    delta, _, _ = arc_jacobians(pose[2], d_r, d_l, R, S)
+    ref = integrate_pose(pose, d_r, d_l, R, S, "exact")
+    got = pose + delta
+    assert np.allclose(got[:2], ref[:2], atol=1e-14)
+    assert math.isclose(math.remainder(got[2] - ref[2], 2 * math.pi), 0.0, abs_tol=1e-14)
+
+
+def test_arc_jacobians_hand_values_straight_and_turn_on_the_spot() -> None:
+    # Straight: Δs = r·Δφ = 0.1 m along θ = 90°.
+    delta, A, W = arc_jacobians(math.pi / 2, 1.0, 1.0, R, S)
+    assert np.allclose(delta, [0.0, 0.1, 0.0], atol=1e-15)
+    assert np.allclose(A, [[1, 0, -0.1], [0, 1, 0], [0, 0, 1]], atol=1e-15)
+    # Turn on the spot: Δθ = r/(2s)·(Δφr − Δφl) = 0.1/0.5·2 = 0.4 rad (the 1/s fix).
+    delta, _, W = arc_jacobians(0.0, 1.0, -1.0, R, S)
+    assert np.allclose(delta, [0.0, 0.0, 0.4], atol=1e-15)
+    assert np.allclose(W[2], [0.2, -0.2])
+
+
+def test_arc_jacobians_match_finite_differences() -> None:
+    th, d_r, d_l = 0.7, 0.31, 0.12
+    _, A, W = arc_jacobians(th, d_r, d_l, R, S)
+    eps = 1e-7
+
+    def f(theta: float, a: float, b: float) -> np.ndarray:
+        return arc_jacobians(theta, a, b, R, S)[0]
+
+    dth = (f(th + eps, d_r, d_l) - f(th - eps, d_r, d_l)) / (2 * eps)
+    assert np.allclose(A[:, 2], dth + [0, 0, 1], atol=1e-7)
+    assert np.allclose(W[:, 0], (f(th, d_r + eps, d_l) - f(th, d_r - eps, d_l)) / (2 * eps),
+                       atol=1e-7)
+    assert np.allclose(W[:, 1], (f(th, d_r, d_l + eps) - f(th, d_r, d_l - eps)) / (2 * eps),
+                       atol=1e-7)

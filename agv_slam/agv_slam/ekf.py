@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.diff_drive import arc_jacobians, arc_terms
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam.association import (
     Association,
@@ -104,48 +105,6 @@ def wheel_increment_variance(d_phi: float, var_per_rad: float, floor_rad: float)
 RobotBlock = tuple[float, float, float, float, float, float, float, float, float]
 
 
-def _motion_terms(theta: float, d_phi_r: float, d_phi_l: float, r: float, s: float
-                  ) -> tuple[float, float, float, float, float, float, float, float, float]:
-    """Scalar terms of Eq. (7)-(8): (ΔX, ΔY, Δθ, W00, W01, W10, W11, W20, W21).
-
-    ``A_x = [[1, 0, −ΔY], [0, 1, ΔX], [0, 0, 1]]``; ``W = ∂x_v'/∂(Δφ_r, Δφ_l)`` (3×2).
-    """
-    ds = 0.5 * r * (d_phi_r + d_phi_l)
-    dth = 0.5 * r * (d_phi_r - d_phi_l) / s  # Eq. (8) with the 1/s fix
-    h = 0.5 * dth
-    if abs(h) < 1e-6:
-        sinc, dsinc = 1.0 - h * h / 6.0, -h / 3.0
-    else:
-        sinc = math.sin(h) / h
-        dsinc = (h * math.cos(h) - math.sin(h)) / (h * h)
-    chord = ds * sinc
-    heading = theta + h
-    c, sn = math.cos(heading), math.sin(heading)
-    dx, dy = chord * c, chord * sn
-    # ∂(ΔX, ΔY)/∂(Δs, Δθ), then the chain rule through Eq. (8)'s wheel map
-    # M = [[r/2, r/2], [r/(2s), −r/(2s)]].
-    dchord_ddth = 0.5 * ds * dsinc
-    j00, j01 = sinc * c, dchord_ddth * c - 0.5 * dy
-    j10, j11 = sinc * sn, dchord_ddth * sn + 0.5 * dx
-    m0, m1 = 0.5 * r, 0.5 * r / s
-    return (dx, dy, dth, j00 * m0 + j01 * m1, j00 * m0 - j01 * m1,
-            j10 * m0 + j11 * m1, j10 * m0 - j11 * m1, m1, -m1)
-
-
-def motion_model(theta: float, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,
-                 half_separation_m: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Pose change and Jacobians of Eq. (7)-(8) from heading θ and increments [rad].
-
-    Returns ``Δx_v`` (3,) along the exact arc, ``A_x = ∂x_v'/∂x_v`` (3×3) and
-    ``W = ∂x_v'/∂(Δφ_r, Δφ_l)`` (3×2).
-    """
-    dx, dy, dth, w00, w01, w10, w11, w20, w21 = _motion_terms(
-        theta, d_phi_r, d_phi_l, wheel_radius_m, half_separation_m)
-    return (np.array([dx, dy, dth]),
-            np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]]),
-            np.array([[w00, w01], [w10, w11], [w20, w21]]))
-
-
 def predict_robot_block(b: RobotBlock, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,
                         half_separation_m: float, var_per_rad: float, floor_rad: float
                         ) -> tuple[RobotBlock, float, float]:
@@ -157,7 +116,7 @@ def predict_robot_block(b: RobotBlock, d_phi_r: float, d_phi_l: float, wheel_rad
     and the pipeline's published estimate both use this function: identical bits.
     """
     X, Y, th, p00, p01, p02, p11, p12, p22 = b
-    dx, dy, dth, w00, w01, w10, w11, w20, w21 = _motion_terms(
+    dx, dy, dth, w00, w01, w10, w11, w20, w21 = arc_terms(
         th, d_phi_r, d_phi_l, wheel_radius_m, half_separation_m)
     floor2 = floor_rad * floor_rad
     qr = var_per_rad * abs(d_phi_r) + floor2
@@ -279,9 +238,9 @@ class EkfSlam:
     # --- prediction (Eq. 7-8) ---------------------------------------------------------------
     def motion_jacobians(self, d_phi_r: float, d_phi_l: float
                          ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(Δx_v, A_x, W) of Eq. (7)-(8) at the current heading (see :func:`motion_model`)."""
-        return motion_model(float(self._x[2]), d_phi_r, d_phi_l, self._cfg.wheel_radius_m,
-                            self._cfg.half_separation_m)
+        """(Δx_v, A_x, W) of Eq. (7)-(8) at the current heading (see :func:`arc_jacobians`)."""
+        return arc_jacobians(float(self._x[2]), d_phi_r, d_phi_l, self._cfg.wheel_radius_m,
+                             self._cfg.half_separation_m)
 
     def wheel_noise(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
         """Diagonal of Q (Eq. 7) for the increments: variances of (Δφ_r, Δφ_l) [rad²]."""

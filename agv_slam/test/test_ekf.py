@@ -9,17 +9,14 @@ import numpy as np
 import pytest
 
 from agv_msgs_py.config import ConfigError
-from agv_msgs_py.diff_drive import integrate_pose
 from agv_slam import evaluation as ev
 from agv_slam.association import (
     TentativeLandmarks,
     associate_nearest_neighbour,
     mahalanobis_table,
 )
-from agv_slam.ekf import EkfSlam, SlamError, motion_model
+from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.slam_config import SlamConfig, chi2_2dof_quantile
-
-R_WHEEL, HALF_SEP = 0.1, 0.25
 
 
 def _obs_of(ekf: EkfSlam, point: np.ndarray) -> np.ndarray:
@@ -44,44 +41,6 @@ def _filled(n: int = 4, **cfg: object) -> EkfSlam:
 
 
 # --- prediction (Eq. 7-8) ------------------------------------------------------------------
-@pytest.mark.parametrize("d_r, d_l", [(0.1, 0.1), (0.12, 0.08), (-0.05, 0.2), (0.3, -0.3),
-                                      (1e-9, 0.0)])
-def test_motion_model_mean_is_the_exact_arc_of_agv_hw_sim(d_r: float, d_l: float) -> None:
-    pose = np.array([1.0, -2.0, 2.9])
-    delta, _, _ = motion_model(pose[2], d_r, d_l, R_WHEEL, HALF_SEP)
-    ref = integrate_pose(pose, d_r, d_l, R_WHEEL, HALF_SEP, "exact")
-    got = pose + delta
-    assert np.allclose(got[:2], ref[:2], atol=1e-14)
-    assert math.isclose(math.remainder(got[2] - ref[2], 2 * math.pi), 0.0, abs_tol=1e-14)
-
-
-def test_motion_model_hand_values_straight_and_turn_on_the_spot() -> None:
-    # Straight: Δs = r·Δφ = 0.1 m along θ = 90°.
-    delta, A, W = motion_model(math.pi / 2, 1.0, 1.0, R_WHEEL, HALF_SEP)
-    assert np.allclose(delta, [0.0, 0.1, 0.0], atol=1e-15)
-    assert np.allclose(A, [[1, 0, -0.1], [0, 1, 0], [0, 0, 1]], atol=1e-15)
-    # Turn on the spot: Δθ = r/(2s)·(Δφr − Δφl) = 0.1/0.5·2 = 0.4 rad (the 1/s fix).
-    delta, _, W = motion_model(0.0, 1.0, -1.0, R_WHEEL, HALF_SEP)
-    assert np.allclose(delta, [0.0, 0.0, 0.4], atol=1e-15)
-    assert np.allclose(W[2], [0.2, -0.2])
-
-
-def test_motion_jacobians_match_finite_differences() -> None:
-    th, d_r, d_l = 0.7, 0.31, 0.12
-    _, A, W = motion_model(th, d_r, d_l, R_WHEEL, HALF_SEP)
-    eps = 1e-7
-
-    def f(theta: float, a: float, b: float) -> np.ndarray:
-        return motion_model(theta, a, b, R_WHEEL, HALF_SEP)[0]
-
-    dth = (f(th + eps, d_r, d_l) - f(th - eps, d_r, d_l)) / (2 * eps)
-    assert np.allclose(A[:, 2], dth + [0, 0, 1], atol=1e-7)
-    assert np.allclose(W[:, 0], (f(th, d_r + eps, d_l) - f(th, d_r - eps, d_l)) / (2 * eps),
-                       atol=1e-7)
-    assert np.allclose(W[:, 1], (f(th, d_r, d_l + eps) - f(th, d_r, d_l - eps)) / (2 * eps),
-                       atol=1e-7)
-
-
 def test_prediction_touches_only_robot_rows_and_columns() -> None:
     ekf = _filled(3)
     P0, x0 = ekf.P.copy(), ekf.x.copy()
