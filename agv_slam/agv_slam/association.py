@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.geometry import wrap_angles
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -39,7 +41,7 @@ def mahalanobis_table(z: FloatArray, zhat: FloatArray, S: FloatArray) -> FloatAr
     covariances. The 2×2 inverses are closed-form.
     """
     nu = z[:, None, :] - zhat[None, :, :]
-    nu[..., 1] = np.remainder(nu[..., 1] + np.pi, 2.0 * np.pi) - np.pi
+    nu[..., 1] = wrap_angles(nu[..., 1])
     a, b, c, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
     det = a * d - b * c
     n0, n1 = nu[..., 0], nu[..., 1]

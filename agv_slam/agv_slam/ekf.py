@@ -63,11 +63,6 @@ FloatArray = npt.NDArray[np.float64]
 _MIN_RANGE_M = 1e-3
 
 
-def _wrap(a: FloatArray) -> FloatArray:
-    """Fast vectorized angle wrap to [−π, π) (for innovations, where the end is irrelevant)."""
-    return np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
-
-
 class SlamError(Exception):
     """An EKF-SLAM operation failed; ``context`` holds the values involved."""
 
@@ -322,7 +317,7 @@ class EkfSlam:
                             range_m=float(rng.min()))
         zhat = np.empty((idx.size, 2))
         zhat[:, 0] = rng
-        zhat[:, 1] = _wrap(np.arctan2(dy, dx) - yaw)
+        zhat[:, 1] = wrap_angles(np.arctan2(dy, dx) - yaw)
         HL = np.empty((idx.size, 2, 2))
         HL[:, 0, 0], HL[:, 0, 1] = dx / rng, dy / rng
         HL[:, 1, 0], HL[:, 1, 1] = -dy / q, dx / q
