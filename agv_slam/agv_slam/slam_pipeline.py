@@ -56,6 +56,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.conventions import FRAME_BASE_LINK
+from agv_msgs_py.diff_drive import wheel_rates_to_twist
 from agv_slam.ekf import (
     EkfSlam,
     RobotBlock,
@@ -364,9 +365,7 @@ class SlamPipeline:
             if dt <= 0.0:
                 return (0.0, 0.0)
             wr, wl = d_r / dt, d_l / dt
-        v = 0.5 * c.wheel_radius_m * (wr + wl)
-        w = 0.5 * c.wheel_radius_m * (wr - wl) / c.half_separation_m
-        return (v, w)
+        return wheel_rates_to_twist(wr, wl, c.wheel_radius_m, c.half_separation_m)
 
     def _drop_detections_before(self, stamp_ns: int, inclusive: bool) -> None:
         k = (bisect.bisect_right if inclusive else bisect.bisect_left)(self._pending_stamps,
