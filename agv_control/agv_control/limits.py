@@ -1,9 +1,6 @@
 """Command saturation for a differential drive: pure numpy, no rclpy.
 
-Wheel speeds from (V, ω) by the inverse of paper Eq. (1) — with the 1/s in the ω row
-that the printed equation omits: ``φ̇_R = (V + s·ω)/r``, ``φ̇_L = (V − s·ω)/r`` with ``s``
-half the wheel separation. (Written here rather than imported from agv_hw_sim so the
-controller does not depend on the simulator.)
+Wheel speeds from (V, ω) are the inverse of paper Eq. (1) (:mod:`agv_msgs_py.diff_drive`).
 
 * :func:`saturate_wheel_speeds` scales V and ω by one factor so that both wheel
   speeds are within the limit: the curvature ω/V — the path the AGV drives — is kept.
@@ -17,20 +14,11 @@ from __future__ import annotations
 
 import math
 
+from agv_msgs_py.diff_drive import max_wheel_speed
+
 
 class LimitError(ValueError):
     """Invalid limit (non-positive, non-finite)."""
-
-
-def wheel_speeds(v: float, w: float, wheel_radius_m: float,
-                 half_separation_m: float) -> tuple[float, float]:
-    """(φ̇_R, φ̇_L) [rad/s] for body velocities V [m/s], ω [rad/s] (inverse of Eq. 1)."""
-    return (v + half_separation_m * w) / wheel_radius_m, (v - half_separation_m * w) / wheel_radius_m
-
-
-def max_wheel_speed(v: float, w: float, wheel_radius_m: float, half_separation_m: float) -> float:
-    """max(|φ̇_R|, |φ̇_L|) = (|V| + s·|ω|)/r [rad/s]."""
-    return (abs(v) + half_separation_m * abs(w)) / wheel_radius_m
 
 
 def saturate_wheel_speeds(v: float, w: float, max_wheel_speed_rad_s: float,

@@ -20,8 +20,9 @@ from agv_control.backstepping import (
     natural_frequency,
     tracking_error,
 )
-from agv_control.limits import max_wheel_speed, saturate_wheel_speeds
+from agv_control.limits import saturate_wheel_speeds
 from agv_control.trajectories import ReferenceState, make_trajectory
+from agv_msgs_py.diff_drive import max_wheel_speed
 from agv_msgs_py.geometry import unicycle_arc
 
 GAINS = Gains(k1=2.0, k2=9.0, k3=2.4)

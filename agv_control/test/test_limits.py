@@ -11,20 +11,13 @@ from hypothesis import strategies as st
 from agv_control.limits import (
     LimitError,
     limit_acceleration,
-    max_wheel_speed,
     saturate_wheel_speeds,
-    wheel_speeds,
 )
+from agv_msgs_py.diff_drive import max_wheel_speed
 
 R, S, WMAX = 0.1, 0.25, 12.0
 speeds = st.floats(-3.0, 3.0)
 rates = st.floats(-10.0, 10.0)
-
-
-def test_wheel_speeds_hand_values() -> None:
-    assert wheel_speeds(1.0, 2.0, R, S) == pytest.approx((15.0, 5.0))
-    assert wheel_speeds(0.0, 1.0, R, S) == pytest.approx((2.5, -2.5))
-    assert max_wheel_speed(-1.0, 2.0, R, S) == pytest.approx(15.0)
 
 
 def test_saturation_scales_both_and_keeps_curvature() -> None:

@@ -25,8 +25,8 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from agv_control.limits import max_wheel_speed
 from agv_control.tracker_core import PoseSample, Status, TrackerConfig, TrackerCore
+from agv_msgs_py.diff_drive import max_wheel_speed
 
 CFG = TrackerConfig(trajectory="circle", radius_m=2.0, laps=1, pose_timeout_s=0.25,
                     max_pose_covariance_trace=1.0)

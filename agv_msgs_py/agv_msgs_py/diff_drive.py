@@ -67,7 +67,7 @@ def twist_to_wheel_rates(v: float, w: float, wheel_radius_m: float,
     return float(phidot_r), float(phidot_l)
 
 
-def max_wheel_rate(v: float, w: float, wheel_radius_m: float, half_separation_m: float) -> float:
+def max_wheel_speed(v: float, w: float, wheel_radius_m: float, half_separation_m: float) -> float:
     """max(|φ̇_r|, |φ̇_l|) of the inverse of Eq. (1): (|V| + s·|ω|)/r [rad/s]."""
     check_geometry(wheel_radius_m, half_separation_m)
     return float((abs(v) + half_separation_m * abs(w)) / wheel_radius_m)

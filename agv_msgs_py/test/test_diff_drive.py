@@ -13,6 +13,7 @@ from agv_msgs_py.diff_drive import (
     arc_jacobians,
     integrate_pose,
     integrate_wheel_angles,
+    max_wheel_speed,
     twist_to_wheel_rates,
     wheel_increments_to_motion,
     wheel_rates_to_twist,
@@ -42,6 +43,13 @@ def test_twist_wheel_rates_round_trip() -> None:
     for v, w in rng.uniform(-2.0, 2.0, size=(20, 2)):
         pr, pl = twist_to_wheel_rates(v, w, R, S)
         assert wheel_rates_to_twist(pr, pl, R, S) == pytest.approx((v, w))
+
+
+def test_twist_to_wheel_rates_and_peak_hand_values() -> None:
+    # φ̇ = (V ± s·ω)/r: (1 ± 0.25·2)/0.1 = (15, 5); turning on the spot ±0.25/0.1 = ±2.5.
+    assert twist_to_wheel_rates(1.0, 2.0, R, S) == pytest.approx((15.0, 5.0))
+    assert twist_to_wheel_rates(0.0, 1.0, R, S) == pytest.approx((2.5, -2.5))
+    assert max_wheel_speed(-1.0, 2.0, R, S) == pytest.approx(15.0)  # (|V| + s·|ω|)/r
 
 
 def test_wheel_increments_to_motion_hand_values() -> None:
