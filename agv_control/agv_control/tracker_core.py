@@ -80,7 +80,7 @@ from agv_control.trigger import TRIGGERS, ControlTrigger
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
-from agv_msgs_py.geometry import unicycle_arc
+from agv_msgs_py.diff_drive import unicycle_arc
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -22,8 +22,7 @@ from agv_control.backstepping import (
 )
 from agv_control.limits import saturate_wheel_speeds
 from agv_control.trajectories import ReferenceState, make_trajectory
-from agv_msgs_py.diff_drive import max_wheel_speed
-from agv_msgs_py.geometry import unicycle_arc
+from agv_msgs_py.diff_drive import max_wheel_speed, unicycle_arc
 
 GAINS = Gains(k1=2.0, k2=9.0, k3=2.4)
 R_WHEEL, S_HALF, WHEEL_MAX = 0.1, 0.25, 12.0

@@ -19,8 +19,7 @@ from agv_control.tracker_core import (
 )
 from agv_control.trajectories import make_trajectory
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
-from agv_msgs_py.diff_drive import max_wheel_speed
-from agv_msgs_py.geometry import unicycle_arc
+from agv_msgs_py.diff_drive import max_wheel_speed, unicycle_arc
 
 YAML = Path(__file__).resolve().parents[1] / "config" / "backstepping_tracker.yaml"
 ZERO_COV = np.zeros((3, 3))

@@ -132,11 +132,19 @@ def arc_jacobians(theta: float, d_phi_r: float, d_phi_l: float, wheel_radius_m: 
 
 
 def unicycle_arc(pose: npt.ArrayLike, v: float, w: float, dt: float) -> FloatArray:
-    """Pose (x, y, θ) after ``dt`` [s] at constant V [m/s], ω [rad/s] (Eq. 1); θ not wrapped."""
+    """Pose (x, y, θ) after ``dt`` [s] at constant V [m/s], ω [rad/s] (Eq. 1); θ not wrapped.
+
+    The arc of :func:`arc_displacement` written as (V/ω)·(sin(θ+Δθ) − sin θ, cos θ − cos(θ+Δθ)):
+    for ω·dt just above 1e-9 the difference of sines cancels and loses up to ~1e-9 m.
+    """
     x, y, th = (float(p) for p in np.asarray(pose, dtype=float).reshape(3))
     dth = w * dt
-    dx, dy = arc_displacement(th, v * dt, dth)
-    return np.array([x + dx, y + dy, th + dth])
+    if abs(dth) < 1e-9:
+        mid = th + 0.5 * dth
+        return np.array([x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), th + dth])
+    r = v / w
+    return np.array([x + r * (math.sin(th + dth) - math.sin(th)),
+                     y - r * (math.cos(th + dth) - math.cos(th)), th + dth])
 
 
 def integrate_pose(pose: npt.ArrayLike, d_phi_r: float, d_phi_l: float, wheel_radius_m: float,

@@ -51,19 +51,6 @@ def compose(pose: npt.ArrayLike, local: npt.ArrayLike) -> FloatArray:
     return np.array([x + c * lx - s * ly, y + s * lx + c * ly, wrap_angle(th + lth)])
 
 
-def unicycle_arc(pose: npt.ArrayLike, v: float, w: float, dt: float) -> FloatArray:
-    """Pose (x, y, θ) after ``dt`` [s] at constant V [m/s], ω [rad/s]: the exact arc of the
-    unicycle (paper Eq. 1); θ is not wrapped."""
-    x, y, th = (float(p) for p in np.asarray(pose, dtype=float).reshape(3))
-    dth = w * dt
-    if abs(dth) < 1e-9:
-        mid = th + 0.5 * dth
-        return np.array([x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), th + dth])
-    r = v / w
-    return np.array([x + r * (math.sin(th + dth) - math.sin(th)),
-                     y - r * (math.cos(th + dth) - math.cos(th)), th + dth])
-
-
 def transform_points(pose: npt.ArrayLike, points: npt.ArrayLike) -> FloatArray:
     """Map (N, 2) points from the frame at ``pose`` (x, y, θ) into its parent frame."""
     x, y, th = np.asarray(pose, dtype=float)

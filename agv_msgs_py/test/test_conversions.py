@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agv_msgs_py import conversions as cv
-from agv_msgs_py.geometry import quaternion_to_yaw, unicycle_arc, wrap_angle, yaw_to_quaternion
+from agv_msgs_py.geometry import quaternion_to_yaw, wrap_angle, yaw_to_quaternion
 
 
 def test_wrap_angle_half_open_interval():
@@ -63,17 +63,3 @@ def test_stamp_conversions():
     assert (t.sec, t.nanosec) == (3, 7)
     assert cv.stamp_to_ns(t) == 3_000_000_007
     assert cv.stamp_to_sec(cv.sec_to_stamp(12.25)) == pytest.approx(12.25)
-
-
-def test_unicycle_arc_hand_values():
-    # a quarter circle of radius 2 m, counter-clockwise from the origin facing +x
-    end = unicycle_arc([0.0, 0.0, 0.0], 1.0, 0.5, math.pi)
-    assert end == pytest.approx([2.0, 2.0, math.pi / 2], abs=1e-12)
-    # straight (ω = 0) along θ = 90°, and ω·dt below the series threshold
-    assert unicycle_arc([1.0, 1.0, math.pi / 2], 0.5, 0.0, 2.0) == pytest.approx(
-        [1.0, 2.0, math.pi / 2], abs=1e-12)
-    tiny = unicycle_arc([0.0, 0.0, 0.0], 1.0, 1e-12, 1.0)
-    assert tiny == pytest.approx([1.0, 0.5e-12, 1e-12], abs=1e-15)
-    # exact: two half steps compose to one full step
-    half = unicycle_arc(unicycle_arc([0.3, -0.2, 1.0], 0.7, -1.3, 0.4), 0.7, -1.3, 0.4)
-    assert half == pytest.approx(unicycle_arc([0.3, -0.2, 1.0], 0.7, -1.3, 0.8), abs=1e-12)

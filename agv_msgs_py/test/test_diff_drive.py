@@ -15,6 +15,7 @@ from agv_msgs_py.diff_drive import (
     integrate_wheel_angles,
     max_wheel_speed,
     twist_to_wheel_rates,
+    unicycle_arc,
     wheel_increments_to_motion,
     wheel_rates_to_twist,
 )
@@ -178,3 +179,18 @@ def test_arc_jacobians_match_finite_differences() -> None:
                        atol=1e-7)
     assert np.allclose(W[:, 1], (f(th, d_r, d_l + eps) - f(th, d_r, d_l - eps)) / (2 * eps),
                        atol=1e-7)
+
+
+# --- the arc at constant (V, ω) ------------------------------------------------------------------
+def test_unicycle_arc_hand_values() -> None:
+    # a quarter circle of radius 2 m, counter-clockwise from the origin facing +x
+    end = unicycle_arc([0.0, 0.0, 0.0], 1.0, 0.5, math.pi)
+    assert end == pytest.approx([2.0, 2.0, math.pi / 2], abs=1e-12)
+    # straight (ω = 0) along θ = 90°, and ω·dt below the series threshold
+    assert unicycle_arc([1.0, 1.0, math.pi / 2], 0.5, 0.0, 2.0) == pytest.approx(
+        [1.0, 2.0, math.pi / 2], abs=1e-12)
+    tiny = unicycle_arc([0.0, 0.0, 0.0], 1.0, 1e-12, 1.0)
+    assert tiny == pytest.approx([1.0, 0.5e-12, 1e-12], abs=1e-15)
+    # exact: two half steps compose to one full step
+    half = unicycle_arc(unicycle_arc([0.3, -0.2, 1.0], 0.7, -1.3, 0.4), 0.7, -1.3, 0.4)
+    assert half == pytest.approx(unicycle_arc([0.3, -0.2, 1.0], 0.7, -1.3, 0.8), abs=1e-12)
