@@ -80,14 +80,15 @@ from agv_control.trigger import TRIGGERS, ControlTrigger
 from agv_msgs_py import robot
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import TOPIC_SLAM_ODOM
-from agv_msgs_py.diff_drive import unicycle_arc
+from agv_msgs_py.diff_drive import unicycle_arc, wheel_rates_to_twist
 
 FloatArray = npt.NDArray[np.float64]
 
 #: Angular acceleration the wheels allow when turning on the spot: r·φ̈_max / s = 8 rad/s².
 #: The rounded rectangle's line/arc joints step ω_r; this limit spreads the step over ~40 ms.
-_ANGULAR_ACCEL_DEFAULT = (robot.WHEEL_RADIUS_M * robot.MAX_WHEEL_ACCEL_RAD_S2
-                          / (0.5 * robot.WHEEL_SEPARATION_M))
+_ANGULAR_ACCEL_DEFAULT = wheel_rates_to_twist(  # Eq. (1) on (φ̈_max, −φ̈_max)
+    robot.MAX_WHEEL_ACCEL_RAD_S2, -robot.MAX_WHEEL_ACCEL_RAD_S2, robot.WHEEL_RADIUS_M,
+    0.5 * robot.WHEEL_SEPARATION_M)[1]
 
 
 @dataclass(frozen=True)
