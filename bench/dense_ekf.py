@@ -1,7 +1,7 @@
 """The dense EKF-SLAM baseline: how common Python EKF-SLAM code does paper Eq. (7).
 
-Same model as ``agv_slam.ekf`` (exact-arc motion from wheel increments, Eq. 8 with
-the 1/s fix; range-bearing from the laser mount; Q = diag(c·|Δφ| + floor²)), but
+Same model as ``agv_slam.ekf`` (exact-arc motion and its Jacobians from
+``agv_msgs_py.diff_drive``; range-bearing from the laser mount; Q = diag(c·|Δφ| + floor²)), but
 written the textbook way, with every matrix at full state size N = 3 + 2n:
 
 * prediction: ``x ← x + Fxᵀ f``, ``A = I + Fxᵀ A_x Fx`` (N×N),
@@ -21,11 +21,10 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.diff_drive import arc_jacobians
+from agv_msgs_py.geometry import wrap_angle
+
 FloatArray = npt.NDArray[np.float64]
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class DenseEkfSlam:
@@ -44,31 +43,15 @@ class DenseEkfSlam:
         """Eq. (7)-(8) with full-size Fx, A and the noise map."""
         c = self.cfg
         N = self.x.size
-        r, s = c.wheel_radius_m, c.half_separation_m  # type: ignore[attr-defined]
-        ds = 0.5 * r * (d_phi_r + d_phi_l)
-        dth = 0.5 * r * (d_phi_r - d_phi_l) / s
-        h = 0.5 * dth
-        if abs(h) < 1e-6:
-            sinc, dsinc = 1.0 - h * h / 6.0, -h / 3.0
-        else:
-            sinc, dsinc = math.sin(h) / h, (h * math.cos(h) - math.sin(h)) / (h * h)
-        th = self.x[2] + h
-        chord = ds * sinc
-        f = np.array([chord * math.cos(th), chord * math.sin(th), dth])
-        A_x = np.array([[0.0, 0.0, -f[1]], [0.0, 0.0, f[0]], [0.0, 0.0, 0.0]])  # ∂f/∂x_v
-        dchord = 0.5 * ds * dsinc  # ∂chord/∂Δθ
-        J = np.array([[sinc * math.cos(th), dchord * math.cos(th) - 0.5 * f[1]],
-                      [sinc * math.sin(th), dchord * math.sin(th) + 0.5 * f[0]],
-                      [0.0, 1.0]])  # ∂f/∂(Δs, Δθ)
-        M = np.array([[0.5 * r, 0.5 * r], [0.5 * r / s, -0.5 * r / s]])
-        W = J @ M
+        f, A_x, W = arc_jacobians(float(self.x[2]), d_phi_r, d_phi_l,
+                                  c.wheel_radius_m, c.half_separation_m)  # type: ignore[attr-defined]
         var = c.wheel_noise_var_per_rad  # type: ignore[attr-defined]
         floor2 = c.wheel_noise_floor_rad ** 2  # type: ignore[attr-defined]
         Q = np.diag([var * abs(d_phi_r) + floor2, var * abs(d_phi_l) + floor2])
         Fx = np.hstack([np.eye(3), np.zeros((3, N - 3))])
         self.x = self.x + Fx.T @ f
-        self.x[2] = _wrap(self.x[2])
-        A = np.eye(N) + Fx.T @ A_x @ Fx
+        self.x[2] = wrap_angle(self.x[2])
+        A = np.eye(N) + Fx.T @ (A_x - np.eye(3)) @ Fx
         self.P = A @ self.P @ A.T + Fx.T @ W @ Q @ W.T @ Fx
 
     def update(self, j: int, z: npt.ArrayLike) -> None:
@@ -97,7 +80,7 @@ class DenseEkfSlam:
         K = self.P @ H.T @ np.linalg.inv(S)
         zz = np.asarray(z, dtype=float).reshape(2)
         nu = zz - zhat
-        nu[1] = _wrap(nu[1])
+        nu[1] = wrap_angle(nu[1])
         self.x = self.x + K @ nu
-        self.x[2] = _wrap(self.x[2])
+        self.x[2] = wrap_angle(self.x[2])
         self.P = (np.eye(N) - K @ H) @ self.P
