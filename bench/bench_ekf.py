@@ -34,6 +34,9 @@ import numpy as np
 from bench_common import Row, SectionResult, fmt_bytes, fmt_us
 from dense_ekf import DenseEkfSlam
 
+from agv_msgs_py.diff_drive import arc_displacement, wheel_increments_to_motion
+from agv_msgs_py.geometry import wrap_angles
+
 SIZES = (10, 50, 100, 200, 500, 1000)
 N_OBS = 10
 DENSITY_M2_PER_ROD = 6.0
@@ -60,14 +63,12 @@ def _observe_true(pose: np.ndarray, lm: np.ndarray, mount: tuple[float, float, f
     sy = y + math.sin(th) * mx + math.cos(th) * my
     d = lm - np.array([sx, sy])
     b = np.arctan2(d[:, 1], d[:, 0]) - th - myaw
-    return np.column_stack([np.hypot(d[:, 0], d[:, 1]), (b + np.pi) % (2 * np.pi) - np.pi])
+    return np.column_stack([np.hypot(d[:, 0], d[:, 1]), wrap_angles(b)])
 
 
 def _move(pose: np.ndarray, d_r: float, d_l: float, r: float, s: float) -> np.ndarray:
-    ds, dth = 0.5 * r * (d_r + d_l), 0.5 * r * (d_r - d_l) / s
-    h = 0.5 * dth
-    chord = ds * (math.sin(h) / h if abs(h) > 1e-9 else 1.0)
-    return pose + np.array([chord * math.cos(pose[2] + h), chord * math.sin(pose[2] + h), dth])
+    ds, dth = wheel_increments_to_motion(d_r, d_l, r, s)
+    return pose + np.array([*arc_displacement(float(pose[2]), ds, dth), dth])
 
 
 def build_scenario(n: int, n_scans: int, seed: int = 0, n_obs: int = N_OBS

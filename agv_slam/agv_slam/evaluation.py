@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.diff_drive import integrate_pose
-from agv_msgs_py.geometry import wrap_angles
+from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam.ekf import wheel_increment_variance
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
@@ -132,7 +132,7 @@ def synthetic_lap(cfg: SlamConfig, rng: np.random.Generator, *, wheel_rate_hz: f
 
 def _interp_pose(a: FloatArray, b: FloatArray, f: float) -> FloatArray:
     d = b - a
-    d[2] = math.atan2(math.sin(d[2]), math.cos(d[2]))
+    d[2] = wrap_angle(d[2])
     return a + f * d
 
 
