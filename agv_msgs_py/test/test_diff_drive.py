@@ -10,7 +10,9 @@ import pytest
 
 from agv_msgs_py.diff_drive import (
     DiffDriveError,
+    arc_displacement,
     arc_jacobians,
+    arc_terms,
     integrate_pose,
     integrate_wheel_angles,
     max_wheel_speed,
@@ -159,6 +161,9 @@ def test_arc_jacobians_hand_values_straight_and_turn_on_the_spot() -> None:
     delta, A, W = arc_jacobians(math.pi / 2, 1.0, 1.0, R, S)
     assert np.allclose(delta, [0.0, 0.1, 0.0], atol=1e-15)
     assert np.allclose(A, [[1, 0, -0.1], [0, 1, 0], [0, 0, 1]], atol=1e-15)
+    # W: ∂Δs/∂Δφ = r/2 = 0.05 along +y; ∂Δθ/∂Δφ_r = r/(2s) = 0.2 turns the chord left by
+    # half of it, so ∂X/∂Δφ_r = −Δs/2 · 0.2 = −0.01 (and +0.01 for the left wheel).
+    assert np.allclose(W, [[-0.01, 0.01], [0.05, 0.05], [0.2, -0.2]], atol=1e-15)
     # Turn on the spot: Δθ = r/(2s)·(Δφr − Δφl) = 0.1/0.5·2 = 0.4 rad (the 1/s fix).
     delta, _, W = arc_jacobians(0.0, 1.0, -1.0, R, S)
     assert np.allclose(delta, [0.0, 0.0, 0.4], atol=1e-15)
@@ -181,6 +186,34 @@ def test_arc_jacobians_match_finite_differences() -> None:
                        atol=1e-7)
 
 
+def test_arc_terms_are_arc_jacobians_in_floats() -> None:
+    delta, A, W = arc_jacobians(-2.1, 0.4, -0.15, R, S)
+    terms = arc_terms(-2.1, 0.4, -0.15, R, S)
+    assert list(terms[:3]) == delta.tolist()
+    assert (-terms[1], terms[0]) == (A[0, 2], A[1, 2])
+    assert list(terms[3:]) == W.ravel().tolist()
+
+
+def test_arc_is_continuous_across_the_series_threshold() -> None:
+    # Below |Δθ/2| = 1e-6 the chord uses 1 − h²/6: both sides agree to rounding.
+    for h in (0.999999e-6, 1.000001e-6):
+        dx, dy = arc_displacement(0.3, 2.0, 2.0 * h)
+        # chord 2·sin(h)/h ≈ 2 (1 − h²/6) along 0.3 + h
+        assert dx == pytest.approx(2.0 * (1 - h * h / 6) * math.cos(0.3 + h), rel=1e-15)
+        assert dy == pytest.approx(2.0 * (1 - h * h / 6) * math.sin(0.3 + h), rel=1e-15)
+    _, A0, W0 = arc_jacobians(0.3, 1.0, 1.0 - 0.999999e-5, R, S)
+    _, A1, W1 = arc_jacobians(0.3, 1.0, 1.0 - 1.000001e-5, R, S)
+    assert np.allclose(W0, W1, rtol=0.0, atol=1e-11) and np.allclose(A0, A1, atol=1e-11)
+
+
+def test_increments_and_rates_are_one_linear_map() -> None:
+    assert wheel_increments_to_motion(0.3, -0.7, R, S) == wheel_rates_to_twist(0.3, -0.7, R, S)
+    with pytest.raises(DiffDriveError, match="wheel_radius_m"):
+        arc_jacobians(0.0, 1.0, 1.0, math.nan, S)
+    with pytest.raises(DiffDriveError, match="half_separation_m"):
+        max_wheel_speed(1.0, 1.0, R, 0.0)
+
+
 # --- the arc at constant (V, ω) ------------------------------------------------------------------
 def test_unicycle_arc_hand_values() -> None:
     # a quarter circle of radius 2 m, counter-clockwise from the origin facing +x
@@ -194,3 +227,11 @@ def test_unicycle_arc_hand_values() -> None:
     # exact: two half steps compose to one full step
     half = unicycle_arc(unicycle_arc([0.3, -0.2, 1.0], 0.7, -1.3, 0.4), 0.7, -1.3, 0.4)
     assert half == pytest.approx(unicycle_arc([0.3, -0.2, 1.0], 0.7, -1.3, 0.8), abs=1e-12)
+
+
+def test_unicycle_arc_is_the_arc_of_arc_displacement() -> None:
+    # Same arc, two forms: (V/ω)(sin(θ+Δθ) − sin θ, …) and the chord Δs·sinc(Δθ/2) at θ + Δθ/2.
+    for v, w, dt in ((0.5, 0.4, 0.02), (-0.3, 2.0, 0.1), (1.0, -0.05, 1.0)):
+        end = unicycle_arc([0.2, -0.4, 2.5], v, w, dt)
+        dx, dy = arc_displacement(2.5, v * dt, w * dt)
+        assert end == pytest.approx([0.2 + dx, -0.4 + dy, 2.5 + w * dt], abs=1e-14)
