@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import math
 
+from agv_control.errors import AgvControlError
 from agv_msgs_py.diff_drive import max_wheel_speed
 
 
-class LimitError(ValueError):
+class LimitError(AgvControlError, ValueError):
     """Invalid limit (non-positive, non-finite)."""
 
 

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.geometry import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
@@ -26,7 +27,7 @@ INTEGRATION_METHODS = ("exact", "paper")
 ArcTerms = tuple[float, float, float, float, float, float, float, float, float]
 
 
-class DiffDriveError(ValueError):
+class DiffDriveError(AgvMsgsError, ValueError):
     """Invalid drive geometry (non-positive radius or separation) or integration input."""
 
 

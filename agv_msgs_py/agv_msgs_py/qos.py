@@ -1,4 +1,4 @@
-"""QoS profiles of the stack (REP 2003); re-exported by :mod:`agv_msgs_py.conventions`."""
+"""QoS profiles of the stack (REP 2003): the one place callers import them from."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ from agv_msgs_py.conventions import (
     TOPIC_REFERENCE_PATH,
     TOPIC_SCAN,
     TOPIC_SLAM_PATH,
+    TOPIC_SLAM_STATUS,
+    TOPIC_TRACKER_STATUS,
     TOPIC_WORLD_MARKERS,
 )
 
@@ -54,6 +56,8 @@ TOPIC_QOS: dict[str, QoSProfile] = {
     TOPIC_SLAM_PATH: RELIABLE_QOS,
     TOPIC_REFERENCE_PATH: LATCHED_QOS,
     TOPIC_WORLD_MARKERS: LATCHED_QOS,
+    TOPIC_SLAM_STATUS: LATCHED_QOS,
+    TOPIC_TRACKER_STATUS: LATCHED_QOS,
 }
 
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from agv_msgs_py.config import ConfigError
-from agv_slam import evaluation as ev
 from agv_slam.association import (
     TentativeLandmarks,
     associate_nearest_neighbour,
@@ -17,6 +16,7 @@ from agv_slam.association import (
 )
 from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.slam_config import SlamConfig, chi2_2dof_quantile
+from bench import evaluation as ev
 
 
 def _obs_of(ekf: EkfSlam, point: np.ndarray) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""Benchmarks, the soak, and test support kept out of the packages (dense_ekf, evaluation)."""
