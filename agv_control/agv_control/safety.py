@@ -19,7 +19,8 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
-from agv_msgs_py.geometry import unicycle_arc, wrap_angle
+from agv_msgs_py.diff_drive import unicycle_arc
+from agv_msgs_py.geometry import wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -16,7 +16,7 @@ from agv_control.safety import (
     time_scale_for_latency,
 )
 from agv_control.tracker_core import PoseSample, Status, TrackerConfig, TrackerCore
-from agv_msgs_py.geometry import unicycle_arc
+from agv_msgs_py.diff_drive import unicycle_arc
 
 DT = 0.02
 ZERO_COV = np.zeros((3, 3))

@@ -60,15 +60,15 @@ def test_errors_keep_the_builtin_class_callers_catch() -> None:
     from agv_control.backstepping import ControlError
     from agv_control.limits import LimitError
     from agv_control.paths import TrajectoryError
-    from agv_hw_sim.kinematics import KinematicsError
     from agv_hw_sim.world import WorldError
     from agv_msgs_py.config import ConfigError
     from agv_msgs_py.conversions import ConversionError
+    from agv_msgs_py.diff_drive import DiffDriveError
     from agv_msgs_py.ros_run import ExecutableNotFound
     from agv_slam.detector import ScanError
     from agv_slam.ekf import SlamError
 
-    for cls in (ControlError, LimitError, TrajectoryError, KinematicsError, WorldError,
+    for cls in (ControlError, LimitError, TrajectoryError, DiffDriveError, WorldError,
                 ConfigError, ConversionError, ScanError):
         assert issubclass(cls, ValueError), cls
     assert issubclass(ExecutableNotFound, LookupError)
