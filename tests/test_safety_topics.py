@@ -29,7 +29,7 @@ from agv_msgs_py.conversions import (
     make_diagnostic_status,
     make_odometry,
 )
-from agv_msgs_py.geometry import unicycle_arc
+from agv_msgs_py.diff_drive import unicycle_arc
 
 pytestmark = pytest.mark.integration
 
@@ -160,11 +160,15 @@ def test_corrupted_pose_source_jump_stops_it(loop: Any, probe: Any) -> None:
     t_jump = time.monotonic()
     t_zero = wait_for_stop(probe, proc, "pose_jump", n)
     assert t_zero - t_jump < 0.5  # the next pose
-    assert_held(probe)
     # the corrupted pose stays consistent from now on: at rest, 0.3 m off the line, the AGV
-    # re-joins from rest after resume_delay_s (max_rejoin_offset_m is 0.5 m)
+    # re-joins from rest, but only resume_delay_s (0.5 s) after the jump (max_rejoin_offset_m
+    # is 0.5 m); zero until then
     probe.wait_for(lambda: driving(probe), 15.0, "driving again")
-    print(f"\npose jump: zero {1e3 * (t_zero - t_jump):.0f} ms after the jump")
+    after = [r for r in probe.received(cv.TOPIC_CMD_VEL)[n:] if r.t_recv >= t_zero]
+    t_go = next(r.t_recv for r in after if r.msg.linear.x != 0.0 or r.msg.angular.z != 0.0)
+    assert t_go - t_zero >= 0.5 - 0.05
+    print(f"\npose jump: zero {1e3 * (t_zero - t_jump):.0f} ms after the jump, held "
+          f"{t_go - t_zero:.2f} s")
 
 
 def test_estimator_error_stops_it_until_ok(loop: Any, probe: Any) -> None:
