@@ -587,6 +587,9 @@ def evaluate(report: dict[str, Any]) -> list[str]:
     summary["warnings_safety"] = {}
     for node, causes in report.get("warnings", {}).items():
         for cause, n in causes.items():
+            if node == "record" and cause == "clock_stalled":
+                summary["warnings_load"].setdefault(node, {})[cause] = n  # agv_sim stops first
+                continue
             if cause in SAFETY_WARNINGS:
                 summary["warnings_safety"].setdefault(node, {})[cause] = n
             (summary["warnings_load"] if cause in expected

@@ -1,0 +1,63 @@
+"""The soak in CI form: the whole stack over capacity (5x) and at a rate it keeps up with.
+
+Each case runs ``bench/soak.py`` (the demo stack with the recorder, real processes over DDS
+in its own ROS domain) for about a minute of wall time and checks its report:
+
+* **5x, over capacity** (``--expect safe``): the AGV never moves more than 0.3 m from its
+  reference (true pose), the map holds no spurious and no duplicate landmark, and the stack
+  says it cannot keep up (``[overload]``);
+* **2x** (``--expect track``): |e| ≤ 10 cm, SLAM error ≤ 3 cm, the map is the rods, no
+  unexpected warning and no safety stop.
+
+``make soak`` is the long form (10 minutes).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_soak(tmp_path: Path, ros_domain: int, *args: str) -> dict:
+    out = tmp_path / "soak"
+    cmd = [sys.executable, str(REPO / "bench" / "soak.py"), "--out", str(out),
+           "--domain-id", str(ros_domain), "--window", "20", *args]
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+                          check=False)
+    print(proc.stdout[-3000:])
+    report = json.loads((out / "report.json").read_text())
+    assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-2000:])
+    return report
+
+
+def test_over_capacity_the_agv_stays_on_its_path_or_stops(tmp_path: Path, ros_domain: int
+                                                          ) -> None:
+    report = run_soak(tmp_path, ros_domain, "--duration", "60", "--rate", "5",
+                      "--expect", "safe", "--no-record")
+    s = report["summary"]
+    assert s["true_error_moving_max_m"] <= 0.3
+    assert report["worst_map"]["duplicates"] == 0 and report["worst_map"]["spurious"] == 0
+    assert s["overload_reported"]
+    tracker_statuses = report["statuses"]["/tracker/status"]
+    assert any("overload" in k or "stale" in k or "hold" in k for k in tracker_statuses)
+    assert not report.get("died")
+
+
+def test_at_a_sustainable_rate_it_tracks(tmp_path: Path, ros_domain: int) -> None:
+    report = run_soak(tmp_path, ros_domain, "--duration", "45", "--rate", "2",
+                      "--expect", "track")
+    s = report["summary"]
+    assert s["tracking_error_max_m"] <= 0.10 and s["true_error_moving_max_m"] <= 0.10
+    assert s["slam_error_max_m"] <= 0.03
+    assert s["map_final"]["n"] == len(report["rods"])
+    assert s["warnings_unexpected"] == {} and s["warnings_safety"] == {}
