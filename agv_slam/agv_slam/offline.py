@@ -9,10 +9,10 @@ them to the same :class:`agv_slam.slam_pipeline.SlamPipeline` as the ``ekf_slam`
 and writes ``/landmarks``, ``/slam/odom`` and ``/slam/landmarks`` with
 ``agv_msgs_py.mcap_io.McapWriter``. No DDS, no clock: every output message carries
 the log time of the input message that produced it and is encoded with zeroed CDR
-padding (:mod:`agv_slam.cdr`; rclpy leaves padding uninitialized), so the same input
+padding (:mod:`agv_msgs_py.cdr`; rclpy leaves padding uninitialized), so the same input
 and parameters give a byte-identical output file. Like the node, it writes a second
 ``/slam/odom`` (same stamp, corrected) when a detection is applied after its joint state
-was already in. Inputs are read from their CDR bytes by :mod:`agv_slam.cdr` (no rclpy
+was already in. Inputs are read from their CDR bytes by :mod:`agv_msgs_py.cdr` (no rclpy
 message objects on the hot path; rclpy decodes whatever those do not handle).
 
 Parameters come from the ``ekf_slam`` and ``landmark_detector`` sections of a ROS
@@ -34,6 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.cdr import (
+    CdrError,
+    decode_joint_state,
+    decode_laser_scan,
+    decode_pose_array,
+    encode_planar_odometry,
+    encode_point_array,
+)
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
@@ -57,14 +65,6 @@ from agv_msgs_py.mcap_io import (
     McapWriter,
     deserialize,
     read_messages,
-)
-from agv_slam.cdr import (
-    CdrError,
-    decode_joint_state,
-    decode_laser_scan,
-    decode_pose_array,
-    encode_planar_odometry,
-    encode_point_array,
 )
 from agv_slam.detector import DetectorConfig, ScanError, detect_landmarks, validate_scan
 from agv_slam.slam_config import SlamConfig
@@ -209,7 +209,7 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
 
     ``landmarks``: ``scan`` (detect on /scan), ``bag`` (recorded /landmarks) or ``auto``
     (scan if the bag has scans). Raises McapError for unusable input. Messages are
-    decoded from their CDR bytes by :mod:`agv_slam.cdr` (rclpy for anything else) and
+    decoded from their CDR bytes by :mod:`agv_msgs_py.cdr` (rclpy for anything else) and
     the outputs encoded the same way: no message objects on the hot path.
     """
     t0, c0 = time.perf_counter(), time.process_time()

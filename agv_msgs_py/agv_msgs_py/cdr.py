@@ -1,4 +1,4 @@
-"""Deterministic CDR encoding and fast decoding of the messages ``slam_offline`` handles.
+"""Deterministic CDR encoding and fast decoding of the messages the stack writes and reads.
 
 Plain little-endian XCDR1 (what Fast-DDS / rosbag2 write for ROS 2 messages): a 4-byte
 encapsulation header, then the fields, each aligned to its size relative to the end of

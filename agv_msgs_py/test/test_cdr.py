@@ -1,0 +1,111 @@
+"""agv_msgs_py.cdr: the fast decoders equal rclpy's deserialize_message, the encoders its bytes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState, LaserScan
+
+from agv_msgs_py.cdr import (
+    CdrError,
+    decode_joint_state,
+    decode_laser_scan,
+    decode_pose_array,
+    encode_odometry,
+    encode_planar_odometry,
+    encode_point_array,
+    encode_pose_array,
+)
+from agv_msgs_py.conventions import FRAME_BASE_LINK, FRAME_LASER, FRAME_MAP
+from agv_msgs_py.conversions import (
+    make_header,
+    make_joint_state,
+    make_landmark_array,
+    make_odometry,
+    make_scan,
+)
+from agv_msgs_py.robot import LASER_MAX_RANGE_M, LASER_MIN_RANGE_M, LASER_RESOLUTION_RAD
+
+MS = 1_000_000
+BEAMS = 361
+
+
+@pytest.mark.parametrize("names, pos, vel", [
+    (["left_wheel_joint", "right_wheel_joint"], [1.5, -2.25], [3.0, 4.0]),
+    (["a", "bb", "ccc"], [0.1, 0.2, 0.3], []),  # odd lengths: alignment; no velocities
+    ([], [], []),
+])
+def test_joint_state_decoder_equals_rclpy(names: list[str], pos: list[float],
+                                          vel: list[float]) -> None:
+    msg = make_joint_state(1_234_567_891 * 7, names, pos, vel)
+    msg.header.frame_id = "odd_frame"  # 10 bytes with NUL: padding before the names
+    msg.effort = [9.0] * len(names)
+    ref = deserialize_message(serialize_message(msg), JointState)
+    got = decode_joint_state(serialize_message(msg))
+    assert (got.header.sec, got.header.nanosec) == (ref.header.stamp.sec,
+                                                     ref.header.stamp.nanosec)
+    assert got.header.frame_id == ref.header.frame_id and got.name == list(ref.name)
+    assert np.array_equal(got.position, np.asarray(ref.position))
+    assert np.array_equal(got.velocity, np.asarray(ref.velocity))
+    assert np.array_equal(got.effort, np.asarray(ref.effort))
+
+
+def test_laser_scan_decoder_equals_rclpy_and_is_zero_copy() -> None:
+    rng = np.random.default_rng(0)
+    ranges = rng.uniform(0.1, 20.0, BEAMS).astype(np.float32)
+    ranges[[0, 7, 100]] = (np.inf, np.nan, -np.inf)
+    msg = make_scan(3 * MS + 17, FRAME_LASER, ranges, -math.pi / 2, LASER_RESOLUTION_RAD,
+                    LASER_MIN_RANGE_M, LASER_MAX_RANGE_M, scan_time=0.04)
+    msg.intensities = [float(v) for v in range(BEAMS)]
+    data = serialize_message(msg)
+    ref = deserialize_message(data, LaserScan)
+    got = decode_laser_scan(data)
+    assert got.header.stamp_ns == 3 * MS + 17 and got.header.frame_id == FRAME_LASER
+    for f in ("angle_min", "angle_max", "angle_increment", "time_increment", "scan_time",
+              "range_min", "range_max"):
+        assert getattr(got, f) == getattr(ref, f), f
+    assert np.array_equal(got.ranges, np.asarray(ref.ranges, dtype=np.float32), equal_nan=True)
+    assert np.array_equal(got.intensities, np.asarray(ref.intensities, dtype=np.float32))
+    assert got.ranges.base is not None and not got.ranges.flags.writeable  # a view of the bytes
+
+
+def test_pose_array_decoder_and_encoder_round_trip() -> None:
+    pts = np.array([[1.0, -2.0], [3.5, 0.25], [-0.125, 8.0]])
+    msg = make_landmark_array(make_header(42 * MS, FRAME_LASER), pts)
+    data = encode_point_array(42 * MS, FRAME_LASER, pts)
+    assert data == encode_pose_array(msg)
+    raw = serialize_message(msg)  # rclpy: same bytes except uninitialized padding
+    assert len(raw) == len(data)
+    got = decode_pose_array(raw)
+    assert got.header.stamp_ns == 42 * MS and got.header.frame_id == FRAME_LASER
+    assert np.array_equal(got.points_xy(), pts)
+    assert np.array_equal(got.poses[:, 6], np.ones(3)) and decode_pose_array(
+        encode_point_array(0, "m", np.zeros((0, 2)))).poses.shape == (0, 7)
+
+
+def test_planar_odometry_encoder_equals_the_message_encoder() -> None:
+    cov = np.array([[1e-4, 2e-5, -3e-6], [2e-5, 4e-4, 5e-6], [-3e-6, 5e-6, 1e-3]])
+    args = (1_700_000_000_123_456_789, FRAME_MAP, FRAME_BASE_LINK, [1.5, -0.25, 2.9], cov,
+            0.45, -0.2)
+    data = encode_planar_odometry(*args)
+    assert data == encode_odometry(make_odometry(*args))
+    from nav_msgs.msg import Odometry
+
+    back = deserialize_message(data, Odometry)
+    assert back.child_frame_id == FRAME_BASE_LINK and back.twist.twist.angular.z == -0.2
+    assert back.pose.covariance[35] == 1e-3 and back.pose.covariance[5] == -3e-6
+
+
+def test_unusable_bytes_raise_cdr_error() -> None:
+    data = serialize_message(make_joint_state(0, ["a"], [1.0]))
+    with pytest.raises(CdrError, match="not little-endian"):
+        decode_joint_state(b"\x00\x00" + data[2:])  # big-endian encapsulation
+    with pytest.raises(CdrError):
+        decode_joint_state(data[:-16])  # truncated inside the positions
+    with pytest.raises(CdrError):
+        decode_laser_scan(data[:12])
+    with pytest.raises(CdrError, match="3 poses run past the end"):
+        decode_pose_array(encode_point_array(0, "m", np.ones((3, 2)))[:-8])
