@@ -1,26 +1,8 @@
-"""Deterministic CDR encoding and fast decoding of the messages the stack writes and reads.
+"""The CDR codec: zero-padded encoders for slam_offline's outputs, fast decoders for its inputs.
 
-Plain little-endian XCDR1 (what Fast-DDS / rosbag2 write for ROS 2 messages): a 4-byte
-encapsulation header, then the fields, each aligned to its size relative to the end of
-that header; strings are ``uint32`` length (including the NUL) + bytes + NUL;
-sequences are ``uint32`` count + elements.
-
-* **Encoding.** ``rclpy.serialization.serialize_message`` leaves the alignment padding
-  uninitialized (e.g. the bytes after ``child_frame_id``), so the same message
-  serializes to different bytes from run to run. ``slam_offline`` promises
-  byte-identical output, so it encodes its outputs here with zero padding and hands the
-  bytes to ``McapWriter.write_serialized`` — from the messages
-  (:func:`encode_odometry`, :func:`encode_pose_array`) or, without building a message
-  object at all, from the numbers (:func:`encode_planar_odometry`,
-  :func:`encode_point_array`).
-* **Decoding.** ``deserialize_message`` builds a full rclpy object (60-110 µs for a
-  JointState); the fixed layouts of JointState, LaserScan and PoseArray are read here
-  with ``struct.unpack_from`` and zero-copy ``np.frombuffer`` views instead. Anything
-  else — big-endian encapsulation, truncated or inconsistent bytes — raises
-  :class:`CdrError`, and the caller falls back to rclpy.
-
-The tests check the decoders against ``deserialize_message`` on real messages and the
-encoders against rclpy's bytes outside the padding.
+Little-endian XCDR1 as Fast-DDS / rosbag2 write it. Bytes the decoders do not handle raise
+:class:`CdrError` (the caller falls back to rclpy). Why hand code and not rosbags or rclpy,
+with the measurements (``bench/bench_codec.py``): ``docs/bag_io.md``.
 """
 
 from __future__ import annotations
@@ -30,9 +12,6 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from geometry_msgs.msg import Pose, PoseArray
-from nav_msgs.msg import Odometry
-from std_msgs.msg import Header
 
 from agv_msgs_py.geometry import yaw_to_quaternion
 
@@ -70,22 +49,9 @@ class _Buf:
         self.u32(len(data))
         self.b += data
 
-    def doubles(self, vals: object) -> None:
-        self.align(8)
-        seq = list(vals)  # type: ignore[call-overload]
-        self.b += struct.pack(f"<{len(seq)}d", *seq)
-
     def stamp(self, sec: int, nanosec: int) -> None:
         self.align(4)
         self.b += _STAMP.pack(sec, nanosec)
-
-    def header(self, h: Header) -> None:
-        self.stamp(h.stamp.sec, h.stamp.nanosec)
-        self.string(h.frame_id)
-
-    def pose(self, p: Pose) -> None:
-        q, o = p.position, p.orientation
-        self.doubles((q.x, q.y, q.z, o.x, o.y, o.z, o.w))
 
 
 def _split_ns(stamp_ns: int) -> tuple[int, int]:
@@ -94,33 +60,10 @@ def _split_ns(stamp_ns: int) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
-def encode_odometry(msg: Odometry) -> bytes:
-    """CDR bytes of a nav_msgs/Odometry with zeroed padding."""
-    w = _Buf()
-    w.header(msg.header)
-    w.string(msg.child_frame_id)
-    w.pose(msg.pose.pose)
-    w.doubles(msg.pose.covariance)
-    t = msg.twist.twist
-    w.doubles((t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z))
-    w.doubles(msg.twist.covariance)
-    return _ENCAPSULATION + bytes(w.b)
-
-
-def encode_pose_array(msg: PoseArray) -> bytes:
-    """CDR bytes of a geometry_msgs/PoseArray with zeroed padding."""
-    w = _Buf()
-    w.header(msg.header)
-    w.u32(len(msg.poses))
-    for p in msg.poses:
-        w.pose(p)
-    return _ENCAPSULATION + bytes(w.b)
-
-
 def encode_planar_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
                            pose2d: npt.ArrayLike, cov3: npt.ArrayLike, linear_velocity: float,
                            angular_velocity: float) -> bytes:
-    """The bytes of ``encode_odometry(make_odometry(...))`` without building the message.
+    """nav_msgs/Odometry bytes of ``make_odometry(...)`` without building the message.
 
     Planar pose (x [m], y [m], yaw [rad]) → position (x, y, 0) and the yaw quaternion;
     its 3×3 covariance in the (x, y, yaw) slots of the 6×6; twist (v, 0, 0, 0, 0, ω)
@@ -142,7 +85,7 @@ def encode_planar_odometry(stamp_ns: int, frame_id: str, child_frame_id: str,
 
 def encode_point_array(stamp_ns: int | tuple[int, int], frame_id: str,
                        points_xy: npt.ArrayLike) -> bytes:
-    """The bytes of ``encode_pose_array(make_landmark_array(header, points))``.
+    """geometry_msgs/PoseArray bytes of ``make_landmark_array(header, points)``.
 
     One pose per point: position (x, y, 0), identity orientation. ``stamp_ns`` is int
     nanoseconds or a (sec, nanosec) pair taken verbatim from another header.

@@ -1,12 +1,16 @@
-"""agv_msgs_py.cdr: the fast decoders equal rclpy's deserialize_message, the encoders its bytes."""
+"""agv_msgs_py.cdr: the fast decoders equal rclpy's deserialize_message, the encoders rosbags'
+serialize_cdr byte for byte (zero padding)."""
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
+from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState, LaserScan
 
 from agv_msgs_py.cdr import (
@@ -14,10 +18,8 @@ from agv_msgs_py.cdr import (
     decode_joint_state,
     decode_laser_scan,
     decode_pose_array,
-    encode_odometry,
     encode_planar_odometry,
     encode_point_array,
-    encode_pose_array,
 )
 from agv_msgs_py.conventions import FRAME_BASE_LINK, FRAME_LASER, FRAME_MAP
 from agv_msgs_py.conversions import (
@@ -31,6 +33,30 @@ from agv_msgs_py.robot import LASER_MAX_RANGE_M, LASER_MIN_RANGE_M, LASER_RESOLU
 
 MS = 1_000_000
 BEAMS = 361
+STORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def _rosbags(msg: Any) -> Any:
+    """The rosbags message with the values of an rclpy message (numeric arrays as numpy)."""
+    parts = type(msg).__module__.split(".")
+    cls = STORE.types[f"{parts[0]}/{parts[1]}/{type(msg).__name__}"]
+    values = {}
+    for name, ftype in msg.get_fields_and_field_types().items():
+        v = getattr(msg, name)
+        if hasattr(v, "get_fields_and_field_types"):
+            v = _rosbags(v)
+        elif "/" in ftype and isinstance(v, list):
+            v = [_rosbags(e) for e in v]
+        elif ftype.startswith("double"):
+            v = np.asarray(v, dtype=np.float64)
+        values[name] = v
+    return cls(**values)
+
+
+def rosbags_cdr(msg: Any) -> bytes:
+    """rosbags' ``serialize_cdr`` of an rclpy message: the reference encoder (zero padding)."""
+    ros = _rosbags(msg)
+    return bytes(STORE.serialize_cdr(ros, ros.__msgtype__))
 
 
 @pytest.mark.parametrize("names, pos, vel", [
@@ -76,7 +102,9 @@ def test_pose_array_decoder_and_encoder_round_trip() -> None:
     pts = np.array([[1.0, -2.0], [3.5, 0.25], [-0.125, 8.0]])
     msg = make_landmark_array(make_header(42 * MS, FRAME_LASER), pts)
     data = encode_point_array(42 * MS, FRAME_LASER, pts)
-    assert data == encode_pose_array(msg)
+    assert data == rosbags_cdr(msg)
+    assert encode_point_array(7, "map", np.zeros((0, 2))) == rosbags_cdr(
+        make_landmark_array(make_header(7, "map"), np.zeros((0, 2))))
     raw = serialize_message(msg)  # rclpy: same bytes except uninitialized padding
     assert len(raw) == len(data)
     got = decode_pose_array(raw)
@@ -86,14 +114,14 @@ def test_pose_array_decoder_and_encoder_round_trip() -> None:
         encode_point_array(0, "m", np.zeros((0, 2)))).poses.shape == (0, 7)
 
 
-def test_planar_odometry_encoder_equals_the_message_encoder() -> None:
+def test_planar_odometry_encoder_equals_rosbags_on_the_message() -> None:
     cov = np.array([[1e-4, 2e-5, -3e-6], [2e-5, 4e-4, 5e-6], [-3e-6, 5e-6, 1e-3]])
     args = (1_700_000_000_123_456_789, FRAME_MAP, FRAME_BASE_LINK, [1.5, -0.25, 2.9], cov,
             0.45, -0.2)
     data = encode_planar_odometry(*args)
-    assert data == encode_odometry(make_odometry(*args))
-    from nav_msgs.msg import Odometry
-
+    assert data == rosbags_cdr(make_odometry(*args))
+    assert encode_planar_odometry(-5, "m", "odd_child", [0, 0, 0], np.eye(3), 0, 0) == \
+        rosbags_cdr(make_odometry(-5, "m", "odd_child", [0, 0, 0], np.eye(3), 0, 0))
     back = deserialize_message(data, Odometry)
     assert back.child_frame_id == FRAME_BASE_LINK and back.twist.twist.angular.z == -0.2
     assert back.pose.covariance[35] == 1e-3 and back.pose.covariance[5] == -3e-6

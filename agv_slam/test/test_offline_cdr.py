@@ -6,11 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import PoseArray
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import LaserScan
 
 from agv_hw_sim.lidar import LidarConfig
-from agv_msgs_py.cdr import encode_point_array, encode_pose_array
+from agv_msgs_py.cdr import encode_point_array
 from agv_msgs_py.conventions import FRAME_LASER
 from agv_msgs_py.conversions import make_joint_state, make_scan, wheel_state
 from agv_msgs_py.mcap_io import BagMessage
@@ -59,7 +60,7 @@ def test_detect_in_scan_equals_the_detector_node_on_simulated_scans() -> None:
         assert frame == ref.header.frame_id
         assert np.array_equal(pts, np.array([[p.position.x, p.position.y] for p in ref.poses]
                                             ).reshape(-1, 2))
-        assert encode_point_array(stamp, frame, pts) == encode_pose_array(ref)
+        assert deserialize_message(encode_point_array(stamp, frame, pts), PoseArray) == ref
         n_rods += pts.shape[0]
     assert n_rods > 10
 
