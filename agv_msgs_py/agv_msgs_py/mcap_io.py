@@ -4,7 +4,8 @@ Files written by :class:`McapWriter` follow what rosbag2's MCAP storage plugin w
 so ``ros2 bag``, Foxglove and rosbags read them:
 
 * header profile ``ros2``; one schema per message type, named ``pkg/msg/Type`` with
-  encoding ``ros2msg`` and the complete definition text (:mod:`agv_msgs_py.msg_definitions`);
+  encoding ``ros2msg`` and the complete definition text from the installed ``.msg``
+  files (:mod:`agv_msgs_py.msg_definitions`);
 * one channel per topic with message encoding ``cdr`` and metadata
   ``offered_qos_profiles`` (YAML list, as rosbag2 Jazzy writes it);
 * messages are the CDR bytes exactly as received (rclpy ``raw=True`` subscriptions) or
@@ -280,9 +281,9 @@ class McapWriter:
         schema_id = self._schemas.get(type_name)
         if schema_id is None:
             try:
-                text = message_definition(cls)
-            except MessageDefinitionError as exc:
-                raise McapError(f"{type_name}: cannot build its definition: {exc}") from None
+                text = message_definition(type_name_of(cls))
+            except (MessageDefinitionError, OSError) as exc:
+                raise McapError(f"{type_name}: no schema text: {exc}") from None
             schema_id = self._writer.register_schema(type_name, SCHEMA_ENCODING,
                                                      text.encode("utf-8"))
             self._schemas[type_name] = schema_id

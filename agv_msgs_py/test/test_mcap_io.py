@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -18,12 +19,12 @@ from nav_msgs.msg import Odometry
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosgraph_msgs.msg import Clock
-from rosidl_parser import definition as idl
 from sensor_msgs.msg import JointState, LaserScan
-from std_msgs.msg import Empty, String
+from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from agv_msgs_py import conversions as cv
+from agv_msgs_py import msg_definitions as md
 from agv_msgs_py.mcap_io import (
     BagMessage,
     McapError,
@@ -39,7 +40,7 @@ from agv_msgs_py.mcap_io import (
     qos_profiles_yaml,
     read_messages,
 )
-from agv_msgs_py.msg_definitions import SEPARATOR, message_definition, msg_type_text
+from agv_msgs_py.msg_definitions import SEPARATOR, MessageDefinitionError, message_definition
 from agv_msgs_py.qos import LATCHED_QOS, SENSOR_QOS
 
 SEC = 1_000_000_000
@@ -134,44 +135,80 @@ def assert_same_values(ros_msg: Any, other: Any, where: str = "") -> None:
 
 
 # --- message definitions --------------------------------------------------------------
-def test_laserscan_definition_is_the_msg_text_with_dependencies() -> None:
+def _installed(type_name: str) -> str:
+    pkg, _, name = type_name.split("/")
+    return Path(sys.prefix, "share", pkg, "msg", f"{name}.msg").read_text(encoding="utf-8")
+
+
+def test_laserscan_definition_is_the_installed_msg_text_with_dependencies() -> None:
     expected = (
-        "std_msgs/Header header\nfloat32 angle_min\nfloat32 angle_max\nfloat32 angle_increment\n"
-        "float32 time_increment\nfloat32 scan_time\nfloat32 range_min\nfloat32 range_max\n"
-        "float32[] ranges\nfloat32[] intensities\n"
-        f"{SEPARATOR}\nMSG: std_msgs/msg/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
-        f"{SEPARATOR}\nMSG: builtin_interfaces/msg/Time\nint32 sec\nuint32 nanosec\n"
+        _installed("sensor_msgs/msg/LaserScan")
+        + f"{SEPARATOR}\nMSG: std_msgs/msg/Header\n" + _installed("std_msgs/msg/Header")
+        + f"{SEPARATOR}\nMSG: builtin_interfaces/msg/Time\n"
+        + _installed("builtin_interfaces/msg/Time")
     )
-    assert message_definition(LaserScan) == expected
+    assert message_definition("sensor_msgs/msg/LaserScan") == expected
+    assert "float32[] ranges " in expected and "uint32 nanosec\n" in expected
     assert len(SEPARATOR) == 80 and set(SEPARATOR) == {"="}
 
 
-def test_definitions_cover_arrays_constants_and_each_dependency_once() -> None:
-    odom = message_definition(Odometry)
+def test_definitions_cover_arrays_constants_relative_names_and_each_dependency_once() -> None:
+    odom = message_definition("nav_msgs/msg/Odometry")
     assert "float64[36] covariance" in odom
     assert odom.count("MSG: geometry_msgs/msg/Vector3\n") == 1  # used by Twist twice
-    markers = message_definition(MarkerArray)
-    assert markers.startswith("visualization_msgs/Marker[] markers\n")
+    markers = message_definition("visualization_msgs/msg/MarkerArray")
     assert "int32 CYLINDER=3\n" in markers and "int32 DELETEALL=3\n" in markers
-    assert "geometry_msgs/Point[] points\n" in markers and "bool frame_locked\n" in markers
-    assert message_definition(Empty) == ""
+    assert "MSG: visualization_msgs/msg/MeshFile\n" in markers  # Marker's 'MeshFile' field
+    poses = message_definition("geometry_msgs/msg/PoseArray")  # 'Pose[] poses': same package
+    assert [ln for ln in poses.splitlines() if ln.startswith("MSG: ")] == [
+        "MSG: std_msgs/msg/Header", "MSG: builtin_interfaces/msg/Time",
+        "MSG: geometry_msgs/msg/Pose", "MSG: geometry_msgs/msg/Point",
+        "MSG: geometry_msgs/msg/Quaternion"]
+    assert message_definition("std_msgs/msg/Empty") == ""
 
 
-@pytest.mark.parametrize("t, text", [
-    (idl.BasicType("double"), "float64"),
-    (idl.BasicType("float"), "float32"),
-    (idl.BasicType("octet"), "byte"),
-    (idl.BasicType("boolean"), "bool"),
-    (idl.UnboundedSequence(idl.BasicType("float")), "float32[]"),
-    (idl.Array(idl.BasicType("double"), 36), "float64[36]"),
-    (idl.BoundedSequence(idl.BasicType("int32"), 5), "int32[<=5]"),
-    (idl.BoundedString(10), "string<=10"),
-    (idl.UnboundedSequence(idl.UnboundedString()), "string[]"),
-    (idl.UnboundedSequence(idl.NamespacedType(["geometry_msgs", "msg"], "Point")),
-     "geometry_msgs/Point[]"),
-])
-def test_idl_types_map_to_msg_spelling(t: Any, text: str) -> None:
-    assert msg_type_text(t) == text
+@pytest.mark.parametrize("cls", [LaserScan, JointState, Odometry, MarkerArray, Clock, String])
+def test_rosbags_reads_each_definition_as_its_own_jazzy_types(cls: type) -> None:
+    """Every type in the text parses to rosbags' built-in Jazzy definition (constants,
+    field names and types), and its fields are the rclpy class's."""
+    type_name = md.type_name_of(cls)
+    store, jazzy = get_typestore(Stores.EMPTY), get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(message_definition(type_name), type_name))
+    for name in [type_name, *md.dependencies_of(type_name)]:
+        assert store.fielddefs[name] == jazzy.fielddefs[name], name
+        assert [f for f, _ in store.fielddefs[name][1]] == list(
+            message_class(name).get_fields_and_field_types()), name
+
+
+def test_msg_files_are_found_through_the_ament_index_overlays_first(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    overlay = tmp_path / "overlay"
+    (overlay / "share" / "std_msgs" / "msg").mkdir(parents=True)
+    (overlay / "share" / "std_msgs" / "msg" / "Empty.msg").write_text("")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(overlay))
+    # no ament index marker: the overlay does not hold std_msgs
+    assert md.msg_file("std_msgs/msg/Empty") == os.path.join(
+        sys.prefix, "share", "std_msgs", "msg", "Empty.msg")
+    marker = overlay / "share" / "ament_index" / "resource_index" / "packages" / "std_msgs"
+    marker.parent.mkdir(parents=True)
+    marker.write_text("")
+    assert md.msg_file("std_msgs/msg/Empty") == str(overlay / "share/std_msgs/msg/Empty.msg")
+    with pytest.raises(MessageDefinitionError, match="no installed nope_msgs/msg/X.msg"):
+        md.msg_file("nope_msgs/msg/X")
+
+
+def test_a_type_without_installed_msg_file_is_refused_by_add_topic(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(md, "_prefixes", lambda: [str(tmp_path)])
+    md.own_definition.cache_clear()
+    md.message_definition.cache_clear()
+    try:
+        with McapWriter(tmp_path / "x.mcap") as w, pytest.raises(
+                McapError, match="sensor_msgs/msg/LaserScan: no schema text: .*no installed"):
+            w.add_topic("/scan", "sensor_msgs/msg/LaserScan")
+    finally:
+        md.own_definition.cache_clear()
+        md.message_definition.cache_clear()
 
 
 def test_type_names_and_classes() -> None:
