@@ -300,31 +300,37 @@ class WheelState:
     right_velocity: float
 
 
-def wheel_state(msg: JointState, left_joint: str, right_joint: str) -> WheelState:
-    """Pick the two wheel joints out of a JointState by name.
+def wheel_state_from(stamp_ns: int, names: Sequence[str], positions: Sequence[float],
+                     velocities: Sequence[float], left_joint: str, right_joint: str
+                     ) -> WheelState:
+    """Pick the two wheel joints out of a JointState's arrays by name.
 
     Raises :class:`ConversionError` when a joint is missing or the position array
-    is shorter than the names.
+    is shorter than the names. Rates are NaN when ``velocities`` does not cover them.
     """
-    names = list(msg.name)
+    names = list(names)
     try:
         il, ir = names.index(left_joint), names.index(right_joint)
     except ValueError:
         raise ConversionError(
             f"joint_states lacks '{left_joint}' or '{right_joint}' (has {names})") from None
-    pos = msg.position
-    if len(pos) < len(names) or max(il, ir) >= len(pos):
+    if len(positions) < len(names) or max(il, ir) >= len(positions):
         raise ConversionError(
-            f"joint_states has {len(names)} names but {len(pos)} positions")
-    vel = msg.velocity
-    has_vel = len(vel) > max(il, ir)
+            f"joint_states has {len(names)} names but {len(positions)} positions")
+    has_vel = len(velocities) > max(il, ir)
     return WheelState(
-        stamp_ns=stamp_to_ns(msg.header.stamp),
-        left_position=float(pos[il]),
-        right_position=float(pos[ir]),
-        left_velocity=float(vel[il]) if has_vel else math.nan,
-        right_velocity=float(vel[ir]) if has_vel else math.nan,
+        stamp_ns=int(stamp_ns),
+        left_position=float(positions[il]),
+        right_position=float(positions[ir]),
+        left_velocity=float(velocities[il]) if has_vel else math.nan,
+        right_velocity=float(velocities[ir]) if has_vel else math.nan,
     )
+
+
+def wheel_state(msg: JointState, left_joint: str, right_joint: str) -> WheelState:
+    """:func:`wheel_state_from` on a JointState message (``ekf_slam`` and ``slam_offline``)."""
+    return wheel_state_from(stamp_to_ns(msg.header.stamp), msg.name, msg.position,
+                            msg.velocity, left_joint, right_joint)
 
 
 def make_joint_state(stamp: Time | int, names: Sequence[str], positions: npt.ArrayLike,

@@ -54,9 +54,11 @@ from agv_msgs_py.conventions import (
 )
 from agv_msgs_py.conversions import (
     ConversionError,
+    WheelState,
     landmark_array_to_points,
     scan_ranges,
     wheel_state,
+    wheel_state_from,
 )
 from agv_msgs_py.mcap_io import (
     BagMessage,
@@ -82,8 +84,6 @@ EXIT_BAD_PARAMETER = 2
 PROG = "slam_offline"
 
 FloatArray = npt.NDArray[np.float64]
-#: (stamp_ns, left, right, left rate, right rate) of a joint state, or None (no wheels).
-WheelTuple = tuple[int, float, float, float, float]
 #: ((sec, nanosec), frame_id, laser-frame detections (N, 2)) of a scan or landmark set.
 LandmarkSet = tuple[tuple[int, int], str, FloatArray]
 
@@ -133,29 +133,14 @@ def _has_messages(path: str, topic: str) -> bool:
             it.close()  # type: ignore[attr-defined]
 
 
-def wheel_tuple(bm: BagMessage, left: str, right: str) -> WheelTuple:
-    """A recorded JointState → (stamp, left, right, rates): hand CDR decoder, rclpy fallback.
-
-    Same result and errors (ConversionError) as ``agv_msgs_py.conversions.wheel_state``.
-    """
+def wheel_state_of(bm: BagMessage, left: str, right: str) -> WheelState:
+    """A recorded JointState → the wheels' :class:`WheelState` (hand CDR decoder, rclpy
+    fallback; ``wheel_state_from`` as the ``ekf_slam`` node; raises ConversionError)."""
     try:
         js = decode_joint_state(bm.data)
     except CdrError:
-        ws = wheel_state(deserialize(bm), left, right)
-        return (ws.stamp_ns, ws.left_position, ws.right_position, ws.left_velocity,
-                ws.right_velocity)
-    names = js.name
-    try:
-        il, ir = names.index(left), names.index(right)
-    except ValueError:
-        raise ConversionError(f"joint_states lacks '{left}' or '{right}' (has {names})"
-                              ) from None
-    pos, vel = js.position, js.velocity
-    if len(pos) < len(names) or max(il, ir) >= len(pos):
-        raise ConversionError(f"joint_states has {len(names)} names but {len(pos)} positions")
-    has_vel = len(vel) > max(il, ir)
-    return (js.header.stamp_ns, float(pos[il]), float(pos[ir]),
-            float(vel[il]) if has_vel else math.nan, float(vel[ir]) if has_vel else math.nan)
+        return wheel_state(deserialize(bm), left, right)
+    return wheel_state_from(js.header.stamp_ns, js.name, js.position, js.velocity, left, right)
 
 
 def detect_in_scan(bm: BagMessage, cfg: DetectorConfig) -> LandmarkSet:
@@ -243,11 +228,12 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
             last_ns = log_ns
             if bm.topic == TOPIC_JOINT_STATES:
                 try:
-                    ws = wheel_tuple(bm, left, right)
+                    ws = wheel_state_of(bm, left, right)
                 except ConversionError:
                     pipe.stats.nonfinite += 1
                     continue
-                est = on_wheel(*ws)
+                est = on_wheel(ws.stamp_ns, ws.left_position, ws.right_position,
+                               ws.left_velocity, ws.right_velocity)
             else:
                 try:
                     stamp, frame, pts = landmark_set(bm)

@@ -8,16 +8,23 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseArray
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import LaserScan
 
 from agv_hw_sim.lidar import LidarConfig
 from agv_msgs_py.cdr import encode_point_array
 from agv_msgs_py.conventions import FRAME_LASER
-from agv_msgs_py.conversions import make_joint_state, make_scan, wheel_state
+from agv_msgs_py.conversions import (
+    ConversionError,
+    WheelState,
+    make_joint_state,
+    make_scan,
+    wheel_state,
+)
 from agv_msgs_py.mcap_io import BagMessage
 from agv_slam.detector import DetectorConfig
 from agv_slam.detector_node import landmarks_from_scan
-from agv_slam.offline import detect_in_scan, wheel_tuple
+from agv_slam.offline import detect_in_scan, wheel_state_of
 from bench import evaluation as ev
 
 MS = 1_000_000
@@ -27,23 +34,31 @@ def _bag(topic: str, type_name: str, msg: object) -> BagMessage:
     return BagMessage(topic, type_name, 0, 0, serialize_message(msg))
 
 
-def test_wheel_tuple_equals_wheel_state_and_keeps_its_errors() -> None:
+def test_wheel_state_of_a_recorded_joint_state_equals_wheel_state_and_keeps_its_errors(
+        ) -> None:
     msg = make_joint_state(5 * MS, ["x", "right_wheel_joint", "left_wheel_joint"],
                            [0.5, 1.25, -3.5], [0.1, 0.2, 0.3])
     ws = wheel_state(msg, "left_wheel_joint", "right_wheel_joint")
-    got = wheel_tuple(_bag("/joint_states", "sensor_msgs/msg/JointState", msg),
-                      "left_wheel_joint", "right_wheel_joint")
-    assert got == (ws.stamp_ns, ws.left_position, ws.right_position, ws.left_velocity,
-                   ws.right_velocity)
+    got = wheel_state_of(_bag("/joint_states", "sensor_msgs/msg/JointState", msg),
+                         "left_wheel_joint", "right_wheel_joint")
+    assert got == ws == WheelState(5 * MS, -3.5, 1.25, 0.3, 0.2)
     no_vel = make_joint_state(5 * MS, ["left_wheel_joint", "right_wheel_joint"], [1.0, 2.0])
-    t = wheel_tuple(_bag("/joint_states", "sensor_msgs/msg/JointState", no_vel),
-                    "left_wheel_joint", "right_wheel_joint")
-    assert t[1:3] == (1.0, 2.0) and math.isnan(t[3]) and math.isnan(t[4])
-    from agv_msgs_py.conversions import ConversionError
-
+    t = wheel_state_of(_bag("/joint_states", "sensor_msgs/msg/JointState", no_vel),
+                       "left_wheel_joint", "right_wheel_joint")
+    assert (t.left_position, t.right_position) == (1.0, 2.0)
+    assert math.isnan(t.left_velocity) and math.isnan(t.right_velocity)
     with pytest.raises(ConversionError, match="lacks 'left_wheel_joint'"):
-        wheel_tuple(_bag("/joint_states", "sensor_msgs/msg/JointState", make_joint_state(
+        wheel_state_of(_bag("/joint_states", "sensor_msgs/msg/JointState", make_joint_state(
             0, ["a", "b"], [0.0, 0.0])), "left_wheel_joint", "right_wheel_joint")
+    store = get_typestore(Stores.ROS2_JAZZY)  # big-endian bytes: the rclpy fallback
+    t_ = store.types
+    be = bytes(store.serialize_cdr(t_["sensor_msgs/msg/JointState"](
+        t_["std_msgs/msg/Header"](t_["builtin_interfaces/msg/Time"](0, 5 * MS), ""), list(msg.name),
+        np.array(msg.position), np.array(msg.velocity), np.zeros(0)),
+        "sensor_msgs/msg/JointState", little_endian=False))
+    assert be[1] == 0
+    assert wheel_state_of(BagMessage("/joint_states", "sensor_msgs/msg/JointState", 0, 0, be),
+                          "left_wheel_joint", "right_wheel_joint") == ws
 
 
 def test_detect_in_scan_equals_the_detector_node_on_simulated_scans() -> None:
