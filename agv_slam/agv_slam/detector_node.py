@@ -1,23 +1,14 @@
 """``landmark_detector`` node: /scan (LaserScan) → /landmarks (PoseArray of rod centres).
 
-A thin node around :mod:`agv_slam.detector`: it checks the scan's header and angle
-fields, runs the configured detector and publishes the rod centres with the scan's
-header (laser frame, scan stamp; the agv_msgs_py convention). Scans it cannot use are
-skipped — nothing is published for them — with one throttled warning per cause; the
-node keeps running. Individual bad beams (NaN, ±inf, negative, out of the range
-limits) are not an error: the detector ignores them.
-
-Frame policy: a scan whose ``frame_id`` differs from ``laser_frame`` is skipped (and
-warned about). Consumers such as ``ekf_slam`` place detections with the configured
-laser mount pose, so processing a scan from another sensor or frame would corrupt the
-map silently; set ``laser_frame`` to the right name, or to '' to accept any frame.
+A thin node around :func:`agv_slam.detector.landmarks_in_scan` (the scan rule it shares
+with ``slam_offline``): rod centres are published with the scan's header (laser frame,
+scan stamp). Scans it cannot use are skipped — nothing is published for them — with one
+throttled warning per cause, and so are suspicious beams (NaN, negative, over range_max);
+the node keeps running.
 """
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
@@ -28,56 +19,22 @@ from agv_msgs_py.conventions import (
     TOPIC_SCAN,
     qos_for_topic,
 )
-from agv_msgs_py.conversions import ConversionError, make_landmark_array, scan_ranges
+from agv_msgs_py.conversions import ConversionError, make_landmark_array
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
-from agv_slam.detector import DetectorConfig, ScanError, detect_landmarks, validate_scan
+from agv_slam.detector import (
+    BEAM_PROBLEMS,
+    DetectorConfig,
+    ScanError,
+    landmarks_in_scan,
+)
 
 NODE_NAME = "landmark_detector"
-_BEAM_PROBLEMS = {
-    "nan_beams": "NaN ranges",
-    "negative_beams": "negative finite ranges",
-    "over_range_beams": "finite ranges above range_max",
-}
 
 
 def landmarks_from_scan(msg: LaserScan, cfg: DetectorConfig) -> PoseArray:
-    """Detections of one scan as a PoseArray with the scan's header.
-
-    Raises :class:`ScanError` (``cause`` = wrong_frame, empty_scan, bad_angles,
-    bad_increment, beam_count_mismatch ...) for a scan that cannot be used. The
-    message's ``range_min``/``range_max`` narrow the configured limits when sane.
-    """
-    if cfg.laser_frame and msg.header.frame_id != cfg.laser_frame:
-        raise ScanError("wrong_frame", f"scan frame_id '{msg.header.frame_id}' is not "
-                        f"laser_frame '{cfg.laser_frame}' (set laser_frame, '' accepts any)")
-    ranges = scan_ranges(msg)
-    validate_scan(ranges.size, float(msg.angle_min), float(msg.angle_max),
-                  float(msg.angle_increment))
-    lo, hi = float(msg.range_min), float(msg.range_max)
-    sane = math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi
-    pts = detect_landmarks(ranges, float(msg.angle_min), float(msg.angle_increment), cfg,
-                           scan_range_min=lo if sane else None,
-                           scan_range_max=hi if sane else None)
-    return make_landmark_array(msg.header, pts)
-
-
-def beam_problems(msg: LaserScan) -> dict[str, int]:
-    """Counts of ignored beams worth a warning, by cause (empty when all is well).
-
-    ±inf are REP 117 values (no return / too close) and below-range_min returns are
-    plausible, so they are not reported; NaN, negative finite values and finite values
-    above ``range_max`` mean a driver or a bag is off.
-    """
-    r = scan_ranges(msg)
-    finite = np.isfinite(r)
-    counts = {
-        "nan_beams": int(r.size - np.count_nonzero(finite | np.isinf(r))),
-        "negative_beams": int(np.count_nonzero(finite & (r < 0.0))),
-    }
-    if math.isfinite(msg.range_max):
-        counts["over_range_beams"] = int(np.count_nonzero(finite & (r > msg.range_max)))
-    return {k: v for k, v in counts.items() if v}
+    """Detections of one scan as a PoseArray with the scan's header (what the node publishes)."""
+    return make_landmark_array(msg.header, landmarks_in_scan(msg, cfg).points)
 
 
 class LandmarkDetectorNode(Node):
@@ -102,14 +59,15 @@ class LandmarkDetectorNode(Node):
 
     def _on_scan(self, msg: LaserScan) -> None:
         try:
-            out = landmarks_from_scan(msg, self._binding.config)
+            det = landmarks_in_scan(msg, self._binding.config)
+            out = make_landmark_array(msg.header, det.points)
         except (ScanError, ConversionError) as exc:
             self.scans_skipped += 1
             cause = getattr(exc, "cause", "bad_scan")
             self._warner.warn(cause, f"skipping scan: {exc}")
             return
-        for cause, n in beam_problems(msg).items():
-            self._warner.warn(cause, f"{n} {_BEAM_PROBLEMS[cause]} ignored in a scan")
+        for cause, n in det.problems.items():
+            self._warner.warn(cause, f"{n} {BEAM_PROBLEMS[cause]} ignored in a scan")
         self.scans_used += 1
         self._pub.publish(out)
 

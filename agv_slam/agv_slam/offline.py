@@ -2,8 +2,8 @@
 
     slam_offline IN.mcap OUT.mcap [--params-file stack.yaml] [--landmarks {auto,scan,bag}]
 
-Reads ``/joint_states`` and ``/scan`` (runs the detector core, exactly as the
-``landmark_detector`` node does) or, for bags without scans, the recorded
+Reads ``/joint_states`` (``conversions.wheel_state_from``, as the ``ekf_slam`` node) and
+``/scan`` (``detector.landmarks_in_scan``, as the ``landmark_detector`` node) or, for bags without scans, the recorded
 ``/landmarks``, in log-time order through ``agv_msgs_py.mcap_io.read_messages``, feeds
 them to the same :class:`agv_slam.slam_pipeline.SlamPipeline` as the ``ekf_slam`` node,
 and writes ``/landmarks``, ``/slam/odom`` and ``/slam/landmarks`` with
@@ -24,7 +24,6 @@ code 1; a bad parameter exit code 2.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 import warnings
@@ -56,7 +55,6 @@ from agv_msgs_py.conversions import (
     ConversionError,
     WheelState,
     landmark_array_to_points,
-    scan_ranges,
     wheel_state,
     wheel_state_from,
 )
@@ -68,7 +66,7 @@ from agv_msgs_py.mcap_io import (
     deserialize,
     read_messages,
 )
-from agv_slam.detector import DetectorConfig, ScanError, detect_landmarks, validate_scan
+from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import (
     FrameError,
@@ -144,31 +142,15 @@ def wheel_state_of(bm: BagMessage, left: str, right: str) -> WheelState:
 
 
 def detect_in_scan(bm: BagMessage, cfg: DetectorConfig) -> LandmarkSet:
-    """Detections of a recorded LaserScan — exactly ``detector_node.landmarks_from_scan``
-    (same checks, same ScanError causes, same range-limit rule), on the CDR bytes.
-    """
+    """Detections of a recorded LaserScan: ``landmarks_in_scan`` as the ``landmark_detector``
+    node runs it, on the CDR bytes (rclpy fallback); raises ScanError."""
     try:
         sc = decode_laser_scan(bm.data)
-        sec, nsec, frame = sc.header
-        ranges = sc.ranges
-        a_min, a_max, a_inc = sc.angle_min, sc.angle_max, sc.angle_increment
-        lo, hi = sc.range_min, sc.range_max
+        stamp = sc.header.sec, sc.header.nanosec
     except CdrError:
-        msg = deserialize(bm)
-        sec, nsec, frame = msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id
-        ranges = scan_ranges(msg)
-        a_min, a_max, a_inc = msg.angle_min, msg.angle_max, msg.angle_increment
-        lo, hi = msg.range_min, msg.range_max
-    if cfg.laser_frame and frame != cfg.laser_frame:
-        raise ScanError("wrong_frame", f"scan frame_id '{frame}' is not laser_frame "
-                        f"'{cfg.laser_frame}' (set laser_frame, '' accepts any)")
-    validate_scan(ranges.size, float(a_min), float(a_max), float(a_inc))
-    lo, hi = float(lo), float(hi)
-    sane = math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi
-    pts = detect_landmarks(ranges, float(a_min), float(a_inc), cfg,
-                           scan_range_min=lo if sane else None,
-                           scan_range_max=hi if sane else None)
-    return (sec, nsec), frame, np.asarray(pts, dtype=float).reshape(-1, 2)
+        sc = deserialize(bm)
+        stamp = sc.header.stamp.sec, sc.header.stamp.nanosec
+    return stamp, sc.header.frame_id, landmarks_in_scan(sc, cfg).points
 
 
 def recorded_landmarks(bm: BagMessage) -> LandmarkSet:

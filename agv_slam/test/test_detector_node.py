@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agv_msgs_py.conversions import landmark_array_to_points, make_scan, stamp_to_ns
-from agv_slam.detector import DetectorConfig, ScanError
-from agv_slam.detector_node import beam_problems, landmarks_from_scan
+from agv_slam.detector import DetectorConfig, ScanError, beam_problems, landmarks_in_scan
+from agv_slam.detector_node import landmarks_from_scan
 
 # 7 beams 0.1 rad apart, beam 3 on a rod at 2 m, the others on a wall at 5 m
 RANGES = np.array([5.0, 5.0, 5.0, 2.0, 5.0, 5.0, 5.0])
@@ -63,10 +63,12 @@ def test_message_range_limits_narrow_the_configured_ones():
 
 def test_beam_problems_count_only_suspicious_values():
     r = RANGES.copy()
-    assert beam_problems(scan(r)) == {}
+    assert landmarks_in_scan(scan(r), CFG).problems == {}
     r[[0, 1]] = np.nan
     r[2] = -0.5
     r[4] = 25.0  # above the message's range_max (20 m)
     r[5], r[6] = np.inf, -np.inf  # REP 117 values: not a problem
-    assert beam_problems(scan(r)) == {"nan_beams": 2, "negative_beams": 1,
-                                      "over_range_beams": 1}
+    assert landmarks_in_scan(scan(r), CFG).problems == {
+        "nan_beams": 2, "negative_beams": 1, "over_range_beams": 1}
+    assert beam_problems(r, 20.0) == landmarks_in_scan(scan(r), CFG).problems
+    assert beam_problems(r, float("inf")) == {"nan_beams": 2, "negative_beams": 1}

@@ -1,6 +1,6 @@
 """Property tests (hypothesis): any LaserScan message through the detector node's conversion.
 
-``landmarks_from_scan`` is what ``landmark_detector`` (and ``slam_offline``) run per scan:
+``landmarks_in_scan`` is what ``landmark_detector`` and ``slam_offline`` run per scan:
 header check, ``validate_scan``, the detector core (Sec. 2.3, spike / cluster). For any
 message — random ranges (NaN, ±inf, negative, huge), random angle fields (zero, negative,
 non-finite increments; lengths that do not match), random range limits and frames — it
@@ -20,8 +20,8 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import LaserScan
 
 from agv_msgs_py.conversions import ConversionError, float32_array, landmark_array_to_points
-from agv_slam.detector import DetectorConfig, ScanError
-from agv_slam.detector_node import beam_problems, landmarks_from_scan
+from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
+from agv_slam.detector_node import landmarks_from_scan
 
 CAUSES = {"wrong_frame", "empty_scan", "bad_angles", "bad_increment", "beam_count_mismatch",
           "bad_ranges"}
@@ -93,7 +93,7 @@ def test_any_scan_message_gives_finite_landmarks_or_a_documented_error(
         except ConversionError as exc:
             assert str(exc)
             return
-        problems = beam_problems(msg)
+        problems = landmarks_in_scan(msg, cfg).problems
     assert out.header == msg.header
     pts = landmark_array_to_points(out)
     event("used, with landmarks" if len(pts) else "used, no landmark")
