@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.geometry import yaw_to_quaternion
 
 FloatArray = npt.NDArray[np.float64]
@@ -26,7 +27,7 @@ _F32x7 = struct.Struct("<7f")
 _COV6_SLOTS = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
 
 
-class CdrError(ValueError):
+class CdrError(AgvMsgsError, ValueError):
     """Bytes that the fast decoders do not handle (the caller falls back to rclpy)."""
 
 

@@ -49,6 +49,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosidl_parser import definition as idl
 
 from agv_msgs_py.conventions import qos_for_topic
+from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.msg_definitions import MessageDefinitionError, message_definition, type_name_of
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -62,7 +63,7 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
 _INFINITE_NS = 0x7FFF_FFFF_FFFF_FFFF
 
 
-class McapError(Exception):
+class McapError(AgvMsgsError):
     """A bag cannot be read or written (missing, empty, garbage, unknown schema ...)."""
 
 

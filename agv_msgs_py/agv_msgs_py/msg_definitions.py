@@ -11,6 +11,8 @@ import os
 import re
 import sys
 
+from agv_msgs_py.errors import AgvMsgsError
+
 SEPARATOR = "=" * 80
 
 #: ``.msg`` primitive type names (fields of these types have no definition of their own).
@@ -21,7 +23,7 @@ PRIMITIVES = frozenset({
 _FIELD_TYPE = re.compile(r"^\s*([A-Za-z][A-Za-z0-9_]*(?:/[A-Za-z][A-Za-z0-9_]*)?)")
 
 
-class MessageDefinitionError(TypeError):
+class MessageDefinitionError(AgvMsgsError, TypeError):
     """A class is not a generated message class, or its type has no installed ``.msg`` file."""
 
 

@@ -22,11 +22,7 @@ BASES: dict[str, type[Exception]] = {
 
 #: Errors in modules that are being rewritten elsewhere; each must move under its package's
 #: base there. The test fails when one already derives from it (drop it from this set then).
-NOT_YET_DERIVED = {
-    "agv_msgs_py.mcap_io.McapError",
-    "agv_msgs_py.msg_definitions.MessageDefinitionError",
-    "agv_slam.cdr.CdrError",
-}
+NOT_YET_DERIVED: set[str] = set()
 
 
 def package_errors(package: str) -> dict[str, type[BaseException]]:
