@@ -2,17 +2,17 @@
 
     slam_offline IN.mcap OUT.mcap [--params-file stack.yaml] [--landmarks {auto,scan,bag}]
 
-Reads ``/joint_states`` and ``/scan`` (runs the detector core, exactly as the
-``landmark_detector`` node does) or, for bags without scans, the recorded
+Reads ``/joint_states`` (``conversions.wheel_state_from``, as the ``ekf_slam`` node) and
+``/scan`` (``detector.landmarks_in_scan``, as the ``landmark_detector`` node) or, for bags without scans, the recorded
 ``/landmarks``, in log-time order through ``agv_msgs_py.mcap_io.read_messages``, feeds
 them to the same :class:`agv_slam.slam_pipeline.SlamPipeline` as the ``ekf_slam`` node,
 and writes ``/landmarks``, ``/slam/odom`` and ``/slam/landmarks`` with
 ``agv_msgs_py.mcap_io.McapWriter``. No DDS, no clock: every output message carries
 the log time of the input message that produced it and is encoded with zeroed CDR
-padding (:mod:`agv_slam.cdr`; rclpy leaves padding uninitialized), so the same input
+padding (:mod:`agv_msgs_py.cdr`; rclpy leaves padding uninitialized), so the same input
 and parameters give a byte-identical output file. Like the node, it writes a second
 ``/slam/odom`` (same stamp, corrected) when a detection is applied after its joint state
-was already in. Inputs are read from their CDR bytes by :mod:`agv_slam.cdr` (no rclpy
+was already in. Inputs are read from their CDR bytes by :mod:`agv_msgs_py.cdr` (no rclpy
 message objects on the hot path; rclpy decodes whatever those do not handle).
 
 Parameters come from the ``ekf_slam`` and ``landmark_detector`` sections of a ROS
@@ -24,7 +24,6 @@ code 1; a bad parameter exit code 2.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 import warnings
@@ -34,6 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.cdr import (
+    CdrError,
+    decode_joint_state,
+    decode_laser_scan,
+    decode_pose_array,
+    encode_planar_odometry,
+    encode_point_array,
+)
 from agv_msgs_py.config import ConfigError, config_from_mapping, load_ros_parameters
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
@@ -46,9 +53,10 @@ from agv_msgs_py.conventions import (
 )
 from agv_msgs_py.conversions import (
     ConversionError,
+    WheelState,
     landmark_array_to_points,
-    scan_ranges,
     wheel_state,
+    wheel_state_from,
 )
 from agv_msgs_py.mcap_io import (
     BagMessage,
@@ -58,15 +66,7 @@ from agv_msgs_py.mcap_io import (
     deserialize,
     read_messages,
 )
-from agv_slam.cdr import (
-    CdrError,
-    decode_joint_state,
-    decode_laser_scan,
-    decode_pose_array,
-    encode_planar_odometry,
-    encode_point_array,
-)
-from agv_slam.detector import DetectorConfig, ScanError, detect_landmarks, validate_scan
+from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import (
     FrameError,
@@ -82,8 +82,6 @@ EXIT_BAD_PARAMETER = 2
 PROG = "slam_offline"
 
 FloatArray = npt.NDArray[np.float64]
-#: (stamp_ns, left, right, left rate, right rate) of a joint state, or None (no wheels).
-WheelTuple = tuple[int, float, float, float, float]
 #: ((sec, nanosec), frame_id, laser-frame detections (N, 2)) of a scan or landmark set.
 LandmarkSet = tuple[tuple[int, int], str, FloatArray]
 
@@ -133,57 +131,26 @@ def _has_messages(path: str, topic: str) -> bool:
             it.close()  # type: ignore[attr-defined]
 
 
-def wheel_tuple(bm: BagMessage, left: str, right: str) -> WheelTuple:
-    """A recorded JointState → (stamp, left, right, rates): hand CDR decoder, rclpy fallback.
-
-    Same result and errors (ConversionError) as ``agv_msgs_py.conversions.wheel_state``.
-    """
+def wheel_state_of(bm: BagMessage, left: str, right: str) -> WheelState:
+    """A recorded JointState → the wheels' :class:`WheelState` (hand CDR decoder, rclpy
+    fallback; ``wheel_state_from`` as the ``ekf_slam`` node; raises ConversionError)."""
     try:
         js = decode_joint_state(bm.data)
     except CdrError:
-        ws = wheel_state(deserialize(bm), left, right)
-        return (ws.stamp_ns, ws.left_position, ws.right_position, ws.left_velocity,
-                ws.right_velocity)
-    names = js.name
-    try:
-        il, ir = names.index(left), names.index(right)
-    except ValueError:
-        raise ConversionError(f"joint_states lacks '{left}' or '{right}' (has {names})"
-                              ) from None
-    pos, vel = js.position, js.velocity
-    if len(pos) < len(names) or max(il, ir) >= len(pos):
-        raise ConversionError(f"joint_states has {len(names)} names but {len(pos)} positions")
-    has_vel = len(vel) > max(il, ir)
-    return (js.header.stamp_ns, float(pos[il]), float(pos[ir]),
-            float(vel[il]) if has_vel else math.nan, float(vel[ir]) if has_vel else math.nan)
+        return wheel_state(deserialize(bm), left, right)
+    return wheel_state_from(js.header.stamp_ns, js.name, js.position, js.velocity, left, right)
 
 
 def detect_in_scan(bm: BagMessage, cfg: DetectorConfig) -> LandmarkSet:
-    """Detections of a recorded LaserScan — exactly ``detector_node.landmarks_from_scan``
-    (same checks, same ScanError causes, same range-limit rule), on the CDR bytes.
-    """
+    """Detections of a recorded LaserScan: ``landmarks_in_scan`` as the ``landmark_detector``
+    node runs it, on the CDR bytes (rclpy fallback); raises ScanError."""
     try:
         sc = decode_laser_scan(bm.data)
-        sec, nsec, frame = sc.header
-        ranges = sc.ranges
-        a_min, a_max, a_inc = sc.angle_min, sc.angle_max, sc.angle_increment
-        lo, hi = sc.range_min, sc.range_max
+        stamp = sc.header.sec, sc.header.nanosec
     except CdrError:
-        msg = deserialize(bm)
-        sec, nsec, frame = msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id
-        ranges = scan_ranges(msg)
-        a_min, a_max, a_inc = msg.angle_min, msg.angle_max, msg.angle_increment
-        lo, hi = msg.range_min, msg.range_max
-    if cfg.laser_frame and frame != cfg.laser_frame:
-        raise ScanError("wrong_frame", f"scan frame_id '{frame}' is not laser_frame "
-                        f"'{cfg.laser_frame}' (set laser_frame, '' accepts any)")
-    validate_scan(ranges.size, float(a_min), float(a_max), float(a_inc))
-    lo, hi = float(lo), float(hi)
-    sane = math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi
-    pts = detect_landmarks(ranges, float(a_min), float(a_inc), cfg,
-                           scan_range_min=lo if sane else None,
-                           scan_range_max=hi if sane else None)
-    return (sec, nsec), frame, np.asarray(pts, dtype=float).reshape(-1, 2)
+        sc = deserialize(bm)
+        stamp = sc.header.stamp.sec, sc.header.stamp.nanosec
+    return stamp, sc.header.frame_id, landmarks_in_scan(sc, cfg).points
 
 
 def recorded_landmarks(bm: BagMessage) -> LandmarkSet:
@@ -209,7 +176,7 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
 
     ``landmarks``: ``scan`` (detect on /scan), ``bag`` (recorded /landmarks) or ``auto``
     (scan if the bag has scans). Raises McapError for unusable input. Messages are
-    decoded from their CDR bytes by :mod:`agv_slam.cdr` (rclpy for anything else) and
+    decoded from their CDR bytes by :mod:`agv_msgs_py.cdr` (rclpy for anything else) and
     the outputs encoded the same way: no message objects on the hot path.
     """
     t0, c0 = time.perf_counter(), time.process_time()
@@ -243,11 +210,12 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
             last_ns = log_ns
             if bm.topic == TOPIC_JOINT_STATES:
                 try:
-                    ws = wheel_tuple(bm, left, right)
+                    ws = wheel_state_of(bm, left, right)
                 except ConversionError:
                     pipe.stats.nonfinite += 1
                     continue
-                est = on_wheel(*ws)
+                est = on_wheel(ws.stamp_ns, ws.left_position, ws.right_position,
+                               ws.left_velocity, ws.right_velocity)
             else:
                 try:
                     stamp, frame, pts = landmark_set(bm)
