@@ -9,8 +9,6 @@ best-effort, state reliable, maps and paths transient-local).
 
 from __future__ import annotations
 
-from typing import Any
-
 # --- topics (defaults; every node lets them be remapped) -------------------------
 TOPIC_CMD_VEL = "/cmd_vel"
 TOPIC_SCAN = "/scan"
@@ -40,19 +38,4 @@ FRAME_LASER = "laser"
 LEFT_WHEEL_JOINT = "left_wheel_joint"
 RIGHT_WHEEL_JOINT = "right_wheel_joint"
 
-# --- QoS (REP 2003): import it from agv_msgs_py.qos ---------------------------------------
-# Transitional: this lazy re-export only serves callers that still import QoS from here
-# (agv_control/tracker_node.py, agv_slam/ekf_node.py, agv_slam/detector_node.py,
-# agv_hw_sim/sim_node.py, agv_msgs_py/mcap_io.py, bench/soak.py). It is the one edge that
-# closes the cycle conventions -> qos -> conventions: delete it, and its entry in
-# agv_msgs_py/test/test_import_graph.py, once they import from agv_msgs_py.qos.
-_QOS_NAMES = ("SENSOR_QOS", "RELIABLE_QOS", "LATCHED_QOS", "CLOCK_QOS", "TOPIC_QOS",
-              "qos_for_topic", "with_depth")
-
-
-def __getattr__(name: str) -> Any:
-    if name in _QOS_NAMES:
-        from agv_msgs_py import qos
-
-        return getattr(qos, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# QoS (REP 2003) lives in agv_msgs_py.qos (it imports the topic names from here).

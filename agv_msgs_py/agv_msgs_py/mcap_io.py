@@ -48,9 +48,9 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from rosidl_parser import definition as idl
 
-from agv_msgs_py.conventions import qos_for_topic
 from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.msg_definitions import MessageDefinitionError, message_definition, type_name_of
+from agv_msgs_py.qos import qos_for_topic
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "ros2"
@@ -268,7 +268,7 @@ class McapWriter:
         """Register a topic (channel) of type ``pkg/msg/Type``; returns its channel id.
 
         ``qos_profiles_yaml`` defaults to the stack's profile for the topic
-        (:func:`agv_msgs_py.conventions.qos_for_topic`). Adding a topic again with the
+        (:func:`agv_msgs_py.qos.qos_for_topic`). Adding a topic again with the
         same type returns the existing channel; with another type it raises McapError.
         """
         self._check_open()

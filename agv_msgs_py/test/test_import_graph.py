@@ -23,7 +23,7 @@ ROOTS = {
 }
 #: Edges allowed while callers migrate; each must still exist (delete the entry with it).
 #: conventions re-exports QoS lazily for callers that still import it from there.
-TRANSITIONAL_EDGES = {("agv_msgs_py.conventions", "agv_msgs_py.qos")}
+TRANSITIONAL_EDGES: set[tuple[str, str]] = set()
 
 
 def module_files(roots: Mapping[str, Path]) -> dict[str, Path]:
@@ -164,7 +164,8 @@ def test_edges_seen_by_the_checker() -> None:
     assert "agv_control.waypoints" in graph["agv_control.trajectories"]
     assert {"bringup.supervisor", "bringup.report"} <= graph["bringup.demo"]
     assert "bringup.supervisor" in graph["bench.bench_live"]
-    assert "agv_msgs_py.qos" in graph["agv_msgs_py.conventions"]
+    assert "agv_msgs_py.conversions" in graph["bench.soak"]  # inside a method
+    assert "agv_msgs_py.qos" not in graph["agv_msgs_py.conventions"]
     assert "agv_control.trajectories" not in graph["agv_control.waypoints"]
 
 

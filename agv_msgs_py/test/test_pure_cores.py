@@ -47,5 +47,4 @@ def test_qos_profiles_per_topic() -> None:
     assert qos.qos_for_topic(conventions.TOPIC_WORLD_MARKERS) is qos.LATCHED_QOS
     assert qos.LATCHED_QOS.depth == 1
     assert qos.with_depth(qos.LATCHED_QOS, 100).depth == 100
-    # The transitional re-export (until every caller imports from qos) is the same object.
-    assert conventions.RELIABLE_QOS is qos.RELIABLE_QOS
+    assert not hasattr(conventions, "RELIABLE_QOS")  # one place: qos

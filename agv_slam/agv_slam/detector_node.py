@@ -13,15 +13,11 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
-from agv_msgs_py.conventions import (
-    SENSOR_QOS,
-    TOPIC_LANDMARKS,
-    TOPIC_SCAN,
-    qos_for_topic,
-)
+from agv_msgs_py.conventions import TOPIC_LANDMARKS, TOPIC_SCAN
 from agv_msgs_py.conversions import ConversionError, make_landmark_array
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
+from agv_msgs_py.qos import SENSOR_QOS, qos_for_topic
 from agv_slam.detector import (
     BEAM_PROBLEMS,
     DetectorConfig,
