@@ -17,7 +17,7 @@ export PYTHONUNBUFFERED := 1
 # Everything runs inside the venv and the colcon install space.
 ENV := set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u &&
 
-.PHONY: all venv build test test-fast demo report bench soak sample-bag params-doc lint clean
+.PHONY: all venv build test test-fast demo report bench soak soak-overload sample-bag params-doc lint clean
 all: build
 
 $(VENV)/.stamp: requirements.txt
@@ -49,9 +49,13 @@ demo: build
 bench: build
 	$(ENV) python bench/run_all.py $(BENCH_ARGS)
 
-# The 10-minute soak of the whole stack at 5x real time (issue 7); prints a report.
+# The 10-minute soak of the whole stack at the highest rate this machine sustains (2.5x):
+# it must track. soak-overload: 5x, over capacity: it must stay on its path or stop.
 soak: build
 	$(ENV) python bench/soak.py $(SOAK_ARGS)
+
+soak-overload: build
+	$(ENV) python bench/soak.py --rate 5 --expect safe --out out/soak-overload $(SOAK_ARGS)
 
 # Figure + metrics from any bag: make report BAG=out/demo/demo.mcap OUT=out/report
 BAG ?= out/demo/demo.mcap

@@ -1,48 +1,26 @@
-"""Soak: the whole stack for 10 minutes of wall time at 5x real time, repeated laps.
+"""Soak: the whole stack (with the recorder) for 10 minutes of wall time, repeated laps.
 
-    python bench/soak.py [--duration 600] [--rate 5] [--window 60] [--out out/soak]
-        [--params-file bringup/stack.yaml] [--no-record] [--keep-bag] [--keep-timeouts]
+    python bench/soak.py [--duration 600] [--rate 2.5] [--expect track|safe] [--window 60]
+        [--out out/soak] [--params-file F] [--no-record] [--keep-bag] [--keep-timeouts]
         [--domain-id N]
 
-Brings up the demo's stack (bringup/supervisor.py default stack, bringup/stack.yaml:
-record, agv_sim, landmark_detector, ekf_slam, backstepping_tracker, each its own process
-over DDS on loopback) with the simulator at ``--rate`` x real time and the tracker on the
-demo loop with enough laps that the trajectory outlasts the run. The stack's sim-time
-deadlines (ekf_slam ``detection_latency_s``, the tracker's ``pose_timeout_s``) are tuned for
-the demo's 1.5x; by default they (and agv_sim's ``cmd_timeout_s``) are multiplied by
-``rate / 1.5`` so the run keeps the demo's wall-time slack — a soak tests endurance, not
-the margins, which the fault tests cover. ``--keep-timeouts`` leaves them as in the stack:
-at 5x a pose 100 ms late on the wall clock then stops the AGV, trajectory time pauses
-while the AGV coasts, and on resume it is ahead of the paused reference (|e1| up to
-0.9 m measured, with reverse commands the sim saturates). Every ``--window`` wall
-seconds it samples, from outside:
-
-* **RSS and CPU per node** (``/proc/<pid>/status`` VmRSS, utime + stime);
-* **latency** on one monotonic clock, by the soak's own raw (CDR) subscriptions:
-  ``/scan`` → ``/landmarks`` with the same stamp (detector hop) and ``/joint_states`` →
-  ``/slam/odom`` with the same stamp (ekf hop): p50 / p95 / max per window;
-* **data flow**: scans, landmark sets, joint states, estimates, commands per window, and
-  the sim time advanced (the achieved real-time factor);
-* **accuracy**: |/slam/odom − /ground_truth| at equal stamps and |e| of /tracking_error;
-* **the map**: every /slam/landmarks message is matched to the world's rods — a rod with
-  two estimates, or two estimates closer than ``DUPLICATE_M``, is a duplicate.
-
-At the end it stops the stack (SIGINT; the recorder finishes its file), counts each node's
-warnings per cause from its log (ThrottledWarner's ``[cause] ... (xN so far)``), reads the
-bag's chunk index (uncompressed bytes per second → how long a 1 MiB chunk takes to fill),
-prints a report and writes ``<out>/report.json``. Exit code 0 when every check passes
-(RSS growth after the first window within ``RSS_GROWTH_LIMIT_MB``, last-window p95
-latency within ``LATENCY_DRIFT`` x the first window's + 2 ms, no duplicate landmark, no
-unexpected warning cause, no node died), 1 when a check failed, 2 when the stack failed.
-
-Warnings a loaded machine produces by itself are *expected* and only counted
-(``LOAD_WARNINGS``: the sim falling behind its real-time factor, a pose or a detection
-arriving late in sim time); anything else is unexpected.
+Every ``--window`` wall seconds it samples, from outside: RSS and CPU per node, the detector
+and EKF hop latencies, the sim time advanced (achieved real-time factor), SLAM error and the
+tracker's |e|, the *true* |e| (/ground_truth vs /reference_pose) while the AGV moves, the map
+against the rods, and /tracker/status and /slam/status. At the end it counts warnings per
+cause from the logs and judges the run: ``--expect track`` (the machine keeps up: |e| <= 10
+cm, SLAM <= 3 cm, map = the rods, no safety stop, no unexpected warning) or ``--expect safe``
+(over capacity: the AGV never moves more than 0.3 m from its reference, the map stays clean,
+the stack reports ``[overload]``). Safety deadlines (``pose_timeout_s``, ``cmd_timeout_s``)
+stay as in the stack at any rate; only the EKF's buffering horizon ``detection_latency_s``
+scales with rate / 1.5 (``--keep-timeouts``: not even that). Exit 0 pass, 1 a check
+failed, 2 the stack failed. See docs/safety.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import os
@@ -51,6 +29,7 @@ import struct
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -83,8 +62,13 @@ SAFE_MOVING_ERROR_M = 0.3
 #: When the machine keeps up: tracking |e| and SLAM error bounds [m].
 TRACK_ERROR_M = 0.10
 TRACK_SLAM_ERROR_M = 0.03
+#: Ground truth kept to compare references that arrive late [ns of stamps].
+GT_HISTORY_NS = 10_000_000_000
 #: The true pose moves faster than this: the AGV is moving [m/s].
 MOVING_SPEED_M_S = 0.02
+#: The highest real-time factor the 2-core machine sustains with the whole stack and the
+#: recorder (3x missed |e| <= 10 cm in 1 window of 3; README, Soak).
+SUSTAINED_RATE = 2.5
 #: The demo's real-time factor: the stack's sim-time timeouts are tuned for it.
 DEMO_RATE = 1.5
 NODES = ("record", "agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker")
@@ -189,7 +173,7 @@ class Sampler:
         self.scan_t: dict[int, float] = {}
         self.js_t: dict[int, float] = {}
         self.gt: dict[int, tuple[float, float]] = {}
-        self._prev_gt: tuple[int, float, float, float] | None = None  # stamp, x, y, speed
+        self._gt_hist: deque[tuple[int, float, float, float]] = deque()  # stamp, x, y, speed
         self._refs: list[tuple[int, float, float]] = []  # (stamp, x, y) not yet compared
         self.true_err: list[float] = []  # |reference − true position| at reference stamps
         self.true_err_moving: list[float] = []  # ... while the AGV moves
@@ -247,21 +231,29 @@ class Sampler:
 
     def _compare_references(self, gt: tuple[int, float, float, float]) -> None:
         """|reference − true position| for every reference stamped up to this ground truth,
-        the truth linearly interpolated between this ground truth and the one before."""
-        prev = self._prev_gt or gt
+        the truth linearly interpolated at the reference's stamp between the two ground
+        truths around it (the last ``GT_HISTORY_NS`` of them are kept)."""
+        hist = self._gt_hist
+        hist.append(gt)
+        while hist and hist[0][0] < gt[0] - GT_HISTORY_NS:
+            hist.popleft()
+        stamps = [h[0] for h in hist]
         keep = []
         for s, x, y in self._refs:
             if s > gt[0]:
                 keep.append((s, x, y))
                 continue
-            f = 0.0 if gt[0] == prev[0] else min(1.0, max(0.0, (s - prev[0]) / (gt[0] - prev[0])))
-            gx, gy = prev[1] + f * (gt[1] - prev[1]), prev[2] + f * (gt[2] - prev[2])
+            k = bisect.bisect_left(stamps, s)
+            if k == 0 and stamps[0] != s:
+                continue  # older than the kept truth
+            a, b = hist[max(k - 1, 0)], hist[k]
+            f = 0.0 if b[0] == a[0] else (s - a[0]) / (b[0] - a[0])
+            gx, gy = a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2])
             e = math.hypot(x - gx, y - gy)
             self.true_err.append(e)
-            if max(prev[3], gt[3]) > MOVING_SPEED_M_S:
+            if max(a[3], b[3]) > MOVING_SPEED_M_S:
                 self.true_err_moving.append(e)
         self._refs = keep
-        self._prev_gt = gt
 
     def on_reference(self, data: bytes) -> None:
         s = cdr_stamp_ns(data)
@@ -667,7 +659,10 @@ def print_report(report: dict[str, Any]) -> None:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=600.0, help="wall seconds (default 600)")
-    ap.add_argument("--rate", type=float, default=5.0, help="real_time_factor (default 5)")
+    ap.add_argument("--rate", type=float, default=SUSTAINED_RATE,
+                    help=f"real_time_factor (default {SUSTAINED_RATE:g}: the highest rate this "
+                         "2-core machine sustains with the recorder; 5 is over capacity, with "
+                         "--expect safe)")
     ap.add_argument("--window", type=float, default=60.0, help="sampling window [s wall]")
     ap.add_argument("--out", default="out/soak")
     ap.add_argument("--params-file", default=str(sv.DEFAULT_PARAMS_FILE))

@@ -100,7 +100,7 @@ class ConsistencyMonitor:
                           f"mean NIS {mean:.2f} of the last {n} updates above its "
                           f"{self.probability:g} bound {bound:.2f} (2 when consistent)",
                           mean, bound, late)
-        if late > self.late_share_limit:
+        if len(self._late) >= self.min_updates and late > self.late_share_limit:
             return Health(Level.WARN, "overload",
                           f"{100 * late:.0f} % of the last {len(self._late)} detections "
                           "arrived too late to be applied: cannot keep up", mean, bound, late)

@@ -45,7 +45,9 @@ def test_consistent_nis_is_ok_inflated_nis_is_an_error() -> None:
 
 
 def test_late_detections_warn_and_a_large_covariance_is_lost() -> None:
-    mon = ConsistencyMonitor(window=10, late_share=0.2, lost_trace_m2=1.0)
+    mon = ConsistencyMonitor(window=10, min_updates=10, late_share=0.2, lost_trace_m2=1.0)
+    mon.on_late()
+    assert mon.health().level is Level.OK  # one late detection of one: too few to judge
     for k in range(10):
         mon.on_late() if k % 3 == 0 else mon.on_updates([2.0])
     h = mon.health()
