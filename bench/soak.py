@@ -57,6 +57,9 @@ LOAD_WARNINGS = {"behind_real_time", "stale_pose", "late_detection", "late_joint
 #: track``), counted when it is over capacity (``--expect safe``).
 SAFETY_WARNINGS = {"following_error", "pose_jump", "estimator_status", "off_path",
                    "inconsistent", "lost"}
+#: What a starved machine also shows over capacity: a node that did not get /clock for 3 s,
+#: detections buffered while their joint states wait in a queue (expected with ``safe``).
+OVERLOAD_SYMPTOMS = {"clock_stalled", "pending_overflow", "late_joint_state"}
 #: Over capacity the AGV must never move this far from its reference [m] (true pose).
 SAFE_MOVING_ERROR_M = 0.3
 #: When the machine keeps up: tracking |e| and SLAM error bounds [m].
@@ -575,7 +578,8 @@ def evaluate(report: dict[str, Any]) -> list[str]:
             if math.isfinite(first) and last > LATENCY_DRIFT * first + 2.0:
                 fails.append(f"{key}: p95 drifted {first} -> {last} ms")
     expect = report.get("expect", "track")
-    expected = LOAD_WARNINGS | (SAFETY_WARNINGS if expect == "safe" else set())
+    expected = LOAD_WARNINGS | (SAFETY_WARNINGS | OVERLOAD_SYMPTOMS if expect == "safe"
+                                else set())
     summary["warnings_safety"] = {}
     for node, causes in report.get("warnings", {}).items():
         for cause, n in causes.items():

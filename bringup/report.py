@@ -162,7 +162,7 @@ class SensorSetup:
 
         p: dict[str, Any] = {}
         if path:
-            from supervisor import load_stack
+            from bringup.supervisor import load_stack
 
             p = load_stack(path).get("agv_sim", {})
         return cls((float(p.get("laser.mount_x_m", LASER_MOUNT_X_M)),

@@ -331,7 +331,10 @@ def test_pose_to_cmd_vel_latency(launch: Any, probe: Any, trigger: str) -> None:
     pub = probe.publisher(RELAY, Odometry)
     tracker = launch("agv_control", "backstepping_tracker", params={
         "pose_topic": RELAY, "control_trigger": trigger, "rate_hz": rate,
-        "max_rate_hz": max_rate, "trajectory": "line", "length_m": 50.0})
+        "max_rate_hz": max_rate, "trajectory": "line", "length_m": 50.0,
+        # the pose stands at the start while the reference runs on: the following-error
+        # stop (tests/test_safety_topics.py) is not what this test times
+        "max_following_error_m": 0.0, "max_heading_error_rad": 0.0})
     probe.wait_for_count(CMD, 5, START_TIMEOUT_S)  # commands flow (zero: no pose yet)
     start = make_trajectory("line", length_m=50.0).start_pose()
 
