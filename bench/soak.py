@@ -75,6 +75,7 @@ SUSTAINED_RATE = 2.5
 #: The demo's real-time factor: the stack's sim-time timeouts are tuned for it.
 DEMO_RATE = 1.5
 NODES = ("record", "agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker")
+_STAMP_RE = re.compile(r"^\[(?:WARN|ERROR|INFO|DEBUG)\] \[(\d+\.\d+)\]")
 _WARN_RE = re.compile(r"\[WARN\].*?\]: \[(\w+)\](.*?)(?:\(x(\d+) so far\))?\s*$")
 
 
@@ -361,15 +362,23 @@ def subscribe_raw(probe: Any, sampler: Sampler) -> None:
                                  qos.qos_for_topic(topic))
 
 
-def warning_counts(log_text: str) -> dict[str, int]:
-    """Warnings per cause in a node log (ThrottledWarner lines carry a running count)."""
+def warning_counts(log_text: str, since_epoch_s: float = 0.0) -> dict[str, int]:
+    """Warnings per cause in a node log (ThrottledWarner lines carry a running count),
+    counting only those logged at or after ``since_epoch_s`` (the log's wall-clock stamps):
+    warnings of the start-up, before the stack was up, are not the soak's findings."""
     out: dict[str, int] = {}
+    before: dict[str, int] = {}
     for line in log_text.splitlines():
+        t = _STAMP_RE.search(line)
+        early = t is not None and float(t.group(1)) < since_epoch_s
         m = _WARN_RE.search(line)
         if m:
             n = int(m.group(3)) if m.group(3) else 1
-            out[m.group(1)] = max(out.get(m.group(1), 0), n)
-        elif "[WARN]" in line or "[ERROR]" in line:
+            if early:
+                before[m.group(1)] = max(before.get(m.group(1), 0), n)
+            else:
+                out[m.group(1)] = max(out.get(m.group(1), 0), n - before.get(m.group(1), 0))
+        elif ("[WARN]" in line or "[ERROR]" in line) and not early:
             out["(other)"] = out.get("(other)", 0) + 1
     return out
 
@@ -492,6 +501,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         sup.start()
         sup.wait_for_data(("/slam/odom", "/cmd_vel", "/landmarks"), 60.0, "data flow")
         print(f"[soak] stack up after {time.monotonic() - t_start:.1f} s", flush=True)
+        report["stack_up_epoch_s"] = time.time()
         sampler.take_window()  # drop the start-up transient
         cpu0: dict[str, float] = {}
         sample_nodes(sup, cpu0, 0.0, 1.0)
@@ -535,7 +545,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         report["died"] = died
         sup.stop()
         report["unclean_stops"] = sup.unclean_stops()
-        report["warnings"] = {name: warning_counts(p.log_path.read_text(errors="replace"))
+        report["warnings"] = {name: warning_counts(p.log_path.read_text(errors="replace"),
+                                                   report.get("stack_up_epoch_s", 0.0))
                               for name, p in sup.processes.items()}
     report["wall_total_s"] = round(time.monotonic() - t_start, 1)
     report["duplicate_map_messages"] = sampler.duplicate_events
@@ -681,12 +692,39 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          "moves more than 0.3 m from its reference, the map stays clean and "
                          "the stack reports [overload]")
     ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--reevaluate", action="store_true",
+                    help="judge the finished run in --out again (warnings recounted from its "
+                         "logs from the stack-up time) without running anything")
     return ap.parse_args(argv)
+
+
+def reevaluate(out: Path) -> dict[str, Any]:
+    """The report of a finished run in ``out``, its warnings recounted from ``out/logs``
+    (from the stack-up time; for a report without one, from the tracker's first command)."""
+    report = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    logs = {p.stem: p.read_text(errors="replace") for p in (out / "logs").glob("*.log")}
+    since = report.get("stack_up_epoch_s")
+    if since is None:
+        first = re.search(r"^\[INFO\] \[(\d+\.\d+)\].*tracking from trajectory time",
+                          logs.get("backstepping_tracker", ""), re.MULTILINE)
+        since = float(first.group(1)) if first else 0.0
+        report["stack_up_epoch_s"] = since
+    report["warnings"] = {name: warning_counts(text, since) for name, text in logs.items()
+                          if name in report["nodes"]}
+    report["reevaluated"] = True
+    return report
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.reevaluate:
+        report = reevaluate(Path(args.out))
+        fails = evaluate(report)
+        print_report(report)
+        (Path(args.out) / "report.json").write_text(json.dumps(report, indent=1, default=str)
+                                                    + "\n", encoding="utf-8")
+        return 1 if fails else 0
     try:
         with sv.sigterm_as_interrupt():
             report = run(args)
