@@ -48,7 +48,8 @@ DUPLICATE_M = 1.0
 SPURIOUS_M = 0.5
 #: RSS growth allowed per node between the end of the first window and the end [MB].
 RSS_GROWTH_LIMIT_MB = 16.0
-#: Last-window p95 latency allowed, relative to the first window's (plus 2 ms).
+#: Latency p95 allowed in the last third of the windows, relative to the first third's
+#: (medians, plus 2 ms).
 LATENCY_DRIFT = 2.0
 #: Warning causes a loaded, shared machine produces by itself (counted, not failed).
 LOAD_WARNINGS = {"behind_real_time", "stale_pose", "late_detection", "late_joint_state",
@@ -586,8 +587,15 @@ def evaluate(report: dict[str, Any]) -> list[str]:
             worst = max(w[key]["p95"] for w in wins)
             summary["latency"][key] = {"first_p95": first, "last_p95": last, "worst_p95": worst,
                                        "worst_max": max(w[key]["max"] for w in wins)}
-            if math.isfinite(first) and last > LATENCY_DRIFT * first + 2.0:
-                fails.append(f"{key}: p95 drifted {first} -> {last} ms")
+            # growth, not noise: one window's p95 varies 2-4x without a trend on 2 shared
+            # cores, so the medians of the first and the last third of the windows are compared
+            k = max(1, len(wins) // 3)
+            early = float(np.median([w[key]["p95"] for w in wins[:k]]))
+            late = float(np.median([w[key]["p95"] for w in wins[-k:]]))
+            summary["latency"][key].update(first_third_p95=early, last_third_p95=late)
+            if math.isfinite(early) and late > LATENCY_DRIFT * early + 2.0:
+                fails.append(f"{key}: p95 drifted {early} -> {late} ms (medians of the first "
+                             "and last third of the windows)")
     expect = report.get("expect", "track")
     expected = LOAD_WARNINGS | (SAFETY_WARNINGS | OVERLOAD_SYMPTOMS if expect == "safe"
                                 else set())
