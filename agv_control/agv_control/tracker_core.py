@@ -9,10 +9,14 @@ Per control tick (``step(now_s)``) the core decides between
 * ``stale`` / ``invalid`` / ``lost`` — pose older than ``pose_timeout_s``, non-finite,
   or covariance trace above ``max_pose_covariance_trace``: zero at once (safety stop;
   the drive's own acceleration limit decelerates). **Trajectory time pauses** while
-  not tracking (no reference running away from a blind AGV). When the pose is good
-  again, trajectory time first moves forward to the AGV's along-track position (it
-  coasted until the drive stopped it, so it stands ahead of the paused reference;
-  resuming there would back it up), then the reference restarts from rest:
+  not tracking (no reference running away from a blind AGV);
+* ``fault`` — a latched stop (:mod:`agv_control.safety`: following error, pose jump,
+  estimator ERROR, off path): zero, held;
+* ``hold`` — after any stop, until the pose has been trustworthy for ``resume_delay_s``
+  (doubled per fault in a row) with the AGV at rest. Then trajectory time moves to the
+  point of the trajectory nearest to the AGV (2 s back to 10 s ahead of where it paused:
+  it coasted ahead, or a following error left it behind) and the reference restarts from
+  rest:
   trajectory time runs at a rate λ(t) = ½(1 − cos(πt/T)) rising to 1 with
   T = π·V_r/(2·ramp_accel_m_s2) — the reference (λ·V_r, λ·ω_r) is still a unicycle
   motion, so the Lyapunov argument holds, and it accelerates no harder than the
@@ -305,7 +309,7 @@ class TrackerOutput:
     pose_age_s: float | None
     dt_s: float = 0.0  # interval since the previous command (0 for the first) [s]
     refined: bool = False  # re-solved the previous command's instant with a fresher pose
-    cause: str | None = None  # the latched fault (Fault value) while status is FAULT/HOLD
+    cause: str | None = None  # the latched fault (Fault value) while one is latched
     detail: str = ""  # a human-readable reason for the cause
     time_scale: float = 1.0  # overload time scale g of the closed loop (1 = nominal)
     latency_s: float = 0.0  # the largest pose latency of the window [s]
