@@ -1,0 +1,478 @@
+"""Compressed EKF-SLAM (Guivant & Nebot 2001): exact, with per-scan cost bounded by the
+landmarks of the active area. Pure numpy, no rclpy.
+
+The robot and the landmarks near it (A) run in an :class:`EkfSlam` of their own, which
+also accumulates Φ, Ψ, θ; the rest of the map (B) is brought up to date by one global
+update when the area changes. Design notes: ``docs/design.md`` (agv_slam/agv_slam/cekf.py).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agv_slam.ekf import (
+    CalibratedBlock,
+    EkfSlam,
+    ObservationReport,
+    PairSystem,
+    SlamError,
+)
+from agv_slam.slam_config import SlamConfig
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+_PAIR = np.array((0, 1), dtype=np.intp)
+
+
+def _columns(offset: int, landmarks: IntArray) -> IntArray:
+    """State columns of the robot block (``offset`` of them) and of ``landmarks``."""
+    lm = np.asarray(landmarks, dtype=np.intp)
+    return np.concatenate((np.arange(offset, dtype=np.intp),
+                           (offset + 2 * lm[:, None] + _PAIR).reshape(-1)))
+
+#: The per-landmark visibility records of :class:`EkfSlam`, in this order.
+Counters = tuple[npt.NDArray[np.int64], ...]
+
+
+class ActiveFilter(EkfSlam):
+    """An :class:`EkfSlam` over the robot and the active landmarks that records the CEKF
+    accumulators of every step since the last global update (dim_A0: A's dimension then).
+
+    - ``phi`` (dim_A × dim_A0): ``P_AB = Φ P_A0B0``; predict ``Φ ← F Φ``, update
+      ``Φ ← (I − K H) Φ``; a new landmark adds the rows ``G_R Φ_R``, a deleted one drops its.
+    - ``psi`` (dim_A0 × dim_A0): ``P_BB = P_BB0 − P_A0B0ᵀ Ψ P_A0B0``; update
+      ``Ψ += Φᵀ Hᵀ S⁻¹ H Φ``.
+    - ``theta`` (dim_A0): ``X_B = X_B0 + P_A0B0ᵀ θ``; update ``θ += Φᵀ Hᵀ S⁻¹ ν``.
+
+    With ``S = L Lᵀ`` and ``G = L⁻¹ H Φ`` (Φ before the update), ``w = L⁻¹ ν`` and
+    ``Fᵀ = L⁻¹ H P`` (the filter's own whitened terms): ``Φ −= F G``, ``Ψ += Gᵀ G``,
+    ``θ += Gᵀ w``. ``ids`` maps each active landmark to its index in the full map
+    (−1: made since the last global update).
+    """
+
+    def __init__(self, config: SlamConfig) -> None:
+        super().__init__(config)
+        self.ids: list[int] = []
+        self.phi = np.eye(self.dim)
+        self.psi = np.zeros((self.dim, self.dim))
+        self.theta = np.zeros(self.dim)
+
+    # --- loading and the accumulators ---------------------------------------------------
+    def load(self, x: FloatArray, P: FloatArray, ids: Iterable[int], counters: Counters) -> None:
+        """Make the state (robot + landmarks ``ids`` of the full map) ``x``, ``P``; restart
+        the accumulators."""
+        ids = [int(i) for i in ids]
+        n = len(ids)
+        while self._cap < n:
+            self._grow()
+        d = self._o + 2 * n
+        self._x[:] = 0.0
+        self._P[:] = 0.0
+        self._x[:d] = x
+        self._P[:d, :d] = P
+        for arr, src in zip((self._visible, self._matched, self._missed, self._near_visible,
+                             self._near_matched), counters, strict=True):
+            arr[:] = 0
+            arr[:n] = src
+        self._n = n
+        self.ids = ids
+        self.restart()
+
+    def restart(self) -> None:
+        """Φ = I, Ψ = 0, θ = 0: the current state is the new A0."""
+        d = self.dim
+        self.phi = np.eye(d)
+        self.psi = np.zeros((d, d))
+        self.theta = np.zeros(d)
+
+    def counters(self) -> Counters:
+        """Copies of the visibility records of the active landmarks."""
+        n = self._n
+        return tuple(a[:n].copy() for a in (self._visible, self._matched, self._missed,
+                                            self._near_visible, self._near_matched))
+
+    def _accumulate(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
+                    w: FloatArray) -> None:
+        """Record one update with Jacobian ``H`` on the state columns ``cols`` (``HP`` =
+        H P over all columns, ``Linv`` = L⁻¹, ``w`` = L⁻¹ ν, all at the prior)."""
+        G = Linv @ (H @ self.phi[cols])
+        self.phi -= (Linv @ HP).T @ G
+        self.psi += np.dot(G.T, G)
+        self.theta += G.T @ w
+
+    # --- the EkfSlam steps, recorded ----------------------------------------------------
+    def predict(self, d_phi_r: float, d_phi_l: float) -> None:
+        if self._o == 3:
+            _, a02, a12 = self._predict_plain(self.robot_block(), d_phi_r, d_phi_l)  # type: ignore[arg-type]
+            super().predict(d_phi_r, d_phi_l)
+            self.phi[0] += a02 * self.phi[2]
+            self.phi[1] += a12 * self.phi[2]
+            return
+        F = self._predict_calibrated(CalibratedBlock(self._x[:6].copy(), self._P[:6, :6].copy()),
+                                     d_phi_r, d_phi_l)[1]
+        super().predict(d_phi_r, d_phi_l)
+        self.phi[:3] = F @ self.phi[:6]
+
+    def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
+                     joint_probability: float | None = None
+                     ) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        kept, nis = super().update_pairs(system, rows, joint_probability)
+        if kept:
+            _, HP, _, Linv, w = system.whitened(list(kept))
+            r2 = (2 * np.asarray(kept, dtype=np.intp)[:, None] + _PAIR).reshape(-1)
+            self._accumulate(system.cols, system.H[r2], HP, Linv, w)
+        return kept, nis
+
+    def update_gated(self, j: int, z: npt.ArrayLike, gate: float) -> tuple[float, bool]:
+        if not 0 <= j < self._n:
+            return super().update_gated(j, z, gate)  # raises
+        zz = np.asarray(z, dtype=float).reshape(2)
+        pairs = np.array([[0, j]], dtype=np.intp)
+        zhat, HR, HL = self.predicted_observations([j])
+        full_hat = np.zeros((self._n, 2))
+        full_hat[j] = zhat[0]
+        HRf = np.zeros((self._n, 2, 3))
+        HLf = np.zeros((self._n, 2, 2))
+        HRf[j], HLf[j] = HR[0], HL[0]
+        system = self.pair_system(zz.reshape(1, 2), pairs, full_hat, HRf, HLf)
+        nis, applied = super().update_gated(j, z, gate)
+        if applied:
+            _, HP, _, Linv, w = system.whitened([0])
+            self._accumulate(system.cols, system.H, HP, Linv, w)
+        return nis, applied
+
+    def fuse_landmarks(self, keep: int, drop: int) -> float:
+        if keep == drop or not (0 <= keep < self._n and 0 <= drop < self._n):
+            return super().fuse_landmarks(keep, drop)  # raises
+        a, b = self._o + 2 * keep, self._o + 2 * drop
+        cols = np.array((a, a + 1, b, b + 1), dtype=np.intp)
+        H = np.array(((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0)))
+        nu = self._x[b:b + 2] - self._x[a:a + 2]
+        HP = H @ self._P[cols, : self.dim]
+        S = HP[:, cols] @ H.T
+        try:
+            Linv = np.linalg.inv(np.linalg.cholesky(0.5 * (S + S.T)))
+        except np.linalg.LinAlgError:
+            Linv = None  # the filter drops without an update
+        if Linv is not None:
+            self._accumulate(cols, H, HP, Linv, Linv @ nu)
+        return super().fuse_landmarks(keep, drop)
+
+    def add_landmark(self, z: npt.ArrayLike) -> int:
+        zz = np.asarray(z, dtype=float).reshape(2)
+        sx, sy, dsx, dsy, yaw = self._sensor()
+        j = super().add_landmark(zz)
+        rng, brg = float(zz[0]), float(zz[1])
+        phi_b = yaw + brg
+        G_R = np.array([[1.0, 0.0, dsx - rng * math.sin(phi_b)],
+                        [0.0, 1.0, dsy + rng * math.cos(phi_b)]])  # ∂(new landmark)/∂(X, Y, θ)
+        self.phi = np.vstack((self.phi, G_R @ self.phi[:3]))
+        self.ids.append(-1)
+        return j
+
+    def marginalize_landmarks(self, indices: Iterable[int]) -> None:
+        drop = sorted({int(j) for j in indices})
+        super().marginalize_landmarks(drop)
+        if drop:
+            gone = (self._o + 2 * np.asarray(drop, dtype=np.intp)[:, None] + _PAIR).reshape(-1)
+            self.phi = np.delete(self.phi, gone, axis=0)
+            dropped = set(drop)
+            self.ids = [i for k, i in enumerate(self.ids) if k not in dropped]
+
+    def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        raise SlamError("the active filter's map is set by its CompressedEkf")
+
+
+class MapFilter(EkfSlam):
+    """The full state of a :class:`CompressedEkf`: current at the last global update."""
+
+    def counters(self, ids: IntArray) -> Counters:
+        return tuple(a[ids].copy() for a in (self._visible, self._matched, self._missed,
+                                             self._near_visible, self._near_matched))
+
+    def global_update(self, active: ActiveFilter, a0_ids: IntArray) -> None:
+        """Bring the full state up to date from the active filter, whose accumulators run
+        since the robot and the landmarks ``a0_ids`` were A; apply its deletions and append
+        its new landmarks (in their order); ``active.ids`` become full-map indices.
+
+        ``X_B += P_A0Bᵀ θ``, ``P_BB −= (Cᵀ P_A0B)ᵀ (Cᵀ P_A0B)`` with ``Ψ = C Cᵀ`` (one
+        symmetric product over P), ``P_AB = Φ P_A0B``, ``P_AA`` and ``X_A`` copied:
+        O(dim_A0 · dim²), independent of the number of steps accumulated.
+        """
+        o, d, n = self._o, self.dim, self._n
+        P, x = self._P, self._x
+        a0_cols = _columns(o, a0_ids)
+        in_b = np.ones(n, dtype=bool)
+        in_b[a0_ids] = False
+        b_ids = np.flatnonzero(in_b)
+        b_cols = (o + 2 * b_ids[:, None] + _PAIR).reshape(-1)
+        P_A0B = P[np.ix_(a0_cols, b_cols)]
+        P_AB = active.phi @ P_A0B  # (dim_A, dim_B): the current A rows
+        x[b_cols] += active.theta @ P_A0B
+        evals, evecs = np.linalg.eigh(0.5 * (active.psi + active.psi.T))
+        pos = evals > 0.0
+        if np.any(pos) and b_cols.size:
+            Ct = (evecs[:, pos] * np.sqrt(evals[pos])).T  # Ψ = C Cᵀ, Ct = Cᵀ
+            Y = np.zeros((Ct.shape[0], d))
+            Y[:, b_cols] = Ct @ P_A0B  # zero on the A columns: only P_BB changes
+            buf = self._scratch.reshape(-1)[: d * d].reshape(d, d)
+            np.dot(Y.T, Y, out=buf)  # syrk: exactly symmetric
+            P[:d, :d] -= buf
+        ids = np.asarray(active.ids, dtype=np.intp)
+        xa, Pa = active.x, active.P
+        cnt = active.counters()
+        old = np.flatnonzero(ids >= 0)  # active landmarks already in the full map
+        new = np.flatnonzero(ids < 0)
+        a_rows = _columns(o, old)
+        a_cols = _columns(o, ids[old])
+        x[a_cols] = xa[a_rows]
+        P[np.ix_(a_cols, a_cols)] = Pa[np.ix_(a_rows, a_rows)]
+        P[np.ix_(a_cols, b_cols)] = P_AB[a_rows]
+        P[np.ix_(b_cols, a_cols)] = P_AB[a_rows].T
+        for arr, src in zip(self._records(), cnt, strict=True):
+            arr[ids[old]] = src[old]
+        gone = np.setdiff1d(a0_ids, ids[old])  # deleted by the active filter
+        if gone.size:
+            remap = np.full(n, -1, dtype=np.intp)
+            keep_lm = np.setdiff1d(np.arange(n), gone)
+            remap[keep_lm] = np.arange(keep_lm.size)
+            self.marginalize_landmarks(gone.tolist())
+            ids = ids.copy()
+            ids[old] = remap[ids[old]]
+            b_ids = remap[b_ids]
+            b_cols = (o + 2 * b_ids[:, None] + _PAIR).reshape(-1)
+            a_cols = _columns(o, ids[old])
+        if new.size:
+            first = self._n
+            if first + new.size > self._cfg.max_landmarks:
+                raise SlamError("landmark state is full", max_landmarks=self._cfg.max_landmarks)
+            while self._cap < first + new.size:
+                self._grow()
+            self._n = first + new.size
+            ids[new] = first + np.arange(new.size)
+            P, x = self._P, self._x
+            n_rows = (o + 2 * new[:, None] + _PAIR).reshape(-1)
+            n_cols = (o + 2 * ids[new][:, None] + _PAIR).reshape(-1)
+            x[n_cols] = xa[n_rows]
+            P[np.ix_(n_cols, a_cols)] = Pa[np.ix_(n_rows, a_rows)]
+            P[np.ix_(a_cols, n_cols)] = Pa[np.ix_(a_rows, n_rows)]
+            P[np.ix_(n_cols, n_cols)] = Pa[np.ix_(n_rows, n_rows)]
+            P[np.ix_(n_cols, b_cols)] = P_AB[n_rows]
+            P[np.ix_(b_cols, n_cols)] = P_AB[n_rows].T
+            for arr, src in zip(self._records(), cnt, strict=True):
+                arr[ids[new]] = src[new]
+        active.ids = ids.tolist()
+        self.tentatives = active.tentatives
+        self._clutter = active.clutter_places()
+
+    def _records(self) -> tuple[npt.NDArray[np.int64], ...]:
+        return (self._visible, self._matched, self._missed, self._near_visible,
+                self._near_matched)
+
+    def copy_from(self, ekf: EkfSlam) -> None:
+        """Take the state, visibility records, tentatives and clutter places of ``ekf``
+        (same layout)."""
+        n = ekf.n_landmarks
+        while self._cap < n:
+            self._grow()
+        d = ekf.dim
+        self._x[:] = 0.0
+        self._P[:] = 0.0
+        self._x[:d] = ekf.x
+        self._P[:d, :d] = ekf.P
+        self._n = n
+        for arr, src in zip(self._records(), _records_of(ekf), strict=True):
+            arr[:] = 0
+            arr[:n] = src[:n]
+        self.tentatives = copy.deepcopy(ekf.tentatives)
+        self._clutter = ekf.clutter_places()
+
+
+def _records_of(ekf: EkfSlam) -> Counters:
+    """The visibility records of any :class:`EkfSlam` (views)."""
+    return (ekf._visible, ekf._matched, ekf._missed, ekf._near_visible, ekf._near_matched)
+
+
+@dataclass(frozen=True)
+class AreaConfig:
+    """The active area of a :class:`CompressedEkf`.
+
+    A holds the landmarks within ``active_radius_m`` of the robot at the last switch; the
+    filter switches (global update, new area around the robot) when the robot is farther
+    than ``switch_distance_m`` from that centre, or a landmark of B (at its estimate of the
+    last global update) is within ``reach_m`` of the robot (association could need it).
+    ``active_radius_m`` ≥ ``reach_m`` + ``switch_distance_m`` makes the second rule a
+    safety net: B starts beyond reach for the whole area.
+    """
+
+    reach_m: float = 9.0  # the detector's range (8 m) plus a margin for estimate errors
+    switch_distance_m: float = 3.0
+    active_radius_m: float = 12.0
+
+    def __post_init__(self) -> None:
+        if not (self.reach_m > 0.0 and self.switch_distance_m > 0.0
+                and self.active_radius_m >= self.reach_m):
+            raise SlamError("active area needs reach > 0, switch distance > 0, "
+                            "radius >= reach", reach_m=self.reach_m,
+                            switch_distance_m=self.switch_distance_m,
+                            active_radius_m=self.active_radius_m)
+
+
+class CompressedEkf:
+    """EKF-SLAM as a compressed filter: every step on the active filter (robot + A), the
+    full map (:class:`MapFilter`) brought up to date by :meth:`global_update` — on a
+    switch of the active area and before every full-state read (:meth:`full`).
+
+    :meth:`observe` associates against A only; its report's landmark indices are the
+    active filter's (:attr:`active_ids` maps them to the full map after a global update).
+    """
+
+    def __init__(self, config: SlamConfig, area: AreaConfig | None = None) -> None:
+        self.area = area or AreaConfig()
+        self._map = MapFilter(config)
+        self._active = ActiveFilter(config)
+        self._a0 = np.zeros(0, dtype=np.intp)  # full-map landmarks of A0
+        self._centre = np.zeros(2)
+        self._b_xy = np.zeros((0, 2))  # B landmarks at the last global update
+        self._dirty = False
+        self.global_updates = 0
+        self.switches = 0
+        self._partition()
+
+    @classmethod
+    def from_filter(cls, ekf: EkfSlam, area: AreaConfig | None = None) -> CompressedEkf:
+        """A compressed filter with the state of ``ekf`` (copied)."""
+        c = cls(ekf.config, area)
+        c._map.copy_from(ekf)
+        c._active.tentatives = copy.deepcopy(ekf.tentatives)
+        c._active._clutter = ekf.clutter_places()
+        c._partition()
+        return c
+
+    # --- state access --------------------------------------------------------------------
+    @property
+    def config(self) -> SlamConfig:
+        return self._map.config
+
+    @property
+    def active(self) -> ActiveFilter:
+        """The filter of the robot and A (steps go through :meth:`predict`, :meth:`observe`)."""
+        return self._active
+
+    @property
+    def active_ids(self) -> list[int]:
+        """Full-map index of each active landmark (−1: new since the last global update)."""
+        return list(self._active.ids)
+
+    @property
+    def n_landmarks(self) -> int:
+        return self._map.n_landmarks - self._a0.size + self._active.n_landmarks
+
+    def pose(self) -> FloatArray:
+        """Robot pose (exact: the robot is in A)."""
+        return self._active.pose()
+
+    def pose_covariance(self) -> FloatArray:
+        return self._active.pose_covariance()
+
+    def full(self) -> MapFilter:
+        """The full filter, brought up to date (a global update if anything changed since
+        the last one). Read it; change it only through this object."""
+        if self._dirty:
+            self.global_update()
+        return self._map
+
+    @property
+    def x(self) -> FloatArray:
+        return self.full().x
+
+    @property
+    def P(self) -> FloatArray:
+        return self.full().P
+
+    # --- the area --------------------------------------------------------------------------
+    def global_update(self) -> None:
+        """Apply Φ, Ψ, θ (and the active filter's new and deleted landmarks) to the full
+        map; the accumulators restart with A unchanged."""
+        self._map.global_update(self._active, self._a0)
+        self._a0 = np.asarray(self._active.ids, dtype=np.intp)
+        self._active.restart()
+        self._dirty = False
+        self.global_updates += 1
+
+    def _partition(self) -> None:
+        """A = the landmarks within ``active_radius_m`` of the robot (full map current)."""
+        m = self._map
+        lms = m.landmarks()
+        centre = m.x[:2].copy()
+        r = self.area.active_radius_m
+        d2 = np.einsum("nc,nc->n", lms - centre, lms - centre)
+        sel = np.flatnonzero(d2 <= r * r).astype(np.intp)
+        cols = _columns(m.landmark_offset, sel)
+        self._active.load(m.x[cols], m.P[np.ix_(cols, cols)], sel.tolist(), m.counters(sel))
+        self._a0 = sel
+        self._centre = centre
+        self._b_xy = lms[d2 > r * r]
+
+    def switch(self) -> None:
+        """Global update, then a new active area around the robot."""
+        if self._dirty:
+            self.global_update()
+        self._partition()
+        self.switches += 1
+
+    def needs_switch(self) -> bool:
+        """The robot left the area (``switch_distance_m`` from its centre) or a landmark
+        of B is within ``reach_m`` of it (at B's estimate of the last global update)."""
+        xy = self._active.x[:2]
+        a = self.area
+        if math.hypot(float(xy[0] - self._centre[0]),
+                      float(xy[1] - self._centre[1])) > a.switch_distance_m:
+            return True
+        if not self._b_xy.shape[0]:
+            return False
+        dv = self._b_xy - xy
+        return bool(np.min(np.einsum("nc,nc->n", dv, dv)) <= a.reach_m * a.reach_m)
+
+    # --- steps -------------------------------------------------------------------------------
+    def predict(self, d_phi_r: float, d_phi_l: float) -> None:
+        """:meth:`EkfSlam.predict` on the robot and A: O(dim_A)."""
+        self._active.predict(d_phi_r, d_phi_l)
+        self._dirty = True
+
+    def observe(self, z: npt.ArrayLike, stamp_s: float, allow_new: bool = True
+                ) -> ObservationReport:
+        """Switch if :meth:`needs_switch`, then :meth:`EkfSlam.observe` on the robot and A
+        (association against A only): O(dim_A²) per scan, independent of B."""
+        if self.needs_switch():
+            self.switch()
+        self._dirty = True
+        return self._active.observe(z, stamp_s, allow_new)
+
+    def update_batch(self, landmarks: npt.ArrayLike, z: npt.ArrayLike,
+                     joint_probability: float | None = None
+                     ) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        """:meth:`EkfSlam.update_batch` with full-map landmark indices; a landmark not in A
+        forces a switch (still not in A then: an error)."""
+        js = np.asarray(landmarks, dtype=np.intp).reshape(-1)
+        local = self._local(js)
+        if local is None:
+            self.switch()
+            local = self._local(js)
+            if local is None:
+                raise SlamError("landmarks out of the active area", landmarks=js.tolist(),
+                                active_radius_m=self.area.active_radius_m)
+        self._dirty = True
+        return self._active.update_batch(local, z, joint_probability)
+
+    def _local(self, js: IntArray) -> IntArray | None:
+        pos = {j: k for k, j in enumerate(self._active.ids) if j >= 0}
+        if not all(int(j) in pos for j in js):
+            return None
+        return np.array([pos[int(j)] for j in js], dtype=np.intp)

@@ -1,0 +1,227 @@
+"""Compressed EKF against the plain EKF on the same inputs, and its accumulators by hand."""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from agv_slam.cekf import AreaConfig, CompressedEkf
+from agv_slam.ekf import EkfSlam, SlamError
+from agv_slam.slam_config import SlamConfig
+
+
+@dataclass
+class _Step:
+    d_r: float
+    d_l: float
+    z: np.ndarray  # (m, 2) range, bearing
+
+
+def _corridor(n_steps: int, seed: int, ghost: bool = True) -> tuple[SlamConfig, list[_Step]]:
+    """An out-and-back drive along two rows of rods (y = ±4.5 m, x = 0 … 30 m): 0.5 m/s,
+    10 Hz, detections of every rod within 8 m and ±85° with noise; a ghost rod seen for
+    20 scans near the start (mapped, then deleted for failing its record)."""
+    rng = np.random.default_rng(seed)
+    cfg = SlamConfig(min_sightings=3, min_tentative_span_s=0.0, tentative_min_span_s=0.0,
+                     tentative_max_speed_m_s=0.0, landmark_min_visible=10)
+    xs = np.arange(0.0, 30.01, 2.5)
+    rods = np.concatenate([np.column_stack([xs + 0.3 * rng.uniform(-1, 1, xs.size),
+                                            np.full(xs.size, y)]) for y in (-4.5, 4.5)])
+    r, s = cfg.robot.wheel_radius_m, cfg.robot.half_separation_m
+    mx, my, myaw = (cfg.robot.laser_mount_x_m, cfg.robot.laser_mount_y_m,
+                    cfg.robot.laser_mount_yaw_rad)
+    dt, v = 0.1, 0.5
+    pose = np.array([cfg.initial_x_m, cfg.initial_y_m, cfg.initial_yaw_rad])
+    steps = []
+    for t in range(n_steps):
+        # out along y = 0 for 24 m, a half circle of radius 1.5 m, back along y = 3
+        turn = 480 <= t < 480 + round(math.pi * 1.5 / (v * dt))
+        w = v / 1.5 if turn else 0.0
+        d_r, d_l = (v + w * s) * dt / r, (v - w * s) * dt / r
+        ds, dth = 0.5 * r * (d_r + d_l), r * (d_r - d_l) / (2 * s)
+        pose = pose + np.array([ds * math.cos(pose[2] + 0.5 * dth),
+                                ds * math.sin(pose[2] + 0.5 * dth), dth])
+        th = pose[2]
+        sx = pose[0] + math.cos(th) * mx - math.sin(th) * my
+        sy = pose[1] + math.sin(th) * mx + math.cos(th) * my
+        pts = rods if not (ghost and 30 <= t < 50) else np.vstack((rods, [[6.0, 1.5]]))
+        d = pts - (sx, sy)
+        rng_m = np.hypot(d[:, 0], d[:, 1])
+        b = np.arctan2(d[:, 1], d[:, 0]) - th - myaw
+        b = np.arctan2(np.sin(b), np.cos(b))
+        seen = (rng_m < 8.0) & (np.abs(b) < 1.48)
+        z = np.column_stack([rng_m[seen], b[seen]])
+        z = z + rng.normal(0.0, [cfg.range_sigma_m, cfg.bearing_sigma_rad], size=z.shape)
+        noise = rng.normal(0.0, 0.002, size=2)
+        steps.append(_Step(d_r + noise[0], d_l + noise[1], z))
+    return cfg, steps
+
+
+def _assert_same(c: CompressedEkf, e: EkfSlam, tol: float = 1e-9) -> None:
+    assert c.n_landmarks == e.n_landmarks
+    x, P = c.x, c.P
+    assert x.shape == e.x.shape
+    dx = np.abs(x - e.x)
+    dx[2] = abs(math.remainder(float(x[2] - e.x[2]), 2 * math.pi))
+    assert float(dx.max()) <= tol
+    assert float(np.abs(P - e.P).max()) <= tol * max(1.0, float(np.abs(e.P).max()))
+    assert np.array_equal(P, P.T)
+    assert float(np.linalg.eigvalsh(P).min()) > -1e-12
+
+
+def _run_pair(cfg: SlamConfig, steps: list[_Step], area: AreaConfig
+              ) -> tuple[CompressedEkf, EkfSlam, int, int]:
+    """Both filters on the same steps; compared after every global update the CEKF made
+    (a switch) and at the end. Returns the filters, switches and landmarks deleted."""
+    e = EkfSlam(cfg)
+    c = CompressedEkf(cfg, area)
+    deleted = 0
+    for k, st in enumerate(steps):
+        e.predict(st.d_r, st.d_l)
+        c.predict(st.d_r, st.d_l)
+        re = e.observe(st.z, 0.1 * k)
+        rc = c.observe(st.z, 0.1 * k)
+        assert len(rc.updated) == len(re.updated)
+        assert len(rc.initialized) == len(re.initialized)
+        assert rc.deleted == re.deleted
+        deleted += re.deleted
+        if c.needs_switch() or k == len(steps) - 1:
+            c.switch()
+            _assert_same(c, e)
+    return c, e, c.switches, deleted
+
+
+def test_cekf_equals_ekf_over_switches_with_new_and_deleted_landmarks() -> None:
+    cfg, steps = _corridor(1100, seed=3)
+    c, e, switches, deleted = _run_pair(cfg, steps, AreaConfig(9.0, 3.0, 12.0))
+    assert switches >= 10  # 55 m of driving, a switch every ~3 m
+    assert deleted >= 1  # the ghost
+    assert e.n_landmarks == 26  # every rod, once
+    # the return leg re-observed the rods mapped on the way out (from B, after switches)
+    assert c.active.n_landmarks < e.n_landmarks
+
+
+@pytest.mark.parametrize("overrides", [{"calibrate_odometry": True},
+                                       {"batch_update": False, "association_method": "nn"},
+                                       {"joseph_update": True}])
+def test_cekf_equals_ekf_variants(overrides: dict[str, object]) -> None:
+    cfg, steps = _corridor(500, seed=5)
+    cfg = SlamConfig(**{**cfg.__dict__, **overrides})  # type: ignore[arg-type]
+    _, _, switches, _ = _run_pair(cfg, steps, AreaConfig(9.0, 2.0, 11.0))
+    assert switches >= 5
+
+
+def test_merge_inside_the_area_is_recorded() -> None:
+    """A fusion of two active landmarks (an update on A only) reaches B exactly."""
+    cfg, steps = _corridor(200, seed=7, ghost=False)
+    e = EkfSlam(cfg)
+    for k, st in enumerate(steps):
+        e.predict(st.d_r, st.d_l)
+        e.observe(st.z, 0.1 * k)
+    c = CompressedEkf.from_filter(e, AreaConfig(5.0, 1.0, 6.0))
+    assert 0 < c.active.n_landmarks < e.n_landmarks
+    a, b = c.active.ids[0], c.active.ids[1]
+    c.predict(0.1, 0.1)
+    e.predict(0.1, 0.1)
+    c.active.fuse_landmarks(0, 1)
+    e.fuse_landmarks(a, b)
+    c.global_update()
+    _assert_same(c, e)
+
+
+def test_accumulator_identities_by_hand() -> None:
+    """Robot + one landmark in A, one landmark in B: Φ, Ψ, θ of one prediction and one
+    update equal the textbook terms, and recover the plain EKF's P_AB, P_BB, X_B."""
+    cfg = SlamConfig(initial_sigma_xy_m=0.05, initial_sigma_yaw_rad=0.02)
+    e = EkfSlam(cfg)
+    e.add_landmark([3.0, 0.2])  # near: A
+    e.add_landmark([30.0, -0.1])  # far: B
+    e.predict(0.4, 0.3)
+    c = CompressedEkf.from_filter(e, AreaConfig(5.0, 1.0, 6.0))
+    assert c.active.ids == [0]
+    A = np.arange(5)
+    B = np.array([5, 6])
+    P0, x0 = e.P.copy(), e.x.copy()
+    # prediction: F_A by hand (the plain EKF's A_x on the robot rows)
+    d_r, d_l = 0.5, 0.2
+    _, F_R, _ = e.motion_jacobians(d_r, d_l)
+    F = np.eye(5)
+    F[:3, :3] = F_R
+    e.predict(d_r, d_l)
+    c.predict(d_r, d_l)
+    np.testing.assert_allclose(c.active.phi, F, atol=1e-12)
+    # update with landmark 0: H_A, S, K, ν by hand at the predicted estimate
+    zhat, HR, HL = e.predicted_observations([0])
+    H = np.hstack((HR[0], HL[0]))
+    Pp = e.P.copy()
+    S = H @ Pp[:5, :5] @ H.T + e.measurement_covariance()
+    z = zhat[0] + np.array([0.02, -0.01])
+    nu = z - zhat[0]
+    K = Pp[:5, :5] @ H.T @ np.linalg.inv(S)
+    e.update_batch([0], [z])
+    c.update_batch([0], [z])
+    Si = np.linalg.inv(S)
+    phi = (np.eye(5) - K @ H) @ F
+    psi = F.T @ H.T @ Si @ H @ F
+    theta = F.T @ H.T @ Si @ nu
+    np.testing.assert_allclose(c.active.phi, phi, atol=1e-12)
+    np.testing.assert_allclose(c.active.psi, psi, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(c.active.theta, theta, rtol=1e-9, atol=1e-12)
+    # the identities against the plain EKF
+    P_AB0, P_BB0 = P0[np.ix_(A, B)], P0[np.ix_(B, B)]
+    np.testing.assert_allclose(e.P[np.ix_(A, B)], phi @ P_AB0, atol=1e-14)
+    np.testing.assert_allclose(e.P[np.ix_(B, B)], P_BB0 - P_AB0.T @ psi @ P_AB0, atol=1e-14)
+    np.testing.assert_allclose(e.x[B], x0[B] + P_AB0.T @ theta, atol=1e-12)
+    # and the CEKF's global update applies them
+    _assert_same(c, e, tol=1e-12)
+
+
+def test_out_of_area_landmark_forces_a_switch() -> None:
+    cfg = SlamConfig()
+    e = EkfSlam(cfg)
+    e.add_landmark([3.0, 0.2])
+    e.add_landmark([30.0, -0.1])
+    c = CompressedEkf.from_filter(e, AreaConfig(5.0, 1.0, 6.0))
+    c.predict(0.3, 0.3)
+    n_sw = c.switches
+    c.update_batch([0], [[3.0, 0.2]])
+    assert c.switches == n_sw
+    with pytest.raises(SlamError, match="out of the active area"):
+        c.update_batch([1], [[30.0, -0.1]])
+    assert c.switches == n_sw + 1
+
+
+def test_switch_rule_distance_and_reach() -> None:
+    cfg = SlamConfig()
+    e = EkfSlam(cfg)
+    e.add_landmark([11.0, 0.0])  # 11.45 m from the robot centre: B for a 10 m area
+    c = CompressedEkf.from_filter(e, AreaConfig(reach_m=9.0, switch_distance_m=3.0,
+                                                active_radius_m=10.0))
+    assert c.active.n_landmarks == 0
+    assert not c.needs_switch()
+    # 2.6 m forward: within the switch distance, but the B landmark is now within reach
+    r = cfg.robot.wheel_radius_m
+    c.predict(2.6 / r, 2.6 / r)
+    assert c.needs_switch()
+    c.switch()
+    assert c.active.n_landmarks == 1 and not c.needs_switch()
+    with pytest.raises(SlamError):
+        AreaConfig(reach_m=9.0, switch_distance_m=3.0, active_radius_m=8.0)
+
+
+def test_from_filter_copies() -> None:
+    cfg, steps = _corridor(60, seed=1, ghost=False)
+    e = EkfSlam(cfg)
+    for k, st in enumerate(steps):
+        e.predict(st.d_r, st.d_l)
+        e.observe(st.z, 0.1 * k)
+    before = copy.deepcopy(e)
+    c = CompressedEkf.from_filter(e)
+    c.predict(0.2, 0.2)
+    c.switch()
+    np.testing.assert_array_equal(e.x, before.x)  # the source filter is not touched
+    np.testing.assert_array_equal(e.P, before.P)
