@@ -28,6 +28,13 @@ DENSITY_M2_PER_ROD = 6.0
 #: Per scan, predict + observe(10) with association over all n [us], by n.
 TARGET_SCAN_US = {100: 300.0, 1000: 5000.0, 2000: 15000.0}
 TARGET_RATIO_N200 = 10.0
+#: Active area of the compressed EKF rows: reach 9 m (detections to 8 m + margin), a switch
+#: 3 m from the area's centre, A = landmarks within 12 m.
+CEKF_REACH_M, CEKF_SWITCH_M, CEKF_RADIUS_M = 9.0, 3.0, 12.0
+#: The scenario drives 0.5 m/s at 25 scans/s: a switch every 3 m is one every 150 scans.
+CEKF_SCANS_PER_SWITCH = round(CEKF_SWITCH_M / (0.5 / 25.0))
+#: Scans of the long compressed-EKF run (n in TARGET_SCAN_US): two switch intervals.
+CEKF_LONG_SCANS = 2 * CEKF_SCANS_PER_SWITCH + 20
 #: Above this n the dense baseline is skipped (~10 s a scan at n = 1000, 8x that at 2000).
 DENSE_MAX_N = 1000
 
@@ -167,6 +174,72 @@ def compare(ekf: object, dense: DenseEkfSlam) -> dict[str, float | bool]:
             "max_abs_P": float(np.max(np.abs(P)))}
 
 
+def bench_cekf(ekf0: object, scans: list[Scan], n_core: int, obs: object, long: bool
+               ) -> dict[str, float | int]:
+    """The compressed EKF from the same start state as ``obs`` (plain ``observe`` on
+    ``scans[:1 + n_core]``): per scan with the robot in one area (association over A
+    only) and its difference to ``obs`` after a global update; with ``long`` a run over
+    all ``scans`` (several switches) against the plain filter on the same scans: mean CPU
+    per scan (amortized), the scans with a switch, one global update, the difference."""
+    from agv_slam.cekf import AreaConfig, CompressedEkf
+
+    area = AreaConfig(CEKF_REACH_M, CEKF_SWITCH_M, CEKF_RADIUS_M)
+    c = CompressedEkf.from_filter(ekf0, area)  # type: ignore[arg-type]
+    apply_observe(c, scans[0], 0.0)
+    t_scan = _timed(lambda k: apply_observe(c, scans[k], 0.04 * k), range(1, 1 + n_core))
+    cpu_scan = np.asarray(CPU_NS)
+    out: dict[str, float | int] = {
+        "cekf_scan_median_us": float(np.median(t_scan)) * 1e-3,
+        "cekf_scan_cpu_median_us": float(np.median(cpu_scan)) * 1e-3,
+        "cekf_scan_p99_us": float(np.percentile(t_scan, 99)) * 1e-3,
+        "cekf_active_landmarks": c.active.n_landmarks,
+        "cekf_switches_while_timed": c.switches,
+    }
+    out["cekf_vs_plain_max_abs_dx"], out["cekf_vs_plain_max_abs_dP"] = _cekf_diff(c, obs)
+    if not long:
+        return out
+    c = CompressedEkf.from_filter(ekf0, area)  # type: ignore[arg-type]
+    plain = copy.deepcopy(ekf0)
+    switched: list[bool] = []
+
+    def step(k: int) -> None:
+        s0 = c.switches
+        apply_observe(c, scans[k], 0.04 * k)
+        switched.append(c.switches > s0)
+
+    t_long = _timed(step, range(len(scans)))
+    cpu_long = np.asarray(CPU_NS)
+    for k in range(len(scans)):
+        apply_observe(plain, scans[k], 0.04 * k)
+    sw = np.asarray(switched)
+    t_gu = _timed(lambda _: c.global_update(), [0])
+    out.update({
+        "cekf_long_scans": int(sw.size), "cekf_long_switches": int(sw.sum()),
+        "cekf_long_cpu_mean_us": float(np.mean(cpu_long)) * 1e-3,
+        "cekf_long_wall_mean_us": float(np.mean(t_long)) * 1e-3,
+        "cekf_long_no_switch_cpu_median_us": float(np.median(cpu_long[~sw])) * 1e-3,
+        "cekf_long_switch_scan_cpu_median_us": (float(np.median(cpu_long[sw])) * 1e-3
+                                                if sw.any() else math.nan),
+        "cekf_global_update_median_us": float(t_gu[0]) * 1e-3,
+        "cekf_global_update_cpu_median_us": CPU_NS[0] * 1e-3,
+    })
+    out["cekf_long_vs_plain_max_abs_dx"], out["cekf_long_vs_plain_max_abs_dP"] = _cekf_diff(
+        c, plain)
+    return out
+
+
+def _cekf_diff(c: object, plain: object) -> tuple[float, float]:
+    """Largest |x − x_plain| (heading wrapped) and |P − P_plain| (inf: maps differ in size);
+    reading ``c.x`` makes a global update."""
+    x, P = c.x, c.P  # type: ignore[attr-defined]
+    ox, oP = plain.x, plain.P  # type: ignore[attr-defined]
+    if x.shape != ox.shape:
+        return math.inf, math.inf
+    dx = np.abs(x - ox)
+    dx[2] = abs(math.remainder(float(x[2] - ox[2]), 2 * math.pi))
+    return float(dx.max()), float(np.max(np.abs(P - oP)))
+
+
 CPU_NS: list[int] = []  # thread CPU time of the last _timed() calls [ns]
 
 
@@ -202,7 +275,8 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
     n_core = 200 if n <= 200 else (60 if n <= 500 else 20)
     if quick:
         n_dense, n_core = min(n_dense, 3), min(n_core, 20)
-    ekf0, scans = build_scenario(n, max(n_core, n_dense) + 1)
+    long = n in TARGET_SCAN_US and not quick
+    ekf0, scans = build_scenario(n, max(n_core, n_dense, CEKF_LONG_SCANS if long else 0) + 1)
     dim = 3 + 2 * n
     # identical inputs: the same start state and the same scans for both
     core = copy.deepcopy(ekf0)
@@ -243,6 +317,7 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
     t_obs_seq = _timed(lambda k: apply_observe(obs_seq, scans[k], 0.04 * k),
                        range(1, 1 + n_core))
     obs_dev = batch_vs_sequential(obs, obs_seq)
+    cekf = bench_cekf(ekf0, scans, n_core, obs, long)
     # memory: state proper, the core's allocated buffers, temporaries of one scan update
     state_bytes = 8 * (dim + dim * dim)
     alloc = sum(a.nbytes for a in (core._x, core._P, core._scratch))  # type: ignore[attr-defined]
@@ -275,7 +350,7 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
         "state_bytes": state_bytes, "P_bytes": 8 * dim * dim, "core_allocated_bytes": alloc,
         "core_capacity": int(core.capacity),  # type: ignore[attr-defined]
         "core_temporaries_bytes": tmp_core, "dense_temporaries_bytes": tmp_dense,
-        **check,
+        **cekf, **check,
     }
 
 
@@ -319,6 +394,34 @@ def run(quick: bool = False) -> SectionResult:
             f"medians of {d['core_scans']} scans (verdict on the thread CPU time: the "
             f"machine is shared); wall p99 {fmt_us(d['observe_p99_us'])}, "  # type: ignore[arg-type]
             f"{d['observe_mean_matched']:.1f} matched, P {fmt_bytes(d['P_bytes'])}"))  # type: ignore[arg-type]
+    for d in per_n:
+        n = int(d["n"])  # type: ignore[call-overload]
+        target, ok = "", None
+        if n in TARGET_SCAN_US:
+            target = f"<= {TARGET_SCAN_US[n] / 1000:g} ms"
+            ok = float(d["cekf_scan_cpu_median_us"]) <= TARGET_SCAN_US[n]  # type: ignore[arg-type]
+        res.rows.append(Row(
+            "ekf", f"n={n}: compressed EKF per scan, predict + observe({N_OBS}), robot in one "
+            "area, association over the active area only, CPU / wall",
+            f"{fmt_us(d['cekf_scan_cpu_median_us'])} / {fmt_us(d['cekf_scan_median_us'])}",  # type: ignore[arg-type]
+            target, ok,
+            f"{d['cekf_active_landmarks']} landmarks in A (within {CEKF_RADIUS_M:g} m), "
+            f"{d['cekf_switches_while_timed']} switches while timed; vs plain observe on the "
+            f"same scans after a global update: max |dx| {d['cekf_vs_plain_max_abs_dx']:.1e}, "
+            f"max |dP| {d['cekf_vs_plain_max_abs_dP']:.1e}"))
+        if "cekf_long_scans" not in d:
+            continue
+        res.rows.append(Row(
+            "ekf", f"n={n}: compressed EKF amortized: mean per scan over {d['cekf_long_scans']} "
+            f"scans with {d['cekf_long_switches']} switches (one per {CEKF_SWITCH_M:g} m: "
+            f"{CEKF_SCANS_PER_SWITCH} scans at 0.5 m/s, 25 Hz), CPU / wall",
+            f"{fmt_us(d['cekf_long_cpu_mean_us'])} / {fmt_us(d['cekf_long_wall_mean_us'])}",  # type: ignore[arg-type]
+            target, float(d["cekf_long_cpu_mean_us"]) <= TARGET_SCAN_US[n],  # type: ignore[arg-type]
+            f"CPU medians: scan without a switch {fmt_us(d['cekf_long_no_switch_cpu_median_us'])}, "  # type: ignore[arg-type]
+            f"scan with one {fmt_us(d['cekf_long_switch_scan_cpu_median_us'])}; one global "  # type: ignore[arg-type]
+            f"update {fmt_us(d['cekf_global_update_cpu_median_us'])} CPU; vs plain observe "  # type: ignore[arg-type]
+            f"on the same scans: max |dx| {d['cekf_long_vs_plain_max_abs_dx']:.1e}, "
+            f"max |dP| {d['cekf_long_vs_plain_max_abs_dP']:.1e}"))
     for d in per_n:
         n = int(d["n"])  # type: ignore[call-overload]
         dense_txt = (fmt_us(d["dense_median_us"]) if d["dense_scans"]  # type: ignore[arg-type]

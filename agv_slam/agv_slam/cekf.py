@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -415,6 +415,10 @@ class CompressedEkf:
         d2 = np.einsum("nc,nc->n", lms - centre, lms - centre)
         sel = np.flatnonzero(d2 <= r * r).astype(np.intp)
         cols = _columns(m.landmark_offset, sel)
+        # the active filter may add what the full map has room for
+        n_b = m.n_landmarks - sel.size
+        cfg = m.config
+        self._active.set_config(replace(cfg, max_landmarks=max(cfg.max_landmarks - n_b, 1)))
         self._active.load(m.x[cols], m.P[np.ix_(cols, cols)], sel.tolist(), m.counters(sel))
         self._a0 = sel
         self._centre = centre
