@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_slam.ekf import (
+    Block,
     CalibratedBlock,
     EkfSlam,
     ObservationReport,
@@ -196,10 +197,12 @@ class MapFilter(EkfSlam):
         return tuple(a[ids].copy() for a in (self._visible, self._matched, self._missed,
                                              self._near_visible, self._near_matched))
 
-    def global_update(self, active: ActiveFilter, a0_ids: IntArray) -> None:
+    def global_update(self, active: ActiveFilter, a0_ids: IntArray, P_A0B: FloatArray
+                      ) -> None:
         """Bring the full state up to date from the active filter, whose accumulators run
         since the robot and the landmarks ``a0_ids`` were A; apply its deletions and append
         its new landmarks (in their order); ``active.ids`` become full-map indices.
+        ``P_A0B``: the rows A0, columns B (all landmarks not in ``a0_ids``) of P.
 
         ``X_B += P_A0Bᵀ θ``, ``P_BB −= (Cᵀ P_A0B)ᵀ (Cᵀ P_A0B)`` with ``Ψ = C Cᵀ`` (one
         symmetric product over P), ``P_AB = Φ P_A0B``, ``P_AA`` and ``X_A`` copied:
@@ -207,12 +210,10 @@ class MapFilter(EkfSlam):
         """
         o, d, n = self._o, self.dim, self._n
         P, x = self._P, self._x
-        a0_cols = _columns(o, a0_ids)
         in_b = np.ones(n, dtype=bool)
         in_b[a0_ids] = False
         b_ids = np.flatnonzero(in_b)
         b_cols = (o + 2 * b_ids[:, None] + _PAIR).reshape(-1)
-        P_A0B = P[np.ix_(a0_cols, b_cols)]
         P_AB = active.phi @ P_A0B  # (dim_A, dim_B): the current A rows
         x[b_cols] += active.theta @ P_A0B
         evals, evecs = np.linalg.eigh(0.5 * (active.psi + active.psi.T))
@@ -339,7 +340,10 @@ class CompressedEkf:
         self._active = ActiveFilter(config)
         self._a0 = np.zeros(0, dtype=np.intp)  # full-map landmarks of A0
         self._centre = np.zeros(2)
-        self._b_xy = np.zeros((0, 2))  # B landmarks at the last global update
+        self._b_ids = np.zeros(0, dtype=np.intp)  # B, its columns, P_A0B, positions:
+        self._b_cols = np.zeros(0, dtype=np.intp)  # as of the last global update
+        self._P_A0B = np.zeros((0, 0))
+        self._b_xy = np.zeros((0, 2))
         self._dirty = False
         self.global_updates = 0
         self.switches = 0
@@ -393,6 +397,63 @@ class CompressedEkf:
         return self.full().x
 
     @property
+    def landmark_offset(self) -> int:
+        return self._map.landmark_offset
+
+    def landmarks(self) -> FloatArray:
+        """(n, 2) landmark positions in the full map's order, without a global update:
+        A from the active filter, B as ``X_B0 + P_A0Bᵀ θ`` (O(dim_A0 · dim_B))."""
+        if not self._dirty:
+            return self._map.landmarks()
+        a = self._active
+        x_b = (self._map.x[self._b_cols] + a.theta @ self._P_A0B).reshape(-1, 2)
+        ids = np.asarray(a.ids, dtype=np.intp)
+        old = ids >= 0
+        surv = np.union1d(self._b_ids, ids[old])  # full-map landmarks still there, in order
+        lms_a = a.landmarks()
+        out = np.empty((surv.size + int(np.count_nonzero(~old)), 2))
+        out[np.searchsorted(surv, self._b_ids)] = x_b
+        out[np.searchsorted(surv, ids[old])] = lms_a[old]
+        out[surv.size:] = lms_a[~old]
+        return out
+
+    def landmark_covariances(self) -> FloatArray:
+        """(n, 2, 2) marginal covariances (a global update if needed)."""
+        return self.full().landmark_covariances()
+
+    def odometry_scales(self) -> FloatArray | None:
+        return self._active.odometry_scales()
+
+    def odometry_scale_sigmas(self) -> FloatArray | None:
+        return self._active.odometry_scale_sigmas()
+
+    def robot_block(self) -> Block:
+        return self._active.robot_block()
+
+    def predict_block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
+        return self._active.predict_block(b, d_phi_r, d_phi_l)
+
+    def set_config(self, config: SlamConfig) -> None:
+        """:meth:`EkfSlam.set_config` of both filters (the area is fixed at construction)."""
+        self._map.set_config(config)
+        self._active.set_config(self._active_config(config, self._b_ids.size))
+
+    def reset(self, pose: npt.ArrayLike | None = None,
+              covariance: npt.ArrayLike | None = None) -> None:
+        """:meth:`EkfSlam.reset`: empty map, robot at ``pose``."""
+        self._map.reset(pose, covariance)
+        self._active.reset(pose, covariance)
+        self._dirty = False
+        self._partition()
+
+    def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        """:meth:`EkfSlam.set_map` (the robot kept, the area chosen anew)."""
+        if self._dirty:
+            self.global_update()
+        self._map.set_map(landmarks, covariance)
+        self._partition()
+
+    @property
     def P(self) -> FloatArray:
         return self.full().P
 
@@ -400,9 +461,10 @@ class CompressedEkf:
     def global_update(self) -> None:
         """Apply Φ, Ψ, θ (and the active filter's new and deleted landmarks) to the full
         map; the accumulators restart with A unchanged."""
-        self._map.global_update(self._active, self._a0)
+        self._map.global_update(self._active, self._a0, self._P_A0B)
         self._a0 = np.asarray(self._active.ids, dtype=np.intp)
         self._active.restart()
+        self._refresh_b()
         self._dirty = False
         self.global_updates += 1
 
@@ -415,14 +477,29 @@ class CompressedEkf:
         d2 = np.einsum("nc,nc->n", lms - centre, lms - centre)
         sel = np.flatnonzero(d2 <= r * r).astype(np.intp)
         cols = _columns(m.landmark_offset, sel)
-        # the active filter may add what the full map has room for
-        n_b = m.n_landmarks - sel.size
-        cfg = m.config
-        self._active.set_config(replace(cfg, max_landmarks=max(cfg.max_landmarks - n_b, 1)))
+        self._active.set_config(self._active_config(m.config, m.n_landmarks - sel.size))
         self._active.load(m.x[cols], m.P[np.ix_(cols, cols)], sel.tolist(), m.counters(sel))
         self._a0 = sel
         self._centre = centre
-        self._b_xy = lms[d2 > r * r]
+        self._refresh_b()
+
+    def _refresh_b(self) -> None:
+        """B's landmarks, columns, P_A0B and positions (the full map current)."""
+        m = self._map
+        o = m.landmark_offset
+        in_b = np.ones(m.n_landmarks, dtype=bool)
+        in_b[self._a0] = False
+        self._b_ids = np.flatnonzero(in_b).astype(np.intp)
+        self._b_cols = (o + 2 * self._b_ids[:, None] + _PAIR).reshape(-1)
+        self._P_A0B = m.P[np.ix_(_columns(o, self._a0), self._b_cols)]
+        self._b_xy = m.x[self._b_cols].reshape(-1, 2).copy()
+
+    @staticmethod
+    def _active_config(cfg: SlamConfig, n_b: int) -> SlamConfig:
+        """The active filter's configuration: it may add what the full map has room for."""
+        room = max(cfg.max_landmarks - n_b, 1)
+        return replace(cfg, max_landmarks=room,
+                       initial_landmark_capacity=min(cfg.initial_landmark_capacity, room))
 
     def switch(self) -> None:
         """Global update, then a new active area around the robot."""

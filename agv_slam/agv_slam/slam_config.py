@@ -131,6 +131,21 @@ class SlamConfig:
                                min=1, max=100000, read_only=True)
     initial_landmark_capacity: int = param(32, "Preallocated landmark slots (grows x2)",
                                            min=1, max=100000, read_only=True)
+    compressed_ekf: bool = param(
+        False, "Compressed EKF (exact, Guivant & Nebot): every step on the robot and the "
+        "landmarks within compressed_active_radius_m, the rest of the map brought up to date "
+        "when the robot leaves that area; association runs over the active area only",
+        read_only=True)
+    compressed_active_radius_m: float = param(
+        12.0, "Active area of the compressed EKF: landmarks within this distance of the robot "
+        "at a switch [m]", min=0.1, max=1e4, read_only=True)
+    compressed_switch_distance_m: float = param(
+        3.0, "... a switch (global update, new area) once the robot is this far from the "
+        "area's centre [m]", min=0.01, max=1e4, read_only=True)
+    compressed_reach_m: float = param(
+        9.0, "... or once a landmark outside the area is within this distance of the robot "
+        "(the detector's range plus a margin; at most compressed_active_radius_m) [m]",
+        min=0.1, max=1e4, read_only=True)
     # --- initial pose (the map frame is anchored here) -------------------------------------
     initial_x_m: float = param(0.0, "Initial x in map [m]", min=-1e6, max=1e6, read_only=True)
     initial_y_m: float = param(0.0, "Initial y in map [m]", min=-1e6, max=1e6, read_only=True)
@@ -246,6 +261,10 @@ class SlamConfig:
             raise ConfigError("nis_min_updates", f"exceeds nis_window {self.nis_window}")
         if self.mode == "localization" and not self.map_file:
             raise ConfigError("map_file", "localization mode needs a map file")
+        if self.compressed_reach_m > self.compressed_active_radius_m:
+            raise ConfigError("compressed_reach_m",
+                              f"exceeds compressed_active_radius_m "
+                              f"{self.compressed_active_radius_m}")
         if self.initial_landmark_capacity > self.max_landmarks:
             raise ConfigError("initial_landmark_capacity",
                               f"exceeds max_landmarks {self.max_landmarks}")

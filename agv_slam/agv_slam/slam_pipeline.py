@@ -18,6 +18,7 @@ from agv_msgs_py.conventions import FRAME_LASER, DiagnosticLevel
 from agv_msgs_py.diff_drive import arc_terms, wheel_rates_to_twist
 from agv_msgs_py.geometry import wrap_angle
 from agv_msgs_py.tf import StampedTransform, odometry_transforms
+from agv_slam.cekf import AreaConfig, CompressedEkf
 from agv_slam.consistency import ConsistencyMonitor, Health
 from agv_slam.ekf import (
     Block,
@@ -177,11 +178,16 @@ class SlamPipeline:
     def __post_init__(self) -> None:
         if self.start_map is None and self.config.map_file:
             self.start_map = load_map(self.config.map_file)
-        self.ekf: EkfSlam | Localizer
+        self.ekf: EkfSlam | Localizer | CompressedEkf
         if self.config.mode == "localization":
             if self.start_map is None:
                 raise SlamError("localization mode without a map")
             self.ekf = Localizer(self.config, self.start_map)
+        elif self.config.compressed_ekf:
+            c = self.config
+            self.ekf = CompressedEkf(c, AreaConfig(c.compressed_reach_m,
+                                                   c.compressed_switch_distance_m,
+                                                   c.compressed_active_radius_m))
         else:
             self.ekf = EkfSlam(self.config)
         self.monitor = self._make_monitor(self.config)
@@ -232,7 +238,7 @@ class SlamPipeline:
     def _load_start_map(self) -> None:
         if self.start_map is None:
             return
-        if isinstance(self.ekf, EkfSlam):
+        if not isinstance(self.ekf, Localizer):
             self.ekf.set_map(self.start_map.landmarks, self.start_map.covariance)
         self.map_stamp_ns = self.start_map.stamp_ns
 

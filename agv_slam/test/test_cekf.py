@@ -89,6 +89,10 @@ def _run_pair(cfg: SlamConfig, steps: list[_Step], area: AreaConfig
         assert len(rc.initialized) == len(re.initialized)
         assert rc.deleted == re.deleted
         deleted += re.deleted
+        if k % 25 == 0:  # the map read between global updates (B = X_B0 + P_A0Bᵀ θ)
+            before = c.global_updates
+            np.testing.assert_allclose(c.landmarks(), e.landmarks(), rtol=0, atol=1e-9)
+            assert c.global_updates == before
         if c.needs_switch() or k == len(steps) - 1:
             c.switch()
             _assert_same(c, e)
@@ -225,3 +229,51 @@ def test_from_filter_copies() -> None:
     c.switch()
     np.testing.assert_array_equal(e.x, before.x)  # the source filter is not touched
     np.testing.assert_array_equal(e.P, before.P)
+
+
+def test_reset_set_map_and_config() -> None:
+    cfg, steps = _corridor(150, seed=2, ghost=False)
+    c = CompressedEkf(cfg, AreaConfig(5.0, 1.0, 6.0))
+    for k, st in enumerate(steps):
+        c.predict(st.d_r, st.d_l)
+        c.observe(st.z, 0.1 * k)
+    assert c.n_landmarks > c.active.n_landmarks > 0
+    lms = c.landmarks()
+    cov = c.P[3:, 3:].copy()
+    c.reset()
+    assert c.n_landmarks == 0 and c.active.n_landmarks == 0
+    np.testing.assert_array_equal(c.pose(), [cfg.initial_x_m, cfg.initial_y_m,
+                                              cfg.initial_yaw_rad])
+    c.set_map(lms, cov)
+    np.testing.assert_allclose(c.landmarks(), lms, atol=1e-12)
+    assert 0 < c.active.n_landmarks < c.n_landmarks  # the area around the start pose
+    e = EkfSlam(cfg)
+    e.set_map(lms, cov)
+    _assert_same(c, e, tol=1e-12)
+    c.set_config(SlamConfig(**{**cfg.__dict__, "range_sigma_m": 0.05}))  # type: ignore[arg-type]
+    assert c.active.config.range_sigma_m == 0.05
+    assert c.active.config.max_landmarks == cfg.max_landmarks - (c.n_landmarks
+                                                                - c.active.n_landmarks)
+
+
+def test_pipeline_opt_in_equals_plain_on_a_lap() -> None:
+    """``compressed_ekf`` in the pipeline: the same estimates as the plain filter on a
+    synthetic lap of the demo hall (area smaller than the hall, so B is not empty)."""
+    from bench import evaluation as ev
+
+    area = {"compressed_reach_m": 8.5, "compressed_switch_distance_m": 1.0,
+            "compressed_active_radius_m": 9.5}
+    lap = ev.synthetic_lap(ev.lap_config(), np.random.default_rng(4), duration_s=40.0)
+    plain = ev.run_pipeline(lap, ev.lap_config(**area))
+    comp = ev.run_pipeline(lap, ev.lap_config(compressed_ekf=True, **area))
+    c = comp.pipeline.ekf
+    assert isinstance(c, CompressedEkf)
+    assert c.switches >= 5
+    assert c.active.n_landmarks < c.n_landmarks  # some of the map is in B
+    ok = np.isfinite(plain.poses[:, 0])
+    assert np.array_equal(ok, np.isfinite(comp.poses[:, 0])) and ok.sum() > 1000
+    np.testing.assert_allclose(comp.poses[ok], plain.poses[ok], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(comp.covariances[ok], plain.covariances[ok], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(comp.landmarks, plain.landmarks, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(comp.landmark_covariances, plain.landmark_covariances,
+                               rtol=0, atol=1e-12)
