@@ -177,10 +177,11 @@ def compare(ekf: object, dense: DenseEkfSlam) -> dict[str, float | bool]:
 def bench_cekf(ekf0: object, scans: list[Scan], n_core: int, obs: object, long: bool
                ) -> dict[str, float | int]:
     """The compressed EKF from the same start state as ``obs`` (plain ``observe`` on
-    ``scans[:1 + n_core]``): per scan with the robot in one area (association over A
-    only) and its difference to ``obs`` after a global update; with ``long`` a run over
-    all ``scans`` (several switches) against the plain filter on the same scans: mean CPU
-    per scan (amortized), the scans with a switch, one global update, the difference."""
+    ``scans[:1 + n_core]``): per scan in an area (association over A only; the median, a
+    switch in those scans is an outlier) and its difference to ``obs`` after a global
+    update; with ``long`` a run over all ``scans`` (several switches; after a warm-up scan
+    and switch) against the plain filter on the same scans: mean CPU per scan
+    (amortized), the scans with a switch, one global update, the difference."""
     from agv_slam.cekf import AreaConfig, CompressedEkf
 
     area = AreaConfig(CEKF_REACH_M, CEKF_SWITCH_M, CEKF_RADIUS_M)
@@ -200,6 +201,9 @@ def bench_cekf(ekf0: object, scans: list[Scan], n_core: int, obs: object, long: 
         return out
     c = CompressedEkf.from_filter(ekf0, area)  # type: ignore[arg-type]
     plain = copy.deepcopy(ekf0)
+    apply_observe(c, scans[0], 0.0)  # warm-up, both: a scan (and a switch: the first
+    c.switch()  # global update touches its buffers' pages for the first time)
+    apply_observe(plain, scans[0], 0.0)
     switched: list[bool] = []
 
     def step(k: int) -> None:
@@ -207,9 +211,9 @@ def bench_cekf(ekf0: object, scans: list[Scan], n_core: int, obs: object, long: 
         apply_observe(c, scans[k], 0.04 * k)
         switched.append(c.switches > s0)
 
-    t_long = _timed(step, range(len(scans)))
+    t_long = _timed(step, range(1, len(scans)))
     cpu_long = np.asarray(CPU_NS)
-    for k in range(len(scans)):
+    for k in range(1, len(scans)):
         apply_observe(plain, scans[k], 0.04 * k)
     sw = np.asarray(switched)
     t_gu = _timed(lambda _: c.global_update(), [0])
@@ -401,12 +405,12 @@ def run(quick: bool = False) -> SectionResult:
             target = f"<= {TARGET_SCAN_US[n] / 1000:g} ms"
             ok = float(d["cekf_scan_cpu_median_us"]) <= TARGET_SCAN_US[n]  # type: ignore[arg-type]
         res.rows.append(Row(
-            "ekf", f"n={n}: compressed EKF per scan, predict + observe({N_OBS}), robot in one "
-            "area, association over the active area only, CPU / wall",
+            "ekf", f"n={n}: compressed EKF per scan, predict + observe({N_OBS}) in an area "
+            "(median), association over the active area only, CPU / wall",
             f"{fmt_us(d['cekf_scan_cpu_median_us'])} / {fmt_us(d['cekf_scan_median_us'])}",  # type: ignore[arg-type]
             target, ok,
             f"{d['cekf_active_landmarks']} landmarks in A (within {CEKF_RADIUS_M:g} m), "
-            f"{d['cekf_switches_while_timed']} switches while timed; vs plain observe on the "
+            f"switches while timed: {d['cekf_switches_while_timed']}; vs plain observe on the "
             f"same scans after a global update: max |dx| {d['cekf_vs_plain_max_abs_dx']:.1e}, "
             f"max |dP| {d['cekf_vs_plain_max_abs_dP']:.1e}"))
         if "cekf_long_scans" not in d:

@@ -9,6 +9,7 @@ import math
 import re
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from bench.bench_common import OUT_DIR, REPO_ROOT, Row, SectionResult
@@ -173,10 +174,13 @@ def run_executable(bag: Path, out: Path, duration_s: float | None = None) -> dic
 
 
 def run_in_process(bag: Path, out: Path, profile: bool = False,
-                   duration_s: float | None = None) -> dict[str, object]:
+                   duration_s: float | None = None, compressed: bool = False
+                   ) -> dict[str, object]:
     from agv_slam.offline import load_configs, replay
 
     slam_cfg, det_cfg = load_configs(str(PARAMS_FILE))
+    if compressed:  # the opt-in compressed EKF (agv_slam/cekf.py)
+        slam_cfg = replace(slam_cfg, compressed_ekf=True)
     prof_text = ""
     if profile:
         import cProfile
@@ -303,6 +307,40 @@ def bench_bag(label: str, bag: Path, profile: bool,
             "outputs_byte_identical": identical}
 
 
+def odom_difference(a: Path, b: Path) -> tuple[float, float]:
+    """Largest position [m] and heading [rad] difference of two outputs' /slam/odom (the
+    same stamps required; inf if not)."""
+    from agv_msgs_py.conversions import odometry_to_planar
+    from agv_msgs_py.mcap_io import deserialize, read_messages
+
+    def odom(p: Path) -> tuple[list[int], list[tuple[float, float, float]]]:
+        stamps, poses = [], []
+        for bm in read_messages(p, topics=["/slam/odom"]):
+            q = odometry_to_planar(deserialize(bm))
+            stamps.append(q.stamp_ns)
+            poses.append(tuple(float(v) for v in q.pose))
+        return stamps, poses  # type: ignore[return-value]
+
+    (sa, pa), (sb, pb) = odom(a), odom(b)
+    if sa != sb:
+        return math.inf, math.inf
+    dpos = max((math.hypot(u[0] - v[0], u[1] - v[1]) for u, v in zip(pa, pb, strict=True)),
+               default=0.0)
+    dyaw = max((abs(math.remainder(u[2] - v[2], 2 * math.pi))
+                for u, v in zip(pa, pb, strict=True)), default=0.0)
+    return dpos, dyaw
+
+
+def bench_compressed(label: str, bag: Path, duration_s: float | None) -> dict[str, object]:
+    """Replay ``bag`` in this process with ``compressed_ekf`` on; the difference of its
+    /slam/odom to the plain in-process replay of :func:`bench_bag` (run before)."""
+    out = OUT_DIR / "offline" / "compressed" / f"{label}.mcap"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    d = run_in_process(bag, out, duration_s=duration_s, compressed=True)
+    dpos, dyaw = odom_difference(OUT_DIR / "offline" / "inproc" / f"{label}.mcap", out)
+    return {**d, "odom_max_dpos_m": dpos, "odom_max_dyaw_rad": dyaw}
+
+
 def run(quick: bool = False, large_duration_s: float | None = LARGE_REPLAY_S) -> SectionResult:
     """The sample bag, the 10-min demo-loop bag and the 1-hour 1000-rod bag (replayed for
     ``large_duration_s`` of bag time, None = all of it; quick: a 2-min bag of that world)."""
@@ -358,6 +396,19 @@ def run(quick: bool = False, large_duration_s: float | None = LARGE_REPLAY_S) ->
             f"{d['wheel_states']} joint states + {d['detections']} scans, "
             f"{d['landmarks']} landmarks at the end; two runs (in-process, executable) "
             f"byte-identical: {d['outputs_byte_identical']}; process = incl. start-up"))
+        if label == "synthetic":
+            continue
+        cd = bench_compressed(label, bag, duration_s)
+        res.details[f"{label}_compressed"] = cd
+        c_cpu = float(cd["x_real_time_per_cpu_s"])  # type: ignore[arg-type]
+        res.rows.append(Row(
+            "offline", f"slam_offline with compressed_ekf on {what}: x real time per CPU-s "
+            "(plain EKF, same run)", f"{c_cpu:.0f}x ({per_cpu:.0f}x)",
+            "" if target is None else f">= {target:.0f}x per CPU-s",
+            None if target is None else c_cpu >= target,
+            f"{cd['landmarks']} landmarks at the end; /slam/odom vs the plain replay: max "
+            f"{float(cd['odom_max_dpos_m']):.1e} m, {float(cd['odom_max_dyaw_rad']):.1e} rad "  # type: ignore[arg-type]
+            "(in-process runs; area 12 m, switch 3 m, reach 9 m)"))
     missed = any(r.ok is False for r in res.rows)
     if missed and not quick:  # where the target is missed: a profile of the tool's loop
         prof = run_in_process(bags[0][1], OUT_DIR / "offline" / "profiled.mcap", profile=True)

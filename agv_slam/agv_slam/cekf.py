@@ -210,6 +210,13 @@ class MapFilter(EkfSlam):
         """
         o, d, n = self._o, self.dim, self._n
         P, x = self._P, self._x
+        ids = np.asarray(active.ids, dtype=np.intp)
+        old = np.flatnonzero(ids >= 0)  # active landmarks already in the full map
+        new = np.flatnonzero(ids < 0)
+        gone = np.setdiff1d(a0_ids, ids[old])  # deleted by the active filter
+        if n - gone.size + new.size > self._cfg.max_landmarks:  # before anything changes
+            raise SlamError("landmark state is full", max_landmarks=self._cfg.max_landmarks,
+                            new_landmarks=int(new.size))
         in_b = np.ones(n, dtype=bool)
         in_b[a0_ids] = False
         b_ids = np.flatnonzero(in_b)
@@ -225,11 +232,8 @@ class MapFilter(EkfSlam):
             buf = self._scratch.reshape(-1)[: d * d].reshape(d, d)
             np.dot(Y.T, Y, out=buf)  # syrk: exactly symmetric
             P[:d, :d] -= buf
-        ids = np.asarray(active.ids, dtype=np.intp)
         xa, Pa = active.x, active.P
         cnt = active.counters()
-        old = np.flatnonzero(ids >= 0)  # active landmarks already in the full map
-        new = np.flatnonzero(ids < 0)
         a_rows = _columns(o, old)
         a_cols = _columns(o, ids[old])
         x[a_cols] = xa[a_rows]
@@ -238,7 +242,6 @@ class MapFilter(EkfSlam):
         P[np.ix_(b_cols, a_cols)] = P_AB[a_rows].T
         for arr, src in zip(self._records(), cnt, strict=True):
             arr[ids[old]] = src[old]
-        gone = np.setdiff1d(a0_ids, ids[old])  # deleted by the active filter
         if gone.size:
             remap = np.full(n, -1, dtype=np.intp)
             keep_lm = np.setdiff1d(np.arange(n), gone)
@@ -251,8 +254,6 @@ class MapFilter(EkfSlam):
             a_cols = _columns(o, ids[old])
         if new.size:
             first = self._n
-            if first + new.size > self._cfg.max_landmarks:
-                raise SlamError("landmark state is full", max_landmarks=self._cfg.max_landmarks)
             while self._cap < first + new.size:
                 self._grow()
             self._n = first + new.size
