@@ -37,6 +37,7 @@ def _columns(offset: int, landmarks: IntArray) -> IntArray:
     return np.concatenate((np.arange(offset, dtype=np.intp),
                            (offset + 2 * lm[:, None] + _PAIR).reshape(-1)))
 
+
 #: The per-landmark visibility records of :class:`EkfSlam`, in this order.
 Counters = tuple[npt.NDArray[np.int64], ...]
 
@@ -188,6 +189,12 @@ class ActiveFilter(EkfSlam):
 
     def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         raise SlamError("the active filter's map is set by its CompressedEkf")
+
+    def take_memory(self, ekf: EkfSlam) -> None:
+        """Take copies of ``ekf``'s tentative landmarks and clutter places (the active
+        filter keeps them for the whole map: they are where the robot is)."""
+        self.tentatives = copy.deepcopy(ekf.tentatives)
+        self._clutter = ekf.clutter_places()
 
 
 class MapFilter(EkfSlam):
@@ -355,8 +362,7 @@ class CompressedEkf:
         """A compressed filter with the state of ``ekf`` (copied)."""
         c = cls(ekf.config, area)
         c._map.copy_from(ekf)
-        c._active.tentatives = copy.deepcopy(ekf.tentatives)
-        c._active._clutter = ekf.clutter_places()
+        c._active.take_memory(ekf)
         c._partition()
         return c
 
