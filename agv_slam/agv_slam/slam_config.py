@@ -132,9 +132,10 @@ class SlamConfig:
     initial_landmark_capacity: int = param(32, "Preallocated landmark slots (grows x2)",
                                            min=1, max=100000, read_only=True)
     compressed_ekf: bool = param(
-        False, "Compressed EKF (exact, Guivant & Nebot): every step on the robot and the "
-        "landmarks within compressed_active_radius_m, the rest of the map brought up to date "
-        "when the robot leaves that area; association runs over the active area only",
+        False, "Mapping mode: a compressed EKF (exact, Guivant & Nebot): every step on the "
+        "robot and the landmarks within compressed_active_radius_m, the rest of the map "
+        "brought up to date when the robot leaves that area; association runs over the "
+        "active area only",
         read_only=True)
     compressed_active_radius_m: float = param(
         12.0, "Active area of the compressed EKF: landmarks within this distance of the robot "
