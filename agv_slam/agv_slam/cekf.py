@@ -55,20 +55,24 @@ class ActiveFilter(EkfSlam):
     With ``S = L Lᵀ`` and ``G = L⁻¹ H Φ`` (Φ before the update), ``w = L⁻¹ ν`` and
     ``Fᵀ = L⁻¹ H P`` (the filter's own whitened terms): ``Φ −= F G``, ``Ψ += Gᵀ G``,
     ``θ += Gᵀ w``. ``ids`` maps each active landmark to its index in the full map
-    (−1: made since the last global update).
+    (−1: made since the last global update). Without B (``tracking`` False: the whole map
+    is active) there is nothing to bring up to date and the products are skipped; Φ then
+    only keeps its shape.
     """
 
     def __init__(self, config: SlamConfig) -> None:
         super().__init__(config)
         self.ids: list[int] = []
+        self.tracking = True
         self.phi = np.eye(self.dim)
         self.psi = np.zeros((self.dim, self.dim))
         self.theta = np.zeros(self.dim)
 
     # --- loading and the accumulators ---------------------------------------------------
-    def load(self, x: FloatArray, P: FloatArray, ids: Iterable[int], counters: Counters) -> None:
+    def load(self, x: FloatArray, P: FloatArray, ids: Iterable[int], counters: Counters,
+             tracking: bool = True) -> None:
         """Make the state (robot + landmarks ``ids`` of the full map) ``x``, ``P``; restart
-        the accumulators."""
+        the accumulators (kept only with ``tracking``: the full map has landmarks in B)."""
         ids = [int(i) for i in ids]
         n = len(ids)
         while self._cap < n:
@@ -84,6 +88,7 @@ class ActiveFilter(EkfSlam):
             arr[:n] = src
         self._n = n
         self.ids = ids
+        self.tracking = tracking
         self.restart()
 
     def restart(self) -> None:
@@ -103,6 +108,8 @@ class ActiveFilter(EkfSlam):
                     w: FloatArray) -> None:
         """Record one update with Jacobian ``H`` on the state columns ``cols`` (``HP`` =
         H P over all columns, ``Linv`` = L⁻¹, ``w`` = L⁻¹ ν, all at the prior)."""
+        if not self.tracking:
+            return
         G = Linv @ (H @ self.phi[cols])
         self.phi -= (Linv @ HP).T @ G
         self.psi += np.dot(G.T, G)
@@ -110,6 +117,9 @@ class ActiveFilter(EkfSlam):
 
     # --- the EkfSlam steps, recorded ----------------------------------------------------
     def predict(self, d_phi_r: float, d_phi_l: float) -> None:
+        if not self.tracking:
+            super().predict(d_phi_r, d_phi_l)
+            return
         if self._o == 3:
             _, a02, a12 = self._predict_plain(self.robot_block(), d_phi_r, d_phi_l)  # type: ignore[arg-type]
             super().predict(d_phi_r, d_phi_l)
@@ -132,8 +142,8 @@ class ActiveFilter(EkfSlam):
         return kept, nis
 
     def update_gated(self, j: int, z: npt.ArrayLike, gate: float) -> tuple[float, bool]:
-        if not 0 <= j < self._n:
-            return super().update_gated(j, z, gate)  # raises
+        if not (self.tracking and 0 <= j < self._n):
+            return super().update_gated(j, z, gate)  # (raises for a bad j)
         zz = np.asarray(z, dtype=float).reshape(2)
         pairs = np.array([[0, j]], dtype=np.intp)
         zhat, HR, HL = self.predicted_observations([j])
@@ -485,7 +495,8 @@ class CompressedEkf:
         sel = np.flatnonzero(d2 <= r * r).astype(np.intp)
         cols = _columns(m.landmark_offset, sel)
         self._active.set_config(self._active_config(m.config, m.n_landmarks - sel.size))
-        self._active.load(m.x[cols], m.P[np.ix_(cols, cols)], sel.tolist(), m.counters(sel))
+        self._active.load(m.x[cols], m.P[np.ix_(cols, cols)], sel.tolist(), m.counters(sel),
+                          tracking=sel.size < m.n_landmarks)
         self._a0 = sel
         self._centre = centre
         self._refresh_b()

@@ -119,6 +119,16 @@ def test_cekf_equals_ekf_variants(overrides: dict[str, object]) -> None:
     assert switches >= 5
 
 
+def test_whole_map_active_skips_the_accumulators() -> None:
+    """With every landmark in A (no B) the accumulators are not kept; the filter is still
+    the plain one, across switches and new landmarks."""
+    cfg, steps = _corridor(300, seed=9)
+    c, e, switches, _ = _run_pair(cfg, steps, AreaConfig(9.0, 3.0, 1000.0))
+    assert switches >= 3 and e.n_landmarks > 10
+    assert not c.active.tracking
+    np.testing.assert_array_equal(c.active.psi, 0.0)
+
+
 def test_merge_inside_the_area_is_recorded() -> None:
     """A fusion of two active landmarks (an update on A only) reaches B exactly."""
     cfg, steps = _corridor(200, seed=7, ghost=False)
