@@ -5,8 +5,9 @@
 # loopback. Run it as `make sample-bag` (which builds first) or directly after `make build`.
 #
 # Differences to bringup/stack.yaml, all in a derived params file:
-#   * record excludes /slam/path (it repeats /slam/odom: up to 2000 poses twice a second) and
-#     /cmd_vel (in no metric; /reference_pose and /tracking_error carry the same ticks), and
+#   * record excludes /slam/path (it repeats /slam/odom: up to 2000 poses twice a second),
+#     /cmd_vel (in no metric; /reference_pose and /tracking_error carry the same ticks) and
+#     /landmarks/shape (the detector's diameters; slam_offline re-detects from /scan), and
 #     writes larger chunks (4 MiB, every 30 s), so the sample stays under 5 MB;
 #   * backstepping_tracker waits start_delay_s = 2 s of sim time after the first pose, so
 #     the recorder has discovered /reference_pose before the AGV moves and the bag holds
@@ -34,7 +35,8 @@ import yaml
 
 doc = yaml.safe_load(open("bringup/stack.yaml", encoding="utf-8"))
 rec = doc["record"]["ros__parameters"]
-rec["exclude_topics"] = [*rec.get("exclude_topics", []), "/slam/path", "/cmd_vel"]
+rec["exclude_topics"] = [*rec.get("exclude_topics", []), "/slam/path", "/cmd_vel",
+                                                "/landmarks/shape"]
 rec["chunk_size_bytes"] = 4 << 20
 rec["flush_period_s"] = 30.0
 doc["backstepping_tracker"]["ros__parameters"]["start_delay_s"] = 2.0

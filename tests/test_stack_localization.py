@@ -56,10 +56,8 @@ def demo_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
 CASES: dict[str, dict[str, Any]] = {
     # initial_* = the trajectory start (the demo plan sets it), trusted
     "start_pose": {},
-    # the position unknown (told the hall's centre), the heading within ~30 deg: the
-    # hall's rods are point-symmetric, the prior picks one of the two mirror poses
-    "relocalized": {"initial_pose_known": False, "initial_x_m": 0.0, "initial_y_m": 0.0,
-                    "initial_yaw_rad": 0.3, "relocalization_prior_sigma_yaw_rad": 0.5},
+    # the pose unknown, no prior: global relocalization from the first scans
+    "relocalized": {"initial_pose_known": False},
 }
 
 

@@ -185,34 +185,43 @@ def _config(**kw: object) -> SlamConfig:
                       **kw)  # type: ignore[arg-type]
 
 
-def asymmetric_hall() -> World:
-    """The default hall with one rod moved 1 m: no longer point-symmetric."""
+def symmetric_hall() -> World:
+    """The default hall with its two symmetry-breaking rods put back: point-symmetric."""
     w = default_world()
     rods = w.rods.copy()
-    rods[0, 0] += 1.0  # (-2, -5) -> (-1, -5)
+    rods[0, :2] = (-2.0, -5.0)   # the mirror of (2, 5)
+    rods[10, :2] = (-8.0, 2.0)   # the mirror of (8, -2)
     return dataclasses.replace(w, rods=rods)
 
 
-def test_the_default_halls_rods_are_point_symmetric_so_rods_alone_stay_ambiguous() -> None:
-    rods = default_world().rod_positions
-    mirrored = -rods  # the hall turned by 180 deg about its centre
-    assert np.max(np.min(np.hypot(*(mirrored[:, None] - rods[None]).transpose(2, 0, 1)),
-                         axis=1)) < 1e-12
-    world = default_world()
+def _max_mirror_gap(rods: np.ndarray) -> float:
+    """How far the rods turned by 180 deg about the hall's centre land from the nearest rod."""
+    mirrored = -rods
+    return float(np.max(np.min(np.hypot(*(mirrored[:, None] - rods[None]).transpose(2, 0, 1)),
+                               axis=1)))
+
+
+def test_the_default_hall_has_no_point_symmetry() -> None:
+    assert _max_mirror_gap(default_world().rod_positions) > 0.9
+    assert _max_mirror_gap(symmetric_hall().rod_positions) < 1e-12
+
+
+def test_a_point_symmetric_hall_stays_ambiguous_from_rods_alone() -> None:
+    world = symmetric_hall()
     results = [_relocalize(world, s, _config(), 100 + i, turn_rad_s=0.8)
                for i, s in enumerate(_random_starts(world, 11))]
-    good, wrong = _report("default hall, no prior", results)
+    good, wrong = _report("point-symmetric hall, no prior", results)
     assert good == 0 and wrong == 0  # never a guess: both twins explain every scan
     assert sum(r[3] == "ambiguous" for r in results) >= 9
 
 
 @pytest.mark.parametrize(("hall", "prior_yaw_sigma", "turn"), [
-    ("asymmetric", 0.0, 0.8),   # unknown start, turning in place
-    ("default", 0.5, 0.8),      # the default hall: heading known within ~30 deg
+    ("default", 0.0, 0.8),     # unknown start, turning in place
+    ("symmetric", 0.5, 0.8),   # a symmetric hall: heading known within ~30 deg resolves it
 ])
 def test_relocalization_from_random_starts_within_5_s(hall: str, prior_yaw_sigma: float,
                                                        turn: float) -> None:
-    world = asymmetric_hall() if hall == "asymmetric" else default_world()
+    world = symmetric_hall() if hall == "symmetric" else default_world()
     starts = _random_starts(world, 7)
     rng = np.random.default_rng(3)
     results = []
@@ -224,4 +233,3 @@ def test_relocalization_from_random_starts_within_5_s(hall: str, prior_yaw_sigma
         results.append(_relocalize(world, s, _config(**kw), 200 + i, turn))
     good, wrong = _report(f"{hall} hall, prior yaw sigma {prior_yaw_sigma}", results)
     assert good >= 9 and wrong == 0
-

@@ -9,7 +9,9 @@
 #
 # Landmarks: 16 metal rods of 5 cm diameter (paper Sec. 3), each 1.5-3 m outside or
 # inside that loop (never closer than 1.2 m to it), at least 2.5 m apart so that data
-# association stays unambiguous. From every point of the loop at least 3 rods are
+# association stays unambiguous. The layout has no symmetry: no rotation of the hall maps
+# the rods onto themselves (two rods, (-1, -5) and (-8, 1), break the 180 deg turn), so a
+# scan's constellation tells where in the hall the AGV stands (global relocalization). From every point of the loop at least 3 rods are
 # within 8 m in the LMS's 180 deg forward field of view and not occluded (checked by
 # agv_hw_sim/test/test_world.py).
 #
@@ -22,7 +24,7 @@ walls:
     closed: true
 rods:
   # outside the loop, 2 m below the bottom straight (y = -3)
-  - [-2.0, -5.0]
+  - [-1.0, -5.0]
   - [1.5, -5.0]
   # outside the bottom corners, 2.3 m from the arcs
   - [6.0, -5.0]
@@ -37,7 +39,7 @@ rods:
   - [2.0, 5.0]
   - [-1.5, 5.0]
   # outside, 2 m left of the left straight (x = -6)
-  - [-8.0, 2.0]
+  - [-8.0, 1.0]
   - [-8.0, -2.5]
   # inside the loop, 1.7-2 m from the straights
   - [-4.3, 0.6]
