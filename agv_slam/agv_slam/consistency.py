@@ -46,6 +46,11 @@ class ConsistencyMonitor:
         self._trace = 0.0
         self._bounds: dict[int, float] = {}
 
+    @property
+    def starved(self) -> bool:
+        """True while match starvation (``lost``) is latched."""
+        return self._starved is not None
+
     def clear(self) -> None:
         self._nis.clear()
         self._late.clear()

@@ -394,13 +394,28 @@ class EkfSlam:
         self.marginalize_landmarks(range(self._n))
         while self._cap < n:
             self._grow()
-        d = 3 + 2 * n
-        self._x[3:d] = lm.reshape(-1)
-        self._P[3:d, :3] = 0.0
-        self._P[:3, 3:d] = 0.0
-        self._P[3:d, 3:d] = 0.5 * (cov + cov.T)
+        o = self._o
+        d = o + 2 * n
+        self._x[o:d] = lm.reshape(-1)
+        self._P[o:d, :o] = 0.0
+        self._P[:o, o:d] = 0.0
+        self._P[o:d, o:d] = 0.5 * (cov + cov.T)
         self._visible[:n] = self._matched[:n] = self._missed[:n] = 0
         self._n = n
+
+    def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        """Put the robot at ``pose`` with 3×3 ``covariance``, uncorrelated with the map and
+        the odometry scales (a relocalization after a kidnap); the map is kept as it is."""
+        p = np.asarray(pose, dtype=float).reshape(3)
+        cov = np.asarray(covariance, dtype=float).reshape(3, 3)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
+            raise SlamError("re-seated pose or covariance is not finite", pose=p.tolist())
+        d = self.dim
+        self._x[:3] = p
+        self._x[2] = wrap_angle(p[2])
+        self._P[:3, :d] = 0.0
+        self._P[:d, :3] = 0.0
+        self._P[:3, :3] = 0.5 * (cov + cov.T)
 
     # --- prediction (Eq. 7-8) ---------------------------------------------------------------
     def motion_jacobians(self, d_phi_r: float, d_phi_l: float

@@ -169,6 +169,11 @@ class SlamConfig:
         5, "Scans that must confirm a relocalized pose before it is taken: the one that found "
         "it, then scans tracked from it that each match >= relocalization_min_matches "
         "landmarks (one that does not drops it)", min=1, max=1000)
+    recover_when_lost: bool = param(
+        True, "Mapping: a filter whose map stopped matching (lost by match starvation) "
+        "relocalizes against its own map from the next scans (relocalization_* parameters) "
+        "and re-seats the robot pose; the map is kept, not updated meanwhile (false: stays "
+        "lost until ~/reset)")
     relocalization_prior_sigma_xy_m: float = param(
         0.0, "Relocalization prior: position within this sigma of initial_x/y_m (0: unknown) "
         "[m]", min=0.0, max=1e6)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -127,6 +127,7 @@ class PipelineStats:
     dropped_pending: int = 0
     estimates_held: int = 0  # wheel-state estimates that waited for an expected detection
     held_superseded: int = 0  # ... of which the next wheel state came first (not published)
+    recoveries: int = 0  # lost mapping filters re-seated by relocalizing on their own map
 
 
 class MapPublishGate:
@@ -211,6 +212,8 @@ class SlamPipeline:
         self._held = False  # the newest wheel state's estimate waits for that detection
         self._superseded: PoseEstimate | None = None  # held, then the next wheel state came
         self._odom = (0.0, 0.0, 0.0)  # dead reckoning at the newest wheel state (odom frame)
+        #: a lost mapping filter's relocalization on its own map (None: not recovering)
+        self._recovery: Localizer | None = None
 
     # --- configuration -----------------------------------------------------------------
     @staticmethod
@@ -534,6 +537,8 @@ class SlamPipeline:
             try:
                 for _ in range(n):
                     self.ekf.predict(d_r, d_l)
+                    if self._recovery is not None:
+                        self._recovery.predict(d_r, d_l)
             except SlamError as exc:
                 self.stats.errors += 1
                 self._warn("prediction_error", str(exc))
@@ -545,6 +550,8 @@ class SlamPipeline:
         allow_new = not (self.config.freeze_map_on_error
                          and self.monitor.health().level >= DiagnosticLevel.ERROR)
         relocalized = self.ekf.relocalizations if isinstance(self.ekf, Localizer) else 0
+        if self._recover(det):
+            return
         try:
             rep = self.ekf.observe(det.z, det.stamp_ns * 1e-9, allow_new=allow_new)
         except SlamError as exc:
@@ -566,6 +573,47 @@ class SlamPipeline:
         if rep.updated or rep.initialized or rep.deleted or rep.merged:
             self.map_version += 1
             self.map_stamp_ns = det.stamp_ns
+
+    def _recover(self, det: _Detection) -> bool:
+        """A mapping filter lost by match starvation (its map no longer matches: a kidnap)
+        relocalizes on its own map instead of updating it: a :class:`Localizer` on the
+        current landmarks (means and joint covariance) without a start pose, predicted with
+        the same wheel increments; once it has confirmed a pose, the robot is re-seated there
+        (uncorrelated with the map) and the monitor cleared. True while recovering."""
+        ekf = self.ekf
+        if not (isinstance(ekf, EkfSlam) and self.config.recover_when_lost):
+            return False
+        if self._recovery is None:
+            if not self.monitor.starved or ekf.n_landmarks < self.config.relocalization_min_matches:
+                return False
+            o = ekf.landmark_offset
+            cfg = replace(self.config, initial_pose_known=False,
+                          relocalization_prior_sigma_xy_m=0.0,
+                          relocalization_prior_sigma_yaw_rad=0.0)
+            the_map = LandmarkMap(ekf.landmarks(), ekf.P[o:, o:].copy(),
+                                  self.config.robot.map_frame)
+            self._recovery = Localizer(cfg, the_map)
+            self._warn("recovering", f"lost: relocalizing on the map's {ekf.n_landmarks} "
+                       "landmarks (the map is not updated meanwhile)")
+        rec = self._recovery
+        try:
+            rec.observe(det.z, det.stamp_ns * 1e-9)
+        except SlamError as exc:
+            self.stats.errors += 1
+            self._warn("update_error", str(exc))
+            return True
+        self.stats.detections_applied += 1
+        if not rec.localized:
+            return True
+        ekf.reseat_robot(rec.pose(), rec.pose_covariance())
+        self._recovery = None
+        self.monitor.clear()
+        self.stats.recoveries += 1
+        self.map_version += 1
+        x, y, th = rec.pose()
+        self._warn("recovered", f"relocalized on the map at ({x:.3f}, {y:.3f}, {th:.3f}); "
+                   "mapping resumes")
+        return True
 
     def _commit(self, w: _Wheel) -> None:
         """Predict the full filter from the committed point to wheel state ``w``."""

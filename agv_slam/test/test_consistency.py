@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agv_msgs_py.conventions import DiagnosticLevel
+from agv_msgs_py.geometry import wrap_angle
 from agv_slam.chi2 import chi2_quantile
 from agv_slam.consistency import ConsistencyMonitor
 from agv_slam.ekf import EkfSlam
@@ -102,19 +103,31 @@ def test_match_starvation_latches_lost_until_cleared() -> None:
     assert mon2.health().level is DiagnosticLevel.OK
 
 
-def _health_over(lap: ev.LapData, cfg: SlamConfig) -> tuple[list[tuple[float, str]], list[int]]:
-    """(time [s], cause) after each wheel state and the map size at each, stamp order."""
+def _run(lap: ev.LapData, cfg: SlamConfig
+         ) -> tuple[list[tuple[float, str]], list[int], np.ndarray, SlamPipeline]:
+    """(time [s], cause) after each wheel state, the map size and the published estimate's
+    position [m] and yaw [rad] errors at each (NaN: held), stamp order; and the pipeline."""
     pipe = SlamPipeline(cfg)
     causes: list[tuple[float, str]] = []
     sizes: list[int] = []
+    errors: list[tuple[float, float]] = []
     j = 0
     for k, t in enumerate(lap.wheel_stamps_ns):
         while j < lap.det_stamps_ns.size and lap.det_stamps_ns[j] <= t:
             pipe.on_landmarks(int(lap.det_stamps_ns[j]), lap.detections[j])
             j += 1
-        pipe.on_wheel_state(int(t), float(lap.left[k]), float(lap.right[k]))
+        est = pipe.on_wheel_state(int(t), float(lap.left[k]), float(lap.right[k]))
         causes.append((1e-9 * float(t), pipe.health().cause))
         sizes.append(pipe.ekf.n_landmarks)
+        errors.append((math.nan, math.nan) if est is None or est.stamp_ns != t else (
+            float(np.hypot(*(est.pose[:2] - lap.true_poses[k, :2]))),
+            abs(wrap_angle(float(est.pose[2] - lap.true_poses[k, 2])))))
+    return causes, sizes, np.array(errors), pipe
+
+
+def _health_over(lap: ev.LapData, cfg: SlamConfig) -> tuple[list[tuple[float, str]], list[int]]:
+    """(time [s], cause) after each wheel state and the map size at each, stamp order."""
+    causes, sizes, _, _ = _run(lap, cfg)
     return causes, sizes
 
 
@@ -124,8 +137,9 @@ def test_a_kidnapped_filter_reports_lost_at_once_and_keeps_its_map(
         kidnap: tuple[float, float, float, float]) -> None:
     """Carried off without its wheels turning (1 m aside, turned 0.5 rad, both): the old map
     stops matching; within 0.4 s (4 detection sets at 10 Hz) the status is ERROR 'lost',
-    before a ghost landmark enters or a real one is deleted, and it stays lost."""
-    cfg = ev.lap_config()
+    before a ghost landmark enters or a real one is deleted, and (recovery off) it stays
+    lost."""
+    cfg = ev.lap_config(recover_when_lost=False)
     causes, sizes = _health_over(ev.synthetic_lap(cfg, np.random.default_rng(3), duration_s=30.0,
                                                   kidnap=kidnap), cfg)
     t_lost = next(t for t, cause in causes if cause == "lost")
@@ -141,3 +155,39 @@ def test_nominal_laps_never_starve(seed: int) -> None:
     causes, sizes = _health_over(ev.synthetic_lap(cfg, np.random.default_rng(seed),
                                                   duration_s=30.0), cfg)
     assert {cause for _, cause in causes} == {""} and sizes[-1] >= 10
+
+
+@pytest.mark.parametrize("kidnap", [(20.0, 1.0, 0.0, 0.0), (20.0, 0.0, 0.0, 0.5),
+                                    (20.0, -2.0, 1.5, 2.0)])
+def test_a_kidnapped_filter_relocalizes_on_its_own_map_and_resumes(
+        kidnap: tuple[float, float, float, float]) -> None:
+    """The same kidnaps with recovery on (the default): lost within 0.4 s, then re-seated by
+    a relocalization on its own map within 2 s: the pose back within 5 cm of the truth, the
+    status OK again, the map unchanged through the episode, and what it maps afterwards
+    lands on the rods."""
+    cfg = ev.lap_config()
+    lap = ev.synthetic_lap(cfg, np.random.default_rng(3), duration_s=30.0, kidnap=kidnap)
+    causes, sizes, errors, pipe = _run(lap, cfg)
+    t = np.array([c[0] for c in causes])
+    lost = np.array([c[1] == "lost" for c in causes])
+    t_lost = float(t[np.argmax(lost)])
+    t_back = float(t[np.argmax(~lost & (t > t_lost))])
+    print(f"\nkidnap {kidnap[1:]}: lost after {t_lost - kidnap[0]:.2f} s, re-seated "
+          f"{t_back - t_lost:.2f} s later; then error max "
+          f"{1e3 * np.nanmax(errors[t >= t_back, 0]):.1f} mm")
+    assert kidnap[0] < t_lost <= kidnap[0] + 0.4
+    assert t_lost < t_back <= t_lost + 2.0
+    assert pipe.stats.recoveries == 1 and not lost[t > t_back].any()
+    assert np.nanmax(errors[t >= t_back, 0]) < 0.05
+    assert np.nanmax(errors[t >= t_back, 1]) < math.radians(1.0)
+    kidnapped = errors[(t >= kidnap[0]) & (t < t_lost)]
+    assert np.nanmin(np.maximum(kidnapped[:, 0] / 0.4, kidnapped[:, 1] / 0.4)) > 1.0  # real
+    at = np.argmax(t >= kidnap[0])
+    sizes_a = np.array(sizes)
+    assert set(sizes_a[(t >= kidnap[0]) & (t <= t_back)]) == {sizes[at - 1]}
+    # mapping resumed on the right pose: every landmark on its own rod, within 5 cm
+    d = np.hypot(*(pipe.ekf.landmarks()[:, None] - lap.rods[None]).transpose(2, 0, 1))
+    nearest = np.argmin(d, axis=1)
+    assert np.max(np.min(d, axis=1)) < 0.05 and len(set(nearest)) == len(nearest)
+    assert sizes[-1] >= sizes[at - 1]
+    assert np.allclose(pipe.ekf.P, pipe.ekf.P.T) and np.linalg.eigvalsh(pipe.ekf.P).min() > -1e-12
