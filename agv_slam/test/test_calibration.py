@@ -219,3 +219,21 @@ def test_pipeline_publishes_with_the_calibrated_geometry() -> None:
     # the commit went through EkfSlam.predict with the same increments: same bits
     assert pipe.committed_stamp_ns == 29 * step_ns
     assert np.array_equal(pipe.ekf.pose(), pose_head)
+
+
+def test_a_loaded_map_sits_after_the_scale_states_and_a_reseat_keeps_them() -> None:
+    ekf = EkfSlam(SlamConfig(calibrate_odometry=True))
+    o = ekf.landmark_offset
+    assert o == 6
+    lm = np.array([[1.0, 2.0], [3.0, -1.0]])
+    cov = np.diag([1e-4, 2e-4, 3e-4, 4e-4])
+    ekf.set_map(lm, cov)
+    assert np.array_equal(ekf.odometry_scales(), np.ones(3))
+    assert np.array_equal(ekf.landmarks(), lm) and np.array_equal(ekf.P[o:, o:], cov)
+    assert np.all(ekf.P[:o, o:] == 0.0)
+    scales_cov = ekf.P[3:6, 3:6].copy()
+    ekf.reseat_robot((5.0, 1.0, 4.0), np.diag([0.01, 0.02, 0.03]))
+    assert np.allclose(ekf.pose(), (5.0, 1.0, 4.0 - 2 * math.pi))
+    assert np.array_equal(ekf.P[:3, :3], np.diag([0.01, 0.02, 0.03]))
+    assert np.all(ekf.P[:3, 3:] == 0.0) and np.all(ekf.P[3:, :3] == 0.0)
+    assert np.array_equal(ekf.P[3:6, 3:6], scales_cov) and np.array_equal(ekf.P[o:, o:], cov)
