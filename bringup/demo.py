@@ -187,7 +187,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                  epilog=__doc__.split("\n\n", 2)[2])
     ap.add_argument("--profile", choices=sorted(profiles.PROFILES), default="default",
                     help="; ".join(f"{p.name}: {p.description}"
-                                   for p in profiles.PROFILES.values()))
+                                   for p in profiles.PROFILES.values()).replace("%", "%%"))
     ap.add_argument("--trajectory", default=None,
                     help="line | circle | figure_eight | rounded_rectangle | waypoints "
                          "(default: the params file's, the demo loop)")

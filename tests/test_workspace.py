@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("agv_msgs_py", "agv_hw_sim", "agv_slam", "agv_control")
 EXECUTABLES = {
     "agv_hw_sim": ("agv_sim", "record", "play"),
-    "agv_slam": ("landmark_detector", "ekf_slam", "slam_offline"),
+    "agv_slam": ("landmark_detector", "ekf_slam", "slam_offline", "mrclam_to_mcap"),
     "agv_control": ("backstepping_tracker",),
     "agv_msgs_py": ("ros2_run",),
 }
@@ -88,3 +88,19 @@ def test_ros2_run_helper_reports_unknown_executable(colcon_prefix: Path) -> None
     assert res.returncode == 1
     assert "no executable 'nope' in package 'agv_hw_sim'" in res.stderr
     assert "agv_sim" in res.stderr
+
+
+SCRIPTS = ("bringup/demo.py", "bringup/report.py", "bringup/param_reference.py",
+           "bench/eval_real.py", "bench/soak.py", "bench/run_all.py", "bench/mrclam_stats.py",
+           "bench/detector_clutter.py")
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_repo_scripts_answer_help(script: str) -> None:
+    """Every command-line script of the repo prints its usage (argparse %-formats help
+    strings: a literal '%', as in the hard profile's description, must be doubled)."""
+    res = subprocess.run([sys.executable, str(REPO / script), "--help"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.startswith("usage:")
