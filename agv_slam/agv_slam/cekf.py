@@ -463,6 +463,14 @@ class CompressedEkf:
         self._dirty = False
         self._partition()
 
+    def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        """:meth:`EkfSlam.reseat_robot` (after a global update), then a new area around
+        the re-seated robot."""
+        if self._dirty:
+            self.global_update()
+        self._map.reseat_robot(pose, covariance)
+        self.switch()
+
     def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """:meth:`EkfSlam.set_map` (the robot kept, the area chosen anew)."""
         if self._dirty:

@@ -587,7 +587,7 @@ class SlamPipeline:
         the same wheel increments; once it has confirmed a pose, the robot is re-seated there
         (uncorrelated with the map) and the monitor cleared. True while recovering."""
         ekf = self.ekf
-        if not (isinstance(ekf, EkfSlam) and self.config.recover_when_lost):
+        if not (isinstance(ekf, EkfSlam | CompressedEkf) and self.config.recover_when_lost):
             return False
         if self._recovery is None:
             if not self.monitor.starved or ekf.n_landmarks < self.config.relocalization_min_matches:

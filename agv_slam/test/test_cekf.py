@@ -287,3 +287,21 @@ def test_pipeline_opt_in_equals_plain_on_a_lap() -> None:
     np.testing.assert_allclose(comp.landmarks, plain.landmarks, rtol=0, atol=1e-9)
     np.testing.assert_allclose(comp.landmark_covariances, plain.landmark_covariances,
                                rtol=0, atol=1e-12)
+
+
+def test_reseat_robot_as_the_plain_filter() -> None:
+    cfg, steps = _corridor(300, seed=6, ghost=False)
+    e = EkfSlam(cfg)
+    c = CompressedEkf(cfg, AreaConfig(9.0, 1.0, 10.0))
+    for k, st in enumerate(steps):
+        for f in (e, c):
+            f.predict(st.d_r, st.d_l)
+            f.observe(st.z, 0.1 * k)
+    pose, cov = np.array([1.0, -0.5, 0.3]), np.diag([0.04, 0.04, 0.01])
+    switches = c.switches
+    e.reseat_robot(pose, cov)
+    c.reseat_robot(pose, cov)
+    assert c.switches == switches + 1  # a new area around the re-seated robot
+    assert 0 < c.active.n_landmarks < c.n_landmarks
+    np.testing.assert_array_equal(c.pose(), e.pose())
+    _assert_same(c, e)
