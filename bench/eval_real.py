@@ -113,14 +113,14 @@ def evaluate_robot(robot: int, dataset: Path, params_file: Path, out_dir: Path,
     """Convert one robot, run slam_offline on it and compare with the Vicon truth."""
     from agv_msgs_py.conventions import TOPIC_GROUND_TRUTH, TOPIC_SLAM_LANDMARKS, TOPIC_SLAM_ODOM
     from agv_slam.mrclam import dead_reckoning
-    from agv_slam.mrclam_convert import TOPIC_LANDMARKS_TRUTH, convert, slam_config
+    from agv_slam.mrclam_convert import TOPIC_LANDMARKS_TRUTH, bag_config, convert
     from agv_slam.offline import load_configs, replay
 
     out_dir.mkdir(parents=True, exist_ok=True)
     bag = out_dir / f"robot{robot}.mcap"
     slam_bag = out_dir / f"robot{robot}_slam.mcap"
     c0 = time.process_time()
-    rec, counts = convert(dataset, robot, bag, slam_config(params_file), start_s, duration_s)
+    rec, counts = convert(dataset, robot, bag, bag_config(params_file), start_s, duration_s)
     convert_cpu = time.process_time() - c0
     slam_cfg, det_cfg = load_configs(str(params_file))
     res = replay(str(bag), str(slam_bag), slam_cfg, det_cfg, landmarks="bag")

@@ -4,7 +4,8 @@
         [--start-s S] [--duration-s D]
 
 Writes ``/joint_states`` (the wheels of a virtual diff-drive whose r and 2s are the
-``ekf_slam`` section's ``wheel_radius_m`` / ``wheel_separation_m``), ``/landmarks``
+``ekf_slam`` section's ``wheel_radius_m`` / ``wheel_separation_m``, or the
+``mrclam_to_mcap`` section's where it has them), ``/landmarks``
 (PoseArray per camera frame in the ``laser_frame`` of that section, barcodes dropped),
 ``/ground_truth`` (Odometry, Vicon) and ``/ground_truth/landmarks`` (PoseArray of the
 Vicon landmark positions, once, latched) with :class:`agv_msgs_py.mcap_io.McapWriter`;
@@ -69,6 +70,16 @@ def slam_config(params_file: str | Path | None) -> SlamConfig:
     """The ``ekf_slam`` section of ``params_file`` (the shipped mrclam.yaml if None)."""
     path = str(params_file) if params_file is not None else str(installed_params())
     return config_from_mapping(SlamConfig, load_ros_parameters(path, "ekf_slam"))
+
+
+def bag_config(params_file: str | Path | None) -> SlamConfig:
+    """What the bag is written with: :func:`slam_config` with the ``mrclam_to_mcap``
+    section's parameters on top (``robot.wheel_radius_m`` / ``robot.wheel_separation_m`` of
+    the virtual drive, when the SLAM is given a calibrated geometry that differs from it)."""
+    path = str(params_file) if params_file is not None else str(installed_params())
+    params = load_ros_parameters(path, "ekf_slam")
+    params.update(load_ros_parameters(path, PROG))
+    return config_from_mapping(SlamConfig, params)
 
 
 def installed_params() -> Path:
@@ -140,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=None, help="keep this much [s]")
     args = ap.parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
-        cfg = slam_config(args.params_file)
+        cfg = bag_config(args.params_file)
     except (ConfigError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_PARAMETER

@@ -15,7 +15,13 @@ from agv_msgs_py.conversions import odometry_to_planar, wheel_state
 from agv_msgs_py.mcap_io import deserialize, read_messages
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam import mrclam as mc
-from agv_slam.mrclam_convert import TOPIC_LANDMARKS_TRUTH, convert, main, slam_config
+from agv_slam.mrclam_convert import (
+    TOPIC_LANDMARKS_TRUTH,
+    bag_config,
+    convert,
+    main,
+    slam_config,
+)
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 
@@ -187,6 +193,30 @@ def test_pipeline_on_the_bag_is_the_dead_reckoning(tmp_path: Path) -> None:
         poses.append(est.pose)
     np.testing.assert_allclose(poses, mc.dead_reckoning(rec.odom_stamps_ns, rec.v_m_s,
                                                         rec.w_rad_s), rtol=0, atol=1e-12)
+
+
+def test_calibrated_slam_geometry_scales_the_virtual_drive(tmp_path: Path) -> None:
+    """The bag is written with the ``mrclam_to_mcap`` section's geometry, the SLAM given its
+    own: wheels 0.9 of the radius and a half track 1.2 times as wide make the SLAM's dead
+    reckoning roll 0.9 and turn 0.9 / 1.2 = 0.75 of what (v, omega) commands."""
+    params = tmp_path / "p.yaml"
+    params.write_text(
+        "mrclam_to_mcap:\n  ros__parameters:\n    robot:\n      wheel_radius_m: 0.05\n"
+        "      wheel_separation_m: 1.0\n"
+        "ekf_slam:\n  ros__parameters:\n    detection_latency_s: 0.0\n    robot:\n"
+        "      wheel_radius_m: 0.045\n      wheel_separation_m: 1.2\n", encoding="utf-8")
+    bag_cfg, cfg = bag_config(params), slam_config(params)
+    assert (bag_cfg.robot.wheel_radius_m, bag_cfg.robot.wheel_separation_m) == (0.05, 1.0)
+    assert (cfg.robot.wheel_radius_m, cfg.robot.wheel_separation_m) == (0.045, 1.2)
+    assert bag_cfg.detection_latency_s == cfg.detection_latency_s == 0.0  # the rest shared
+    rec, _ = convert(_dataset(tmp_path), 1, tmp_path / "r.mcap", bag_cfg)
+    pipe = SlamPipeline(cfg)
+    poses = []
+    for bm in read_messages(tmp_path / "r.mcap", topics=["/joint_states"]):
+        ws = wheel_state(deserialize(bm), cfg.robot.left_wheel_joint, cfg.robot.right_wheel_joint)
+        poses.append(pipe.on_wheel_state(ws.stamp_ns, ws.left_position, ws.right_position).pose)
+    scaled = mc.dead_reckoning(rec.odom_stamps_ns, 0.9 * rec.v_m_s, 0.75 * rec.w_rad_s)
+    np.testing.assert_allclose(poses, scaled, rtol=0, atol=1e-12)
 
 
 def test_bad_files_raise_mrclam_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]
