@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Odometry
 
 from agv_msgs_py import conventions as cv
-from agv_msgs_py.conversions import landmark_array_to_points, odometry_to_planar
+from agv_msgs_py.conversions import landmark_array_to_points, odometry_to_planar, stamp_to_ns
 from agv_msgs_py.mcap_io import bag_summary, deserialize, read_messages
 from bringup import supervisor as sv
 
@@ -31,15 +31,19 @@ PLAYED = [cv.TOPIC_CLOCK, cv.TOPIC_SCAN, cv.TOPIC_JOINT_STATES]
 START_TIMEOUT_S = 60.0
 
 
-def recorded(bag: Path) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray]:
-    """Recorded /slam/odom poses by stamp [ns], the last /slam/landmarks, the first true pose."""
+def recorded(bag: Path) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray, set[int]]:
+    """Recorded /slam/odom poses by stamp [ns], the last /slam/landmarks, the first true pose,
+    the /scan stamps [ns]."""
     odom: dict[int, np.ndarray] = {}
     landmarks = np.zeros((0, 2))
     first_truth = None
-    topics = [cv.TOPIC_SLAM_ODOM, cv.TOPIC_SLAM_LANDMARKS, cv.TOPIC_GROUND_TRUTH]
+    scans: set[int] = set()
+    topics = [cv.TOPIC_SLAM_ODOM, cv.TOPIC_SLAM_LANDMARKS, cv.TOPIC_GROUND_TRUTH, cv.TOPIC_SCAN]
     for bm in read_messages(bag, topics):
         msg = deserialize(bm)
-        if bm.topic == cv.TOPIC_SLAM_ODOM:
+        if bm.topic == cv.TOPIC_SCAN:
+            scans.add(stamp_to_ns(msg.header.stamp))
+        elif bm.topic == cv.TOPIC_SLAM_ODOM:
             o = odometry_to_planar(msg)
             odom[o.stamp_ns] = o.pose
         elif bm.topic == cv.TOPIC_SLAM_LANDMARKS:
@@ -47,7 +51,7 @@ def recorded(bag: Path) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray]:
         elif first_truth is None:
             first_truth = odometry_to_planar(msg).pose
     assert first_truth is not None, f"{bag}: no /ground_truth"
-    return odom, landmarks, first_truth
+    return odom, landmarks, first_truth, scans
 
 
 def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
@@ -55,7 +59,7 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
     assert BAG.is_file(), f"{BAG} is missing: make it with `make sample-bag`"
     summary = bag_summary(BAG)
     assert set(PLAYED) <= set(summary["topics"])
-    rec_odom, rec_landmarks, start = recorded(BAG)
+    rec_odom, rec_landmarks, start, scan_stamps = recorded(BAG)
     assert len(rec_odom) > 1000 and len(rec_landmarks) >= 10
     last_stamp = max(rec_odom)
 
@@ -95,6 +99,14 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
         replayed[o.stamp_ns] = o.pose
     common = sorted(set(rec_odom) & set(replayed))
     coverage = len(common) / len(rec_odom)
+    # A joint state sharing a scan's stamp has its estimate held for that scan's detection
+    # and dropped if the next joint state comes first (one /slam/odom per stamp): how many
+    # depends on the detector's latency against a joint-state period at this replay rate.
+    # The others are published at once and must all come back.
+    plain = [t for t in rec_odom if t not in scan_stamps]
+    plain_coverage = sum(t in replayed for t in plain) / len(plain)
+    held = len(rec_odom) - len(plain)
+    held_back = sum(t in replayed for t in rec_odom if t in scan_stamps)
     d = np.array([rec_odom[t] - replayed[t] for t in common])
     pos = np.hypot(d[:, 0], d[:, 1])
     yaw = np.abs((d[:, 2] + math.pi) % (2 * math.pi) - math.pi)
@@ -106,12 +118,14 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
     rods = np.asarray(default_world().rod_positions)
     on_rod = np.min(np.linalg.norm(rec_landmarks[:, None] - rods[None], axis=2), axis=1) < 0.1
     print(f"\nreplay at {RATE:g}x: {len(common)} of {len(rec_odom)} recorded /slam/odom matched "
-          f"by stamp ({100 * coverage:.1f} %); |diff| RMSE {1e3 * np.sqrt(np.mean(pos**2)):.2f} "
+          f"by stamp ({100 * coverage:.1f} %: {100 * plain_coverage:.1f} % of the {len(plain)} "
+          f"at stamps without a scan, {held_back} of the {held} held for a scan); |diff| RMSE {1e3 * np.sqrt(np.mean(pos**2)):.2f} "
           f"mm, max {1e3 * pos.max():.2f} mm, yaw max {math.degrees(yaw.max()):.3f} deg; "
           f"landmarks {len(new_map)} replayed vs {len(rec_landmarks)} recorded ({on_rod.sum()} "
           f"on rods), max {1e3 * lm_err[on_rod].max():.2f} mm on rods, all [mm]: "
           f"{np.round(1e3 * lm_err, 1).tolist()}\nekf_slam log tail:\n{logs['ekf_slam']}")
-    assert coverage >= 0.95
+    assert plain_coverage >= 0.99
+    assert coverage >= 0.8  # the held ones: most come back (released by their detection)
     assert pos.max() <= TOLERANCE_M
     assert yaw.max() <= 0.01
     assert on_rod.sum() >= 14 and lm_err[on_rod].max() <= TOLERANCE_M
