@@ -375,6 +375,14 @@ def bench_size_default_threads(n: int, quick: bool) -> dict[str, object]:
     return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
 
 
+
+def scan_target(n: int, cpu_median_us: object) -> tuple[str, bool | None]:
+    """The per-scan target of size ``n`` (if it has one) and whether a CPU median meets it."""
+    if n not in TARGET_SCAN_US:
+        return "", None
+    return (f"<= {TARGET_SCAN_US[n] / 1000:g} ms",
+            float(cpu_median_us) <= TARGET_SCAN_US[n])  # type: ignore[arg-type]
+
 def run(quick: bool = False) -> SectionResult:
     t_start = time.perf_counter()
     res = SectionResult("ekf")
@@ -387,10 +395,7 @@ def run(quick: bool = False) -> SectionResult:
         res.details["n200_default_blas_threads"] = bench_size_default_threads(200, quick)
     for d in per_n:
         n = int(d["n"])  # type: ignore[call-overload]
-        target, ok = "", None
-        if n in TARGET_SCAN_US:
-            target = f"<= {TARGET_SCAN_US[n] / 1000:g} ms"
-            ok = float(d["observe_cpu_median_us"]) <= TARGET_SCAN_US[n]  # type: ignore[arg-type]
+        target, ok = scan_target(n, d["observe_cpu_median_us"])
         res.rows.append(Row(
             "ekf", f"n={n}: per scan, predict + observe({N_OBS}) incl. association, CPU / wall",
             f"{fmt_us(d['observe_cpu_median_us'])} / {fmt_us(d['observe_median_us'])}",  # type: ignore[arg-type]
@@ -400,10 +405,7 @@ def run(quick: bool = False) -> SectionResult:
             f"{d['observe_mean_matched']:.1f} matched, P {fmt_bytes(d['P_bytes'])}"))  # type: ignore[arg-type]
     for d in per_n:
         n = int(d["n"])  # type: ignore[call-overload]
-        target, ok = "", None
-        if n in TARGET_SCAN_US:
-            target = f"<= {TARGET_SCAN_US[n] / 1000:g} ms"
-            ok = float(d["cekf_scan_cpu_median_us"]) <= TARGET_SCAN_US[n]  # type: ignore[arg-type]
+        target, ok = scan_target(n, d["cekf_scan_cpu_median_us"])
         res.rows.append(Row(
             "ekf", f"n={n}: compressed EKF per scan, predict + observe({N_OBS}) in an area "
             "(median), association over the active area only, CPU / wall",
