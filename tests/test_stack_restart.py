@@ -5,6 +5,7 @@ Design notes: ``docs/design.md`` (tests/test_stack_restart.py).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -61,7 +62,14 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
                             "--domain-id", str(ros_domain)])
     stack = sv.load_stack(sv.DEFAULT_PARAMS_FILE)
     plan = demo.make_plan(args, stack)
-    specs = [s for s in plan.specs if s.name != "record"]
+    # The restarted ekf_slam anchors a new map at the initial pose, the trajectory's start,
+    # while the tracker's reference is paused ~5 s into it: the re-join window reaches 2 s
+    # back (RESYNC_BACK_S), whose point lies 0.5-0.8 m from the start depending on when the
+    # AGV reached cruise speed. The off-path limit is widened so the test checks the pickup,
+    # not where within that range the kill happened.
+    specs = [dataclasses.replace(s, params={**s.params, "max_rejoin_offset_m": 1.5})
+             if s.name == "backstepping_tracker" else s
+             for s in plan.specs if s.name != "record"]
     ekf_spec = next(s for s in specs if s.name == "ekf_slam")
     tracker = stack["backstepping_tracker"]
     pose_timeout_s, period_s = float(tracker["pose_timeout_s"]), 1.0 / float(tracker["rate_hz"])

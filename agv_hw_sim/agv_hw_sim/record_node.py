@@ -95,10 +95,15 @@ class RecordNode(Node):
             self._warn.warn("unknown_type", f"not recording {topic}: {exc}")
             return
         offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+        if not offered:
+            # Known only from a subscriber so far (or its publisher's endpoint is not
+            # discovered yet): nothing to record, and the durability to ask for is unknown
+            # (volatile would miss a latched message). The next discovery tick retries.
+            return
         qos = subscription_qos(topic, offered)
         try:
             self._writer.add_topic(topic, type_name,
-                                   qos_profiles_yaml(offered or [qos_for_topic(topic)]))
+                                   qos_profiles_yaml(offered))
         except McapError as exc:
             self._skipped.add(topic)
             self._warn.warn("add_topic", f"not recording {topic}: {exc}")
