@@ -61,6 +61,16 @@ def _corridor(n_steps: int, seed: int, ghost: bool = True) -> tuple[SlamConfig, 
     return cfg, steps
 
 
+def _mapped(n_steps: int, seed: int) -> tuple[SlamConfig, EkfSlam]:
+    """A plain filter run along a ghost-free corridor of ``n_steps``."""
+    cfg, steps = _corridor(n_steps, seed, ghost=False)
+    e = EkfSlam(cfg)
+    for k, st in enumerate(steps):
+        e.predict(st.d_r, st.d_l)
+        e.observe(st.z, 0.1 * k)
+    return cfg, e
+
+
 def _assert_same(c: CompressedEkf, e: EkfSlam, tol: float = 1e-9) -> None:
     assert c.n_landmarks == e.n_landmarks
     x, P = c.x, c.P
@@ -131,11 +141,7 @@ def test_whole_map_active_skips_the_accumulators() -> None:
 
 def test_merge_inside_the_area_is_recorded() -> None:
     """A fusion of two active landmarks (an update on A only) reaches B exactly."""
-    cfg, steps = _corridor(200, seed=7, ghost=False)
-    e = EkfSlam(cfg)
-    for k, st in enumerate(steps):
-        e.predict(st.d_r, st.d_l)
-        e.observe(st.z, 0.1 * k)
+    cfg, e = _mapped(200, seed=7)
     c = CompressedEkf.from_filter(e, AreaConfig(5.0, 1.0, 6.0))
     assert 0 < c.active.n_landmarks < e.n_landmarks
     a, b = c.active.ids[0], c.active.ids[1]
@@ -228,11 +234,7 @@ def test_switch_rule_distance_and_reach() -> None:
 
 
 def test_from_filter_copies() -> None:
-    cfg, steps = _corridor(60, seed=1, ghost=False)
-    e = EkfSlam(cfg)
-    for k, st in enumerate(steps):
-        e.predict(st.d_r, st.d_l)
-        e.observe(st.z, 0.1 * k)
+    cfg, e = _mapped(60, seed=1)
     before = copy.deepcopy(e)
     c = CompressedEkf.from_filter(e)
     c.predict(0.2, 0.2)
