@@ -371,13 +371,7 @@ class EkfSlam:
         if covariance is None:
             covariance = np.diag([c.initial_sigma_xy_m ** 2, c.initial_sigma_xy_m ** 2,
                                   c.initial_sigma_yaw_rad ** 2])
-        p = np.asarray(pose, dtype=float).reshape(3)
-        cov = np.asarray(covariance, dtype=float).reshape(3, 3)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
-            raise SlamError("initial pose or covariance is not finite", pose=p.tolist())
-        self._x[:3] = p
-        self._x[2] = wrap_angle(p[2])
-        self._P[:3, :3] = 0.5 * (cov + cov.T)
+        self._place_robot(pose, covariance, "initial")
         if self._o == CALIBRATED_STATES:
             self._x[3:6] = 1.0
             self._P[3:6, 3:6] = c.calibration_initial_sigma ** 2 * np.eye(3)
@@ -406,10 +400,15 @@ class EkfSlam:
     def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """Put the robot at ``pose`` with 3×3 ``covariance``, uncorrelated with the map and
         the odometry scales (a relocalization after a kidnap); the map is kept as it is."""
+        self._place_robot(pose, covariance, "re-seated")
+
+    def _place_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike, what: str) -> None:
+        """Robot state := ``pose`` (yaw wrapped), its block := ``covariance`` (symmetrized),
+        its cross-covariances := 0."""
         p = np.asarray(pose, dtype=float).reshape(3)
         cov = np.asarray(covariance, dtype=float).reshape(3, 3)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
-            raise SlamError("re-seated pose or covariance is not finite", pose=p.tolist())
+            raise SlamError(f"{what} pose or covariance is not finite", pose=p.tolist())
         d = self.dim
         self._x[:3] = p
         self._x[2] = wrap_angle(p[2])
