@@ -592,13 +592,12 @@ class SlamPipeline:
         if self._recovery is None:
             if not self.monitor.starved or ekf.n_landmarks < self.config.relocalization_min_matches:
                 return False
-            o = ekf.landmark_offset
             cfg = replace(self.config, initial_pose_known=False,
                           relocalization_prior_sigma_xy_m=0.0,
                           relocalization_prior_sigma_yaw_rad=0.0)
-            the_map = LandmarkMap(ekf.landmarks(), ekf.P[o:, o:].copy(),
-                                  self.config.robot.map_frame)
-            self._recovery = Localizer(cfg, the_map)
+            # the map as it would be saved; the filter's landmark block is not updated
+            # while recovering, so the covariance may stay a view of it
+            self._recovery = Localizer(cfg, self.current_map())
             self._warn("recovering", f"lost: relocalizing on the map's {ekf.n_landmarks} "
                        "landmarks (the map is not updated meanwhile)")
         rec = self._recovery
