@@ -9,7 +9,7 @@ and EKF hop latencies, the sim time advanced (achieved real-time factor), SLAM e
 tracker's |e|, the *true* |e| (/ground_truth vs /reference_pose) while the AGV moves, the map
 against the rods, and /tracker/status and /slam/status. At the end it counts warnings per
 cause from the logs and judges the run: ``--expect track`` (the machine keeps up: |e| <= 10
-cm, SLAM <= 3 cm, map = the rods, no safety stop, no unexpected warning) or ``--expect safe``
+cm, SLAM <= 3 cm, map = every rod passed, no safety stop, no unexpected warning) or ``--expect safe``
 (over capacity: the AGV never moves more than 0.3 m from its reference, the map stays clean,
 the stack reports ``[overload]``). Safety deadlines (``pose_timeout_s``, ``cmd_timeout_s``)
 stay as in the stack at any rate; only the EKF's buffering horizon ``detection_latency_s``
@@ -68,6 +68,13 @@ TRACK_ERROR_M = 0.10
 TRACK_SLAM_ERROR_M = 0.03
 #: Ground truth kept to compare references that arrive late [ns of stamps].
 GT_HISTORY_NS = 10_000_000_000
+#: A rod counts as passed when it was in view (within PASS_RANGE_M, in the FOV, not occluded)
+#: at a true pose at least PASS_MARGIN_S of sim time before the run ended: the map must hold
+#: it then (a tentative needs 3 sightings, 0.15 s of 20 Hz scans). The closed-loop test's rule.
+PASS_RANGE_M = 8.0
+PASS_MARGIN_S = 2.0
+#: Sim time between the true poses kept for that [s].
+PATH_SAMPLE_S = 0.1
 #: The true pose moves faster than this: the AGV is moving [m/s].
 MOVING_SPEED_M_S = 0.02
 #: The highest real-time factor the 2-core machine sustains with the whole stack and the
@@ -91,6 +98,12 @@ def odometry_xy(data: bytes) -> tuple[float, float]:
     """pose.pose.position (x, y) of a serialized nav_msgs/Odometry."""
     x, y = doubles_after_header(data, 2, strings=1)
     return x, y
+
+
+def odometry_pose(data: bytes) -> tuple[float, float, float]:
+    """pose.pose (x, y, yaw) of a serialized planar nav_msgs/Odometry."""
+    x, y, _, _, _, qz, qw = doubles_after_header(data, 7, strings=1)
+    return x, y, 2.0 * math.atan2(qz, qw)
 
 
 def odometry_speed(data: bytes) -> float:
@@ -161,6 +174,7 @@ class Sampler:
         self.scan_t: dict[int, float] = {}
         self.js_t: dict[int, float] = {}
         self.gt: dict[int, tuple[float, float]] = {}
+        self.path: list[tuple[int, float, float, float]] = []  # true (stamp, x, y, yaw)
         self._gt_hist: deque[tuple[int, float, float, float]] = deque()  # stamp, x, y, speed
         self._refs: list[tuple[int, float, float]] = []  # (stamp, x, y) not yet compared
         self.true_err: list[float] = []  # |reference − true position| at reference stamps
@@ -213,6 +227,8 @@ class Sampler:
         xy = odometry_xy(data)
         speed = odometry_speed(data)
         with self.lock:
+            if not self.path or s - self.path[-1][0] >= PATH_SAMPLE_S * 1e9:
+                self.path.append((s, *odometry_pose(data)))
             self.gt[s] = xy
             self._prune(self.gt, s)
             self._compare_references((s, xy[0], xy[1], speed))
@@ -457,7 +473,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     params_file = Path(args.params_file).resolve()
     stack = sv.load_stack(params_file)
     world_file = stack.get("agv_sim", {}).get("world_file") or ""
-    rods = (load_world(world_file) if world_file else default_world()).rod_positions
+    world = load_world(world_file) if world_file else default_world()
+    rods = world.rod_positions
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "soak.mcap"
@@ -537,6 +554,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     report["statuses"] = sampler.statuses
     report["trajectory_time_s"] = sampler.trajectory_time_s
     report["worst_map"] = sampler.worst_map
+    report["rods_passed"] = rods_passed(sampler.path, world, params_file)
     if bag.exists():
         try:
             report["bag"] = chunk_stats(bag)
@@ -545,6 +563,24 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if not args.keep_bag:
             bag.unlink()
     return report
+
+
+def rods_passed(path: list[tuple[int, float, float, float]], world: Any, params_file: Path
+                ) -> int:
+    """How many rods the AGV passed (``PASS_RANGE_M``, ``PASS_MARGIN_S``) on its true path."""
+    from bringup import metrics as mt
+    from bringup.report import SensorSetup
+
+    if not path:
+        return 0
+    end_ns = path[-1][0] - int(PASS_MARGIN_S * 1e9)
+    poses = np.array([p[1:] for p in path if p[0] <= end_ns]).reshape(-1, 3)
+    sensor = SensorSetup.from_params_file(str(params_file))
+    seen = mt.rods_in_view(poses, np.asarray(world.rod_positions, dtype=float),
+                           laser_mount=sensor.mount, max_range_m=PASS_RANGE_M,
+                           fov_rad=sensor.fov_rad,
+                           segments=np.asarray(world.segments, dtype=float).reshape(-1, 4))
+    return int(np.sum(seen))
 
 
 def evaluate(report: dict[str, Any]) -> list[str]:
@@ -617,9 +653,12 @@ def evaluate(report: dict[str, Any]) -> list[str]:
             if not overloaded:
                 fails.append("over capacity, but no node reported [overload]")
         else:
-            if summary["map_final"]["n"] != len(report.get("rods", [])):
-                fails.append(f"map {summary['map_final']['n']} landmarks for "
-                             f"{len(report.get('rods', []))} rods")
+            # every rod passed is mapped (and, above, nothing else is, none twice)
+            passed = report.get("rods_passed", len(report.get("rods", [])))
+            summary["rods_passed"] = passed
+            if summary["map_final"]["n"] < passed:
+                fails.append(f"map {summary['map_final']['n']} landmarks for {passed} rods "
+                             f"passed (of {len(report.get('rods', []))})")
             worst_e = max(summary["tracking_error_max_m"], summary["true_error_moving_max_m"])
             if not worst_e <= TRACK_ERROR_M:
                 fails.append(f"tracking |e| up to {worst_e} m (> {TRACK_ERROR_M} m)")
@@ -679,7 +718,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--keep-bag", action="store_true", help="keep <out>/soak.mcap")
     ap.add_argument("--expect", choices=("track", "safe"), default="track",
                     help="track (default): the machine keeps up, so |e| <= 10 cm, SLAM <= 3 cm, "
-                         "map = the rods, no safety stop; safe: over capacity, so the AGV never "
+                         "map = every rod passed, no safety stop; safe: over capacity, so the AGV never "
                          "moves more than 0.3 m from its reference, the map stays clean and "
                          "the stack reports [overload]")
     ap.add_argument("--domain-id", type=int, default=None)

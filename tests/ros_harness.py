@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -30,6 +31,22 @@ PROBE_DEPTH = 1000
 #: 10-15 ms beyond the exact bound in 1 of 8 runs). Timing bounds stated in sim time
 #: add this × the real-time factor: the sim clock runs on while a process waits for a core.
 SCHEDULING_SLACK_WALL_S = 0.04
+
+
+def assert_covers(stamps_s: Any, t_from: float, t_to: float, max_gap_s: float,
+                  what: str) -> None:
+    """``stamps_s`` [s] cover [t_from, t_to] with no gap longer than ``max_gap_s``.
+
+    How a test says "compared over the whole run": a probe on a loaded machine loses some
+    messages of a reliable keep-last publisher (its history is shorter than a stall), so a
+    count of a nominal rate measures the machine; a gap is what would hide a failure.
+    """
+    t = np.sort(np.asarray(stamps_s, dtype=float))
+    assert t.size, f"no {what}"
+    edges = np.concatenate([[t_from], t[(t >= t_from) & (t <= t_to)], [t_to]])
+    gap = float(np.max(np.diff(edges)))
+    assert gap <= max_gap_s, (f"{what}: a gap of {gap:.2f} s in [{t_from:.2f}, {t_to:.2f}] s "
+                              f"(at most {max_gap_s} s)")
 
 
 class NodeProcess:

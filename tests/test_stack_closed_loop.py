@@ -24,12 +24,14 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-#: Sim seconds per wall second (the demo runs at 1.5x). Every node stays below ~30 % of a core
-#: at 2.5x (the CPU table this test prints), but on a loaded machine ekf_slam then sometimes
-#: publishes /slam/odom late: the tracker's 0.5 s (sim) pose_timeout is 200 ms of wall time at
-#: 2.5x, and a stale pause stops the AGV past its paused reference (~10 cm of "tracking
-#: error"). 2.0x gives it 250 ms.
-RATE = 2.0
+#: Sim seconds per wall second: real time. The whole stack with the recorder takes ~1.3 cores
+#: at 2x and ~1 core at the demo's 1.5x (the CPU table this test prints), so on a 2-core
+#: machine with other work the nodes fall behind: ekf_slam publishes /slam/odom late, the
+#: tracker slows the loop and, past its 0.5 s (sim) pose_timeout, stops the AGV beyond its
+#: paused reference — a safety stop, measured as up to 10-16 cm of "tracking error" (a
+#: fresh-clone CI run: 10.1 cm at 2x; here with 0.6 of a core busy elsewhere: 10.5 cm at 2x,
+#: 16.4 cm at 1.5x). At 1x the stack needs ~0.7 of a core.
+RATE = 1.0
 START_TIMEOUT_S = 60.0  # wall: each node up and data flowing, on a loaded machine
 
 FIGURE_EIGHT = {"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0,

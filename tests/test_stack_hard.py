@@ -16,7 +16,7 @@ from bringup import supervisor as sv
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-RATE = 2.0  # sim seconds per wall second, as tests/test_stack_closed_loop.py
+RATE = 1.0  # sim seconds per wall second, as tests/test_stack_closed_loop.py
 START_TIMEOUT_S = 60.0
 #: Bounds with margin over what the hard demo and this test measured (README; 0.75-2x on a
 #: machine at load 13-29): tracking RMSE 2.1-3.0 cm (max 5.4-12.2: load, following-error

@@ -30,7 +30,7 @@ from agv_msgs_py.conversions import (
     stamp_to_ns,
 )
 from agv_msgs_py.geometry import wrap_angle
-from tests.ros_harness import SCHEDULING_SLACK_WALL_S
+from tests.ros_harness import SCHEDULING_SLACK_WALL_S, assert_covers
 
 pytestmark = pytest.mark.integration
 
@@ -39,6 +39,9 @@ GT, REF, CMD = cv.TOPIC_GROUND_TRUTH, cv.TOPIC_REFERENCE_POSE, cv.TOPIC_CMD_VEL
 ERR = cv.TOPIC_TRACKING_ERROR
 RELAY = "/relay_pose"
 START_DELAY_S = 3.0  # sim: lets the probe discover /reference_pose before the AGV moves
+#: Longest stretch of sim time the probe may miss of a 50 Hz topic [s]: losses of a stalled
+#: probe (some ms of wall time each) are allowed, an unobserved stretch of the run is not.
+MAX_GAP_S = 0.5
 
 
 def stamp_s(msg: Any) -> float:
@@ -67,7 +70,8 @@ def position_errors(probe: Any, skip_s: float) -> tuple[np.ndarray, float, float
 
     The start is the first /ground_truth stamp that moved (the AGV starts exactly at the
     reference's start and the trajectory starts at rest); the reference is interpolated at
-    the ground-truth stamps. Returns (errors, t_start, t_end).
+    the ground-truth stamps, which must cover the rest of the run (``MAX_GAP_S``). Returns
+    (errors, t_start, t_end).
     """
     gts = probe.messages(GT)
     t_gt = np.array([stamp_s(m) for m in gts])
@@ -82,6 +86,8 @@ def position_errors(probe: Any, skip_s: float) -> tuple[np.ndarray, float, float
     sel = (t_gt >= max(t_start + skip_s, t_ref[0])) & (t_gt <= t_ref[-1])
     ref_at = np.column_stack([np.interp(t_gt[sel], t_ref, xy_ref[:, 0]),
                               np.interp(t_gt[sel], t_ref, xy_ref[:, 1])])
+    assert_covers(t_gt[sel], max(t_start + skip_s, t_ref[0]), t_ref[-1], MAX_GAP_S,
+                  "/ground_truth compared with /reference_pose")
     return np.hypot(*(xy_gt[sel] - ref_at).T), t_start, float(t_ref[-1])
 
 
@@ -114,7 +120,7 @@ def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float
     gts = [odometry_to_planar(m) for m in probe.messages(GT)]
     gt_ns = np.array([g.stamp_ns for g in gts])
     window_ns = int(pose_timeout_s * 1e9)
-    checked, mismatch = [], []
+    checked, mismatch, stamps = [], [], []
     for msg in probe.messages(ERR):
         t_ns = stamp_to_ns(msg.header.stamp)
         if t_ns * 1e-9 < t_from or t_ns not in refs:
@@ -126,8 +132,10 @@ def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float
             pose = arc(g.pose, g.linear_velocity, g.angular_velocity, (t_ns - g.stamp_ns) * 1e-9)
             best = min(best, float(np.max(np.abs(eq3_error(refs[t_ns], pose) - e))))
         checked.append(e)
+        stamps.append(t_ns * 1e-9)
         mismatch.append(best)
     assert checked, "no /tracking_error with a matching /reference_pose"
+    assert_covers(stamps, t_from, max(stamps), MAX_GAP_S, "/tracking_error checked")
     return np.array(checked), np.array(mismatch)
 
 
@@ -157,7 +165,8 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     probe.wait_for(finished, 3.0 * duration / rtf + 30.0, "the end of the trajectory")
     assert tracker.alive, tracker.log_text()
     errs, t_start, t_end = position_errors(probe, skip_s=5.0)
-    assert errs.size > 0.8 * 50 * (duration - 5.0)  # compared over (nearly) the whole run
+    # compared over the whole run (no gap > MAX_GAP_S); at least half the 50 Hz stamps
+    assert errs.size > 0.5 * 50 * (duration - 5.0)
     print(f"{traj['trajectory']}: max {1e3 * errs.max():.2f} mm, rms "
           f"{1e3 * math.sqrt(np.mean(errs**2)):.2f} mm over {t_end - t_start:.1f} s sim")
     gap = float(np.max(np.diff([stamp_s(m) for m in probe.messages(REF)])))
@@ -170,7 +179,7 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     print(f"/tracking_error after 5 s: {int(exact.sum())} of {len(e)} reproduced exactly "
           f"(worst {mismatch.max():.1e}); max |e1| {1e3 * np.abs(e[:, 0]).max():.2f} mm, "
           f"|e2| {1e3 * np.abs(e[:, 1]).max():.2f} mm, |e3| {np.abs(e[:, 2]).max():.4f} rad")
-    assert len(e) > 0.8 * 50 * (duration - 5.0)
+    assert len(e) > 0.5 * 50 * (duration - 5.0)
     # every message is Eq. (3) of the published reference and a recorded pose; a rare one
     # may come from a pose the probe's own record lost on a loaded machine: bounded, few
     assert np.mean(exact) > 0.99 and mismatch.max() < 2e-3, np.sort(mismatch)[-5:]

@@ -43,8 +43,15 @@ NODE_NAME = "agv_sim"
 #: Shortest wall period of the stepping timer [s] (also the /clock period); faster
 #: physics steps are batched per tick. Each rclpy wake-up costs ~1 ms of CPU here.
 MIN_TICK_S = 0.01
-#: Most wall time one tick may catch up [s]; beyond it the node drops time and warns.
+#: Most wall time one tick may catch up [s] on the system clock; beyond it the node drops
+#: time and warns.
 MAX_CATCH_UP_WALL_S = 0.25
+#: The same when the node publishes /clock [s]: two ticks. A process that was starved of CPU
+#: for longer lets sim time fall behind (the achieved real-time factor drops, as in Gazebo)
+#: instead of stepping the world by up to a quarter second of wall time in one burst while
+#: the other nodes still act on data that old (a burst also overruns the depth-10 queues of
+#: every /joint_states and /ground_truth reader).
+MAX_CATCH_UP_CLOCK_WALL_S = 2 * MIN_TICK_S
 #: Most sim time a clock follower may lag the received /clock before it skips ahead [s]:
 #: its stamps are compared with the other robots' clock, so it stays closer than that.
 MAX_FOLLOW_LAG_S = 0.1
@@ -186,10 +193,12 @@ class AgvSimNode(Node):
             self._wall_anchor = now
         elapsed = now - self._wall_anchor
         due = int(elapsed * cfg.real_time_factor * 1e9) // self._dt_ns - self._steps_since_anchor
-        max_steps = max(1, int(MAX_CATCH_UP_WALL_S * cfg.real_time_factor * 1e9) // self._dt_ns)
+        catch_up_s = MAX_CATCH_UP_CLOCK_WALL_S if cfg.publish_clock else MAX_CATCH_UP_WALL_S
+        max_steps = max(1, int(catch_up_s * cfg.real_time_factor * 1e9) // self._dt_ns)
         if due > max_steps:
             self._warner.warn("behind_real_time", f"cannot keep real_time_factor "
-                              f"{cfg.real_time_factor:g}: dropping {due - max_steps} steps")
+                              f"{cfg.real_time_factor:g}: dropping {due - max_steps} steps"
+                              + (" (sim time falls behind)" if cfg.publish_clock else ""))
             self._dropped_steps += due - max_steps
             self._last_drop_wall_s = now
             if not cfg.publish_clock:
