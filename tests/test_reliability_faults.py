@@ -26,7 +26,7 @@ from tests.ros_harness import SCHEDULING_SLACK_WALL_S
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 START_TIMEOUT_S = 40.0
-RTF = 2.0
+RTF = 1.5  # sim s per wall s: a fresh-clone CI run beside 0.6 of a busy core measured 6.9 cm at 2x (stale-pose stops)
 RATE_HZ = 50.0
 POSE_TIMEOUT_S = 0.5
 START = {"initial_x_m": 0.0, "initial_y_m": -3.0, "initial_yaw_rad": 0.0}

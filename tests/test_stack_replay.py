@@ -25,7 +25,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 BAG = REPO_ROOT / "bags" / "demo_loop.mcap"
-RATE = 3.0  # playback speed; the detector and the EKF keep up at this rate on 2 cores
+RATE = 2.0  # playback speed: at 3x, with 0.6 of a core busy elsewhere, ekf_slam lost 3 % of the joint states
 TOLERANCE_M = 0.02
 PLAYED = [cv.TOPIC_CLOCK, cv.TOPIC_SCAN, cv.TOPIC_JOINT_STATES]
 START_TIMEOUT_S = 60.0

@@ -28,10 +28,14 @@ from bringup.supervisor import (
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # A stand-in node: ``standin.py <topic|-> [marker_file]`` publishes std_msgs/String on
-# <topic> at 20 Hz (or nothing for "-"), and on SIGINT writes "SIGINT" to marker_file.
+# <topic> at 20 Hz (or nothing for "-"), and on SIGINT writes "SIGINT" to marker_file. It stops
+# as the nodes do (agv_msgs_py.node_runtime): rclpy's signal handler shuts the context down, and
+# spin raises KeyboardInterrupt or, when the shutdown wins the race, ExternalShutdownException
+# (seen on a loaded machine: exit code 1 from the uncaught one).
 STANDIN = textwrap.dedent("""
     import sys
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from std_msgs.msg import String
 
@@ -45,7 +49,7 @@ STANDIN = textwrap.dedent("""
         node.create_timer(0.05, lambda: pub.publish(String(data="hi")))
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # which one: a race in rclpy
         if marker:
             with open(marker, "w") as fh:
                 fh.write("SIGINT")
