@@ -363,7 +363,13 @@ class NodeProcess:
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM raises KeyboardInterrupt like Ctrl-C (main thread only)."""
+    """Within the block, SIGTERM and SIGINT raise KeyboardInterrupt (main thread only).
+
+    SIGINT too, explicitly (as ``ros2 launch`` does): a process started as a background job
+    of a non-interactive shell (``make demo &`` in a script, a CI runner) inherits SIGINT
+    *ignored*, and Python then never installs its Ctrl-C handler — the supervisor would not
+    stop on SIGINT (seen: tests/test_supervisor.py's SIGINT case hung under such a runner).
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -371,11 +377,13 @@ def sigterm_as_interrupt() -> Iterator[None]:
     def handler(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt(f"signal {signum}")
 
-    old = signal.signal(signal.SIGTERM, handler)
+    old_term = signal.signal(signal.SIGTERM, handler)
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
 
 
 class Supervisor:
