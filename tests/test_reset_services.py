@@ -114,7 +114,18 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
     n_paths = len(probe.messages(cv.TOPIC_REFERENCE_PATH))
     res, t_res = call_reset(probe, "backstepping_tracker")
     assert res.success and "trajectory restarted" in res.message, res.message
-    probe.wait_for(lambda: tracking_beyond(1.0, t_res), 20.0, "tracking again past 1 s")
+    # A status published just before the reset may reach the probe after its response (two
+    # DDS channels, no order between them; seen under load: tau 2.72 s received 0.14 s after
+    # the response), so wait for the restarted trajectory's status, then for tracking on.
+    def restarted_at() -> float | None:
+        return next((r.t_recv for r in probe.received(cv.TOPIC_TRACKER_STATUS)
+                     if r.t_recv > t_res and status([r.msg])[0][1] < 0.5), None)
+
+    probe.wait_for(lambda: restarted_at() is not None, 20.0,
+                   "a /tracker/status of the restarted trajectory (< 0.5 s)")
+    t_restarted = restarted_at()
+    assert t_restarted is not None
+    probe.wait_for(lambda: tracking_beyond(1.0, t_restarted), 20.0, "tracking again past 1 s")
     near = status(after(probe, cv.TOPIC_TRACKER_STATUS, t_res))
     probe.wait_for(lambda: len(probe.messages(cv.TOPIC_REFERENCE_PATH)) > n_paths, 10.0,
                    "/reference_path published again")

@@ -78,14 +78,31 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
     except Exception:
         # A SIGINT/SIGTERM can invalidate the context while the executor builds its
         # wait set; rclpy then raises RCLError ("context is not valid") instead of
-        # ExternalShutdownException. That is a shutdown, not a failure.
-        if rclpy.ok():
+        # ExternalShutdownException. Or the KeyboardInterrupt of the signal lands inside a
+        # take_message and pybind11 turns it into RuntimeError ("Unable to convert call
+        # argument '0' to Python object", seen under load) a moment before rclpy's signal
+        # thread shuts the context down. Both are a shutdown, not a failure.
+        if not _shutting_down(SHUTDOWN_GRACE_S):
             raise
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+#: How long a node that raised waits to see whether a shutdown caused it [s].
+SHUTDOWN_GRACE_S = 0.5
+
+
+def _shutting_down(grace_s: float) -> bool:
+    """True when the default context is, or within ``grace_s`` becomes, shut down."""
+    deadline = time.monotonic() + grace_s
+    while rclpy.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 class ThrottledWarner:
