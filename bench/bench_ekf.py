@@ -375,13 +375,13 @@ def bench_size_default_threads(n: int, quick: bool) -> dict[str, object]:
     return json.loads(out.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
 
 
-
 def scan_target(n: int, cpu_median_us: object) -> tuple[str, bool | None]:
     """The per-scan target of size ``n`` (if it has one) and whether a CPU median meets it."""
     if n not in TARGET_SCAN_US:
         return "", None
     return (f"<= {TARGET_SCAN_US[n] / 1000:g} ms",
             float(cpu_median_us) <= TARGET_SCAN_US[n])  # type: ignore[arg-type]
+
 
 def run(quick: bool = False) -> SectionResult:
     t_start = time.perf_counter()

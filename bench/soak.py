@@ -224,11 +224,12 @@ class Sampler:
 
     def on_ground_truth(self, data: bytes) -> None:
         s = cdr_stamp_ns(data)
-        xy = odometry_xy(data)
+        x, y, yaw = odometry_pose(data)
+        xy = (x, y)
         speed = odometry_speed(data)
         with self.lock:
             if not self.path or s - self.path[-1][0] >= PATH_SAMPLE_S * 1e9:
-                self.path.append((s, *odometry_pose(data)))
+                self.path.append((s, x, y, yaw))
             self.gt[s] = xy
             self._prune(self.gt, s)
             self._compare_references((s, xy[0], xy[1], speed))

@@ -83,10 +83,11 @@ def position_errors(probe: Any, skip_s: float) -> tuple[np.ndarray, float, float
     refs = probe.messages(REF)
     t_ref = np.array([stamp_s(m) for m in refs])
     xy_ref = np.array([[m.pose.position.x, m.pose.position.y] for m in refs])
-    sel = (t_gt >= max(t_start + skip_s, t_ref[0])) & (t_gt <= t_ref[-1])
+    t_from = max(t_start + skip_s, t_ref[0])
+    sel = (t_gt >= t_from) & (t_gt <= t_ref[-1])
     ref_at = np.column_stack([np.interp(t_gt[sel], t_ref, xy_ref[:, 0]),
                               np.interp(t_gt[sel], t_ref, xy_ref[:, 1])])
-    assert_covers(t_gt[sel], max(t_start + skip_s, t_ref[0]), t_ref[-1], MAX_GAP_S,
+    assert_covers(t_gt[sel], t_from, t_ref[-1], MAX_GAP_S,
                   "/ground_truth compared with /reference_pose")
     return np.hypot(*(xy_gt[sel] - ref_at).T), t_start, float(t_ref[-1])
 
