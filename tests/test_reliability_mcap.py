@@ -160,6 +160,11 @@ def test_sigkill_of_record_at_the_defaults_loses_at_most_the_flush_period(
     flush_s = 5.0  # the default flush_period_s; chunk_size_bytes is the default 1 MiB
     probe.watch(cv.TOPIC_JOINT_STATES, JointState)
     launch("agv_hw_sim", "agv_sim", params={"real_time_factor": 1.0, "publish_clock": False})
+    # the probe listens before the recorder starts: its first joint state then precedes the
+    # bag's, and the comparison below spans the whole flushed part (a probe that discovered
+    # agv_sim late on a loaded machine once left 89 stamps to compare, < the 100 asserted)
+    probe.wait_for(lambda: bool(probe.messages(cv.TOPIC_JOINT_STATES)), 30.0,
+                   "the probe receiving /joint_states")
     rec = launch("agv_hw_sim", "record", params={"output": str(bag),
                                                  "topics": [cv.TOPIC_JOINT_STATES,
                                                             cv.TOPIC_SCAN,

@@ -25,11 +25,20 @@ START_TIMEOUT_S = 60.0
 INITIAL = np.array([0.0, -3.0, 0.0])  # stack.yaml's initial_* = the demo loop's start
 
 
-def call_reset(probe: Any, node: str) -> tuple[Any, float]:
-    """Call /<node>/reset; (response, monotonic time of the call: what comes after it in
-    the probe may be the reset's doing)."""
+def reset_client(probe: Any, node: str) -> Any:
+    """A client of /<node>/reset whose service is discovered (DDS discovery of a service
+    can take seconds of wall time on a loaded machine: wait for it before the moment the
+    call must happen)."""
     client = probe.node.create_client(Trigger, f"/{node}/reset")
     assert client.wait_for_service(timeout_sec=START_TIMEOUT_S), node
+    return client
+
+
+def call_reset(probe: Any, node: str, client: Any = None) -> tuple[Any, float]:
+    """Call /<node>/reset (through ``client`` if given); (response, monotonic time of the
+    call: what comes after it in the probe may be the reset's doing)."""
+    if client is None:
+        client = reset_client(probe, node)
     t_call = time.monotonic()
     fut = client.call_async(Trigger.Request())
     probe.wait_for(fut.done, 10.0, f"{node} reset response")
@@ -100,6 +109,9 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
                      params={"backstepping_tracker:pose_topic": cv.TOPIC_GROUND_TRUTH,
                              # the probe sees the whole start (DDS discovery takes ~1 s)
                              "backstepping_tracker:start_delay_s": 2.0})
+    # discovered before the AGV starts: a reset that waited for discovery once came 2.7 s
+    # of trajectory late (CI, loaded), the AGV then 0.5 m past the start and stopped
+    reset = reset_client(probe, "backstepping_tracker")
 
     def status(msgs: list[Any]) -> list[tuple[str, float]]:
         return [(diagnostic_values(m)["status"], float(diagnostic_values(m)["trajectory_time_s"]),
@@ -112,7 +124,7 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
     # --- near the start (< 0.2 m driven): back to trajectory time 0, no stop ------------------
     probe.wait_for(lambda: tracking_beyond(0.3), START_TIMEOUT_S, "0.3 s into the trajectory")
     n_paths = len(probe.messages(cv.TOPIC_REFERENCE_PATH))
-    res, t_res = call_reset(probe, "backstepping_tracker")
+    res, t_res = call_reset(probe, "backstepping_tracker", reset)
     assert res.success and "trajectory restarted" in res.message, res.message
     # A status published just before the reset may reach the probe after its response (two
     # DDS channels, no order between them; seen under load: tau 2.72 s received 0.14 s after
@@ -136,7 +148,7 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
     # --- mid-loop (about 2 m driven): the start check stops it, it re-joins where it is ------
     probe.wait_for(lambda: tracking_beyond(6.0, t_res), START_TIMEOUT_S, "6 s into it")
     here = odometry_to_planar(probe.messages(cv.TOPIC_GROUND_TRUTH)[-1]).pose
-    res2, t_res2 = call_reset(probe, "backstepping_tracker")
+    res2, t_res2 = call_reset(probe, "backstepping_tracker", reset)
     assert res2.success
     probe.wait_for(lambda: tracking_beyond(4.0, t_res2), 30.0, "re-joined past 4 s")
     mid = status(after(probe, cv.TOPIC_TRACKER_STATUS, t_res2))

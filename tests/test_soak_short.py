@@ -18,10 +18,10 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_soak(tmp_path: Path, ros_domain: int, *args: str) -> dict:
+def run_soak(tmp_path: Path, ros_domain: int, *args: str, window_s: float = 20.0) -> dict:
     out = tmp_path / "soak"
     cmd = [sys.executable, str(REPO / "bench" / "soak.py"), "--out", str(out),
-           "--domain-id", str(ros_domain), "--window", "20", *args]
+           "--domain-id", str(ros_domain), "--window", f"{window_s:g}", *args]
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
                           check=False)
@@ -45,10 +45,13 @@ def test_over_capacity_the_agv_stays_on_its_path_or_stops(tmp_path: Path, ros_do
 
 
 def test_at_a_sustainable_rate_it_tracks(tmp_path: Path, ros_domain: int) -> None:
-    # 1.5x, the demo's rate: the stack needs ~1 of the 2 cores (2x, ~1.3 cores, fell behind
-    # in a fresh-clone CI run); 60 s of wall time drive the whole loop once
-    report = run_soak(tmp_path, ros_domain, "--duration", "60", "--rate", "1.5",
-                      "--expect", "track")
+    # Real time (1x): the stack with the recorder needs ~0.7 of the 2 cores. At 1.5x (~1 core)
+    # a fresh-clone CI run on a busier machine kept only x1.43 with the tracker slowed for
+    # overload half the time, and the latency p95 rose 2.2x between two 20 s windows. 90 s
+    # drive most of the loop (every rod passed); 10 s windows give the drift check three
+    # windows per third (one window's p95 varies 2-4x on shared cores).
+    report = run_soak(tmp_path, ros_domain, "--duration", "90", "--rate", "1.0",
+                      "--expect", "track", window_s=10.0)
     s = report["summary"]
     assert s["tracking_error_max_m"] <= 0.10 and s["true_error_moving_max_m"] <= 0.10
     assert s["slam_error_max_m"] <= 0.03

@@ -31,7 +31,9 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-RATE = 2.5
+#: 1.5x, the demo's rate (2.5x needs ~1.6 of the 2 cores: on a loaded machine the probe
+#: then sees the AGV cruising late, and the kill comes later on the straight).
+RATE = 1.5
 START_TIMEOUT_S = 60.0
 GT, ODOM, REF, CMD = (cv.TOPIC_GROUND_TRUTH, cv.TOPIC_SLAM_ODOM, cv.TOPIC_REFERENCE_POSE,
                       cv.TOPIC_CMD_VEL)
@@ -64,10 +66,12 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
     plan = demo.make_plan(args, stack)
     # The restarted ekf_slam anchors a new map at the initial pose, the trajectory's start,
     # while the tracker's reference is paused ~5 s into it: the re-join window reaches 2 s
-    # back (RESYNC_BACK_S), whose point lies 0.5-0.8 m from the start depending on when the
-    # AGV reached cruise speed. The off-path limit is widened so the test checks the pickup,
-    # not where within that range the kill happened.
-    specs = [dataclasses.replace(s, params={**s.params, "max_rejoin_offset_m": 1.5})
+    # back (RESYNC_BACK_S), whose point lies 0.5-0.8 m from the start when the kill comes as
+    # the AGV reaches cruise speed, farther when the probe sees that late (a loaded CI run at
+    # 2.5x saw no re-join within 15 s, the reference moved 0 m, with the limit at 1.5 m: the
+    # likely cause). The off-path limit is widened to the whole first straight (x_kill < 4 m
+    # is asserted) so the test checks the pickup, not where on it the kill happened.
+    specs = [dataclasses.replace(s, params={**s.params, "max_rejoin_offset_m": 4.0})
              if s.name == "backstepping_tracker" else s
              for s in plan.specs if s.name != "record"]
     ekf_spec = next(s for s in specs if s.name == "ekf_slam")
@@ -198,5 +202,5 @@ def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
     near = lm_err < 0.3  # the new map's rods (not box corners taken for one)
     assert near.sum() >= 3 and lm_err[near].max() < 0.03
     # tracking resumed: the reference advanced, the AGV follows it in the new frame
-    assert moved > 3.0
+    assert moved > 3.0, logs.get("backstepping_tracker")
     assert track.size > 100 and track.max() < 0.03
