@@ -43,6 +43,12 @@ ekf_slam:
     # kept so that it is not mapped again.
     landmark_near_range_m: 2.6
     landmark_min_near_match_ratio: 0.5
+    # ... judged no sooner than 1.5 s after the first scan that close: the walking person
+    # crosses the line of sight to a rod in ~0.7 s, and one that did so right after the rod
+    # was mapped hid it in half of its first 20 near scans (10/21 matched: deleted for good,
+    # a run where ekf_slam came up late; a 10 cm post is matched in 19/39 there). Counting
+    # 40 scans instead let a table leg seen close for fewer than 40 scans stay (measured).
+    landmark_near_min_span_s: 1.5
     # The walking person's legs move at 0.2-1.8 m/s (and linger where the person turns): a
     # new landmark needs sightings within 15 cm spanning 1.5 s (a rod: all the time in view).
     min_tentative_span_s: 1.5

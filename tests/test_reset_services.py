@@ -108,9 +108,12 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
                      params_file=STACK_YAML,
                      params={"backstepping_tracker:pose_topic": cv.TOPIC_GROUND_TRUTH,
                              # the probe sees the whole start (DDS discovery takes ~1 s)
-                             "backstepping_tracker:start_delay_s": 2.0})
-    # discovered before the AGV starts: a reset that waited for discovery once came 2.7 s
-    # of trajectory late (CI, loaded), the AGV then 0.5 m past the start and stopped
+                             "backstepping_tracker:start_delay_s": 2.0,
+                             # "near the start" up to 1 m (the default 0.5 m was reached
+                             # before a loaded machine delivered the reset: the AGV stood
+                             # at 2.8-3.0 s of trajectory, 2 CI runs); mid-loop is ~2.5 m
+                             "backstepping_tracker:max_rejoin_offset_m": 1.0})
+    # discovered before the AGV starts (a service's discovery can take seconds)
     reset = reset_client(probe, "backstepping_tracker")
 
     def status(msgs: list[Any]) -> list[tuple[str, float]]:
@@ -121,8 +124,16 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
         return any(st == "tracking" and tau > t_min
                    for st, tau, _ in status(after(probe, cv.TOPIC_TRACKER_STATUS, since)))
 
-    # --- near the start (< 0.2 m driven): back to trajectory time 0, no stop ------------------
-    probe.wait_for(lambda: tracking_beyond(0.3), START_TIMEOUT_S, "0.3 s into the trajectory")
+    def driven_m() -> float:  # from the first true pose the probe received [m]
+        gt = probe.messages(cv.TOPIC_GROUND_TRUTH)
+        if not gt:
+            return 0.0
+        first, last = odometry_to_planar(gt[0]).pose, odometry_to_planar(gt[-1]).pose
+        return float(np.hypot(*(last[:2] - first[:2])))
+
+    # --- near the start (a few cm driven): back to trajectory time 0, no stop -----------------
+    # (/ground_truth at 50 Hz, not the 1 Hz /tracker/status: the reset follows the start)
+    probe.wait_for(lambda: driven_m() > 0.02, START_TIMEOUT_S, "the AGV starting to drive")
     n_paths = len(probe.messages(cv.TOPIC_REFERENCE_PATH))
     res, t_res = call_reset(probe, "backstepping_tracker", reset)
     assert res.success and "trajectory restarted" in res.message, res.message

@@ -82,8 +82,7 @@ class ActiveFilter(EkfSlam):
         self._P[:] = 0.0
         self._x[:d] = x
         self._P[:d, :d] = P
-        for arr, src in zip((self._visible, self._matched, self._missed, self._near_visible,
-                             self._near_matched), counters, strict=True):
+        for arr, src in zip(self._records(), counters, strict=True):
             arr[:] = 0
             arr[:n] = src
         self._n = n
@@ -101,8 +100,7 @@ class ActiveFilter(EkfSlam):
     def counters(self) -> Counters:
         """Copies of the visibility records of the active landmarks."""
         n = self._n
-        return tuple(a[:n].copy() for a in (self._visible, self._matched, self._missed,
-                                            self._near_visible, self._near_matched))
+        return tuple(a[:n].copy() for a in self._records())
 
     def _accumulate(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
                     w: FloatArray) -> None:
@@ -211,8 +209,7 @@ class MapFilter(EkfSlam):
     """The full state of a :class:`CompressedEkf`: current at the last global update."""
 
     def counters(self, ids: IntArray) -> Counters:
-        return tuple(a[ids].copy() for a in (self._visible, self._matched, self._missed,
-                                             self._near_visible, self._near_matched))
+        return tuple(a[ids].copy() for a in self._records())
 
     def global_update(self, active: ActiveFilter, a0_ids: IntArray, P_A0B: FloatArray
                       ) -> None:
@@ -290,10 +287,6 @@ class MapFilter(EkfSlam):
         self.tentatives = active.tentatives
         self._clutter = active.clutter_places()
 
-    def _records(self) -> tuple[npt.NDArray[np.int64], ...]:
-        return (self._visible, self._matched, self._missed, self._near_visible,
-                self._near_matched)
-
     def copy_from(self, ekf: EkfSlam) -> None:
         """Take the state, visibility records, tentatives and clutter places of ``ekf``
         (same layout)."""
@@ -306,16 +299,12 @@ class MapFilter(EkfSlam):
         self._x[:d] = ekf.x
         self._P[:d, :d] = ekf.P
         self._n = n
-        for arr, src in zip(self._records(), _records_of(ekf), strict=True):
+        for arr, src in zip(self._records(), ekf._records(), strict=True):
             arr[:] = 0
             arr[:n] = src[:n]
         self.tentatives = copy.deepcopy(ekf.tentatives)
         self._clutter = ekf.clutter_places()
 
-
-def _records_of(ekf: EkfSlam) -> Counters:
-    """The visibility records of any :class:`EkfSlam` (views)."""
-    return (ekf._visible, ekf._matched, ekf._missed, ekf._near_visible, ekf._near_matched)
 
 
 @dataclass(frozen=True)

@@ -58,12 +58,17 @@ class ConsistencyMonitor:
         self._starved = None
         self._trace = 0.0
 
-    def on_matches(self, predicted_visible: int, matched: int) -> None:
+    def on_matches(self, predicted_visible: int, matched: int, detections: int = 1) -> None:
         """One applied detection set: established landmarks predicted visible, and matched.
 
         Too few of them matched over the window latches ``lost`` until :meth:`clear` (a
         relocalization or a reset): the landmarks a lost filter maps meanwhile would match
-        and make it look healthy again."""
+        and make it look healthy again. A set of no ``detections`` at all is no evidence
+        either way and is not counted: a lost filter sees rods where its map has none, a
+        laser that a person or an unmapped box blinds sees nothing (two empty sets in a row
+        latched ``lost`` on a correct pose, 4.6 cm off, in the hard profile's walker run)."""
+        if detections <= 0:
+            return
         self._matches.append((predicted_visible, matched))
         visible = sum(v for v, _ in self._matches)
         if (self._starved is None and self.min_match_share > 0.0

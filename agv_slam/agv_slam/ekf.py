@@ -35,6 +35,11 @@ FloatArray = npt.NDArray[np.float64]
 _MIN_RANGE_M = 1e-3
 #: Offsets of a landmark's two state columns; the robot's columns.
 _PAIR = np.array((0, 1), dtype=np.intp)
+#: The per-landmark visibility records (int64 arrays of EkfSlam, one slot per landmark):
+#: scans predicted visible, matched, consecutive visible misses; the first two within
+#: landmark_near_range_m, and the stamp of the first scan within it [ns].
+_RECORD_NAMES = ("_visible", "_matched", "_missed", "_near_visible", "_near_matched",
+                 "_near_first_ns")
 _ROBOT = np.array((0, 1, 2), dtype=np.intp)
 
 
@@ -264,6 +269,10 @@ class EkfSlam:
         # ... the same two counts within landmark_near_range_m
         self._near_visible = np.zeros(self._cap, dtype=np.int64)
         self._near_matched = np.zeros(self._cap, dtype=np.int64)
+        # ... and the stamp of the first scan that predicted it visible that close [ns]
+        # (0: none yet; a stamp of 0 is kept as 1 ns)
+        self._near_first_ns = np.zeros(self._cap, dtype=np.int64)
+        self._stamp_ns = 0  # the stamp of the scan being observed [ns]
         self._n = 0
         self._patterns: dict[tuple[int, float, float], tuple[
             npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray]] = {}
@@ -359,11 +368,8 @@ class EkfSlam:
         self._x[:d] = 0.0
         self._P[:d, :d] = 0.0
         self._n = 0
-        self._visible[:] = 0
-        self._matched[:] = 0
-        self._missed[:] = 0
-        self._near_visible[:] = 0
-        self._near_matched[:] = 0
+        for arr in self._records():
+            arr[:] = 0
         self._clutter = np.zeros((0, 2))
         self.tentatives.clear()
         if pose is None:
@@ -810,7 +816,7 @@ class EkfSlam:
         P[:d, :d] = self._P[:d, :d]
         self._x, self._P, self._cap = x, P, new_cap
         self._scratch = np.empty((size, size))
-        for name in ("_visible", "_matched", "_missed", "_near_visible", "_near_matched"):
+        for name in _RECORD_NAMES:
             grown = np.zeros(new_cap, dtype=np.int64)
             grown[: self._n] = getattr(self, name)[: self._n]
             setattr(self, name, grown)
@@ -842,6 +848,7 @@ class EkfSlam:
         P[a:a + 2, a:a + 2] = 0.5 * (pll + pll.T)
         self._visible[self._n] = self._matched[self._n] = 1  # seen in the scan that adds it
         self._missed[self._n] = self._near_visible[self._n] = self._near_matched[self._n] = 0
+        self._near_first_ns[self._n] = 0
         self._n += 1
         return self._n - 1
 
@@ -867,8 +874,7 @@ class EkfSlam:
         P[:e, :e] = P[np.ix_(keep, keep)]
         P[e:d, :d] = 0.0
         P[:e, e:d] = 0.0
-        for arr in (self._visible, self._matched, self._missed, self._near_visible,
-                    self._near_matched):
+        for arr in self._records():
             arr[: keep_lm.size] = arr[keep_lm]
             arr[keep_lm.size: self._n] = 0
         self._n = int(keep_lm.size)
@@ -904,6 +910,8 @@ class EkfSlam:
         nv = max(self._near_visible[keep], self._near_visible[drop])
         self._near_matched[keep] = min(nv, self._near_matched[keep] + self._near_matched[drop])
         self._near_visible[keep] = nv
+        firsts = [int(f) for f in (self._near_first_ns[keep], self._near_first_ns[drop]) if f]
+        self._near_first_ns[keep] = min(firsts) if firsts else 0
         self.marginalize_landmarks([drop])
         return nis
 
@@ -923,18 +931,29 @@ class EkfSlam:
             near_vis = near & vis
             self._near_visible[:n] += near_vis
             self._near_matched[matched] += near_vis[matched]
+            first = self._near_first_ns[:n]
+            first[near_vis & (first == 0)] = max(self._stamp_ns, 1)
         return int(np.count_nonzero(vis)) > len(matched)
 
     def _near_failing(self, min_visible: int | None = None) -> npt.NDArray[np.bool_]:
         """Per landmark: fails ``landmark_min_near_match_ratio`` (seen close, rarely matched)
         once predicted visible that close in ``min_visible`` scans (default
-        ``landmark_min_visible``)."""
+        ``landmark_min_visible``, and then also ``landmark_near_min_span_s`` after the first
+        of them)."""
         c, n = self._cfg, self._n
         nv = self._near_visible[:n]
         if c.landmark_min_near_match_ratio <= 0.0:
             return np.zeros(n, dtype=bool)
         judged = nv >= (c.landmark_min_visible if min_visible is None else min_visible)
+        if min_visible is None and c.landmark_near_min_span_s > 0.0:
+            first = self._near_first_ns[:n]
+            judged &= (first > 0) & (self._stamp_ns - first
+                                     >= round(c.landmark_near_min_span_s * 1e9))
         return judged & (self._near_matched[:n] < c.landmark_min_near_match_ratio * nv)
+
+    def _records(self) -> tuple[npt.NDArray[np.int64], ...]:
+        """The per-landmark visibility records (views, in ``_RECORD_NAMES`` order)."""
+        return tuple(getattr(self, name) for name in _RECORD_NAMES)
 
     def _remember_clutter(self, deleted: list[int]) -> None:
         """Keep where landmarks about to be deleted look like clutter (near evidence below
@@ -1101,6 +1120,7 @@ class EkfSlam:
         zz = zz[valid]
         zz[:, 1] = wrap_angles(zz[:, 1])
         self.tentatives.expire(stamp_s, c.tentative_timeout_s)
+        self._stamp_ns = round(stamp_s * 1e9)
         n0 = self._n
         assoc, zhat, system = self.associate_with_predictions(zz)
         visible = (predicted_visible(zhat, c.visibility_max_range_m, c.visibility_half_fov_rad,
@@ -1132,6 +1152,14 @@ class EkfSlam:
         near_mask = (zhat[:, 0] < c.landmark_near_range_m
                      if n0 and c.landmark_near_range_m > 0.0 else None)
         missed = bool(n0) and self._record_visibility(visible, updated, near_mask)
+        if near_mask is not None and c.landmark_min_near_match_ratio > 0.0:
+            # Clutter suspects (predicted within landmark_near_range_m, missed, matched there
+            # in fewer than the near ratio so far: a table leg mapped from afar) are no
+            # evidence that the filter is lost; the near rule judges them.
+            suspect = near_mask & (self._near_matched[:n0]
+                                   < c.landmark_min_near_match_ratio * self._near_visible[:n0])
+            suspect[updated] = False
+            est_seen &= ~suspect
         merged = deleted = 0
         if allow_new and self._n:
             merged = self.merge_converged(updated)

@@ -110,6 +110,10 @@ class SlamConfig:
         "scans or more and matched in fewer than this share of them is deleted (clutter "
         "taken for a rod from afar: a table leg, a post), and no landmark is made there "
         "again (0: never)", min=0.0, max=1.0)
+    landmark_near_min_span_s: float = param(
+        0.0, "... judged only once this long has passed since the first scan that predicted "
+        "it visible within landmark_near_range_m: a person walking past hides a rod mapped a "
+        "moment before for a fraction of a second (0: no wait) [s]", min=0.0, max=1e4)
     min_sightings: int = param(3, "Sightings a tentative landmark needs to enter the state",
                                min=1, max=1000)
     min_tentative_span_s: float = param(

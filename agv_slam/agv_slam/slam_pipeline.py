@@ -567,7 +567,8 @@ class SlamPipeline:
         if isinstance(self.ekf, Localizer) and self.ekf.relocalizations != relocalized:
             self.monitor.clear()  # a new pose: the old one's verdict (lost) no longer holds
         self.monitor.on_updates(rep.nis)
-        self.monitor.on_matches(rep.established_visible, rep.established_matched)
+        self.monitor.on_matches(rep.established_visible, rep.established_matched,
+                                detections=rep.n_detections)
         self.stats.detections_applied += 1
         self.stats.observations_updated += len(rep.updated)
         self.stats.landmarks_initialized += len(rep.initialized)

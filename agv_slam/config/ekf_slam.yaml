@@ -40,6 +40,7 @@ ekf_slam:
     landmark_max_missed: 150                # consecutive visible misses -> deleted (0: never)
     landmark_near_range_m: 0.0              # [m] a rod this close is always detected (0: none)
     landmark_min_near_match_ratio: 0.0      # matched / visible that close below -> deleted (0: never)
+    landmark_near_min_span_s: 0.0           # [s] ... judged this long after first seen that close
     min_sightings: 3                        # before a tentative enters the state
     min_tentative_span_s: 0.0               # [s] ... seen over at least this long (0: any)
     tentative_radius_m: 0.15                # Radius matching a detection to a tentative

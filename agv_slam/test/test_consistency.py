@@ -79,6 +79,23 @@ def test_the_pipeline_freezes_the_map_while_its_status_is_error() -> None:
     assert pipe.ekf.n_landmarks == 0  # refused: a lost filter would map a ghost
 
 
+def test_an_empty_detection_set_is_no_evidence_of_being_lost() -> None:
+    """A blinded laser (a person in front of it) sees nothing: sets of no detection are not
+    counted, so the window is the last 3 sets that saw something; a set of detections that
+    match nothing is counted (what a lost filter sees)."""
+    mon = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
+    mon.on_matches(5, 4)
+    mon.on_matches(4, 1)
+    for _ in range(10):
+        mon.on_matches(4, 0, detections=0)
+    assert mon.health().level is DiagnosticLevel.OK  # window 5 + 4 visible, 5 matched
+    mon.on_matches(4, 0, detections=2)
+    assert mon.health().level is DiagnosticLevel.OK  # 5 of 13 matched
+    mon.on_matches(4, 0, detections=1)  # detections that match nothing: 1 of 12 matched
+    h = mon.health()
+    assert h.cause == "lost" and "1 of the 12 established landmarks" in h.message
+
+
 def test_match_starvation_latches_lost_until_cleared() -> None:
     mon = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
     for _ in range(3):

@@ -209,3 +209,34 @@ def test_clutter_seen_close_is_deleted_and_not_mapped_again(calibrate: bool) -> 
     _assert_sym_psd(ekf.P)
     ekf.reset()
     assert ekf.clutter_places().shape == (0, 2)
+
+
+@pytest.mark.parametrize("span_s", [0.0, 1.5])
+def test_a_rod_hidden_right_after_it_was_mapped_survives_the_near_span(span_s: float) -> None:
+    """The robot stands still (25 Hz scans) with a rod and a table leg 2 m away, both just
+    mapped. A person hides the rod in the first 12 scans, then it is matched in every scan;
+    the leg is never matched that close. Judged at 20 near scans (no span), the rod has
+    8/20 < 0.5 and is deleted with the leg. With ``landmark_near_min_span_s`` 1.5 s both
+    are judged from 1.5 s after their first near scan: the rod then has 27/39 and stays,
+    the leg (0 matched) goes at exactly that scan."""
+    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
+                     landmark_near_range_m=2.6, landmark_min_near_match_ratio=0.5,
+                     landmark_min_visible=20, landmark_near_min_span_s=span_s,
+                     landmark_min_match_ratio=0.0, landmark_max_missed=0)
+    ekf = EkfSlam(cfg)
+    rod, leg = np.array([1.9, 0.6]), np.array([1.9, -0.6])
+    for p in (rod, leg):
+        ekf.add_landmark(_z(ekf, p[None])[0])
+    deleted_at: list[int] = []
+    for k in range(60):
+        seen = rod[None] if k >= 12 else np.zeros((0, 2))
+        rep = ekf.observe(_z(ekf, seen, np.zeros(3)), 0.04 * k)
+        deleted_at += [k] * rep.deleted
+    if span_s == 0.0:
+        assert deleted_at == [19, 19] and ekf.n_landmarks == 0  # 20th near scan: 8/20, 0/20
+    else:
+        # the first near scan is k = 0 (stamp 0 s): judged from stamp 1.5 s, k = 38 on
+        assert deleted_at == [38] and ekf.n_landmarks == 1
+        assert ekf.landmarks() == pytest.approx(rod[None], abs=0.02)
+        assert ekf.clutter_places() == pytest.approx(leg[None], abs=0.02)
+    _assert_sym_psd(ekf.P)
