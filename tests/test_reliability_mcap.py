@@ -161,19 +161,20 @@ def test_sigkill_of_record_at_the_defaults_loses_at_most_the_flush_period(
     probe.watch(cv.TOPIC_JOINT_STATES, JointState)
     launch("agv_hw_sim", "agv_sim", params={"real_time_factor": 1.0, "publish_clock": False})
     # the probe listens before the recorder starts: its first joint state then precedes the
-    # bag's, and the comparison below spans the whole flushed part (a probe that discovered
-    # agv_sim late on a loaded machine once left 89 stamps to compare, < the 100 asserted)
+    # bag's, and the comparison below spans the whole flushed part
     probe.wait_for(lambda: bool(probe.messages(cv.TOPIC_JOINT_STATES)), 30.0,
                    "the probe receiving /joint_states")
     rec = launch("agv_hw_sim", "record", params={"output": str(bag),
                                                  "topics": [cv.TOPIC_JOINT_STATES,
                                                             cv.TOPIC_SCAN,
                                                             cv.TOPIC_GROUND_TRUTH]})
-    # wait for two periodic flushes (size changes > 2 s apart; the header and channel
-    # records come in a burst at the start): then the flush phase is known
+    # wait for two periodic flushes in a row (size changes > 2 s apart; the header and
+    # channel records come in a burst at the start): then the flush phase is known and the
+    # bag holds a whole flush period of data after the first chunk, whenever the recorder's
+    # subscriptions matched (one size change after the burst once left 47 stamps, < 100)
     sizes: list[tuple[float, int]] = []
     deadline = time.monotonic() + 60.0
-    while len(sizes) < 2 or sizes[-1][0] - sizes[-2][0] < 2.0:
+    while len(sizes) < 3 or min(sizes[-1][0] - sizes[-2][0], sizes[-2][0] - sizes[-3][0]) < 2.0:
         assert time.monotonic() < deadline, f"no periodic flushes seen: {sizes[-3:]}"
         size = bag.stat().st_size if bag.exists() else 0
         if not sizes or size != sizes[-1][1]:
