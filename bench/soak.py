@@ -51,6 +51,8 @@ RSS_GROWTH_LIMIT_MB = 16.0
 #: Latency p95 allowed in the last third of the windows, relative to the first third's
 #: (medians, plus 2 ms).
 LATENCY_DRIFT = 2.0
+#: Windows per third below which the drift is reported, not judged.
+DRIFT_MIN_PER_THIRD = 2
 #: Warning causes a loaded, shared machine produces by itself (counted, not failed).
 LOAD_WARNINGS = {"behind_real_time", "stale_pose", "late_detection", "late_joint_state",
                  "saturation", "overload"}
@@ -608,12 +610,16 @@ def evaluate(report: dict[str, Any]) -> list[str]:
             summary["latency"][key] = {"first_p95": first, "last_p95": last, "worst_p95": worst,
                                        "worst_max": max(w[key]["max"] for w in wins)}
             # growth, not noise: one window's p95 varies 2-4x without a trend on 2 shared
-            # cores, so the medians of the first and the last third of the windows are compared
+            # cores, so the medians of the first and the last third of the windows are
+            # compared, and only with at least DRIFT_MIN_PER_THIRD windows per third (one
+            # 20 s window against one other "drifted" 2.2-3x in loaded CI runs)
             k = max(1, len(wins) // 3)
             early = float(np.median([w[key]["p95"] for w in wins[:k]]))
             late = float(np.median([w[key]["p95"] for w in wins[-k:]]))
-            summary["latency"][key].update(first_third_p95=early, last_third_p95=late)
-            if math.isfinite(early) and late > LATENCY_DRIFT * early + 2.0:
+            judged = k >= DRIFT_MIN_PER_THIRD
+            summary["latency"][key].update(first_third_p95=early, last_third_p95=late,
+                                           drift_judged=judged)
+            if judged and math.isfinite(early) and late > LATENCY_DRIFT * early + 2.0:
                 fails.append(f"{key}: p95 drifted {early} -> {late} ms (medians of the first "
                              "and last third of the windows)")
     expect = report.get("expect", "track")
