@@ -52,3 +52,11 @@ ekf_slam:
     # The walking person's legs move at 0.2-1.8 m/s (and linger where the person turns): a
     # new landmark needs sightings within 15 cm spanning 1.5 s (a rod: all the time in view).
     min_tentative_span_s: 1.5
+    # Match starvation (lost) over 25 detection sets (1 s at 25 Hz), judged from 20 predicted
+    # visible: at 1 deg a rod beyond ~3 m falls between two beams for many scans in a row,
+    # so 3 sets (the default) latched lost on correct poses (1 of 12 matched, 2.5 cm off;
+    # the AGV stood until the test timed out). Replays of 9 hard-profile bags: the worst
+    # share matched over 25 sets was 0.20 (0.08 over 3 sets), and a kidnap simulated on
+    # the same sequences (no match after it) latches after 0.84 s median, 0.96 s at most.
+    match_window: 25
+    match_min_visible: 20

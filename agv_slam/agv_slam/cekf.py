@@ -202,7 +202,7 @@ class ActiveFilter(EkfSlam):
         """Take copies of ``ekf``'s tentative landmarks and clutter places (the active
         filter keeps them for the whole map: they are where the robot is)."""
         self.tentatives = copy.deepcopy(ekf.tentatives)
-        self._clutter = ekf.clutter_places()
+        self._clutter = ekf.place_memory()
 
 
 class MapFilter(EkfSlam):
@@ -285,7 +285,7 @@ class MapFilter(EkfSlam):
                 arr[ids[new]] = src[new]
         active.ids = ids.tolist()
         self.tentatives = active.tentatives
-        self._clutter = active.clutter_places()
+        self._clutter = active.place_memory()
 
     def copy_from(self, ekf: EkfSlam) -> None:
         """Take the state, visibility records, tentatives and clutter places of ``ekf``
@@ -303,7 +303,7 @@ class MapFilter(EkfSlam):
             arr[:] = 0
             arr[:n] = src[:n]
         self.tentatives = copy.deepcopy(ekf.tentatives)
-        self._clutter = ekf.clutter_places()
+        self._clutter = ekf.place_memory()
 
 
 

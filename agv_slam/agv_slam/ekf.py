@@ -41,6 +41,8 @@ _PAIR = np.array((0, 1), dtype=np.intp)
 _RECORD_NAMES = ("_visible", "_matched", "_missed", "_near_visible", "_near_matched",
                  "_near_first_ns")
 _ROBOT = np.array((0, 1, 2), dtype=np.intp)
+#: kinds of the places of deleted landmarks (EkfSlam._remember_clutter)
+CLUTTER_PLACE, SUSPECT_PLACE = 0.0, 1.0
 
 
 class SlamError(AgvSlamError):
@@ -277,8 +279,11 @@ class EkfSlam:
         self._patterns: dict[tuple[int, float, float], tuple[
             npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray]] = {}
         self.tentatives = TentativeLandmarks(config.tentative_radius_m)
-        #: (k, 2) where landmarks were deleted as clutter (failed the near match ratio)
-        self._clutter = np.zeros((0, 2))
+        #: (k, 3) places of deleted landmarks, with the near rule on: x, y [m] and a kind,
+        #: CLUTTER_PLACE (failed the near match ratio: never mapped again) or SUSPECT_PLACE
+        #: (failed another rule: mapped again only from sightings within
+        #: landmark_near_range_m, where the detector tells a rod from clutter)
+        self._clutter = np.zeros((0, 3))
         self.reset()
 
     # --- configuration and state access ---------------------------------------------------
@@ -370,7 +375,7 @@ class EkfSlam:
         self._n = 0
         for arr in self._records():
             arr[:] = 0
-        self._clutter = np.zeros((0, 2))
+        self._clutter = np.zeros((0, 3))
         self.tentatives.clear()
         if pose is None:
             pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
@@ -956,19 +961,49 @@ class EkfSlam:
         return tuple(getattr(self, name) for name in _RECORD_NAMES)
 
     def _remember_clutter(self, deleted: list[int]) -> None:
-        """Keep where landmarks about to be deleted look like clutter (near evidence below
-        the near match ratio, whichever rule deletes them): no new landmark is made within
-        ``tentative_radius_m`` of one (the detector would take it for a rod again from
-        afar). At most ``max_landmarks`` places, the oldest forgotten first."""
+        """Keep where landmarks about to be deleted were, with the near rule on. Near evidence
+        below the near match ratio (whichever rule deletes them) marks clutter: no new
+        landmark is made within ``tentative_radius_m`` of it (the detector would take it for
+        a rod again from afar). Any other deletion marks a suspect place: a new landmark
+        there needs its sightings from within ``landmark_near_range_m`` (a 15 cm post
+        deleted by the match ratio before it came that close was mapped again from 4.8 m in
+        the hard hall; a rod deleted by a rule of the far range is mapped again when the
+        robot passes it). At most ``max_landmarks`` places, the oldest forgotten first."""
+        c = self._cfg
+        if not deleted or c.landmark_near_range_m <= 0.0 or c.landmark_min_near_match_ratio <= 0.0:
+            return
         bad = self._near_failing(min_visible=1)
-        idx = [j for j in deleted if bad[j]]
-        if idx:
-            pts = self._x[self._o + 2 * np.asarray(idx)[:, None] + _PAIR]
-            self._clutter = np.vstack((self._clutter, pts))[-self._cfg.max_landmarks:]
+        idx = np.asarray(deleted, dtype=np.intp)
+        pts = self._x[self._o + 2 * idx[:, None] + _PAIR]
+        kind = np.where(bad[idx], CLUTTER_PLACE, SUSPECT_PLACE)
+        self._clutter = np.vstack((self._clutter, np.column_stack((pts, kind))))[
+            -c.max_landmarks:]
 
     def clutter_places(self) -> FloatArray:
         """(k, 2) map positions of landmarks deleted as clutter (a copy)."""
+        return self._clutter[self._clutter[:, 2] == CLUTTER_PLACE, :2].copy()
+
+    def suspect_places(self) -> FloatArray:
+        """(k, 2) map positions of landmarks deleted by another rule (a copy)."""
+        return self._clutter[self._clutter[:, 2] == SUSPECT_PLACE, :2].copy()
+
+    def place_memory(self) -> FloatArray:
+        """(k, 3) clutter and suspect places with their kind (a copy, for the compressed
+        filter)."""
         return self._clutter.copy()
+
+    def _refused_place(self, point: FloatArray, range_m: float) -> bool:
+        """A new candidate at ``point`` seen from ``range_m`` is not mapped: within
+        ``tentative_radius_m`` of a clutter place, or of a suspect place and seen from
+        ``landmark_near_range_m`` or farther."""
+        mem = self._clutter
+        if not mem.shape[0]:
+            return False
+        close = np.hypot(mem[:, 0] - point[0], mem[:, 1] - point[1]) < self._cfg.tentative_radius_m
+        if not close.any():
+            return False
+        return bool((mem[close, 2] == CLUTTER_PLACE).any()
+                    or range_m >= self._cfg.landmark_near_range_m)
 
     def failing_landmarks(self) -> list[int]:
         """Landmarks whose visibility record fails (see ``landmark_min_match_ratio``,
@@ -1183,8 +1218,7 @@ class EkfSlam:
                 if lms.shape[0] and near < c.min_landmark_separation_m:
                     ambiguous += 1
                     continue
-                if self._clutter.shape[0] and float(np.min(np.hypot(
-                        *(self._clutter - pts[k]).T))) < c.tentative_radius_m:
+                if self._refused_place(pts[k], float(cand[k, 0])):
                     clutter += 1
                     continue
                 t_idx, count = self.tentatives.sight(pts[k], stamp_s, exclude=seen)

@@ -208,3 +208,28 @@ def test_a_kidnapped_filter_relocalizes_on_its_own_map_and_resumes(
     assert np.max(np.min(d, axis=1)) < 0.05 and len(set(nearest)) == len(nearest)
     assert sizes[-1] >= sizes[at - 1]
     assert np.allclose(pipe.ekf.P, pipe.ekf.P.T) and np.linalg.eigvalsh(pipe.ekf.P).min() > -1e-12
+
+
+def test_the_hard_profile_window_rides_out_far_rods_between_beams() -> None:
+    """The (predicted visible, matched) sets of a hard-profile run on a correct pose (2.5 cm
+    off, 4 far rods, at 1 deg resolution often between two beams for many scans): 3 sets
+    latch ``lost`` (the CI failure), the hard profile's 25 sets judged from 20 predicted
+    visible do not; a kidnap afterwards (no match at all) still latches, 18 sets (0.72 s at 25 Hz)
+    after it."""
+    run = [(4, 3), (4, 2), (4, 4), (4, 2), (4, 1), (4, 2), (4, 2), (4, 3), (4, 1), (4, 1),
+           (4, 0), (4, 0)]
+    short = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
+    hard = ConsistencyMonitor(match_window=25, match_min_visible=20, min_match_share=0.1)
+    for v, m in run:
+        short.on_matches(v, m)
+        hard.on_matches(v, m)
+    assert short.health().cause == "lost"  # 1 of 12 over the last 3 sets
+    assert hard.health().level is DiagnosticLevel.OK  # 21 of 48
+    for v, m in [(4, 2), (4, 1), (4, 1)] * 5:  # the pose stays good
+        hard.on_matches(v, m)
+    assert hard.health().level is DiagnosticLevel.OK
+    kidnapped = 0
+    while hard.health().cause != "lost":
+        hard.on_matches(4, 0)
+        kidnapped += 1
+    assert kidnapped == 18  # 7 good sets left in the window: 9 of 100 matched < 0.1

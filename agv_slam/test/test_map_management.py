@@ -240,3 +240,57 @@ def test_a_rod_hidden_right_after_it_was_mapped_survives_the_near_span(span_s: f
         assert ekf.landmarks() == pytest.approx(rod[None], abs=0.02)
         assert ekf.clutter_places() == pytest.approx(leg[None], abs=0.02)
     _assert_sym_psd(ekf.P)
+
+
+def test_a_place_deleted_from_afar_is_mapped_again_only_from_close_up() -> None:
+    """With the near rule on, a landmark deleted by another rule leaves a suspect place.
+    The robot stands 5 m from a 15 cm post that the detector took for a rod from afar and
+    then misses (its shape is resolved): 1 of 20 predicted visible scans matched, deleted
+    by the match ratio before it ever came within the near range. Sightings of it from 5 m
+    afterwards map nothing (the hard hall mapped such a post again from 4.8 m); a rod at
+    the same place seen from 1.8 m, within ``landmark_near_range_m``, is mapped again."""
+    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
+                     landmark_near_range_m=2.6, landmark_min_near_match_ratio=0.5,
+                     landmark_min_visible=20, landmark_min_match_ratio=0.3)
+    ekf = EkfSlam(cfg)
+    post = np.array([5.0, 0.3])
+    ekf.add_landmark(_z(ekf, post[None])[0])
+    deleted_at = [k for k in range(30)
+                  if ekf.observe(np.zeros((0, 2)), 0.04 * k).deleted]
+    assert deleted_at == [18] and ekf.n_landmarks == 0  # its first sighting + 19 misses
+    assert ekf.suspect_places() == pytest.approx(post[None], abs=1e-6)
+    assert ekf.clutter_places().shape == (0, 2)  # no near evidence: not clutter
+    refused = 0
+    for k in range(60):  # 2.4 s of sightings from 5 m
+        refused += ekf.observe(_z(ekf, post[None]), 2.0 + 0.04 * k).clutter
+    assert refused == 60 and ekf.n_landmarks == 0
+    r = cfg.robot.wheel_radius_m
+    for _ in range(100):  # drive 2.8 m towards it: the laser 1.8 m from it
+        ekf.predict(0.028 / r, 0.028 / r)
+    assert 1.7 < _z(ekf, post[None])[0, 0] < 2.6
+    refused = mapped = 0
+    for k in range(10):
+        rep = ekf.observe(_z(ekf, post[None]), 10.0 + 0.04 * k)
+        refused += rep.clutter
+        mapped += len(rep.initialized)
+    assert refused == 0 and mapped == 1 and ekf.n_landmarks == 1
+    assert ekf.landmarks() == pytest.approx(post[None], abs=0.02)
+    _assert_sym_psd(ekf.P)
+    ekf.reset()
+    assert ekf.suspect_places().shape == (0, 2)
+
+
+def test_without_the_near_rule_no_place_is_remembered() -> None:
+    """The default profile (near rule off): the same deletion leaves no place, and the
+    landmark is mapped again from afar as before."""
+    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
+                     landmark_min_visible=20, landmark_min_match_ratio=0.3)
+    ekf = EkfSlam(cfg)
+    post = np.array([5.0, 0.3])
+    ekf.add_landmark(_z(ekf, post[None])[0])
+    for k in range(30):
+        ekf.observe(np.zeros((0, 2)), 0.04 * k)
+    assert ekf.n_landmarks == 0 and ekf.place_memory().shape == (0, 3)
+    for k in range(10):
+        ekf.observe(_z(ekf, post[None]), 2.0 + 0.04 * k)
+    assert ekf.n_landmarks == 1
