@@ -41,8 +41,6 @@ _PAIR = np.array((0, 1), dtype=np.intp)
 _RECORD_NAMES = ("_visible", "_matched", "_missed", "_near_visible", "_near_matched",
                  "_near_first_ns")
 _ROBOT = np.array((0, 1, 2), dtype=np.intp)
-#: kinds of the places of deleted landmarks (EkfSlam._remember_clutter)
-CLUTTER_PLACE, SUSPECT_PLACE = 0.0, 1.0
 
 
 class SlamError(AgvSlamError):
@@ -279,10 +277,9 @@ class EkfSlam:
         self._patterns: dict[tuple[int, float, float], tuple[
             npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray]] = {}
         self.tentatives = TentativeLandmarks(config.tentative_radius_m)
-        #: (k, 3) places of deleted landmarks, with the near rule on: x, y [m] and a kind,
-        #: CLUTTER_PLACE (failed the near match ratio: never mapped again) or SUSPECT_PLACE
-        #: (failed another rule: mapped again only from sightings within
-        #: landmark_near_range_m, where the detector tells a rod from clutter)
+        #: (k, 3) places of deleted landmarks, with the near rule on: x, y [m] and the range
+        #: [m] a new landmark there must be seen from closer than (0: never mapped again,
+        #: clutter; else the range from the laser at which it was deleted)
         self._clutter = np.zeros((0, 3))
         self.reset()
 
@@ -965,45 +962,44 @@ class EkfSlam:
         below the near match ratio (whichever rule deletes them) marks clutter: no new
         landmark is made within ``tentative_radius_m`` of it (the detector would take it for
         a rod again from afar). Any other deletion marks a suspect place: a new landmark
-        there needs its sightings from within ``landmark_near_range_m`` (a 15 cm post
-        deleted by the match ratio before it came that close was mapped again from 4.8 m in
-        the hard hall; a rod deleted by a rule of the far range is mapped again when the
-        robot passes it). At most ``max_landmarks`` places, the oldest forgotten first."""
+        there must be seen from closer than the laser was when it was deleted, evidence
+        better than what condemned it (the hard hall deleted a 15 cm post by the match
+        ratio 2.6 m from the laser, before its near record began, and mapped it again from
+        4.8 m; far rods deleted at 7 m are mapped again as the robot comes closer). At most
+        ``max_landmarks`` places, the oldest forgotten first."""
         c = self._cfg
         if not deleted or c.landmark_near_range_m <= 0.0 or c.landmark_min_near_match_ratio <= 0.0:
             return
         bad = self._near_failing(min_visible=1)
         idx = np.asarray(deleted, dtype=np.intp)
         pts = self._x[self._o + 2 * idx[:, None] + _PAIR]
-        kind = np.where(bad[idx], CLUTTER_PLACE, SUSPECT_PLACE)
-        self._clutter = np.vstack((self._clutter, np.column_stack((pts, kind))))[
+        sx, sy = self._sensor()[:2]
+        closer_than = np.where(bad[idx], 0.0, np.hypot(pts[:, 0] - sx, pts[:, 1] - sy))
+        self._clutter = np.vstack((self._clutter, np.column_stack((pts, closer_than))))[
             -c.max_landmarks:]
 
     def clutter_places(self) -> FloatArray:
         """(k, 2) map positions of landmarks deleted as clutter (a copy)."""
-        return self._clutter[self._clutter[:, 2] == CLUTTER_PLACE, :2].copy()
+        return self._clutter[self._clutter[:, 2] <= 0.0, :2].copy()
 
     def suspect_places(self) -> FloatArray:
-        """(k, 2) map positions of landmarks deleted by another rule (a copy)."""
-        return self._clutter[self._clutter[:, 2] == SUSPECT_PLACE, :2].copy()
+        """(k, 3) landmarks deleted by another rule: x, y and the range from the laser at
+        the deletion, which a new landmark there must be seen from closer than (a copy)."""
+        return self._clutter[self._clutter[:, 2] > 0.0].copy()
 
     def place_memory(self) -> FloatArray:
-        """(k, 3) clutter and suspect places with their kind (a copy, for the compressed
-        filter)."""
+        """(k, 3) clutter and suspect places: x, y and the range a new landmark there must
+        be seen from closer than, 0 for clutter (a copy, for the compressed filter)."""
         return self._clutter.copy()
 
     def _refused_place(self, point: FloatArray, range_m: float) -> bool:
         """A new candidate at ``point`` seen from ``range_m`` is not mapped: within
-        ``tentative_radius_m`` of a clutter place, or of a suspect place and seen from
-        ``landmark_near_range_m`` or farther."""
+        ``tentative_radius_m`` of a place it is not seen closer to than required."""
         mem = self._clutter
         if not mem.shape[0]:
             return False
         close = np.hypot(mem[:, 0] - point[0], mem[:, 1] - point[1]) < self._cfg.tentative_radius_m
-        if not close.any():
-            return False
-        return bool((mem[close, 2] == CLUTTER_PLACE).any()
-                    or range_m >= self._cfg.landmark_near_range_m)
+        return bool(np.any(close & (range_m >= mem[:, 2])))
 
     def failing_landmarks(self) -> list[int]:
         """Landmarks whose visibility record fails (see ``landmark_min_match_ratio``,

@@ -242,13 +242,14 @@ def test_a_rod_hidden_right_after_it_was_mapped_survives_the_near_span(span_s: f
     _assert_sym_psd(ekf.P)
 
 
-def test_a_place_deleted_from_afar_is_mapped_again_only_from_close_up() -> None:
+def test_a_place_deleted_by_the_match_ratio_is_mapped_again_only_from_closer() -> None:
     """With the near rule on, a landmark deleted by another rule leaves a suspect place.
-    The robot stands 5 m from a 15 cm post that the detector took for a rod from afar and
-    then misses (its shape is resolved): 1 of 20 predicted visible scans matched, deleted
-    by the match ratio before it ever came within the near range. Sightings of it from 5 m
-    afterwards map nothing (the hard hall mapped such a post again from 4.8 m); a rod at
-    the same place seen from 1.8 m, within ``landmark_near_range_m``, is mapped again."""
+    The laser stands 4.56 m from a post that the detector took for a rod and then misses:
+    1 of 20 predicted visible scans matched, deleted by the match ratio before it ever
+    came within the near range. Sightings of it from there afterwards map nothing (the
+    hard hall mapped a 15 cm post again from 4.8 m after deleting it 2.6 m away); seen
+    from closer than where it was deleted, the same place is mapped again (a rod that
+    was hidden)."""
     cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
                      landmark_near_range_m=2.6, landmark_min_near_match_ratio=0.5,
                      landmark_min_visible=20, landmark_min_match_ratio=0.3)
@@ -258,16 +259,17 @@ def test_a_place_deleted_from_afar_is_mapped_again_only_from_close_up() -> None:
     deleted_at = [k for k in range(30)
                   if ekf.observe(np.zeros((0, 2)), 0.04 * k).deleted]
     assert deleted_at == [18] and ekf.n_landmarks == 0  # its first sighting + 19 misses
-    assert ekf.suspect_places() == pytest.approx(post[None], abs=1e-6)
+    laser_range = _z(ekf, post[None])[0, 0]  # 4.56 m
+    assert ekf.suspect_places() == pytest.approx(np.array([[*post, laser_range]]), abs=1e-6)
     assert ekf.clutter_places().shape == (0, 2)  # no near evidence: not clutter
     refused = 0
-    for k in range(60):  # 2.4 s of sightings from 5 m
+    for k in range(60):  # 2.4 s of sightings from where it was deleted
         refused += ekf.observe(_z(ekf, post[None]), 2.0 + 0.04 * k).clutter
     assert refused == 60 and ekf.n_landmarks == 0
     r = cfg.robot.wheel_radius_m
-    for _ in range(100):  # drive 2.8 m towards it: the laser 1.8 m from it
+    for _ in range(10):  # drive 0.28 m towards it: the laser 4.27 m from it
         ekf.predict(0.028 / r, 0.028 / r)
-    assert 1.7 < _z(ekf, post[None])[0, 0] < 2.6
+    assert _z(ekf, post[None])[0, 0] < laser_range - 0.25
     refused = mapped = 0
     for k in range(10):
         rep = ekf.observe(_z(ekf, post[None]), 10.0 + 0.04 * k)
@@ -277,7 +279,7 @@ def test_a_place_deleted_from_afar_is_mapped_again_only_from_close_up() -> None:
     assert ekf.landmarks() == pytest.approx(post[None], abs=0.02)
     _assert_sym_psd(ekf.P)
     ekf.reset()
-    assert ekf.suspect_places().shape == (0, 2)
+    assert ekf.suspect_places().shape == (0, 3)
 
 
 def test_without_the_near_rule_no_place_is_remembered() -> None:
