@@ -48,8 +48,8 @@ DUPLICATE_M = 1.0
 SPURIOUS_M = 0.5
 #: RSS growth allowed per node between the end of the first window and the end [MB].
 RSS_GROWTH_LIMIT_MB = 16.0
-#: Latency p95 allowed in the last third of the windows, relative to the first third's
-#: (medians, plus 2 ms).
+#: Latency median (window p50) allowed in the last third of the windows, relative to the
+#: first third's (medians of the windows' p50, plus 2 ms).
 LATENCY_DRIFT = 2.0
 #: Windows per third below which the drift is reported, not judged.
 DRIFT_MIN_PER_THIRD = 2
@@ -609,19 +609,25 @@ def evaluate(report: dict[str, Any]) -> list[str]:
             worst = max(w[key]["p95"] for w in wins)
             summary["latency"][key] = {"first_p95": first, "last_p95": last, "worst_p95": worst,
                                        "worst_max": max(w[key]["max"] for w in wins)}
-            # growth, not noise: one window's p95 varies 2-4x without a trend on 2 shared
-            # cores, so the medians of the first and the last third of the windows are
-            # compared, and only with at least DRIFT_MIN_PER_THIRD windows per third (one
-            # 20 s window against one other "drifted" 2.2-3x in loaded CI runs)
+            # growth, not noise: a backlog or a cost that grows moves the whole distribution,
+            # while one window's p95 on 2 shared cores is its scheduler hiccups (it varies
+            # 2-4x without a trend; an idle fresh-clone CI run "drifted" 16.5 -> 35.3 ms in
+            # p95 while its p50 went 5.6 -> 8.7 ms). So the medians of the windows' p50 over
+            # the first and the last third are compared (p95 reported beside them), and only
+            # with at least DRIFT_MIN_PER_THIRD windows per third.
             k = max(1, len(wins) // 3)
-            early = float(np.median([w[key]["p95"] for w in wins[:k]]))
-            late = float(np.median([w[key]["p95"] for w in wins[-k:]]))
+            thirds = {}
+            for q in ("p50", "p95"):
+                thirds[q] = (float(np.median([w[key][q] for w in wins[:k]])),
+                             float(np.median([w[key][q] for w in wins[-k:]])))
+            early, late = thirds["p50"]
             judged = k >= DRIFT_MIN_PER_THIRD
-            summary["latency"][key].update(first_third_p95=early, last_third_p95=late,
-                                           drift_judged=judged)
+            summary["latency"][key].update(
+                first_third_p50=early, last_third_p50=late, first_third_p95=thirds["p95"][0],
+                last_third_p95=thirds["p95"][1], drift_judged=judged)
             if judged and math.isfinite(early) and late > LATENCY_DRIFT * early + 2.0:
-                fails.append(f"{key}: p95 drifted {early} -> {late} ms (medians of the first "
-                             "and last third of the windows)")
+                fails.append(f"{key}: median latency drifted {early} -> {late} ms (medians "
+                             "of the windows' p50, first and last third)")
     expect = report.get("expect", "track")
     expected = LOAD_WARNINGS | (SAFETY_WARNINGS | OVERLOAD_SYMPTOMS if expect == "safe"
                                 else set())

@@ -6,6 +6,7 @@ Design notes: ``docs/design.md`` (tests/test_reliability_joint_state.py).
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -48,6 +49,18 @@ class WheelFeed:
         self.probe.wait_for(lambda: bool(self.odom_at(t)), timeout_s, f"/slam/odom at {t}")
         return self.odom_at(t)[0]
 
+    def prime(self, timeout_s: float) -> Any:
+        """Good steps every 0.5 s until one is answered; returns that estimate. The first
+        step may be published before both ends of /joint_states and /slam/odom are matched
+        (an idle CI run lost the answer to a single first step and timed out after 30 s)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return self.good(min(0.5, max(deadline - time.monotonic(), 0.01)))
+            except AssertionError:
+                if time.monotonic() >= deadline:
+                    raise
+
     def raw(self, msg: JointState) -> None:
         self.pub.publish(msg)
 
@@ -63,7 +76,9 @@ def test_broken_joint_states_are_skipped_or_resynced_without_a_jump(launch: Any,
     proc = launch("agv_slam", "ekf_slam")
     probe.wait_for(lambda: probe.node.count_subscribers(cv.TOPIC_JOINT_STATES) >= 1,
                    START_TIMEOUT_S, "ekf_slam subscribed to /joint_states")
-    first = feed.good(START_TIMEOUT_S)
+    probe.wait_for(lambda: probe.node.count_publishers(cv.TOPIC_SLAM_ODOM) >= 1,
+                   START_TIMEOUT_S, "ekf_slam's /slam/odom publisher matched")
+    first = feed.prime(START_TIMEOUT_S)
     poses = [first]
     for _ in range(5):
         poses.append(feed.good())

@@ -49,7 +49,8 @@ def test_at_a_sustainable_rate_it_tracks(tmp_path: Path, ros_domain: int) -> Non
     # a fresh-clone CI run on a busier machine kept only x1.43 with the tracker slowed for
     # overload half the time, and the latency p95 rose 2.2x between two 20 s windows. 90 s
     # drive most of the loop (every rod passed); 10 s windows give the drift check three
-    # windows per third (one window's p95 varies 2-4x on shared cores).
+    # windows per third (the drift is judged on the windows' p50: one window's p95 varies
+    # 2-4x on shared cores).
     report = run_soak(tmp_path, ros_domain, "--duration", "90", "--rate", "1.0",
                       "--expect", "track", window_s=10.0)
     s = report["summary"]
