@@ -20,10 +20,12 @@ SOURCES += $(if $(TF2_MSGS),$(shell find $(TF2_MSGS) -type f))
 # tests (domain_coordinator); set it yourself to pick one.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
+# Ray (make sweep, replay-all, eval-real) sends no usage statistics.
+export RAY_USAGE_STATS_ENABLED := 0
 # Everything runs inside the venv and the colcon install space.
 ENV := set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u &&
 
-.PHONY: all venv build test test-fast demo report bench eval-real soak soak-overload sample-bag params-doc lint clean
+.PHONY: all venv build test test-fast demo report bench eval-real soak soak-overload sample-bag params-doc lint clean sweep replay-all
 all: build
 
 $(VENV)/.stamp: requirements.txt
@@ -63,6 +65,18 @@ bench: build
 # ATE, map size, landmark RMSE, x real time per robot -> out/eval-real/results.json.
 eval-real: build
 	$(ENV) python bench/eval_real.py $(EVAL_ARGS)
+
+# Monte Carlo: scenarios x seeds of the in-process closed loop (and open-loop replays) as Ray
+# tasks on a local cluster (127.0.0.1, no dashboard, no usage statistics) or RAY_ADDRESS ->
+# out/sweep/ (rows.jsonl, summary.md, figures) and docs/results/sweep.md.
+SWEEP_ARGS ?= --scenarios default,hard,hard_geometry --seeds 50
+sweep: build
+	$(ENV) python -m bench.sweep $(SWEEP_ARGS) --report docs/results/sweep.md
+
+# slam_offline over every bag under DIR as Ray tasks, scored against /ground_truth.
+DIR ?= bags
+replay-all: build
+	$(ENV) python -m bench.replay $(DIR) $(REPLAY_ARGS)
 
 # The 10-minute soak of the whole stack at the highest rate this machine sustains (2.5x):
 # it must track. soak-overload: 5x, over capacity: it must stay on its path or stop.

@@ -72,7 +72,8 @@ def make_plan(args: argparse.Namespace, stack: dict[str, dict[str, Any]]) -> Pla
     initial = {"initial_x_m": start[0], "initial_y_m": start[1], "initial_yaw_rad": start[2]}
     overrides: dict[str, dict[str, Any]] = {
         "record": {"output": str(bag.resolve())},
-        "agv_sim": {**initial, "real_time_factor": float(args.rate)},
+        "agv_sim": {**initial, "real_time_factor": float(args.rate),
+                    **({} if getattr(args, "seed", None) is None else {"seed": int(args.seed)})},
         "ekf_slam": dict(initial),
         "backstepping_tracker": {},
     }
@@ -199,6 +200,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     help="what the tracker follows: /slam/odom or /ground_truth")
     ap.add_argument("--rate", type=float, default=1.5, help="real_time_factor of the sim")
     ap.add_argument("--output", default="out/demo", help="output folder")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="agv_sim's noise seed (default: the params file's)")
     ap.add_argument("--domain-id", type=int, default=None,
                     help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else one reserved)")
     ap.add_argument("--start-timeout", type=float, default=60.0,

@@ -7,6 +7,7 @@ form, each evaluated as (x, y, θ, κ) at arc lengths ``s``.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -61,6 +62,16 @@ class Segment:
             y = self.y0 - (np.cos(th) - math.cos(self.theta0)) / k
         return x, y, th, np.full_like(s, k)
 
+    def at(self, s: float) -> tuple[float, float, float, float]:
+        """:meth:`evaluate` at one arc length ``s`` [m] (scalar math, no arrays)."""
+        k = self.curvature
+        th = self.theta0 + k * s
+        if abs(k) < 1e-12:
+            return (self.x0 + s * math.cos(self.theta0), self.y0 + s * math.sin(self.theta0),
+                    th, k)
+        return (self.x0 + (math.sin(th) - math.sin(self.theta0)) / k,
+                self.y0 - (math.cos(th) - math.cos(self.theta0)) / k, th, k)
+
 
 class SegmentPath:
     """A chain of constant-curvature segments (lines and arcs), G¹ by construction."""
@@ -70,6 +81,7 @@ class SegmentPath:
         self.closed = closed
         lengths = np.array([seg.length_m for seg in self.segments])
         self._starts = np.concatenate([[0.0], np.cumsum(lengths)])
+        self._start_list = [float(v) for v in self._starts]
         self.length_m = float(self._starts[-1])
 
     @staticmethod
@@ -96,6 +108,12 @@ class SegmentPath:
             for o, val in zip(out, vals, strict=True):
                 o[m] = val
         return out[0], out[1], out[2], out[3]
+
+    def at(self, s: float) -> tuple[float, float, float, float]:
+        """:meth:`evaluate` at one arc length ``s`` [m]: the tracker's per-command sample."""
+        s = min(max(float(s), 0.0), self.length_m)
+        i = min(max(bisect.bisect_right(self._start_list, s) - 1, 0), len(self.segments) - 1)
+        return self.segments[i].at(s - self._start_list[i])
 
 
 CurveFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from agv_control.paths import ParametricPath, Path, SegmentPath, TrajectoryError
 from agv_control.waypoints import load_waypoints, spline_path, time_parametrize, waypoints_from_flat
-from agv_msgs_py.geometry import wrap_angles
+from agv_msgs_py.geometry import wrap_angle, wrap_angles
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -117,6 +117,22 @@ class RaisedCosineProfile:
         a[end] = 0.0
         return s, v, a
 
+    def at(self, t: float) -> tuple[float, float, float]:
+        """:meth:`evaluate` at one time ``t`` [s] (scalar math, no arrays)."""
+        t = min(max(float(t), 0.0), self.duration_s)
+        if t >= self.duration_s:
+            return self.length_m, 0.0, 0.0
+        v_c, tr, d_r = self.peak_speed_m_s, self.ramp_s, self.ramp_dist_m
+        k = math.pi / tr
+        if t < tr:
+            return (0.5 * v_c * (t - math.sin(k * t) / k), 0.5 * v_c * (1.0 - math.cos(k * t)),
+                    0.5 * v_c * k * math.sin(k * t))
+        if t > tr + self.cruise_s:
+            td = t - (tr + self.cruise_s)
+            return (d_r + v_c * self.cruise_s + v_c * td - 0.5 * v_c * (td - math.sin(k * td) / k),
+                    0.5 * v_c * (1.0 + math.cos(k * td)), -0.5 * v_c * k * math.sin(k * td))
+        return d_r + v_c * (t - tr), v_c, 0.0
+
 
 # --- the trajectory -------------------------------------------------------------------------
 class PathTrajectory:
@@ -156,9 +172,25 @@ class PathTrajectory:
         return np.column_stack([x, y, th, v, k * v])
 
     def sample(self, t: float) -> ReferenceState:
-        row = self.sample_many([t])[0]
-        return ReferenceState(float(row[0]), float(row[1]), float(row[2]), float(row[3]),
-                              float(row[4]), float(t))
+        profile_at = getattr(self.profile, "at", None)
+        path_at = getattr(self.path, "at", None)
+        if profile_at is None or path_at is None:
+            row = self.sample_many([t])[0]
+            return ReferenceState(float(row[0]), float(row[1]), float(row[2]), float(row[3]),
+                                  float(row[4]), float(t))
+        # Scalar path (segment chains with the raised-cosine profile): the same formulas as
+        # sample_many without its array overhead; called twice per tracker command.
+        s, v, _ = profile_at(t)
+        if self.laps > 1:
+            lap_len = self.path.length_m
+            s = lap_len if s >= self.length_m else math.fmod(s, lap_len)
+        x, y, th, k = path_at(s)
+        if self.mirror:
+            y, th, k = -y, -th, -k
+        ox, oy, oth = (float(c) for c in self.origin)
+        c, sn = math.cos(oth), math.sin(oth)
+        return ReferenceState(ox + c * x - sn * y, oy + sn * x + c * y, wrap_angle(th + oth), v,
+                              k * v, float(t))
 
     def acceleration_many(self, ts: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(dV_r/dt [m/s²], κ [1/m]) at the times ``ts``."""

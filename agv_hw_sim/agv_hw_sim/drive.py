@@ -83,16 +83,17 @@ class DifferentialDrive:
         if not dt > 0.0:
             return 0.0, 0.0
         cfg = self.config
-        target = np.array(self.target_wheel_rates(v_cmd, w_cmd))
+        target_r, target_l = self.target_wheel_rates(v_cmd, w_cmd)
         tau = cfg.motor_time_constant_s
         gain = 1.0 if tau <= 0.0 else -math.expm1(-dt / tau)
-        delta = (target - self._rates) * gain
-        peak = float(np.max(np.abs(delta)))
+        old_r, old_l = float(self._rates[0]), float(self._rates[1])
+        delta_r, delta_l = (target_r - old_r) * gain, (target_l - old_l) * gain
+        peak = max(abs(delta_r), abs(delta_l))
         limit = cfg.max_wheel_accel_rad_s2 * dt
-        if peak > limit:
-            delta *= limit / peak
-        old = self._rates.copy()
-        self._rates = old + delta
-        d_phi = 0.5 * (old + self._rates) * dt
-        return float(d_phi[0]), float(d_phi[1])
+        if peak > limit:  # both wheels scaled alike: the turn's curvature is kept
+            f = limit / peak
+            delta_r, delta_l = delta_r * f, delta_l * f
+        new_r, new_l = old_r + delta_r, old_l + delta_l
+        self._rates = np.array([new_r, new_l])
+        return 0.5 * (old_r + new_r) * dt, 0.5 * (old_l + new_l) * dt
 
