@@ -69,7 +69,7 @@ eval-real: build
 # Monte Carlo: scenarios x seeds of the in-process closed loop (and open-loop replays) as Ray
 # tasks on a local cluster (127.0.0.1, no dashboard, no usage statistics) or RAY_ADDRESS ->
 # out/sweep/ (rows.jsonl, summary.md, figures) and docs/results/sweep.md.
-SWEEP_ARGS ?= --scenarios default,hard,hard_geometry --seeds 50
+SWEEP_ARGS ?= --scenarios default,hard,hard_geometry,large:10 --seeds 50 --bags bags/demo_loop.mcap
 sweep: build
 	$(ENV) python -m bench.sweep $(SWEEP_ARGS) --report docs/results/sweep.md
 

@@ -1,6 +1,6 @@
 """``make sweep``: Monte Carlo runs, scenarios × seeds, as Ray tasks; one row per run.
 
-    python -m bench.sweep [--scenarios default,hard] [--seeds 50] [--seed-start 0]
+    python -m bench.sweep [--scenarios default,hard,large:10] [--seeds 50] [--seed-start 0]
         [--bags BAG ...] [--param NODE.PARAM=VALUE ...] [--out out/sweep] [--resume]
         [--serial] [--workers N] [--address ADDR] [--report docs/results/sweep.md]
 
@@ -282,7 +282,9 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
             s[col] = _stats([r.get(col) for r in ran])
         s["spurious_runs"] = sum(1 for r in ran if (r.get("spurious") or 0) > 0)
         s["clutter_runs"] = sum(1 for r in ran if (r.get("on_clutter") or 0) > 0)
-        s["map_ok_runs"] = sum(1 for r in ran if r.get("mapped_exactly_once") is True)
+        judged = [r for r in ran if r.get("mapped_exactly_once") is not None]
+        s["map_ok_runs"] = (sum(1 for r in judged if r["mapped_exactly_once"])
+                            if judged else None)
         s["pass"] = {col: sum(_passes(r, col) for r in ran) for col, _ in TARGET_COLUMNS}
         s["all_targets"] = sum(1 for r in ran if r["status"] == "ok")
         out[name] = s
@@ -310,9 +312,11 @@ def format_summary(summ: Mapping[str, Mapping[str, Any]]) -> str:
     for name, s in summ.items():
         n = s["runs"] - s["failed"]
         ran = max(n, 1)
-        pct = [f"{s['pass'][c]}/{n} ({100 * s['pass'][c] / ran:.0f} %)" for c, _ in TARGET_COLUMNS]
+        pct = [f"{s['pass'][c]}/{n} ({100 * s['pass'][c] / ran:.0f} %)"
+               if math.isfinite(s[c][0]) else "–" for c, _ in TARGET_COLUMNS]
         lines.append(f"| {name} | " + " | ".join(pct)
-                     + f" | {s['map_ok_runs']}/{n} | {n - s['spurious_runs']}/{n} | "
+                     + (" | –" if s["map_ok_runs"] is None else f" | {s['map_ok_runs']}/{n}")
+                     + f" | {n - s['spurious_runs']}/{n} | "
                      f"{n - s['clutter_runs']}/{n} | {s['all_targets']}/{n} | {s['failed']} |")
     return "\n".join(lines)
 
@@ -430,10 +434,17 @@ def make_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
     parameter or fault, a missing bag."""
     from bringup import closed_loop as cl
 
-    names = [s for s in (x.strip() for x in args.scenarios.split(",")) if s] if args.scenarios else []
-    for n in names:
+    counts: dict[str, int] = {}
+    for item in (x.strip() for x in (args.scenarios or "").split(",")):
+        if not item:
+            continue
+        n, colon, count = item.partition(":")
         if n not in SCENARIOS:
             raise ValueError(f"unknown scenario {n!r} (known: {', '.join(SCENARIOS)})")
+        if colon and not (count.isdigit() and int(count) >= 0):
+            raise ValueError(f"--scenarios {item!r}: the seed count after ':' must be >= 0")
+        counts[n] = int(count) if colon else args.seeds
+    names = list(counts)
     params = parse_params(args.param)
     for prof in {SCENARIOS[n].profile for n in names} or {"default"}:
         cl.load_setup(profile=prof, overrides=dict(params))  # ConfigError names a bad one
@@ -446,8 +457,8 @@ def make_jobs(args: argparse.Namespace, out: Path) -> list[Job]:
         if args.serial and kind != "raise":
             raise ValueError(f"--fault {f!r}: a killed worker needs Ray (not --serial)")
         faults[(scen, int(seed_s))] = kind
-    seeds = range(args.seed_start, args.seed_start + args.seeds)
-    jobs = [Job(n, s, str(out), params, fault=faults.get((n, s))) for n in names for s in seeds]
+    jobs = [Job(n, s, str(out), params, fault=faults.get((n, s))) for n in names
+            for s in range(args.seed_start, args.seed_start + counts[n])]
     for i, bag in enumerate(args.bags):
         if not Path(bag).exists():
             raise ValueError(f"--bags: no such file {bag}")
@@ -497,7 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="\n\n".join(__doc__.split("\n\n")[2:4]))
     ap.add_argument("--scenarios", default="default,hard",
-                    help="comma-separated: " + ", ".join(SCENARIOS) + " (default: default,hard)")
+                    help="comma-separated: " + ", ".join(SCENARIOS) + "; NAME:N runs N seeds of "
+                    "that one (default: default,hard)")
     ap.add_argument("--seeds", type=int, default=50, help="seeds per scenario (default 50)")
     ap.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
     ap.add_argument("--bags", nargs="*", default=[], help="bags to replay and score, a row each")

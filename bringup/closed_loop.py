@@ -157,17 +157,23 @@ def load_setup(params_file: str | Path = sv.DEFAULT_PARAMS_FILE, profile: str = 
     from agv_control.trajectories import trajectory_from_parameters
 
     params = stack_parameters(params_file, profile)
-    for key, value in dict(overrides or {}).items():
-        node, dot, name = str(key).partition(".")
+    overrides = dict(overrides or {})
+    for key in overrides:
+        node, dot, _ = str(key).partition(".")
         if node not in NODES or not dot:
             raise ConfigError(str(key), f"unknown node section {node!r} (an override is "
                               f"'node.parameter', node one of {', '.join(NODES)})")
-        params[node][name] = value
+    for key, value in overrides.items():
+        if key.startswith("backstepping_tracker."):
+            params["backstepping_tracker"][key.partition(".")[2]] = value
     traj = trajectory_from_parameters(params["backstepping_tracker"])
     start = {k: float(v) for k, v in zip(("initial_x_m", "initial_y_m", "initial_yaw_rad"),
                                          traj.start_pose(), strict=True)}
     params["agv_sim"].update(start)
     params["ekf_slam"].update(start)
+    for key, value in overrides.items():  # after the start: an explicit initial pose wins
+        node, _, name = key.partition(".")
+        params[node][name] = value
 
     def build(cls: type[Any], node: str) -> Any:
         try:
