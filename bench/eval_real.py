@@ -147,6 +147,24 @@ def evaluate_robot(robot: int, dataset: Path, params_file: Path, out_dir: Path,
                                  float(ate.alignment.translation[1])))
 
 
+@dataclass(frozen=True)
+class RobotJob:
+    """One robot of the dataset to evaluate (a Ray task of :func:`evaluate_robot_job`)."""
+
+    robot: int
+    dataset: Path
+    params_file: Path
+    out_dir: Path
+    start_s: float = 0.0
+    duration_s: float | None = None
+
+
+def evaluate_robot_job(job: RobotJob) -> RobotResult:
+    """:func:`evaluate_robot` of a job (module level, for Ray)."""
+    return evaluate_robot(job.robot, job.dataset, job.params_file, job.out_dir, job.start_s,
+                          job.duration_s)
+
+
 def summary(results: Sequence[RobotResult]) -> dict[str, Any]:
     """Medians / extremes over the robots and the targets met or missed."""
     ate = [r.ate_m for r in results]
@@ -297,27 +315,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=None)
     ap.add_argument("--figure", type=Path, default=None,
                     help="PNG of the first robot's paths and map against the truth")
+    ap.add_argument("--serial", action="store_true",
+                    help="one robot after the other in this process (default: Ray tasks)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="CPUs of the local Ray cluster (default: every core)")
+    ap.add_argument("--address", default=None, help="join a running Ray cluster")
     args = ap.parse_args(argv)
-    from agv_msgs_py.config import ConfigError
-    from agv_msgs_py.mcap_io import McapError
-    from agv_slam.mrclam import MrclamError
+
+    from bench.fanout import Failure, fan_out, shutdown
 
     results: list[RobotResult] = []
     failed: list[str] = []
     wall0 = time.perf_counter()
-    for k in args.robots:
-        t0 = time.perf_counter()
-        try:
-            r = evaluate_robot(k, args.dataset, args.params_file, args.out, args.start_s,
-                               args.duration_s)
-        except (MrclamError, McapError, ConfigError, mt.MetricsError, OSError) as exc:
-            failed.append(f"robot {k}: {exc}")
-            print(f"eval-real: robot {k}: {exc}", file=sys.stderr)
-            continue
-        results.append(r)
-        print(f"eval-real: robot {k}: ATE {r.ate_m:.3f} m (dead reckoning "
-              f"{r.ate_dead_reckoning_m:.3f} m), {r.landmarks} landmarks, "
-              f"{time.perf_counter() - t0:.0f} s", flush=True)
+    jobs = [RobotJob(k, args.dataset.resolve(), args.params_file.resolve(), args.out.resolve(),
+                     args.start_s, args.duration_s) for k in args.robots]
+    try:
+        # The robots as Ray tasks (bench/fanout.py, the path of make replay-all), or serially.
+        for job, outcome in fan_out(evaluate_robot_job, jobs, serial=args.serial,
+                                    address=args.address, workers=args.workers):
+            if isinstance(outcome, Failure):
+                failed.append(f"robot {job.robot}: {outcome.text}")
+                print(f"eval-real: robot {job.robot}: {outcome.kind}: {outcome.text}",
+                      file=sys.stderr)
+                continue
+            r = outcome
+            results.append(r)
+            print(f"eval-real: robot {r.robot}: ATE {r.ate_m:.3f} m (dead reckoning "
+                  f"{r.ate_dead_reckoning_m:.3f} m), {r.landmarks} landmarks", flush=True)
+    finally:
+        shutdown()
+    results.sort(key=lambda r: args.robots.index(r.robot))
     if not results:
         return 1
     summ = summary(results)

@@ -12,11 +12,12 @@ retried by Ray (``max_retries``); a task that still fails, or raises, comes back
 the order the runs finish; ``serial=True`` runs the same function in this process, in
 order (the reference a Ray run must reproduce).
 
-Design notes: ``docs/design.md`` (Monte Carlo runs).
+Design notes: ``docs/design.md`` (bench/sweep.py).
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import traceback
@@ -67,10 +68,10 @@ def init_ray(address: str | None = None, workers: int | None = None) -> Any:
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 logging_level="warning")
+                 logging_level=logging.WARNING)
     else:
         ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", include_dashboard=False,
-                 log_to_driver=False, logging_level="warning")
+                 log_to_driver=False, logging_level=logging.WARNING)
     return ray
 
 

@@ -11,7 +11,7 @@ truncated bag is replayed up to its last complete chunk (status ``truncated``); 
 that cannot be read at all becomes an ``error`` row. The rods come from the bag's
 ``/world/markers`` (the simulator's latched world) when it has them.
 
-Design notes: ``docs/design.md`` (Monte Carlo runs).
+Design notes: ``docs/design.md`` (bench/sweep.py).
 """
 
 from __future__ import annotations

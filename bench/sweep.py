@@ -31,7 +31,7 @@ kill-once, kill-always) injects a failure into one run, to check the runner's ha
 Exit codes: 0 every run finished (a missed target is a result), 1 a run failed (error,
 worker died), 2 bad options.
 
-Design notes: ``docs/design.md`` (Monte Carlo runs).
+Design notes: ``docs/design.md`` (bench/sweep.py).
 """
 
 from __future__ import annotations
@@ -139,6 +139,8 @@ def _loop_row(job: Job, scenario: Scenario) -> dict[str, Any]:
         nees_series=nees["series"], nees_series_period_s=nees["series_period_s"],
         true_scales=[g.left_wheel_radius_scale, g.right_wheel_radius_scale,
                      g.wheel_separation_scale],
+        slam_errors=sorted({c for _, level, c in m["loop"]["slam_health_changes"] if level >= 2}),
+        tracker_statuses=m["loop"]["tracker_statuses"],
         calibration=m.get("odometry_calibration") or {}, sim_s=res.sim_s, cpu_s=res.cpu_s,
         wall_s=res.wall_s, x_real_time_per_cpu_s=res.x_real_time_per_cpu_s)
 
@@ -211,7 +213,7 @@ def run_job(job: Job) -> dict[str, Any]:
 # --- results file ----------------------------------------------------------------------------
 def read_rows(path: Path) -> list[dict[str, Any]]:
     """The rows of a results file; a line cut short by an interruption is skipped."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     if not path.exists():
         return rows
     for line in path.read_text(encoding="utf-8").splitlines():
@@ -252,7 +254,7 @@ def deterministic(row: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # --- summary -----------------------------------------------------------------------------------
-def _stats(vals: Sequence[float]) -> tuple[float, float, float]:
+def _stats(vals: Sequence[float | None]) -> tuple[float, float, float]:
     v = np.asarray([x for x in vals if x is not None and math.isfinite(x)], dtype=float)
     if not v.size:
         return math.nan, math.nan, math.nan
@@ -286,7 +288,9 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
         s["map_ok_runs"] = (sum(1 for r in judged if r["mapped_exactly_once"])
                             if judged else None)
         s["pass"] = {col: sum(_passes(r, col) for r in ran) for col, _ in TARGET_COLUMNS}
-        s["all_targets"] = sum(1 for r in ran if r["status"] == "ok")
+        loops = [r for r in ran if r.get("tracking_rmse_m") is not None]
+        s["all_targets"] = sum(1 for r in loops if r["status"] == "ok") if loops else None
+        s["slam_error_runs"] = sum(1 for r in ran if r.get("slam_errors"))
         out[name] = s
     return out
 
@@ -307,8 +311,9 @@ def format_summary(summ: Mapping[str, Mapping[str, Any]]) -> str:
         cpu = " / ".join("–" if not math.isfinite(x) else f"{x:.1f}" for x in s["cpu_s"])
         lines.append(f"| {name} | {s['runs']} | " + " | ".join(cells) + f" | {nees} | {cpu} |")
     lines += ["", "| scenario | " + " | ".join(t for _, t in TARGET_COLUMNS)
-              + " | rods mapped once | no spurious | no clutter | all demo targets | failed |",
-              "|---|" + "---|" * (len(TARGET_COLUMNS) + 5)]
+              + " | rods mapped once | no spurious | no clutter | all demo targets "
+              "| runs with /slam/status ERROR | failed |",
+              "|---|" + "---|" * (len(TARGET_COLUMNS) + 6)]
     for name, s in summ.items():
         n = s["runs"] - s["failed"]
         ran = max(n, 1)
@@ -317,7 +322,9 @@ def format_summary(summ: Mapping[str, Mapping[str, Any]]) -> str:
         lines.append(f"| {name} | " + " | ".join(pct)
                      + (" | –" if s["map_ok_runs"] is None else f" | {s['map_ok_runs']}/{n}")
                      + f" | {n - s['spurious_runs']}/{n} | "
-                     f"{n - s['clutter_runs']}/{n} | {s['all_targets']}/{n} | {s['failed']} |")
+                     f"{n - s['clutter_runs']}/{n} | "
+                     + ("–" if s["all_targets"] is None else f"{s['all_targets']}/{n}")
+                     + f" | {s['slam_error_runs']} | {s['failed']} |")
     return "\n".join(lines)
 
 

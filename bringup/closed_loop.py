@@ -14,7 +14,7 @@ one ``metrics.json`` schema); a run is deterministic for a seed.
     result = cl.run_closed_loop(setup)
     result.metrics["slam_pose"]["rmse_m"]
 
-Design notes: ``docs/design.md`` (the in-process closed loop).
+Design notes: ``docs/design.md`` (bringup/closed_loop.py).
 """
 
 from __future__ import annotations
@@ -326,6 +326,7 @@ class _Loop:
         self.lyap: list[float] = []
         self.calibration: list[list[float]] = []
         self.statuses: dict[str, int] = {}
+        self.health_changes: list[tuple[float, int, str]] = []  # /slam/status changes
         self.counts = {t: 0 for t in ("/scan", "/joint_states", "/landmarks", "/slam/odom",
                                       "/cmd_vel", "/reference_pose")}
 
@@ -382,6 +383,7 @@ class _Loop:
         key = (int(h.level), h.cause)
         if key != self._health_key:
             self._health_key = key
+            self.health_changes.append((t_ns * 1e-9, key[0], key[1]))
             self.events.send(t_ns + self.lat_pose, self._on_estimator_status, int(h.level),
                              h.message)
         if t_ns >= self._next_calib_ns:
@@ -530,7 +532,8 @@ def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> Loo
     m["nees"] = nees_summary(st, nees)
     m["loop"] = {"status": status, "pose_source": setup.pose_source,
                  "timing": dataclasses.asdict(setup.timing), "seed": setup.sim.seed,
-                 "tracker_statuses": dict(loop.statuses), "tail_s": TAIL_S}
+                 "tracker_statuses": dict(loop.statuses), "tail_s": TAIL_S,
+                 "slam_health_changes": [list(c) for c in loop.health_changes]}
     sim_s = loop.sim.time_s
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     m["sim_time_s"] = sim_s

@@ -1,0 +1,183 @@
+"""The in-process closed loop (bringup/closed_loop.py): hand-checked cases, determinism,
+the metrics schema of ``make demo``, and its closed-loop behaviour over seeds."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agv_hw_sim.world import World
+from agv_msgs_py.config import ConfigError
+from bringup import closed_loop as cl
+
+REPO = Path(__file__).resolve().parents[1]
+#: A 6 m straight line from the demo start, with no sensor or wheel noise.
+EXACT = {"backstepping_tracker.trajectory": "line", "backstepping_tracker.length_m": 6.0,
+         "backstepping_tracker.origin_y_m": -3.0, "agv_sim.laser.range_sigma_m": 0.0,
+         "agv_sim.encoder.ticks_per_rev": 10_000_000, "agv_sim.drive.slip_sigma": 0.0}
+
+
+def test_a_straight_line_with_exact_odometry_and_no_landmarks_has_no_slam_error() -> None:
+    """No rods: the EKF runs on the wheel increments alone, which are exact (10^7 ticks a
+    turn, no slip, true geometry = nominal), so its pose is the true pose to the encoder's
+    quantization (6e-7 rad a tick = 6e-8 m at r = 0.1 m), whatever the loop's delays."""
+    setup = cl.load_setup(overrides=EXACT)
+    setup = dataclasses.replace(cl.seeded_setup(setup, 0, start_error=False),
+                                world=World(name="empty"))
+    res = cl.run_closed_loop(setup)
+    assert res.status == "finished"
+    slam = res.metrics["slam_pose"]
+    assert slam["samples"] > 700  # 50 Hz over the 15 s line
+    assert slam["max_m"] < 1e-6
+    assert slam["yaw_rmse_rad"] < 1e-6
+    # the tracker drove the line: tracking error of the exact pose only (delays, ramps)
+    assert res.metrics["tracking"]["max_m"] < 2e-3
+    assert res.metrics["landmarks"]["estimated"] == 0
+
+
+def test_exact_sensors_on_a_straight_line_give_a_millimetre_map() -> None:
+    """Noise-free scans and exact odometry in the default hall: the SLAM pose error is the
+    detector's centre estimate of a rod from its beams, a few millimetres (2.8 mm RMS
+    measured), far below the noisy demo's."""
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=EXACT), 0,
+                                             start_error=False))
+    assert res.status == "finished"
+    assert res.metrics["slam_pose"]["rmse_m"] < 5e-3
+    assert res.metrics["landmarks"]["rmse_m"] < 6e-3
+    assert res.metrics["landmarks"]["spurious"] == 0
+
+
+def test_the_lyapunov_function_does_not_increase_from_an_offset_start() -> None:
+    """Eq. (6): V0 = e1²/2 + e2²/2 + (1 − cos e3)/k2 is non-increasing along the closed loop
+    of Eq. (4)-(5). The AGV starts 5 cm beside and 0.05 rad across the line and tracks the
+    true pose; in discrete time (50 Hz commands held, a motor lag) V0 may rise by a rounding
+    of the continuous law, here at most 1e-5 of V0(0) a step, and decays to < 1e-3 of it."""
+    setup = cl.seeded_setup(cl.load_setup(overrides=EXACT, pose_source="ground_truth"), 0,
+                            start_error=False)
+    setup = dataclasses.replace(setup, sim=dataclasses.replace(
+        setup.sim, initial_y_m=-2.95, initial_yaw_rad=0.05))
+    res = cl.run_closed_loop(setup)
+    v = res.lyapunov
+    assert v.size > 700
+    v0 = float(v[0])
+    assert v0 == pytest.approx(0.5 * 0.05 ** 2 + (1 - math.cos(0.05)) / setup.tracker.k2,
+                               rel=0.05)
+    assert np.max(np.diff(v)) <= 1e-5 * v0
+    assert v[-1] < 1e-3 * v0
+
+
+def test_a_run_is_deterministic_for_its_seed() -> None:
+    short = {"backstepping_tracker.trajectory": "line", "backstepping_tracker.length_m": 4.0,
+             "backstepping_tracker.origin_y_m": -3.0}
+    setup = cl.load_setup(overrides=short)
+    a = cl.run_closed_loop(cl.seeded_setup(setup, 7))
+    b = cl.run_closed_loop(cl.seeded_setup(setup, 7))
+    c = cl.run_closed_loop(cl.seeded_setup(setup, 8))
+    assert json.dumps(a.metrics, sort_keys=True, default=str) == json.dumps(
+        b.metrics, sort_keys=True, default=str)
+    assert np.array_equal(a.run.slam.poses, b.run.slam.poses)
+    assert not np.array_equal(a.run.slam.poses, c.run.slam.poses)
+
+
+def test_the_metrics_have_the_schema_of_make_demo() -> None:
+    """Every key of a make-demo metrics.json (docs/demo_metrics.json) but those of the bag
+    and the wall clock is in the loop's metrics, with the same nesting."""
+    demo = json.loads((REPO / "docs" / "demo_metrics.json").read_text())
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides={
+        "backstepping_tracker.trajectory": "line", "backstepping_tracker.length_m": 3.0,
+        "backstepping_tracker.origin_y_m": -3.0}), 1))
+    for key in set(demo) - {"bag", "wall_time_s", "world", "tum", "messages"}:
+        assert key in res.metrics, key
+        if isinstance(demo[key], dict) and key != "odometry_calibration":
+            assert set(demo[key]) <= set(res.metrics[key]), key
+
+
+def test_seeds_draw_the_start_the_walkers_and_the_geometry() -> None:
+    base = cl.load_setup(profile="hard")
+    a = cl.seeded_setup(base, 1, geometry_error=0.01)
+    b = cl.seeded_setup(base, 2, geometry_error=0.01)
+    assert a.sim.seed == 1 and b.sim.seed == 2
+    assert a.sim.initial_pose.tolist() != b.sim.initial_pose.tolist()
+    assert np.abs(a.sim.initial_pose - base.sim.initial_pose).max() < 0.01  # the EKF's σ
+    ga, gb = a.sim.true_geometry, b.sim.true_geometry
+    assert ga != gb
+    for g in (ga, gb):
+        for k in (g.left_wheel_radius_scale, g.right_wheel_radius_scale,
+                  g.wheel_separation_scale):
+            assert 0.99 <= k <= 1.01
+    assert [w.start_m for w in a.world.walkers] != [w.start_m for w in b.world.walkers]
+    assert cl.seeded_setup(base, 1).sim.true_geometry == base.sim.true_geometry
+
+
+def test_bad_setups_name_what_is_wrong() -> None:
+    with pytest.raises(ConfigError, match="ekf_slam.no_such_parameter"):
+        cl.load_setup(overrides={"ekf_slam.no_such_parameter": 1})
+    with pytest.raises(ConfigError, match="nodex"):
+        cl.load_setup(overrides={"nodex.k1": 1.0})
+    with pytest.raises(ConfigError, match="backstepping_tracker.k1"):
+        cl.load_setup(overrides={"backstepping_tracker.k1": -1.0})
+    with pytest.raises(cl.LoopError, match="profile"):
+        cl.load_setup(profile="nope")
+    with pytest.raises(cl.LoopError, match="detection_latency_s"):
+        cl.LoopTiming(detection_latency_s=math.nan)
+    with pytest.raises(cl.LoopError, match="geometry_error"):
+        cl.seeded_setup(cl.load_setup(), 0, geometry_error=-0.1)
+
+
+def test_the_chi2_band_of_one_run() -> None:
+    lo, hi = cl.NEES_BAND
+    assert cl.chi2_3_cdf(lo) == pytest.approx(0.025, abs=1e-9)
+    assert cl.chi2_3_cdf(hi) == pytest.approx(0.975, abs=1e-9)
+    assert (lo, hi) == pytest.approx((0.2158, 9.3484), abs=1e-4)  # tables of χ²₃
+    s = cl.nees_summary(np.arange(6.0), np.array([1.0, 2.0, 3.0, 20.0, 0.1, np.nan]), 2.0)
+    assert s["samples"] == 5
+    assert s["in_band_share"] == pytest.approx(3 / 5)
+    assert s["series"] == pytest.approx([1.5, 11.5, 0.1])
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_the_default_lap_meets_the_demo_targets(seed: int) -> None:
+    """The demo lap with SLAM in the loop, seeded: every target of make demo."""
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(), seed))
+    m = res.metrics
+    assert res.status == "finished"
+    assert m["targets_missed"] == []
+    assert m["landmarks"]["passed_mapped_exactly_once"] is True
+    assert m["landmarks"]["spurious"] == 0
+    assert m["tracking"]["rmse_m"] < 0.01
+    assert 0.05 < m["nees"]["mean"] < 9.0  # not wildly over/under-confident
+
+
+def test_a_run_cut_short_reports_a_timeout() -> None:
+    """A run whose trajectory cannot end in the sim time it is given stops with a
+    timeout status that names it, and the metrics say so."""
+    res = cl.run_closed_loop(cl.load_setup(), max_sim_s=5.0)
+    assert res.status.startswith("timeout")
+    assert any("timeout" in t for t in res.metrics["targets_missed"])
+
+
+def test_the_loop_imports_no_rclpy_and_no_message_package() -> None:
+    """A pure module: a fresh interpreter that runs a short loop has loaded no rclpy and
+    no ROS message package."""
+    code = (
+        "import sys\n"
+        "from bringup import closed_loop as cl\n"
+        "cl.run_closed_loop(cl.load_setup(), max_sim_s=1.0)\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', "
+        "'geometry_msgs', 'nav_msgs', 'std_msgs', 'rosgraph_msgs', 'visualization_msgs'))\n"
+        "print(','.join(bad))\n")
+    src = [str(REPO)] + [str(REPO / p) for p in ("agv_msgs_py", "agv_hw_sim", "agv_slam",
+                                                "agv_control")]
+    path = os.pathsep.join(p for p in [*src, os.environ.get("PYTHONPATH", "")] if p)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "PYTHONPATH": path}, cwd=REPO)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "", f"the loop pulled in: {res.stdout.strip()}"
