@@ -45,11 +45,11 @@ install/.stamp: $(VENV)/.stamp $(SOURCES)
 	touch $@
 build: install/.stamp
 
-# Process-level tests run real DDS on 2 shared cores: a failed one is retried once
-# (pytest-rerunfailures; reruns are listed in the summary). Override with PYTEST_RERUNS=0.
-PYTEST_RERUNS ?= 1
+# Every test runs once: a flaky test is a bug to fix, not to retry (PYTEST_RERUNS=N retries
+# failures N times, for diagnosis only). The 25 slowest tests are listed in every run.
+PYTEST_RERUNS ?= 0
 test: build
-	$(ENV) python -m pytest -rfER --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
+	$(ENV) python -m pytest -rfER --durations=25 --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; fi; exit $$rc; }
 
 test-fast: build
@@ -59,12 +59,12 @@ demo: build
 	$(ENV) python bringup/demo.py $(DEMO_ARGS)
 
 bench: build
-	$(ENV) python bench/run_all.py $(BENCH_ARGS)
+	$(ENV) python bench/run_all.py --report docs/results/bench.md $(BENCH_ARGS)
 
 # slam_offline on the five robots of UTIAS MRCLAM Dataset 1 (data/mrclam/, barcodes dropped):
 # ATE, map size, landmark RMSE, x real time per robot -> out/eval-real/results.json.
 eval-real: build
-	$(ENV) python bench/eval_real.py $(EVAL_ARGS)
+	$(ENV) python bench/eval_real.py --report docs/results/eval_real.md $(EVAL_ARGS)
 
 # Monte Carlo: scenarios x seeds of the in-process closed loop (and open-loop replays) as Ray
 # tasks on a local cluster (127.0.0.1, no dashboard, no usage statistics) or RAY_ADDRESS ->
@@ -81,10 +81,10 @@ replay-all: build
 # The 10-minute soak of the whole stack at the highest rate this machine sustains (2.5x):
 # it must track. soak-overload: 5x, over capacity: it must stay on its path or stop.
 soak: build
-	$(ENV) python bench/soak.py $(SOAK_ARGS)
+	$(ENV) python bench/soak.py --report docs/results/soak.md $(SOAK_ARGS)
 
 soak-overload: build
-	$(ENV) python bench/soak.py --rate 5 --expect safe --out out/soak-overload $(SOAK_ARGS)
+	$(ENV) python bench/soak.py --rate 5 --expect safe --out out/soak-overload --report docs/results/soak_overload.md $(SOAK_ARGS)
 
 # Figure + metrics from any bag: make report BAG=out/demo/demo.mcap OUT=out/report
 BAG ?= out/demo/demo.mcap

@@ -15,8 +15,8 @@ import numpy as np
 
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
-from bench import evaluation as ev
 from bench.bench_common import Row, SectionResult
+from tests.support import evaluation as ev
 
 #: name -> SlamConfig overrides
 VARIANTS: dict[str, dict[str, object]] = {

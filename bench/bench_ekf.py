@@ -20,7 +20,7 @@ import numpy as np
 from agv_msgs_py.diff_drive import arc_displacement, wheel_increments_to_motion
 from agv_msgs_py.geometry import wrap_angles
 from bench.bench_common import REPO_ROOT, Row, SectionResult, fmt_bytes, fmt_us
-from bench.dense_ekf import DenseEkfSlam
+from tests.support.dense_ekf import DenseEkfSlam
 
 SIZES = (10, 50, 100, 200, 500, 1000, 2000)
 N_OBS = 10

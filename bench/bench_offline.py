@@ -24,7 +24,7 @@ LARGE_RODS = 1000
 LARGE_TRAJECTORY = {"length_m": 250.0, "width_m": 52.0, "corner_radius_m": 5.0}
 LARGE_ROD_OFFSET_M = 2.5
 #: Bag seconds of the 1-hour bag ``make bench`` replays (None: all; ~1 CPU-s per bag
-#: second once the map is full, see the README).
+#: second once the map is full: docs/results/bench.md).
 LARGE_REPLAY_S: float | None = 600.0
 
 

@@ -315,6 +315,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=None)
     ap.add_argument("--figure", type=Path, default=None,
                     help="PNG of the first robot's paths and map against the truth")
+    ap.add_argument("--report", type=Path, default=None,
+                    help="also write the table as a results page (docs/results/eval_real.md)")
     ap.add_argument("--serial", action="store_true",
                     help="one robot after the other in this process (default: Ray tasks)")
     ap.add_argument("--workers", type=int, default=None,
@@ -364,6 +366,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.figure is not None:
         save_figure(results[0].robot, args.dataset, args.out, args.figure)
         print(f"-> {args.figure}")
+    if args.report is not None:
+        from bench.results_page import write_page
+
+        write_page(args.report, "Real data: UTIAS MRCLAM Dataset 1", "make eval-real",
+                   f"`slam_offline` per robot with `{os.path.relpath(args.params_file)}`, "
+                   "unknown association (barcodes dropped); ATE after an SE(2) alignment "
+                   "(as `evo_ape --align`); landmarks against the 15 surveyed ones; "
+                   f"{doc['wall_s']:.0f} s wall ({'serial' if args.serial else 'Ray'}).\n\n"
+                   f"```\n{format_table(results, summ)}\n```"
+                   + (f"\n\nFailed: {'; '.join(failed)}" if failed else ""))
+        print(f"-> {args.report}")
     path = args.out / "results.json"
     path.write_text(json.dumps(_json_safe(doc), indent=2) + "\n", encoding="utf-8")
     print(f"-> {path}")

@@ -15,7 +15,6 @@ median over seeds lies within [min, max] of the DDS runs.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import subprocess
@@ -29,7 +28,7 @@ if not __package__:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.fanout import REPO_ROOT  # noqa: E402
-from bench.sweep import machine_line, read_rows  # noqa: E402
+from bench.rows import read_rows  # noqa: E402
 
 METRICS = (("tracking RMSE", ("tracking", "rmse_m"), "tracking_rmse_m"),
            ("tracking max", ("tracking", "max_m"), "tracking_max_m"),
@@ -103,17 +102,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     table, ok = compare(dirs, rows)
     print(table)
     if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text("\n".join([
-            "# The in-process closed loop against the DDS stack", "",
-            f"Written by `python -m bench.loop_vs_dds {' '.join(sys.argv[1:])}` on "
-            f"{datetime.datetime.now().astimezone().isoformat(timespec='seconds')}, "
-            f"{machine_line()}.", "",
-            "DDS: `bringup/demo.py --profile P --seed S` (separate node processes, FastDDS on "
-            "loopback, 1.5x real time). In-process: the same profile's rows of `make sweep` "
-            "(bringup/closed_loop.py, seeds 0-49, delays of bench/bench_live.py's scan → "
-            "/cmd_vel median, scaled by the real-time factor).", "", table, ""]),
-            encoding="utf-8")
+        from bench.results_page import write_page
+
+        write_page(args.report, "The in-process closed loop against the DDS stack",
+                   "python -m bench.loop_vs_dds", "\n".join([
+                       "DDS: `bringup/demo.py --profile P --seed S` (separate node processes, "
+                       "FastDDS on loopback, 1.5x real time). In-process: the same profile's "
+                       "rows of `make sweep` (bringup/closed_loop.py, seeds 0-49, delays of "
+                       "bench/bench_live.py's scan → /cmd_vel median, scaled by the real-time "
+                       "factor).", "", table]))
         print(f"-> {args.report}")
     return 0 if ok else 3
 

@@ -34,6 +34,7 @@ if not __package__:  # `python bench/replay.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.fanout import REPO_ROOT, Failure, fan_out, shutdown  # noqa: E402
+from bench.rows import append_row, json_safe, read_rows  # noqa: E402
 
 DEFAULT_OUT = REPO_ROOT / "out" / "replay-all"
 DEFAULT_PARAMS = REPO_ROOT / "bringup" / "stack.yaml"
@@ -196,8 +197,6 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from bench.sweep import _json_safe, append_row, read_rows
-
     ap = argparse.ArgumentParser(prog="python -m bench.replay",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("paths", nargs="+", type=Path, help="folders (searched for *.mcap) or bags")
@@ -238,7 +237,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         shutdown()
     rows = sorted(read_rows(rows_path), key=lambda r: r["bag"])
     print(format_table(rows))
-    (out / "summary.json").write_text(json.dumps(_json_safe(rows), indent=2) + "\n",
+    (out / "summary.json").write_text(json.dumps(json_safe(rows), indent=2) + "\n",
                                       encoding="utf-8")
     print(f"-> {rows_path}")
     return 1 if any(r["status"] in ("error", "worker_died") for r in rows) else 0

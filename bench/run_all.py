@@ -103,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="ROS domain of the live section (default: $ROS_DOMAIN_ID, else one "
                     "reserved with domain_coordinator)")
     ap.add_argument("--out", default=str(OUT_DIR / "results.json"))
+    ap.add_argument("--report", default=None,
+                    help="also write the table as a results page (docs/results/bench.md)")
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     t0 = time.perf_counter()
@@ -137,6 +139,14 @@ def main(argv: list[str] | None = None) -> int:
     write_results(out, info, results, {"quick": args.quick, "only": args.only,
                                        "domain_id": args.domain_id})
     print(f"\n[bench] results: {out}")
+    if args.report:
+        from bench.results_page import write_page
+
+        write_page(args.report, "Benchmarks", "make bench",
+                   f"{'Quick' if args.quick else 'Full'} run of {', '.join(args.only)} in "
+                   f"{info['bench_wall_s']:.0f} s; BLAS threads {info['blas_threads_bench']}. "
+                   "What each row measures: docs/performance.md.\n\n" + format_table(rows))
+        print(f"[bench] page: {args.report}")
     return 1 if any(r.error for r in results) else 0
 
 

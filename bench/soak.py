@@ -80,7 +80,7 @@ PATH_SAMPLE_S = 0.1
 #: The true pose moves faster than this: the AGV is moving [m/s].
 MOVING_SPEED_M_S = 0.02
 #: The highest real-time factor the 2-core machine sustains with the whole stack and the
-#: recorder (3x missed |e| <= 10 cm in 1 window of 3; README, Soak).
+#: recorder (3x missed |e| <= 10 cm in 1 window of 3 of a make soak; docs/reliability.md).
 SUSTAINED_RATE = 2.5
 #: The demo's real-time factor: the stack's sim-time timeouts are tuned for it.
 DEMO_RATE = 1.5
@@ -611,8 +611,8 @@ def evaluate(report: dict[str, Any]) -> list[str]:
                                        "worst_max": max(w[key]["max"] for w in wins)}
             # growth, not noise: a backlog or a cost that grows moves the whole distribution,
             # while one window's p95 on 2 shared cores is its scheduler hiccups (it varies
-            # 2-4x without a trend; an idle fresh-clone CI run "drifted" 16.5 -> 35.3 ms in
-            # p95 while its p50 went 5.6 -> 8.7 ms). So the medians of the windows' p50 over
+            # 2-4x without a trend: 16.5 -> 35.3 ms in p95 with the p50 at 5.6 -> 8.7 ms on
+            # an idle machine, tests/test_soak_evaluate.py). So the medians of the windows' p50 over
             # the first and the last third are compared (p95 reported beside them), and only
             # with at least DRIFT_MIN_PER_THIRD windows per third.
             k = max(1, len(wins) // 3)
@@ -687,31 +687,38 @@ def evaluate(report: dict[str, Any]) -> list[str]:
     return fails
 
 
-def print_report(report: dict[str, Any]) -> None:
+def format_report(report: dict[str, Any]) -> str:
+    """The report as text (what the soak prints and docs/results/soak.md holds)."""
     s = report["summary"]
-    print("\n=== soak report ===")
-    print(f"{report['duration_wall_s']:.0f} s wall at {report['rate']:g}x -> "
+    lines: list[str] = []
+    lines.append(f"{report['duration_wall_s']:.0f} s wall at {report['rate']:g}x -> "
           f"{s.get('sim_time_s', 0):.0f} s sim (achieved x{s.get('achieved_rate', {}).get('mean')}"
           f", worst window x{s.get('achieved_rate', {}).get('min')})")
-    print(f"{'node':22s} {'RSS first':>10s} {'last':>8s} {'growth':>8s} {'MB/h':>8s}")
+    lines.append(f"{'node':22s} {'RSS first':>10s} {'last':>8s} {'growth':>8s} {'MB/h':>8s}")
     for node, g in s["rss"].items():
-        print(f"{node:22s} {g['first_mb']:>10} {g['last_mb']:>8} {g['growth_mb']:>8} "
+        lines.append(f"{node:22s} {g['first_mb']:>10} {g['last_mb']:>8} {g['growth_mb']:>8} "
               f"{g['slope_mb_per_h']:>8}")
     for key, v in s["latency"].items():
-        print(f"{key}: p95 first {v['first_p95']} ms, last {v['last_p95']} ms, worst "
+        lines.append(f"{key}: p95 first {v['first_p95']} ms, last {v['last_p95']} ms, worst "
               f"{v['worst_p95']} ms, worst max {v['worst_max']} ms")
-    print(f"SLAM error max {s.get('slam_error_max_m')} m, tracking |e| max "
+    lines.append(f"SLAM error max {s.get('slam_error_max_m')} m, tracking |e| max "
           f"{s.get('tracking_error_max_m')} m (tracker), true |e| while moving max "
           f"{s.get('true_error_moving_max_m')} m, final map {s.get('map_final')}")
-    print(f"trajectory time reached {s.get('trajectory_time_s')} s of "
+    lines.append(f"trajectory time reached {s.get('trajectory_time_s')} s of "
           f"{report.get('trajectory_s')} s; overload reported: {s.get('overload_reported')}")
-    print(f"statuses seen: {report.get('statuses')}")
-    print(f"safety stops: {s.get('warnings_safety')}")
-    print(f"warnings (load, expected): {s['warnings_load']}")
-    print(f"warnings (unexpected): {s['warnings_unexpected']}")
+    lines.append(f"statuses seen: {report.get('statuses')}")
+    lines.append(f"safety stops: {s.get('warnings_safety')}")
+    lines.append(f"warnings (load, expected): {s['warnings_load']}")
+    lines.append(f"warnings (unexpected): {s['warnings_unexpected']}")
     if report.get("bag"):
-        print(f"bag: {report['bag']}")
-    print("PASS" if not s["checks_failed"] else "FAIL: " + "; ".join(s["checks_failed"]))
+        lines.append(f"bag: {report['bag']}")
+    lines.append("PASS" if not s["checks_failed"] else "FAIL: " + "; ".join(s["checks_failed"]))
+    return "\n".join(lines)
+
+
+def print_report(report: dict[str, Any]) -> None:
+    print("\n=== soak report ===")
+    print(format_report(report))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -722,6 +729,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          "2-core machine sustains with the recorder; 5 is over capacity, with "
                          "--expect safe)")
     ap.add_argument("--window", type=float, default=60.0, help="sampling window [s wall]")
+    ap.add_argument("--report", default=None,
+                    help="also write the report as a results page (docs/results/soak.md)")
     ap.add_argument("--out", default="out/soak")
     ap.add_argument("--params-file", default=str(sv.DEFAULT_PARAMS_FILE))
     ap.add_argument("--no-record", action="store_true", help="leave the recorder out")
@@ -782,6 +791,12 @@ def main(argv: list[str] | None = None) -> int:
     path = Path(args.out) / "report.json"
     path.write_text(json.dumps(report, indent=1, default=str) + "\n", encoding="utf-8")
     print(f"[soak] report written to {path}")
+    if args.report:
+        from bench.results_page import write_page
+
+        write_page(args.report, f"Soak at {report['rate']:g}x", "make soak",
+                   f"```\n{format_report(report)}\n```")
+        print(f"[soak] page: {args.report}")
     return 1 if fails else 0
 
 

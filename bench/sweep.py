@@ -37,11 +37,9 @@ Design notes: ``docs/design.md`` (bench/sweep.py).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
-import platform
 import signal
 import sys
 import tempfile
@@ -57,6 +55,7 @@ if not __package__:  # `python bench/sweep.py`
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.fanout import REPO_ROOT, Failure, fan_out, shutdown  # noqa: E402
+from bench.rows import append_row, json_safe, read_rows  # noqa: E402
 
 EXIT_FAILED, EXIT_BAD_OPTIONS = 1, 2
 DEFAULT_OUT = REPO_ROOT / "out" / "sweep"
@@ -208,44 +207,6 @@ def run_job(job: Job) -> dict[str, Any]:
     row["attempt"] = attempt
     row["worker_pid"] = os.getpid()
     return row
-
-
-# --- results file ----------------------------------------------------------------------------
-def read_rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of a results file; a line cut short by an interruption is skipped."""
-    rows: list[dict[str, Any]] = []
-    if not path.exists():
-        return rows
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(row, dict) and "key" in row:
-            rows.append(row)
-    return rows
-
-
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(float(obj)) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
-
-
-def append_row(path: Path, row: Mapping[str, Any]) -> None:
-    """Append one row (one JSON line) and flush it to disk."""
-    with open(path, "a", encoding="utf-8") as fh:
-        fh.write(json.dumps(_json_safe(dict(row)), sort_keys=True) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 def deterministic(row: Mapping[str, Any]) -> dict[str, Any]:
@@ -488,7 +449,9 @@ def run_sweep(jobs: Sequence[Job], out: Path, *, resume: bool = False, serial: b
         path.unlink()
     for stale in out.glob(".attempt_*"):
         stale.unlink()
-    have = {r["key"] for r in read_rows(path)}
+    params = {j.key: json_safe(dict(j.params)) for j in jobs}
+    # a row is reused only for the same run: the same key and the same parameters
+    have = {r["key"] for r in read_rows(path) if r.get("params", {}) == params.get(r["key"])}
     todo = [j for j in jobs if j.key not in have]
     progress = Progress(len(jobs), len(jobs) - len(todo))
     if todo:
@@ -499,14 +462,8 @@ def run_sweep(jobs: Sequence[Job], out: Path, *, resume: bool = False, serial: b
         row = failure_row(job, outcome) if isinstance(outcome, Failure) else outcome
         append_row(path, row)
         progress.step(row["status"] in ("error", "worker_died"))
-    keys = {j.key for j in jobs}
-    return [r for r in read_rows(path) if r["key"] in keys]
-
-
-def machine_line() -> str:
-    load = os.getloadavg()
-    return (f"{platform.node() or 'host'}: {os.cpu_count()} cores, {platform.machine()}, "
-            f"Python {platform.python_version()}, load {load[0]:.1f} / {load[1]:.1f}")
+    latest = {r["key"]: r for r in read_rows(path) if r["key"] in params}  # the last row of a key
+    return [latest[j.key] for j in jobs if j.key in latest]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -539,19 +496,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def write_report(path: Path, summ: Mapping[str, Any], args: argparse.Namespace, wall_s: float,
                  rows: Sequence[Mapping[str, Any]], figures: Sequence[Path]) -> None:
+    from bench.results_page import write_page
+
     cpu = sum(r.get("cpu_s") or 0.0 for r in rows)
     rel = [os.path.relpath(f, path.parent) for f in figures]
-    text = [
-        "# Monte Carlo sweep",
-        "",
-        f"Written by `make sweep` (`python -m bench.sweep {' '.join(sys.argv[1:])}`) on "
-        f"{datetime.datetime.now().astimezone().isoformat(timespec='seconds')}, "
-        f"{machine_line()}.",
-        "",
-        f"{len(rows)} runs in {wall_s:.0f} s wall, {cpu:.0f} CPU-s in the runs "
-        f"({'serial' if args.serial else 'Ray'}). Scenarios: "
-        + "; ".join(f"`{n}`: {SCENARIOS[n].description}" if n in SCENARIOS else f"`{n}`"
-                    for n in summ) + ".",
+    body = "\n".join([
+        f"{len(rows)} runs; this invocation {wall_s:.0f} s wall, {cpu:.0f} CPU-s in the runs "
+        f"({'serial' if args.serial else 'Ray'}{', resumed' if args.resume else ''}). Scenarios: "
+        + "; ".join(f"`{n}`: {SCENARIOS[n].description}" if n in SCENARIOS else f"`{n}`: "
+                    "recorded bags, slam_offline" for n in summ) + ".",
         "A closed-loop run is one trajectory of the in-process loop (bringup/closed_loop.py);"
         " its SLAM ATE is the RMS pose error in the map frame (anchored at the known start, "
         "no alignment); targets are those of `make demo` (bringup/metrics.py).",
@@ -559,10 +512,8 @@ def write_report(path: Path, summ: Mapping[str, Any], args: argparse.Namespace, 
         format_summary(summ),
         "",
         *(f"![{Path(f).stem}]({r})" for f, r in zip(figures, rel, strict=True)),
-        "",
-    ]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(text), encoding="utf-8")
+    ])
+    write_page(path, "Monte Carlo sweep", "make sweep", body)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -588,7 +539,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     summ = summarize(rows)
     table = format_summary(summ)
     print(table)
-    (out / "summary.json").write_text(json.dumps(_json_safe(summ), indent=2) + "\n",
+    (out / "summary.json").write_text(json.dumps(json_safe(summ), indent=2) + "\n",
                                       encoding="utf-8")
     figures = save_figures(rows, out)
     report_figs = figures

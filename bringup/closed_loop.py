@@ -39,6 +39,7 @@ from agv_hw_sim.world import World, default_world, load_world
 from agv_msgs_py.config import ConfigError, config_from_mapping
 from agv_msgs_py.geometry import covariance_ellipse, wrap_angles
 from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
+from agv_slam.map_file import LandmarkMap
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import PoseEstimate, SlamPipeline
 from bringup import metrics as mt
@@ -236,6 +237,7 @@ class LoopResult:
     wall_s: float
     sim_s: float
     tracker_statuses: dict[str, int] = field(default_factory=dict)
+    landmark_map: LandmarkMap | None = None  # the final map (as ~/save_map writes it)
 
     @property
     def x_real_time_per_cpu_s(self) -> float:
@@ -538,4 +540,4 @@ def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> Loo
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     m["sim_time_s"] = sim_s
     return LoopResult(m, run, status, np.asarray(loop.lyap_t), np.asarray(loop.lyap), st, nees,
-                      cpu, wall, sim_s, dict(loop.statuses))
+                      cpu, wall, sim_s, dict(loop.statuses), pipe.current_map())

@@ -401,7 +401,7 @@ def calibration_summary(t_s: npt.ArrayLike, scales: npt.ArrayLike, sigmas: npt.A
     return out
 
 
-#: Accuracy targets of the demo with SLAM in the loop (README, "make demo").
+#: Accuracy targets of the demo with SLAM in the loop (make demo, make sweep).
 TARGETS = {
     "tracking_rmse_m": 0.03,
     "tracking_max_m": 0.10,

@@ -1,6 +1,6 @@
 """The benchmark scripts import, and what they compare is the same computation (not timed).
 
-* The dense EKF-SLAM baseline (bench/dense_ekf.py) and the core (agv_slam.ekf) give the
+* The dense EKF-SLAM baseline (tests/support/dense_ekf.py) and the core (agv_slam.ekf) give the
   same estimate on identical inputs — a timing comparison of two different
   computations would be meaningless.
 * The live-latency analysis links scan → landmarks → map update → /cmd_vel as
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from bench import bench_common, bench_ekf, bench_live
-from bench.dense_ekf import DenseEkfSlam
+from tests.support.dense_ekf import DenseEkfSlam
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 

@@ -181,3 +181,109 @@ def test_the_loop_imports_no_rclpy_and_no_message_package() -> None:
                          timeout=120, env={**os.environ, "PYTHONPATH": path}, cwd=REPO)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "", f"the loop pulled in: {res.stdout.strip()}"
+
+
+# --- the closed-loop accuracy of make demo, in process (the DDS tests check the wiring) ---
+FIGURE_EIGHT = {"backstepping_tracker.trajectory": "figure_eight",
+                "backstepping_tracker.length_m": 6.0, "backstepping_tracker.width_m": 3.0,
+                "backstepping_tracker.origin_x_m": -2.0, "backstepping_tracker.origin_y_m": -3.0,
+                "backstepping_tracker.origin_yaw_rad": 0.0}
+
+
+@pytest.mark.parametrize("seed", [21, 22])
+def test_a_figure_eight_with_slam_meets_the_demo_targets(seed: int) -> None:
+    """The figure eight in the default hall: every target, 14 rods passed within 8 m
+    (bringup/metrics.rods_in_view on its path), each mapped once."""
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=FIGURE_EIGHT), seed))
+    m = res.metrics
+    assert res.status == "finished"
+    assert m["targets_missed"] == []
+    assert m["landmarks"]["passed_within_range"] >= 14
+    assert m["landmarks"]["passed_mapped_exactly_once"] is True
+    assert m["landmarks"]["duplicates"] == 0 and m["landmarks"]["spurious"] == 0
+
+
+#: Seeds of the hard-profile runs below (the first eight; make sweep runs 50).
+HARD_SEEDS = range(8)
+#: The calibration after one lap: radii within 0.4 %, separation within 2.5 % of the body
+#: (50 seeds of make sweep: at most 0.26 % and 1.6 % off), the radii's σ below 0.2 %.
+RADIUS_SCALE_TOL, SEPARATION_SCALE_TOL = 0.004, 0.025
+
+
+@pytest.fixture(scope="module")
+def hard_runs() -> list[cl.LoopResult]:
+    base = cl.load_setup(profile="hard")
+    return [cl.run_closed_loop(cl.seeded_setup(base, s)) for s in HARD_SEEDS]
+
+
+def test_the_hard_profile_maps_every_rod_once_and_no_clutter(
+        hard_runs: list[cl.LoopResult]) -> None:
+    """Table legs, posts and the walking person never enter the map; every rod passed is
+    mapped exactly once; the trajectory ends (no false 'lost' stops the AGV)."""
+    for res in hard_runs:
+        lm = res.metrics["landmarks"]
+        assert res.status == "finished", res.metrics["loop"]["slam_health_changes"]
+        assert lm["passed_mapped_exactly_once"] is True, (res.metrics["loop"]["seed"], lm)
+        assert lm["spurious"] == 0 and lm["on_clutter"] == 0, lm
+        assert not any(level >= 2 for _, level, _ in res.metrics["loop"]["slam_health_changes"])
+
+
+def test_the_hard_profile_tracks_within_its_spread(hard_runs: list[cl.LoopResult]) -> None:
+    """With 0.5 % slip, 1° beams and 2 cm noise the error varies by seed (docs/results/
+    sweep.md: tracking RMSE median 2.0 cm, p95 6.1 cm over 50 seeds): the median of these
+    seeds within the 3 cm target, no run's tracking max above 16 cm (none of 50 was)."""
+    track = [r.metrics["tracking"]["rmse_m"] for r in hard_runs]
+    slam = [r.metrics["slam_pose"]["rmse_m"] for r in hard_runs]
+    assert float(np.median(track)) <= 0.03, track
+    assert float(np.median(slam)) <= 0.03, slam
+    assert max(r.metrics["tracking"]["max_m"] for r in hard_runs) <= 0.16
+    # the filter knows its error: the mean pose NEES over the runs near its 3 dof
+    assert 1.0 < float(np.mean([r.metrics["nees"]["mean"] for r in hard_runs])) < 6.0
+
+
+def test_the_hard_profile_calibrates_the_wheel_geometry(hard_runs: list[cl.LoopResult]) -> None:
+    for res in hard_runs:
+        cal = res.metrics["odometry_calibration"]
+        assert cal["samples"] >= 10, cal
+        assert cal["left_radius_true"] == 1.004 and cal["separation_true"] == 1.012
+        for name, tol in (("left_radius", RADIUS_SCALE_TOL), ("right_radius", RADIUS_SCALE_TOL),
+                          ("separation", SEPARATION_SCALE_TOL)):
+            assert abs(cal[f"{name}_error"]) <= tol, (name, cal)
+        assert cal["left_radius_sigma"] < 0.002 and cal["right_radius_sigma"] < 0.002
+
+
+# --- localization on a saved map, in process (the DDS test keeps the relocalized case) ---
+@pytest.fixture(scope="module")
+def saved_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A map of the default hall from one SLAM lap with SLAM in the loop (map = world)."""
+    from agv_slam.map_file import save_map
+
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(), 31))
+    assert res.landmark_map is not None and res.landmark_map.landmarks.shape[0] == 16
+    return save_map(res.landmark_map, tmp_path_factory.mktemp("map") / "hall.yaml")
+
+
+@pytest.mark.parametrize("known_start", [True, False])
+def test_localization_on_a_saved_map_tracks_the_lap_within_a_centimetre(
+        saved_map: Path, known_start: bool) -> None:
+    """mode localization: the map is fixed (the published one is the loaded one), the pose
+    error stays within 1 cm over the whole lap; from an unknown start the AGV stands until
+    the first scans relocalize it (the tracker gets no pose before)."""
+    from agv_slam.map_file import load_map
+
+    over = {"ekf_slam.mode": "localization", "ekf_slam.map_file": str(saved_map)}
+    if not known_start:
+        over["ekf_slam.initial_pose_known"] = False
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=over), 32))
+    m = res.metrics
+    assert res.status == "finished"
+    assert m["slam_pose"]["max_m"] <= 0.01, m["slam_pose"]
+    assert m["targets_missed"] == []
+    the_map = load_map(saved_map)
+    assert res.landmark_map is not None
+    assert np.array_equal(res.landmark_map.landmarks, the_map.landmarks)
+    first_pose_s = float(res.run.slam.t[0])
+    if known_start:
+        assert first_pose_s < 0.05
+    else:
+        assert 0.0 < first_pose_s <= 5.0  # relocalized from the first scans

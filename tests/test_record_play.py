@@ -44,7 +44,6 @@ from agv_msgs_py.type_hash import installed_type_hash
 pytestmark = pytest.mark.integration
 
 START_TIMEOUT_S = 30.0  # wall: process start + discovery on a loaded 2-core machine
-SIM_EXE = Path(__file__).resolve().parents[1] / "agv_hw_sim" / "agv_hw_sim" / "sim_node.py"
 
 
 # --- helpers -------------------------------------------------------------------------
@@ -286,7 +285,6 @@ def test_play_refuses_missing_and_corrupt_files(launch: Any, tmp_path: Path) -> 
 SIM_TOPICS = [cv.TOPIC_SCAN, cv.TOPIC_JOINT_STATES, cv.TOPIC_GROUND_TRUTH, cv.TOPIC_WORLD_MARKERS]
 
 
-@pytest.mark.skipif(not SIM_EXE.exists(), reason="agv_sim (agv_hw_sim.sim_node) not written yet")
 def test_sim_recording_replays_byte_identical_and_survives_truncation(
         launch: Any, probe: Any, tmp_path: Path) -> None:
     bag = tmp_path / "sim.mcap"
@@ -390,7 +388,6 @@ def test_sim_time_recording_has_sim_log_times_and_rosbag2_metadata(
     assert scan_qos["reliability"] == "best_effort"
 
 
-@pytest.mark.skipif(not SIM_EXE.exists(), reason="agv_sim (agv_hw_sim.sim_node) not written yet")
 def test_sigkill_of_record_leaves_a_readable_file(launch: Any, tmp_path: Path) -> None:
     bag = tmp_path / "killed.mcap"
     launch("agv_hw_sim", "agv_sim", params={"real_time_factor": 2.0})

@@ -26,7 +26,7 @@ from tests.ros_harness import SCHEDULING_SLACK_WALL_S
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 START_TIMEOUT_S = 40.0
-RTF = 1.5  # sim s per wall s: a fresh-clone CI run beside 0.6 of a busy core measured 6.9 cm at 2x (stale-pose stops)
+RTF = 1.5  # sim s per wall s: at 2x beside 0.6 of a busy core the stale-pose stops overshoot 6.9 cm
 RATE_HZ = 50.0
 POSE_TIMEOUT_S = 0.5
 START = {"initial_x_m": 0.0, "initial_y_m": -3.0, "initial_yaw_rad": 0.0}
@@ -205,6 +205,6 @@ def test_scan_burst_degrades_gracefully(launch: Any, probe: Any, mode: str) -> N
           f"|e1,e2| max {100 * e.max():.2f} cm over {DRIVE_S:.0f} s; late detections "
           f"dropped {late}")
     assert err.size > 0.8 * DRIVE_S * 50 and e.size > 0
-    # measured on the 2-core machine (README, Reliability): SLAM max 0.6 / 0.9 / 0.7 cm and
+    # measured on the 2-core machine: SLAM max 0.6 / 0.9 / 0.7 cm and
     # tracking max 1.1 / 1.9 / 1.6 cm for all / every second / 100 ms late; bounds with slack
     assert err.max() < SLAM_BOUND_M and e.max() < TRACKING_BOUND_M, (err.max(), e.max())

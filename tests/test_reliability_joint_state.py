@@ -51,8 +51,8 @@ class WheelFeed:
 
     def prime(self, timeout_s: float) -> Any:
         """Good steps every 0.5 s until one is answered; returns that estimate. The first
-        step may be published before both ends of /joint_states and /slam/odom are matched
-        (an idle CI run lost the answer to a single first step and timed out after 30 s)."""
+        step may be published before both ends of /joint_states and /slam/odom are matched,
+        and its answer is then lost."""
         deadline = time.monotonic() + timeout_s
         while True:
             try:

@@ -109,9 +109,9 @@ def test_tracker_reset_restarts_the_trajectory(launch: Any, probe: Any) -> None:
                      params={"backstepping_tracker:pose_topic": cv.TOPIC_GROUND_TRUTH,
                              # the probe sees the whole start (DDS discovery takes ~1 s)
                              "backstepping_tracker:start_delay_s": 2.0,
-                             # "near the start" up to 1 m (the default 0.5 m was reached
-                             # before a loaded machine delivered the reset: the AGV stood
-                             # at 2.8-3.0 s of trajectory, 2 CI runs); mid-loop is ~2.5 m
+                             # "near the start" up to 1 m: a loaded machine delivers the
+                             # reset at 2.8-3.0 s of trajectory, past the default 0.5 m;
+                             # mid-loop is ~2.5 m
                              "backstepping_tracker:max_rejoin_offset_m": 1.0})
     # discovered before the AGV starts (a service's discovery can take seconds)
     reset = reset_client(probe, "backstepping_tracker")

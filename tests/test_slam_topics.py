@@ -20,7 +20,7 @@ from agv_msgs_py.conversions import make_twist, odometry_to_planar
 from agv_msgs_py.mcap_io import deserialize, read_messages
 from agv_slam.detector import DetectorConfig
 from agv_slam.offline import replay
-from bench.evaluation import demo_trajectory, lap_config
+from tests.support.evaluation import demo_trajectory, lap_config
 
 pytestmark = pytest.mark.integration
 
@@ -131,8 +131,8 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     # Over DDS the mechanism works when held estimates are released by their detection (the
     # exact hold/release rules are agv_slam/test/test_pipeline.py's). The share dropped is
     # the detector's latency against the joint-state interval — 8 ms of wall time at this
-    # test's 2.5x — so it is the machine's load, not a property of the code: 115 of 448 in
-    # one fresh-clone CI run, 52 of 102 in a slower one; bench/bench_live.py measures it.
+    # test's 2.5x — so it is the machine's load, not a property of the code (a quarter to a
+    # half of the held ones on this machine); bench/bench_live.py measures it.
     assert held > 0 and dropped < held
     cfg = lap_config(detection_latency_s=0.3)
     for source in ("bag", "scan"):

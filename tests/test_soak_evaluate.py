@@ -27,8 +27,8 @@ def _report(series: list[tuple[float, float]]) -> dict[str, Any]:
 
 
 def test_the_p95_of_an_idle_ci_run_that_rose_without_its_median_is_not_a_drift() -> None:
-    """The ekf_slam windows of the idle fresh-clone CI run whose first try failed (p50, p95
-    in ms): p95 thirds 16.5 -> 35.3 (> 2x + 2), p50 thirds 5.6 -> 8.7 (< 2x + 2)."""
+    """ekf_slam windows of a 90 s soak at 1x on an idle 2-core machine (p50, p95 in ms):
+    p95 thirds 16.5 -> 35.3 (> 2x + 2), p50 thirds 5.6 -> 8.7 (< 2x + 2)."""
     run = [(5.628, 16.452), (5.602, 12.799), (6.219, 20.01), (7.962, 25.046),
            (6.888, 24.175), (7.822, 33.133), (8.688, 35.252), (7.812, 23.125),
            (8.698, 51.877)]

@@ -46,8 +46,8 @@ def test_over_capacity_the_agv_stays_on_its_path_or_stops(tmp_path: Path, ros_do
 
 def test_at_a_sustainable_rate_it_tracks(tmp_path: Path, ros_domain: int) -> None:
     # Real time (1x): the stack with the recorder needs ~0.7 of the 2 cores. At 1.5x (~1 core)
-    # a fresh-clone CI run on a busier machine kept only x1.43 with the tracker slowed for
-    # overload half the time, and the latency p95 rose 2.2x between two 20 s windows. 90 s
+    # a busier machine keeps only x1.43 with the tracker slowed for overload half the time.
+    # 90 s
     # drive most of the loop (every rod passed); 10 s windows give the drift check three
     # windows per third (the drift is judged on the windows' p50: one window's p95 varies
     # 2-4x on shared cores).

@@ -1,4 +1,7 @@
-"""The whole stack in closed loop with SLAM: the ``make demo`` bringup, its targets.
+"""The whole stack in closed loop with SLAM over DDS: the ``make demo`` bringup (separate node
+processes, the recorder, the report) drives its lap and meets its targets. The accuracy over
+seeds and trajectories (the figure eight, the hard profile) is asserted in process by
+tests/test_closed_loop.py; this test is the wiring of the real processes.
 
 Design notes: ``docs/design.md`` (tests/test_stack_closed_loop.py).
 """
@@ -28,18 +31,15 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 #: at 2x and ~1 core at the demo's 1.5x (the CPU table this test prints), so on a 2-core
 #: machine with other work the nodes fall behind: ekf_slam publishes /slam/odom late, the
 #: tracker slows the loop and, past its 0.5 s (sim) pose_timeout, stops the AGV beyond its
-#: paused reference — a safety stop, measured as up to 10-16 cm of "tracking error" (a
-#: fresh-clone CI run: 10.1 cm at 2x; here with 0.6 of a core busy elsewhere: 10.5 cm at 2x,
-#: 16.4 cm at 1.5x). At 1x the stack needs ~0.7 of a core.
+#: paused reference — a safety stop, measured as up to 10-16 cm of "tracking error" (at 2x
+#: and 1.5x with 0.6 of a core busy elsewhere). At 1x the stack needs ~0.7 of a core.
 RATE = 1.0
 START_TIMEOUT_S = 60.0  # wall: each node up and data flowing, on a loaded machine
 
-FIGURE_EIGHT = {"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0,
-                "origin_x_m": -2.0, "origin_y_m": -3.0, "origin_yaw_rad": 0.0}
-CASES = {"default_loop": {}, "figure_eight": FIGURE_EIGHT}
+CASES = {"default_loop": {}}
 #: Rods the AGV passes within 8 m (in view, not occluded) on each trajectory of the default
 #: world — computed from the reference path with bringup/metrics.rods_in_view.
-MIN_RODS_PASSED = {"default_loop": 16, "figure_eight": 14}
+MIN_RODS_PASSED = {"default_loop": 16}
 
 
 class ChildCpu:

@@ -53,10 +53,10 @@ def demo_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out / "demo_map.yaml"
 
 
+#: The pose unknown, no prior: global relocalization from the first scans, over DDS. The
+#: lap from a known start pose on a saved map (and from an unknown one) is asserted in
+#: process: tests/test_closed_loop.py::test_localization_on_a_saved_map_tracks_the_lap_*.
 CASES: dict[str, dict[str, Any]] = {
-    # initial_* = the trajectory start (the demo plan sets it), trusted
-    "start_pose": {},
-    # the pose unknown, no prior: global relocalization from the first scans
     "relocalized": {"initial_pose_known": False},
 }
 

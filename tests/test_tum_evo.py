@@ -162,8 +162,6 @@ def test_evo_interpolation_matches_metrics_between_truth_stamps(tmp_path: Path) 
 
 
 def test_evo_aligned_ape_equals_metrics_aligned_ate(tmp_path: Path) -> None:
-    if not hasattr(mt, "aligned_trajectory_error"):
-        pytest.skip("bringup.metrics has no SE(2)-aligned ATE yet (being added on branch mrclam)")
     m, d, _t, _e = run_report(tmp_path, slam_offset_ms=0)
     t_gt, gt = tum.read_tum(d / "ground_truth.tum")
     t_s, slam = tum.read_tum(d / "slam.tum")

@@ -93,7 +93,7 @@ def test_ros2_run_helper_reports_unknown_executable(colcon_prefix: Path) -> None
 SCRIPTS = ("bringup/demo.py", "bringup/report.py", "bringup/param_reference.py",
            "bench/eval_real.py", "bench/soak.py", "bench/run_all.py", "bench/mrclam_stats.py",
            "bench/detector_clutter.py", "bench/sweep.py", "bench/replay.py",
-           "bench/loop_vs_dds.py")
+           "bench/loop_vs_dds.py", "bench/knob_check.py", "bench/ray_check.py")
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

@@ -181,7 +181,7 @@ def test_batched_update_refuses_bad_input() -> None:
 
 def test_observe_batched_and_sequential_paths_give_close_laps() -> None:
     """The same detections through ``observe`` with ``batch_update`` on and off."""
-    from bench import evaluation as ev
+    from tests.support import evaluation as ev
 
     lap = ev.synthetic_lap(ev.lap_config(), np.random.default_rng(11), duration_s=30.0)
     res = {flag: ev.run_pipeline(lap, ev.lap_config(batch_update=flag)) for flag in (True, False)}

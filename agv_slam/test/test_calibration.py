@@ -18,7 +18,7 @@ from agv_slam.ekf import (
 )
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 #: +0.4 % left radius, -0.3 % right radius, +1.2 % separation (the hard profile's body).
 TRUE_SCALES = (1.004, 0.997, 1.012)

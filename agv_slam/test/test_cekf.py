@@ -271,7 +271,7 @@ def test_reset_set_map_and_config() -> None:
 def test_pipeline_opt_in_equals_plain_on_a_lap() -> None:
     """``compressed_ekf`` in the pipeline: the same estimates as the plain filter on a
     synthetic lap of the demo hall (area smaller than the hall, so B is not empty)."""
-    from bench import evaluation as ev
+    from tests.support import evaluation as ev
 
     area = {"compressed_reach_m": 8.5, "compressed_switch_distance_m": 1.0,
             "compressed_active_radius_m": 9.5}

@@ -14,7 +14,7 @@ from agv_slam.consistency import ConsistencyMonitor
 from agv_slam.ekf import EkfSlam
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 
 @pytest.mark.parametrize(("p", "dof", "table"), [(0.999, 100, 149.449), (0.999, 40, 73.402),

@@ -17,7 +17,7 @@ from agv_slam.association import (
 from agv_slam.chi2 import chi2_quantile_even_dof
 from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.slam_config import SlamConfig
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 
 def _obs_of(ekf: EkfSlam, point: np.ndarray) -> np.ndarray:

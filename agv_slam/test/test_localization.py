@@ -12,7 +12,7 @@ from agv_slam.localization import Localizer
 from agv_slam.map_file import LandmarkMap, save_map
 from agv_slam.relocalization import observation_model
 from agv_slam.slam_config import SlamConfig
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 
 def _true_map(sigma_m: float = 2e-3) -> LandmarkMap:

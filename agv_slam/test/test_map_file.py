@@ -19,7 +19,7 @@ from agv_slam.map_file import (
 )
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 
 def _map(n: int = 3, seed: int = 0) -> LandmarkMap:

@@ -24,7 +24,7 @@ from agv_msgs_py.mcap_io import McapWriter, deserialize, read_bag_metadata, read
 from agv_msgs_py.tf import StampedTransform, TransformBuffer
 from agv_slam.detector import DetectorConfig
 from agv_slam.offline import main, replay
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 MS = 1_000_000
 
@@ -138,7 +138,8 @@ def test_cli_prints_throughput(bag: Path, tmp_path: Path, capsys: pytest.Capture
 def test_throughput_floor(bag: Path, tmp_path: Path) -> None:
     """Throughput on the default 25 Hz LMS + 50 Hz encoders (printed; floor asserted).
 
-    The README's figure is ~60-80× real time (per CPU-second, bench/bench_offline.py)
+    make bench measures ~60-80× real time (per CPU-second, bench/bench_offline.py,
+    docs/results/bench.md)
     on the shared 2-core box — bounded by the mcap reader (~0.15 s of ~1.2 s per 80 s of
     bag), the detector (~0.17 s) and the per-event Python of the EKF pipeline (~0.55 s) —
     so the test guards a regression floor of 2× (it must hold even with the box
@@ -186,8 +187,6 @@ def test_bad_parameter_file_exits_2(bag: Path, tmp_path: Path,
 
 def test_stack_params_file_is_accepted(bag: Path, tmp_path: Path) -> None:
     stack = Path(__file__).resolve().parents[2] / "bringup" / "stack.yaml"
-    if not stack.is_file():
-        pytest.skip("bringup/stack.yaml not present")
     assert main([str(bag), str(tmp_path / "o.mcap"), "--params-file", str(stack)]) == 0
 
 

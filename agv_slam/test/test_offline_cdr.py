@@ -26,7 +26,7 @@ from agv_msgs_py.mcap_io import BagMessage
 from agv_slam.detector import DetectorConfig
 from agv_slam.detector_node import landmarks_from_scan
 from agv_slam.offline import WheelStateReader, detect_in_scan, wheel_state_of
-from bench import evaluation as ev
+from tests.support import evaluation as ev
 
 MS = 1_000_000
 

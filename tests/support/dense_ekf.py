@@ -1,6 +1,6 @@
 """The dense EKF-SLAM baseline: how common Python EKF-SLAM code does paper Eq. (7).
 
-Design notes: ``docs/design.md`` (dense_ekf.py).
+Design notes: ``docs/design.md`` (tests/support/dense_ekf.py).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Ground-truth laps and SLAM accuracy metrics, for the tests and the benchmarks.
 
-Design notes: ``docs/design.md`` (evaluation.py).
+Design notes: ``docs/design.md`` (tests/support/evaluation.py).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""No import cycles among the modules of the four packages, bringup/ and bench/ (static, ast).
+"""No import cycles among the modules of the four packages, bringup/, bench/ and tests/support/
+(static, ast).
 
 Every import statement counts, also those inside functions (a lazy import is still an edge);
 only ``if TYPE_CHECKING:`` blocks are left out. Importing ``a.b.c`` is an edge to ``a.b.c``
@@ -20,6 +21,7 @@ ROOTS = {
     "agv_control": REPO / "agv_control" / "agv_control",
     "bringup": REPO / "bringup",
     "bench": REPO / "bench",
+    "tests.support": REPO / "tests" / "support",
 }
 #: Edges allowed while callers migrate; each must still exist (delete the entry with it).
 #: conventions re-exports QoS lazily for callers that still import it from there.
