@@ -287,3 +287,20 @@ def test_localization_on_a_saved_map_tracks_the_lap_within_a_centimetre(
         assert first_pose_s < 0.05
     else:
         assert 0.0 < first_pose_s <= 5.0  # relocalized from the first scans
+
+
+@pytest.mark.parametrize("overrides", [{}, {k: v for k, v in FIGURE_EIGHT.items()}],
+                         ids=["default_loop", "figure_eight"])
+def test_perfect_pose_tracking_within_2cm(overrides: dict[str, object]) -> None:
+    """The tracker on /ground_truth: the true pose within 2 cm of the reference after the
+    first 5 s, and at rest where the trajectory ends (the DDS wiring of the same case:
+    tests/test_tracker_topics.py)."""
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=overrides,
+                                                           pose_source="ground_truth"), 41))
+    assert res.status == "finished"
+    tr = res.metrics["tracking"]
+    assert tr["max_m"] < 0.02, tr
+    assert tr["e3_rmse_rad"] < 0.01
+    end = res.run.ground_truth.poses[-1]
+    ref_end = res.run.reference.poses[-1]
+    assert float(np.hypot(*(end[:2] - ref_end[:2]))) < 0.02

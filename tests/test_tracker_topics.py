@@ -142,8 +142,7 @@ def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float
 
 @pytest.mark.parametrize(("traj", "rtf"), [
     ({"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0}, 2.0),  # 40 s of sim time
-    ({"trajectory": "rounded_rectangle"}, 2.0),  # the default demo loop, 70 s of sim time
-], ids=["figure_eight", "default_loop"])
+], ids=["figure_eight"])  # the default loop with a perfect pose: tests/test_closed_loop.py
 def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[str, Any],
                                           rtf: float) -> None:
     duration = make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
