@@ -33,6 +33,8 @@ R = TypeVar("R")
 #: Environment of every Ray process started here: loopback only, no usage statistics.
 RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_DISABLE_DOCKER_CPU_WARNING": "1",
            "RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO": "0"}
+#: Ray's switch for clusters beyond one host; "0" keeps a local cluster on 127.0.0.1.
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 #: What a single run may use: one core (numpy's BLAS threads too), as the nodes.
 ONE_CORE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -61,17 +63,28 @@ def init_ray(address: str | None = None, workers: int | None = None) -> Any:
     for k, v in {**RAY_ENV, **ONE_CORE_ENV}.items():
         os.environ.setdefault(k, v)
     os.environ["PYTHONPATH"] = _python_path()
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if not address:
+        # A local cluster on loopback only. Ray resolves a node address of 127.0.0.1 to the
+        # machine's outward address (to be reachable from other nodes) unless its single-host
+        # mode is on (read when ray is imported); with it every server of the cluster (GCS,
+        # raylet, workers, agents) binds 127.0.0.1 (tests/test_sweep.py checks the sockets).
+        os.environ[LOCAL_ONLY_ENV] = "0"
     import ray
 
     if ray.is_initialized():
         return ray
-    address = address or os.environ.get("RAY_ADDRESS") or None
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  logging_level=logging.WARNING)
     else:
         ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", include_dashboard=False,
                  log_to_driver=False, logging_level=logging.WARNING)
+        node_ip = ray._private.worker.global_worker.node.node_ip_address
+        if node_ip != "127.0.0.1":  # ray was imported before the switch was set
+            ray.shutdown()
+            raise RuntimeError(f"the local Ray cluster came up on {node_ip}, not 127.0.0.1: "
+                               f"set {LOCAL_ONLY_ENV}=0 before ray is imported")
     return ray
 
 

@@ -171,3 +171,62 @@ def test_replay_all_scores_every_bag_of_a_folder(tmp_path: Path) -> None:
     assert rows[0]["slam_ate_m"] < 0.01  # the sample bag: 0.3 cm (bags/README.md)
     assert rows[0]["mapped"] == 16 and rows[0]["spurious"] == 0
     assert replay.main([str(tmp_path / "nothing_here"), "--serial"]) == 2
+
+
+def _listening_addresses(pids: set[int]) -> set[str]:
+    """Local addresses of the TCP sockets the processes ``pids`` listen on (/proc)."""
+    inodes: set[str] = set()
+    for pid in pids:
+        try:
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith("socket:["):
+                    inodes.add(target[8:-1])
+        except OSError:
+            continue
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:  # LISTEN
+                host = f[1].split(":")[0]
+                if len(host) == 8:  # IPv4, little-endian hex
+                    out.add(".".join(str(int(host[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+                else:  # IPv6; an IPv4-mapped one ends in the IPv4 address
+                    v4 = host[-8:]
+                    mapped = host[:24] == "0000000000000000FFFF0000"
+                    out.add(".".join(str(int(v4[i:i + 2], 16)) for i in (6, 4, 2, 0))
+                            if mapped else host)
+    return out
+
+
+def _descendants(pid: int) -> set[int]:
+    kids: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            kids.setdefault(ppid, []).append(int(d.name))
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for c in kids.get(p, []):
+            if c not in out:
+                out.add(c)
+                todo.append(c)
+    return out
+
+
+def test_the_local_cluster_listens_on_loopback_only(ray_cluster: None) -> None:
+    """The GCS, the raylet, the agents and the workers of the local cluster bind 127.0.0.1
+    (nothing on 0.0.0.0 or the machine's outward address), and usage statistics are off."""
+    import ray
+
+    assert ray._private.worker.global_worker.node.node_ip_address == "127.0.0.1"
+    assert os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
+    ray.get([ray.remote(lambda: 0).remote() for _ in range(2)])  # workers up
+    addresses = _listening_addresses(_descendants(os.getpid()) | {os.getpid()})
+    assert addresses, "no listening socket found for the cluster"
+    assert addresses == {"127.0.0.1"}, addresses
