@@ -124,15 +124,7 @@ def score_replay(bag: Path, out: Path, slam_cfg: Any, det_cfg: Any, *,
                slam_yaw_rmse_rad=summ["yaw_rmse_rad"])
     if t_est.size >= 2:
         row["slam_ate_aligned_m"] = mt.aligned_trajectory_error(t_est, est, t_gt, gt).ate_m
-    truth = mt.interpolate_poses(t_est, t_gt, gt)
-    e = est - truth
-    e[:, 2] = (e[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
-    ok = np.all(np.isfinite(e), axis=1)
-    nees = np.full(t_est.size, np.nan)
-    if ok.any():
-        nees[ok] = np.einsum("ki,ki->k", e[ok],
-                             np.linalg.solve(cov[ok], e[ok][..., None])[..., 0])
-    ns = cl.nees_summary(t_est, nees)
+    ns = cl.nees_summary(t_est, cl.pose_nees(t_est, est, cov, t_gt, gt))
     row.update(nees_mean=ns["mean"], nees_in_band_share=ns["in_band_share"],
                nees_series=ns["series"], nees_series_period_s=ns["series_period_s"])
     if rods is not None and rods.shape[0]:

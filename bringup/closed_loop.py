@@ -263,6 +263,22 @@ def nees_summary(t: FloatArray, nees: FloatArray, period_s: float = NEES_SERIES_
             "series_period_s": period_s, "series": series}
 
 
+def pose_nees(t: FloatArray, est: FloatArray, cov: FloatArray, t_true: FloatArray,
+              truth: FloatArray) -> FloatArray:
+    """(N,) NEES eᵀP⁻¹e of the (x, y, θ) estimates ``est`` with covariances ``cov`` (N, 3, 3)
+    at stamps ``t`` against ``truth`` interpolated there (NaN outside the truth's span)."""
+    nees = np.full(t.size, np.nan)
+    if not t.size or not np.size(t_true):
+        return nees
+    e = est - mt.interpolate_poses(t, t_true, truth)
+    e[:, 2] = wrap_angles(e[:, 2])
+    ok = np.all(np.isfinite(e), axis=1)
+    if ok.any():
+        nees[ok] = np.einsum("ki,ki->k", e[ok],
+                             np.linalg.solve(cov[ok], e[ok][..., None])[..., 0])
+    return nees
+
+
 class _Events:
     """A time-ordered queue of deliveries [ns]; equal times keep their order of sending."""
 
@@ -302,13 +318,16 @@ class _Loop:
         self.lat_pose = round(timing.pose_latency_s * ns)
         self.lat_cmd = round(timing.command_latency_s * ns)
         lc = s.laser
-        f32 = float  # LaserScan's float32 fields, as the detector receives them
+
+        def f32(v: float) -> float:
+            """A LaserScan float32 field as the detector receives it."""
+            return float(np.float32(v))
+
         self._scan = SimpleNamespace(
             header=SimpleNamespace(frame_id=s.robot.laser_frame_id),
-            angle_min=f32(np.float32(lc.angle_min_rad)),
-            angle_increment=f32(np.float32(lc.resolution_rad)),
-            angle_max=f32(np.float32(lc.angle_min_rad + lc.resolution_rad * (lc.beam_count - 1))),
-            range_min=f32(np.float32(lc.min_range_m)), range_max=f32(np.float32(lc.max_range_m)),
+            angle_min=f32(lc.angle_min_rad), angle_increment=f32(lc.resolution_rad),
+            angle_max=f32(lc.angle_min_rad + lc.resolution_rad * (lc.beam_count - 1)),
+            range_min=f32(lc.min_range_m), range_max=f32(lc.max_range_m),
             ranges=np.zeros(0, dtype=np.float32))
         self._pose_since_tick = False
         self._health_key: tuple[int, str] | None = None
@@ -518,19 +537,10 @@ def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> Loo
     m["targets_missed"] = mt.check_targets(m)
     if status != "finished":
         m["targets_missed"].append(status)
-    # NEES of each published estimate against the truth at its stamp
     st = np.asarray(loop.slam_t, dtype=float)
-    if st.size and len(run.ground_truth):
-        est = np.asarray(loop.slam, dtype=float).reshape(-1, 3)
-        truth = mt.interpolate_poses(st, run.ground_truth.t, run.ground_truth.poses)
-        e = est - truth
-        e[:, 2] = wrap_angles(e[:, 2])
-        cov = np.asarray(loop.slam_cov, dtype=float).reshape(-1, 3, 3)
-        ok = np.all(np.isfinite(e), axis=1)
-        nees = np.full(st.size, np.nan)
-        nees[ok] = np.einsum("ki,ki->k", e[ok], np.linalg.solve(cov[ok], e[ok][..., None])[..., 0])
-    else:
-        nees = np.zeros(0)
+    nees = pose_nees(st, np.asarray(loop.slam, dtype=float).reshape(-1, 3),
+                     np.asarray(loop.slam_cov, dtype=float).reshape(-1, 3, 3),
+                     run.ground_truth.t, run.ground_truth.poses)
     m["nees"] = nees_summary(st, nees)
     m["loop"] = {"status": status, "pose_source": setup.pose_source,
                  "timing": dataclasses.asdict(setup.timing), "seed": setup.sim.seed,

@@ -41,14 +41,13 @@ ekf_slam:
     landmark_near_range_m: 2.6
     landmark_min_near_match_ratio: 0.5
     # A new landmark needs sightings spanning 1.5 s: the walking person's legs stand still
-    # for less. make sweep, hard x 50 seeds (docs/results/sweep.md; the variants with
-    # --param ekf_slam.min_tentative_span_s=...): 1.5 s: 0 runs with a landmark on clutter,
-    # 33 meeting every demo target; 0.5 s: 6 on clutter, 42; 0 s: 11 on clutter, 39.
+    # for less. docs/results/knobs.md (python -m bench.knob_check, hard x 50 seeds): 1.5 s:
+    # 0 runs with a landmark on clutter, 32 meeting every demo target; 1.0 s: 1 and 39;
+    # 0.5 s: 5 and 43; 0 s: 13 and 37 (a later rod costs accuracy; the span buys no clutter).
     min_tentative_span_s: 1.5
     # Match starvation (lost) judged over 25 detection sets (1 s at 25 Hz) from 20 predicted
     # visible: at 1 deg a rod beyond ~3 m falls between two beams for many scans in a row.
-    # make sweep, hard x 50 seeds: 0 runs latch lost; with the default 3 sets / 6 visible,
-    # 5 runs latch lost on a good pose and the AGV stands (--param ekf_slam.match_window=3
-    # --param ekf_slam.match_min_visible=6).
+    # docs/results/knobs.md: 0 of 50 runs latch lost; with the default 3 sets / 6 visible, 7
+    # runs latch lost on a good pose and the AGV stands.
     match_window: 25
     match_min_visible: 20

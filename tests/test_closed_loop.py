@@ -230,7 +230,7 @@ def test_the_hard_profile_maps_every_rod_once_and_no_clutter(
 
 def test_the_hard_profile_tracks_within_its_spread(hard_runs: list[cl.LoopResult]) -> None:
     """With 0.5 % slip, 1° beams and 2 cm noise the error varies by seed (docs/results/
-    sweep.md: tracking RMSE median 2.0 cm, p95 6.1 cm over 50 seeds): the median of these
+    sweep.md: tracking RMSE median 2.0 cm, p95 5.9 cm over 50 seeds): the median of these
     seeds within the 3 cm target, no run's tracking max above 16 cm (none of 50 was)."""
     track = [r.metrics["tracking"]["rmse_m"] for r in hard_runs]
     slam = [r.metrics["slam_pose"]["rmse_m"] for r in hard_runs]

@@ -222,8 +222,7 @@ def _descendants(pid: int) -> set[int]:
 def test_the_local_cluster_listens_on_loopback_only(ray_cluster: None) -> None:
     """The GCS, the raylet, the agents and the workers of the local cluster bind 127.0.0.1
     (nothing on 0.0.0.0 or the machine's outward address), and usage statistics are off."""
-    import ray
-
+    ray = fanout.init_ray(workers=2)  # a CLI test above may have shut the module's down
     assert ray._private.worker.global_worker.node.node_ip_address == "127.0.0.1"
     assert os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
     ray.get([ray.remote(lambda: 0).remote() for _ in range(2)])  # workers up
