@@ -87,13 +87,15 @@ class LoopError(ValueError):
 class LoopTiming:
     """Delays of the DDS stack [s of wall time], from a message's stamp to its delivery.
 
-    The defaults add up to the scan → ``/cmd_vel`` median of the live stack at 25 Hz,
-    8.2 ms (``make bench``, bench/bench_live.py, this 2-core machine): the detector's
-    output reaches ekf_slam about 4 ms after its scan (detection, one DDS hop), the
-    estimate the tracker and the command the simulator about 2 ms each (a filter update
-    or a tracker step, one hop), joint states ekf_slam about 1.5 ms after their stamp.
-    Sim time runs ``real_time_factor`` times faster than wall time, so in sim time each
-    delay is that many times longer (:meth:`in_sim_time`).
+    The detector's output reaches ekf_slam about 4 ms after its scan (detection, one DDS
+    hop), the estimate the tracker and the command the simulator about 2 ms each (a filter
+    update or a tracker step, one hop), joint states ekf_slam about 1.5 ms after their stamp:
+    8 ms from a scan to its command, the order of the live stack's scan → ``/cmd_vel`` median
+    on this 2-core machine (8-15 ms, ``make bench``: bench/bench_live.py,
+    docs/results/bench.md). With these values the loop's medians over seeds lie within the
+    spread of ``make demo`` runs (docs/results/closed_loop_vs_dds.md). Sim time runs
+    ``real_time_factor`` times faster than wall time, so in sim time each delay is that many
+    times longer (:meth:`in_sim_time`).
     """
 
     wheel_latency_s: float = 0.0015  # /joint_states, /ground_truth stamp → ekf_slam, tracker
