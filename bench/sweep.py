@@ -195,6 +195,7 @@ def _inject(job: Job) -> None:
 
 def run_job(job: Job) -> dict[str, Any]:
     """One row (the Ray task; also the serial runner's). Raises on a failed run."""
+    Path(job.out_dir).mkdir(parents=True, exist_ok=True)  # on another node of a cluster too
     attempt_file = Path(job.out_dir) / f".attempt_{job.key.replace('/', '_')}"
     attempt = int(attempt_file.read_text()) + 1 if attempt_file.exists() else 1
     attempt_file.write_text(str(attempt))
