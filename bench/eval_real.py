@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 if not __package__:  # `python bench/eval_real.py`: the repo root makes `bench` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench import replay  # noqa: E402
 from bringup import metrics as mt  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -83,29 +84,14 @@ class RobotResult:
 
 
 def read_odometry(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
-    """Stamps [s] and (N, 3) poses of an Odometry topic; the last message of each stamp."""
-    from agv_msgs_py.cdr import decode_header, doubles_after_header
-    from agv_msgs_py.geometry import quaternion_to_yaw
-    from agv_msgs_py.mcap_io import read_messages
-
-    by_stamp: dict[int, tuple[float, float, float]] = {}
-    for bm in read_messages(path, topics=[topic]):
-        x, y, _, qx, qy, qz, qw = doubles_after_header(bm.data, 7, strings=1)
-        by_stamp[decode_header(bm.data).stamp_ns] = (x, y, quaternion_to_yaw(qx, qy, qz, qw))
-    stamps = sorted(by_stamp)
-    return (np.asarray(stamps, dtype=float) * 1e-9,
-            np.asarray([by_stamp[s] for s in stamps]).reshape(-1, 3))
+    """Stamps [s] and (N, 3) poses of an Odometry topic; the last message of each stamp
+    (bench.replay.read_odometry without the covariances)."""
+    t, poses, _ = replay.read_odometry(path, topic)
+    return t, poses
 
 
-def read_last_points(path: Path, topic: str) -> np.ndarray:
-    """(N, 2) points of the last PoseArray on ``topic``."""
-    from agv_msgs_py.cdr import decode_pose_array
-    from agv_msgs_py.mcap_io import read_messages
-
-    pts = np.zeros((0, 2))
-    for bm in read_messages(path, topics=[topic]):
-        pts = decode_pose_array(bm.data).points_xy()
-    return pts
+#: (N, 2) points of the last PoseArray on a topic (one reader for every scored replay).
+read_last_points = replay.read_last_points
 
 
 def evaluate_robot(robot: int, dataset: Path, params_file: Path, out_dir: Path,
