@@ -116,6 +116,26 @@ class LoopTiming:
 
 
 @dataclass(frozen=True)
+class ScanRelay:
+    """Scans between agv_sim and landmark_detector as a faulty link passes them: every
+    ``drop_every``-th scan lost (0: none), each delivered ``delay_s`` of sim time late.
+
+    The in-process form of tests/test_reliability_faults.py's relay on ``/scan_relay``.
+    """
+
+    drop_every: int = 0  # [scans] 0 = none dropped; 2 = every second one
+    delay_s: float = 0.0  # [s] sim time from a scan's stamp to its detection, added
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.drop_every, int) and (self.drop_every == 0
+                                                      or self.drop_every >= 2)):
+            raise LoopError(f"scan_relay.drop_every: 0 or an integer >= 2, got "
+                            f"{self.drop_every!r}")
+        if not (math.isfinite(self.delay_s) and 0.0 <= self.delay_s <= 1.0):
+            raise LoopError(f"scan_relay.delay_s: must be in [0, 1] s, got {self.delay_s!r}")
+
+
+@dataclass(frozen=True)
 class StackSetup:
     """What the loop runs: the four nodes' configurations and the world."""
 
@@ -126,6 +146,7 @@ class StackSetup:
     world: World
     pose_source: str = "slam"  # "slam" (/slam/odom) or "ground_truth"
     timing: LoopTiming = field(default_factory=LoopTiming)
+    scan_relay: ScanRelay = field(default_factory=ScanRelay)
 
     def __post_init__(self) -> None:
         if self.pose_source not in ("slam", "ground_truth"):
@@ -316,7 +337,7 @@ class _Loop:
         self.events = _Events()
         ns = 1e9
         self.lat_wheel = round(timing.wheel_latency_s * ns)
-        self.lat_det = round(timing.detection_latency_s * ns)
+        self.lat_det = round((timing.detection_latency_s + setup.scan_relay.delay_s) * ns)
         self.lat_pose = round(timing.pose_latency_s * ns)
         self.lat_cmd = round(timing.command_latency_s * ns)
         lc = s.laser
@@ -370,6 +391,9 @@ class _Loop:
     def _scan_now(self, t_ns: int) -> None:
         """/scan → landmark_detector → /landmarks, delivered after the detection latency."""
         self.counts["/scan"] += 1
+        drop = self.setup.scan_relay.drop_every
+        if drop and self.counts["/scan"] % drop == 0:
+            return  # lost between agv_sim and the detector
         self._scan.ranges = self.sim.scan().astype(np.float32)
         try:
             pts = landmarks_in_scan(self._scan, self.setup.detector).points  # type: ignore[arg-type]
@@ -545,7 +569,8 @@ def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> Loo
                      run.ground_truth.t, run.ground_truth.poses)
     m["nees"] = nees_summary(st, nees)
     m["loop"] = {"status": status, "pose_source": setup.pose_source,
-                 "timing": dataclasses.asdict(setup.timing), "seed": setup.sim.seed,
+                 "timing": dataclasses.asdict(setup.timing),
+                 "scan_relay": dataclasses.asdict(setup.scan_relay), "seed": setup.sim.seed,
                  "tracker_statuses": dict(loop.statuses), "tail_s": TAIL_S,
                  "slam_health_changes": [list(c) for c in loop.health_changes]}
     sim_s = loop.sim.time_s

@@ -77,6 +77,24 @@ def launch(ros_domain: int, tmp_path: Path, request: pytest.FixtureRequest
             print(f"----- log of {p.name} -----\n{p.log_text()[-4000:]}")
 
 
+#: xdist group of the tests that run a whole stack in real time (marked integration and
+#: slow): they run one after the other on one worker, first, so that no two of them share the
+#: 2 cores; every other module is a group of its own (its module fixtures built once) on the
+#: other workers. Without xdist (-n 0) the order is the same and nothing else changes.
+STACK_GROUP = "stack"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    def heavy(item: pytest.Item) -> bool:
+        return (item.get_closest_marker("integration") is not None
+                and item.get_closest_marker("slow") is not None)
+
+    for item in items:
+        group = STACK_GROUP if heavy(item) else item.nodeid.split("::", 1)[0]
+        item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda it: not heavy(it))  # stable: the stack group first
+
+
 @pytest.hookimpl(tryfirst=True, hookwrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: Any) -> Iterator[None]:
     outcome = yield

@@ -156,6 +156,31 @@ def test_the_default_lap_meets_the_demo_targets(seed: int) -> None:
     assert 0.05 < m["nees"]["mean"] < 9.0  # not wildly over/under-confident
 
 
+@pytest.mark.parametrize("relay", [cl.ScanRelay(drop_every=2), cl.ScanRelay(delay_s=0.1)],
+                         ids=["drop_every_second", "delay_100ms"])
+def test_a_lossy_or_late_scan_link_keeps_slam_and_tracking_within_bounds(
+        relay: cl.ScanRelay) -> None:
+    """Scans lost (every second one) or 100 ms (sim) late between agv_sim and the detector:
+    the lap still ends, SLAM within 3 cm of the truth and tracking within 6 cm, every
+    passed rod mapped once. (Over DDS, tests/test_reliability_faults.py relays /scan late.)"""
+    setup = dataclasses.replace(cl.seeded_setup(cl.load_setup(), 31), scan_relay=relay)
+    res = cl.run_closed_loop(setup)
+    m = res.metrics
+    assert res.status == "finished"
+    if relay.drop_every:
+        assert res.run.counts["/landmarks"] <= 0.5 * res.run.counts["/scan"] + 1
+    assert m["slam_pose"]["max_m"] < 0.03 and m["tracking"]["max_m"] < 0.06
+    assert m["landmarks"]["passed_mapped_exactly_once"] is True
+    assert m["landmarks"]["spurious"] == 0
+
+
+def test_bad_scan_relays_name_the_field() -> None:
+    with pytest.raises(cl.LoopError, match="drop_every"):
+        cl.ScanRelay(drop_every=1)
+    with pytest.raises(cl.LoopError, match="delay_s"):
+        cl.ScanRelay(delay_s=-0.1)
+
+
 def test_a_run_cut_short_reports_a_timeout() -> None:
     """A run whose trajectory cannot end in the sim time it is given stops with a
     timeout status that names it, and the metrics say so."""

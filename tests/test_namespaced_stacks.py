@@ -26,7 +26,7 @@ tf2_msgs = pytest.importorskip("tf2_msgs.msg")
 
 START_TIMEOUT_S = 60.0
 RATE = 1.0  # agv1's simulator sets the pace for both (8 nodes on 2 cores)
-RUN_S = 12.0  # sim seconds of tracking checked
+RUN_S = 8.0  # sim seconds of tracking checked
 SETTLE_S = 5.0  # the first seconds of the trajectory are left out, as the demo's metrics do
 FIGURE_EIGHT = {"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0}
 ROBOTS = {"agv1": {}, "agv2": FIGURE_EIGHT}

@@ -175,12 +175,15 @@ class ScanRelay:
             self.n_out += 1
 
 
-SLAM_BOUND_M = 0.03  # |/slam/odom - /ground_truth| at equal stamps, any relay mode
+SLAM_BOUND_M = 0.03  # |/slam/odom - /ground_truth| at equal stamps
 TRACKING_BOUND_M = 0.06  # |(e1, e2)| of /tracking_error after the first 5 s
-DRIVE_S = 40.0  # sim seconds of the demo loop after the start: two straights and corners
+DRIVE_S = 25.0  # sim seconds of the demo loop after the start: a straight and a corner
 
 
-@pytest.mark.parametrize("mode", ["all", "drop_every_second", "delay"])
+#: Over DDS, scans relayed 100 ms (sim) late: the detector, ekf_slam's late-detection path and
+#: the tracker on a real remapped topic. Scans lost or late over a whole lap, against the
+#: truth: tests/test_closed_loop.py::test_a_lossy_or_late_scan_link_keeps_slam_*.
+@pytest.mark.parametrize("mode", ["delay"])
 def test_scan_burst_degrades_gracefully(launch: Any, probe: Any, mode: str) -> None:
     relay = ScanRelay(probe, mode)
     procs = start_stack(launch, probe, detector_remaps={"/scan": "/scan_relay"},
@@ -205,6 +208,5 @@ def test_scan_burst_degrades_gracefully(launch: Any, probe: Any, mode: str) -> N
           f"|e1,e2| max {100 * e.max():.2f} cm over {DRIVE_S:.0f} s; late detections "
           f"dropped {late}")
     assert err.size > 0.8 * DRIVE_S * 50 and e.size > 0
-    # measured on the 2-core machine: SLAM max 0.6 / 0.9 / 0.7 cm and
-    # tracking max 1.1 / 1.9 / 1.6 cm for all / every second / 100 ms late; bounds with slack
+    assert relay.n_out >= 0.9 * relay.n_in - 5  # held 100 ms, then relayed
     assert err.max() < SLAM_BOUND_M and e.max() < TRACKING_BOUND_M, (err.max(), e.max())

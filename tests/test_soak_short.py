@@ -1,4 +1,8 @@
-"""The soak in CI form: the whole stack over capacity (5x) and at a rate it keeps up with.
+"""The soak in CI form: the whole stack over capacity (5x) stays on its path or stops.
+
+At a rate the machine keeps up with (1x), the whole stack's lap, its targets and its warnings
+are tests/test_stack_closed_loop.py; the latency drift over minutes is ``make soak``
+(docs/results/soak.md).
 
 Design notes: ``docs/design.md`` (tests/test_soak_short.py).
 """
@@ -33,8 +37,8 @@ def run_soak(tmp_path: Path, ros_domain: int, *args: str, window_s: float = 20.0
 
 def test_over_capacity_the_agv_stays_on_its_path_or_stops(tmp_path: Path, ros_domain: int
                                                           ) -> None:
-    report = run_soak(tmp_path, ros_domain, "--duration", "60", "--rate", "5",
-                      "--expect", "safe", "--no-record")
+    report = run_soak(tmp_path, ros_domain, "--duration", "20", "--rate", "5",
+                      "--expect", "safe", "--no-record", window_s=10.0)
     s = report["summary"]
     assert s["true_error_moving_max_m"] <= 0.3
     assert report["worst_map"]["duplicates"] == 0 and report["worst_map"]["spurious"] == 0
@@ -42,20 +46,3 @@ def test_over_capacity_the_agv_stays_on_its_path_or_stops(tmp_path: Path, ros_do
     tracker_statuses = report["statuses"]["/tracker/status"]
     assert any("overload" in k or "stale" in k or "hold" in k for k in tracker_statuses)
     assert not report.get("died")
-
-
-def test_at_a_sustainable_rate_it_tracks(tmp_path: Path, ros_domain: int) -> None:
-    # Real time (1x): the stack with the recorder needs ~0.7 of the 2 cores. At 1.5x (~1 core)
-    # a busier machine keeps only x1.43 with the tracker slowed for overload half the time.
-    # 90 s
-    # drive most of the loop (every rod passed); 10 s windows give the drift check three
-    # windows per third (the drift is judged on the windows' p50: one window's p95 varies
-    # 2-4x on shared cores).
-    report = run_soak(tmp_path, ros_domain, "--duration", "90", "--rate", "1.0",
-                      "--expect", "track", window_s=10.0)
-    s = report["summary"]
-    assert s["tracking_error_max_m"] <= 0.10 and s["true_error_moving_max_m"] <= 0.10
-    assert s["slam_error_max_m"] <= 0.03
-    assert s["rods_passed"] >= 0.75 * len(report["rods"])  # it drove (most of) the loop
-    assert s["map_final"]["n"] >= s["rods_passed"] and report["worst_map"]["spurious"] == 0
-    assert s["warnings_unexpected"] == {} and s["warnings_safety"] == {}

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
+from bench import soak
 from bringup import demo, report
 from bringup import metrics as mt
 from bringup import supervisor as sv
@@ -195,3 +196,10 @@ def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
     assert lm["passed_mapped_exactly_once"] is True
     missed = mt.check_targets(m)
     assert missed == [], f"{case}: targets missed: {missed}"
+    # at a rate the machine keeps up with, no node warns of anything but load (the soak's
+    # rule: bench/soak.py), and no safety stop
+    warnings = {log.stem: soak.warning_counts(log.read_text(errors="replace"))
+                for log in sorted((tmp_path / "logs").glob("*.log"))}
+    unexpected = {n: {c: k for c, k in w.items() if c not in soak.LOAD_WARNINGS}
+                  for n, w in warnings.items()}
+    assert {n: w for n, w in unexpected.items() if w} == {}, warnings

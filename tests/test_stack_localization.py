@@ -15,6 +15,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger
 
+from agv_control.trajectories import trajectory_from_parameters
 from agv_msgs_py import conventions as cv
 from agv_msgs_py.conversions import (
     landmark_array_to_points,
@@ -35,12 +36,15 @@ DEMO_BAG = REPO_ROOT / "bags" / "demo_loop.mcap"
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-RATE = 2.0  # as tests/test_stack_closed_loop.py
+RATE = 2.0
+#: What the AGV drives on the saved map: the demo loop's first straight (6 m, ~15 s of sim
+#: time), where the wiring shows; the whole lap localized on a saved map, from a known start
+#: and relocalized: tests/test_closed_loop.py::test_localization_on_a_saved_map_*.
+FIRST_STRAIGHT = {"trajectory": "line", "length_m": 6.0, "origin_y_m": -3.0}
 START_TIMEOUT_S = 60.0
 SLAM_MAX_M = 0.01  # the target: SLAM pose error vs /ground_truth
-#: Wall seconds for the lap (35 s at 2x): on a 2-core machine shared with other test runs
-#: the tracker's stale-pose pauses stretched it beyond 130 s (sim 260 s for the 70 s lap).
-RUN_TIMEOUT_S = 400.0
+#: Wall seconds for the run (8 s at 2x), with room for stale-pose pauses on a busy machine.
+RUN_TIMEOUT_S = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +66,7 @@ CASES: dict[str, dict[str, Any]] = {
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_localization_on_a_saved_map_tracks_the_demo_loop(case: str, demo_map: Path,
+def test_localization_on_a_saved_map_relocalizes_and_tracks(case: str, demo_map: Path,
                                                           ros_domain: int,
                                                           tmp_path: Path) -> None:
     the_map = load_map(demo_map)
@@ -74,9 +78,14 @@ def test_localization_on_a_saved_map_tracks_the_demo_loop(case: str, demo_map: P
     plan = demo.make_plan(args, stack)
     ekf = {"mode": "localization", "map_file": str(demo_map), "save_map_file": str(saved),
            "save_map_on_shutdown": True, **CASES[case]}
-    plan = dataclasses.replace(plan, specs=[
-        s if s.name != "ekf_slam" else dataclasses.replace(s, params={**s.params, **ekf})
-        for s in plan.specs])
+    traj = trajectory_from_parameters({**stack["backstepping_tracker"], **FIRST_STRAIGHT})
+    assert np.allclose(traj.start_pose(), plan.start_pose)  # the initial poses stand
+    extra = {"ekf_slam": ekf, "backstepping_tracker": FIRST_STRAIGHT}
+    plan = dataclasses.replace(
+        plan, duration_s=float(traj.duration_s),
+        end_pose=tuple(float(v) for v in traj.sample(traj.duration_s).pose),
+        specs=[dataclasses.replace(s, params={**s.params, **extra.get(s.name, {})})
+               for s in plan.specs])
     try:
         wall_s = demo.run_stack(plan, args, sv.DEFAULT_PARAMS_FILE)
     finally:
@@ -118,7 +127,7 @@ def test_localization_on_a_saved_map_tracks_the_demo_loop(case: str, demo_map: P
         assert float(found[5]) <= 5.0
         assert np.hypot(float(found[1]) - plan.start_pose[0],
                         float(found[2]) - plan.start_pose[1]) < SLAM_MAX_M
-    # it drove the whole loop on that pose (tracking accuracy under load: test_stack_closed_loop)
+    # it drove to the end on that pose (tracking accuracy under load: test_stack_closed_loop)
     assert np.linalg.norm(run.reference.poses[-1, :2] - np.asarray(plan.end_pose[:2])) < 2e-3
     assert mt.finite_max(track.position_m) < 0.3
 

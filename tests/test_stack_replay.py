@@ -27,19 +27,28 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 BAG = REPO_ROOT / "bags" / "demo_loop.mcap"
 RATE = 2.0  # playback speed: at 3x, with 0.6 of a core busy elsewhere, ekf_slam lost 3 % of the joint states
 TOLERANCE_M = 0.02
+#: Bag seconds played (of 92): two straights, two corners, 11 rods mapped; the whole bag
+#: replayed and reproduced in process: agv_slam/test/test_offline.py.
+PLAYBACK_DURATION_S = 40.0
+#: Recorded output compared up to this long before the end of the played part [s]: what ekf_slam
+#: published just after its last input is not waited for.
+END_MARGIN_S = 0.5
 PLAYED = [cv.TOPIC_CLOCK, cv.TOPIC_SCAN, cv.TOPIC_JOINT_STATES]
 START_TIMEOUT_S = 60.0
 
 
-def recorded(bag: Path) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray, set[int]]:
+def recorded(bag: Path, until_ns: int
+             ) -> tuple[dict[int, np.ndarray], np.ndarray, np.ndarray, set[int]]:
     """Recorded /slam/odom poses by stamp [ns], the last /slam/landmarks, the first true pose,
-    the /scan stamps [ns]."""
+    the /scan stamps [ns], of what was logged up to ``until_ns``."""
     odom: dict[int, np.ndarray] = {}
     landmarks = np.zeros((0, 2))
     first_truth = None
     scans: set[int] = set()
     topics = [cv.TOPIC_SLAM_ODOM, cv.TOPIC_SLAM_LANDMARKS, cv.TOPIC_GROUND_TRUTH, cv.TOPIC_SCAN]
     for bm in read_messages(bag, topics):
+        if bm.log_time_ns > until_ns:
+            break
         msg = deserialize(bm)
         if bm.topic == cv.TOPIC_SCAN:
             scans.add(stamp_to_ns(msg.header.stamp))
@@ -59,7 +68,9 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
     assert BAG.is_file(), f"{BAG} is missing: make it with `make sample-bag`"
     summary = bag_summary(BAG)
     assert set(PLAYED) <= set(summary["topics"])
-    rec_odom, rec_landmarks, start, scan_stamps = recorded(BAG)
+    first_ns = next(iter(read_messages(BAG, PLAYED))).log_time_ns
+    until_ns = first_ns + round((PLAYBACK_DURATION_S - END_MARGIN_S) * 1e9)
+    rec_odom, rec_landmarks, start, scan_stamps = recorded(BAG, until_ns)
     assert len(rec_odom) > 1000 and len(rec_landmarks) >= 10
     last_stamp = max(rec_odom)
 
@@ -74,13 +85,13 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
         sup.start()
         play = launch("agv_hw_sim", "play", params={
             "input": str(BAG), "rate": RATE, "topics": PLAYED, "publish_clock": False,
-            "wait_for_subscribers": True})
+            "wait_for_subscribers": True, "playback_duration_s": PLAYBACK_DURATION_S})
 
         def replayed_to_the_end() -> bool:
             odom = probe.messages(cv.TOPIC_SLAM_ODOM)
             return bool(odom) and odometry_to_planar(odom[-1]).stamp_ns >= last_stamp
 
-        budget = summary["duration_s"] / RATE + START_TIMEOUT_S
+        budget = PLAYBACK_DURATION_S / RATE + START_TIMEOUT_S
         sup.wait_until(replayed_to_the_end, budget, "the replayed /slam/odom up to the "
                        "last recorded stamp", missing=lambda: [
                            f"{len(probe.messages(cv.TOPIC_SLAM_ODOM))} /slam/odom so far"])
@@ -117,7 +128,7 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
 
     rods = np.asarray(default_world().rod_positions)
     on_rod = np.min(np.linalg.norm(rec_landmarks[:, None] - rods[None], axis=2), axis=1) < 0.1
-    print(f"\nreplay at {RATE:g}x: {len(common)} of {len(rec_odom)} recorded /slam/odom matched "
+    print(f"\nreplay of {PLAYBACK_DURATION_S:g} s at {RATE:g}x: {len(common)} of {len(rec_odom)} recorded /slam/odom matched "
           f"by stamp ({100 * coverage:.1f} %: {100 * plain_coverage:.1f} % of the {len(plain)} "
           f"at stamps without a scan, {held_back} of the {held} held for a scan); |diff| RMSE {1e3 * np.sqrt(np.mean(pos**2)):.2f} "
           f"mm, max {1e3 * pos.max():.2f} mm, yaw max {math.degrees(yaw.max()):.3f} deg; "
@@ -128,4 +139,4 @@ def test_play_into_detector_and_ekf_reproduces_the_recorded_slam_odom(
     assert coverage >= 0.8  # the held ones: most come back (released by their detection)
     assert pos.max() <= TOLERANCE_M
     assert yaw.max() <= 0.01
-    assert on_rod.sum() >= 14 and lm_err[on_rod].max() <= TOLERANCE_M
+    assert on_rod.sum() >= 10 and lm_err[on_rod].max() <= TOLERANCE_M

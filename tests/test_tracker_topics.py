@@ -141,8 +141,8 @@ def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float
 
 
 @pytest.mark.parametrize(("traj", "rtf"), [
-    ({"trajectory": "figure_eight", "length_m": 6.0, "width_m": 3.0}, 2.0),  # 40 s of sim time
-], ids=["figure_eight"])  # the default loop with a perfect pose: tests/test_closed_loop.py
+    ({"trajectory": "figure_eight", "length_m": 4.0, "width_m": 2.0}, 2.0),  # 28 s of sim time
+], ids=["figure_eight"])  # the wiring; the accuracy over whole laps: tests/test_closed_loop.py
 def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[str, Any],
                                           rtf: float) -> None:
     duration = make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
@@ -159,8 +159,9 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     probe.wait_for_count(REF, 1, START_TIMEOUT_S)
     t0 = stamp_s(probe.messages(REF)[0])  # at or after the trajectory start
 
-    def finished() -> bool:
-        return stamp_s(probe.messages(REF)[-1]) > t0 + START_DELAY_S + duration + 1.0
+    def finished() -> bool:  # the reference and the truth the probe has both past the end
+        t_end = t0 + START_DELAY_S + duration + 1.0
+        return min(stamp_s(probe.messages(REF)[-1]), stamp_s(probe.messages(GT)[-1])) > t_end
 
     probe.wait_for(finished, 3.0 * duration / rtf + 30.0, "the end of the trajectory")
     assert tracker.alive, tracker.log_text()

@@ -35,6 +35,9 @@ class PlayConfig:
                                  min=1.0, max=1000.0, read_only=True)
     start_delay_s: float = param(1.0, "Wall time between creating the publishers and the first "
                                  "message, for discovery [s]", min=0.0, max=60.0, read_only=True)
+    playback_duration_s: float = param(0.0, "Bag time to play from the bag's first message, "
+                                       "0 = all of it (ros2 bag play --playback-duration) [s]",
+                                       min=0.0, max=1e9, read_only=True)
     wait_for_subscribers: bool = param(False, "Before starting, wait until every played topic "
                                        "has at least one subscriber", read_only=True)
 
@@ -67,7 +70,8 @@ def bag_time_ns(wall_offset: int, bag_start_ns: int, rate: float) -> int:
 
 
 def playback_events(items: Iterable[tuple[int, T]], *, rate: float,
-                    clock_rate_hz: float | None) -> Iterator[PlaybackEvent[T]]:
+                    clock_rate_hz: float | None, duration_ns: int | None = None
+                    ) -> Iterator[PlaybackEvent[T]]:
     """Merge messages (``(log_time_ns, item)`` in log-time order) with /clock ticks.
 
     Events come in wall-time order; at equal times a clock tick precedes the message.
@@ -90,6 +94,8 @@ def playback_events(items: Iterable[tuple[int, T]], *, rate: float,
     for log_time, item in items:
         if bag_start is None:
             bag_start = log_time
+        if duration_ns is not None and log_time - bag_start > duration_ns:
+            break
         max_log = max(max_log, log_time)
         offset = max(wall_offset_ns(log_time, bag_start, rate), last_offset)
         if period_ns is not None:

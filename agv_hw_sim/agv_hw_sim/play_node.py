@@ -131,8 +131,10 @@ class PlayNode(Node):
         messages = read_messages(self.cfg.input, self.topics)
         clock_hz = self.cfg.clock_rate_hz if self._clock_pub is not None else None
         t0 = time.monotonic_ns()
+        duration_ns = (round(self.cfg.playback_duration_s * 1e9)
+                       if self.cfg.playback_duration_s > 0 else None)
         events = playback_events(((m.log_time_ns, m) for m in messages), rate=self.cfg.rate,
-                                 clock_rate_hz=clock_hz)
+                                 clock_rate_hz=clock_hz, duration_ns=duration_ns)
         for ev in events:
             delay_ns = t0 + ev.wall_offset_ns - time.monotonic_ns()
             if delay_ns > 0 and self._stop.wait(delay_ns * 1e-9):

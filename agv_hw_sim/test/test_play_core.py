@@ -73,6 +73,13 @@ def test_out_of_order_log_times_are_published_at_once() -> None:
                                                        ("late", 200 * MS)]
 
 
+def test_a_playback_duration_ends_the_pass_and_the_clock_at_the_last_message_in_it() -> None:
+    items = [(1_000 * MS, "a"), (1_500 * MS, "b"), (2_000 * MS, "c"), (2_001 * MS, "d")]
+    ev = list(playback_events(items, rate=1.0, clock_rate_hz=2.0, duration_ns=1_000 * MS))
+    assert [e.item for e in ev if e.item is not None] == ["a", "b", "c"]  # 2.001 s is past it
+    assert max(e.bag_time_ns for e in ev if e.item is None) == 2_000 * MS
+
+
 def test_empty_input_and_bad_rates() -> None:
     assert list(playback_events([], rate=1.0, clock_rate_hz=50.0)) == []
     with pytest.raises(ValueError, match="rate must be positive"):
