@@ -3,7 +3,8 @@
     python bench/run_all.py [--quick] [--only detector ekf association rclpy offline live]
                             [--domain-id N] [--out out/bench/results.json]
 
-Sections: detector (spike and cluster per 361-beam scan), ekf (per-scan predict +
+Sections: detector (spike and cluster per 361-beam scan), relocalization (global
+relocalization's CPU per scan at 1000 map landmarks), ekf (per-scan predict +
 observe against the targets, the sequential core and the dense baseline for n = 10 …
 2000 landmarks, memory of P), association (JCBB + batched update vs the
 sequential nearest neighbour on cluttered synthetic laps), rclpy (message <-> numpy both ways, CDR
@@ -49,7 +50,7 @@ from bench.bench_common import (  # noqa: E402
     write_results,
 )
 
-SECTIONS = ("detector", "ekf", "association", "rclpy", "offline", "live")
+SECTIONS = ("detector", "ekf", "association", "relocalization", "rclpy", "offline", "live")
 
 
 def _live_environment() -> None:
@@ -72,6 +73,9 @@ def run_section(name: str, args: argparse.Namespace) -> SectionResult:
             res = m.run(quick=args.quick)
         elif name == "association":
             from bench import bench_association as m
+            res = m.run(quick=args.quick)
+        elif name == "relocalization":
+            from bench import bench_relocalization as m
             res = m.run(quick=args.quick)
         elif name == "rclpy":
             from bench import bench_rclpy as m

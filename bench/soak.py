@@ -386,6 +386,33 @@ def warning_counts(log_text: str, since_epoch_s: float = 0.0) -> dict[str, int]:
     return out
 
 
+def classify_warnings(warnings: dict[str, dict[str, int]], expect: str = "track"
+                      ) -> tuple[dict[str, dict[str, int]], dict[str, dict[str, int]],
+                                 dict[str, dict[str, int]]]:
+    """Split per-node warning counts into (load, safety, unexpected).
+
+    ``expect`` "track": only LOAD_WARNINGS are expected; "safe" (over capacity): the safety
+    stops and OVERLOAD_SYMPTOMS too. The recorder's ``clock_stalled`` is always load: it
+    starts before agv_sim and stops after it, so it waits for /clock for as long as agv_sim
+    takes to start or stop. A safety warning is counted in ``safety`` as well.
+    """
+    expected = LOAD_WARNINGS | (SAFETY_WARNINGS | OVERLOAD_SYMPTOMS if expect == "safe"
+                                else set())
+    load: dict[str, dict[str, int]] = {}
+    safety: dict[str, dict[str, int]] = {}
+    unexpected: dict[str, dict[str, int]] = {}
+    for node, causes in warnings.items():
+        for cause, n in causes.items():
+            if not n:
+                continue
+            if node == "record" and cause == "clock_stalled":
+                load.setdefault(node, {})[cause] = n
+                continue
+            if cause in SAFETY_WARNINGS:
+                safety.setdefault(node, {})[cause] = n
+            (load if cause in expected else unexpected).setdefault(node, {})[cause] = n
+    return load, safety, unexpected
+
 def chunk_stats(bag: Path) -> dict[str, Any]:
     """Uncompressed bytes per second of log time and chunk spacing of a finished bag."""
     from mcap.reader import make_reader
@@ -629,18 +656,8 @@ def evaluate(report: dict[str, Any]) -> list[str]:
                 fails.append(f"{key}: median latency drifted {early} -> {late} ms (medians "
                              "of the windows' p50, first and last third)")
     expect = report.get("expect", "track")
-    expected = LOAD_WARNINGS | (SAFETY_WARNINGS | OVERLOAD_SYMPTOMS if expect == "safe"
-                                else set())
-    summary["warnings_safety"] = {}
-    for node, causes in report.get("warnings", {}).items():
-        for cause, n in causes.items():
-            if node == "record" and cause == "clock_stalled":
-                summary["warnings_load"].setdefault(node, {})[cause] = n  # agv_sim stops first
-                continue
-            if cause in SAFETY_WARNINGS:
-                summary["warnings_safety"].setdefault(node, {})[cause] = n
-            (summary["warnings_load"] if cause in expected
-             else summary["warnings_unexpected"]).setdefault(node, {})[cause] = n
+    summary["warnings_load"], summary["warnings_safety"], summary["warnings_unexpected"] = \
+        classify_warnings(report.get("warnings", {}), expect)
     if summary["warnings_unexpected"]:
         fails.append(f"unexpected warnings: {summary['warnings_unexpected']}")
     if report["worst_map"]["duplicates"] or report["duplicate_map_messages"]:

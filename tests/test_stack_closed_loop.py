@@ -200,6 +200,5 @@ def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
     # rule: bench/soak.py), and no safety stop
     warnings = {log.stem: soak.warning_counts(log.read_text(errors="replace"))
                 for log in sorted((tmp_path / "logs").glob("*.log"))}
-    unexpected = {n: {c: k for c, k in w.items() if c not in soak.LOAD_WARNINGS}
-                  for n, w in warnings.items()}
-    assert {n: w for n, w in unexpected.items() if w} == {}, warnings
+    unexpected = soak.classify_warnings(warnings, "track")[2]
+    assert unexpected == {}, warnings

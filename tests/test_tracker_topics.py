@@ -39,9 +39,11 @@ GT, REF, CMD = cv.TOPIC_GROUND_TRUTH, cv.TOPIC_REFERENCE_POSE, cv.TOPIC_CMD_VEL
 ERR = cv.TOPIC_TRACKING_ERROR
 RELAY = "/relay_pose"
 START_DELAY_S = 3.0  # sim: lets the probe discover /reference_pose before the AGV moves
-#: Longest stretch of sim time the probe may miss of a 50 Hz topic [s]: losses of a stalled
-#: probe (some ms of wall time each) are allowed, an unobserved stretch of the run is not.
-MAX_GAP_S = 0.5
+#: Longest stretch of sim time the probe may miss of a 50 Hz topic [s]: a probe starved of
+#: CPU for up to 1 s of wall time at real_time_factor 2 loses what the publisher's keep-last
+#: history no longer holds (0.78 s sim measured beside the in-process tests on 2 cores); a
+#: longer unobserved stretch of the run is not allowed.
+MAX_GAP_S = 2.0
 
 
 def stamp_s(msg: Any) -> float:

@@ -6,7 +6,9 @@ Design notes: ``docs/design.md`` (agv_slam/agv_slam/association.py).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -371,6 +373,77 @@ def associate_joint(d2: FloatArray, pairs: IntArray, nu: FloatArray, S_pairs: Fl
     ambiguous = tuple(sorted([i for i in rest if d_best[i] <= new_threshold] + list(undecided)))
     return Association(matches, new, ambiguous, rejected,
                        "jcbb_capped" if capped else "jcbb", nodes, tuple(chosen))
+
+
+# --- one scan's association, for every estimator -------------------------------------------
+@dataclass(frozen=True)
+class AssociationParams:
+    """How a scan's detections are paired with landmarks (``ekf_slam``'s association
+    parameters; :func:`association_params` builds it from a config)."""
+
+    method: str  # "jcbb" or "nn"
+    gate_chi2: float  # individual compatibility gate on d² (2 dof)
+    new_chi2: float  # d² beyond which (to every landmark) a detection is a new landmark
+    jcbb_max_pairs: int  # more compatible pairs: nearest neighbour instead ("nn_fallback")
+    jcbb_max_nodes: int  # branch-and-bound node budget
+    jcbb_unique: bool  # leave out the pairings the scan does not decide
+
+
+class PairModel(Protocol):
+    """The stacked innovations of (detection, landmark) pairs an estimator builds."""
+
+    @property
+    def nu(self) -> FloatArray: ...  # (2M,) innovations, bearings wrapped
+
+    @property
+    def S(self) -> FloatArray: ...  # (2M, 2M) their joint covariance
+
+    def joint_nis(self) -> float:
+        """``νᵀ S⁻¹ ν`` (inf if S is not positive definite)."""
+        ...
+
+
+def associate_scan(z: FloatArray, zhat: FloatArray, S: FloatArray,
+                   pair_model: Callable[[IntArray], PairModel], p: AssociationParams,
+                   model_nn_matches: bool = False) -> tuple[Association, PairModel | None]:
+    """Pair (m, 2) detections ``z`` with n landmarks predicted at ``zhat`` (n, 2) with
+    marginal innovation covariances ``S`` (n, 2, 2): the one association path of the EKF,
+    the compressed EKF and the localizer.
+
+    ``jcbb``: JCBB over the individually compatible pairs (d² below the gate), whose joint
+    model ``pair_model(pairs)`` the estimator builds; a perfect matching that is jointly
+    compatible as a whole is JCBB's answer without a search. With more than
+    ``jcbb_max_pairs`` pairs, or ``nn``, Mahalanobis nearest neighbour (``nn_fallback``
+    when JCBB was asked for). Returns the association and the pair model it was decided
+    on (JCBB: of all compatible pairs; nearest neighbour: of its matches if
+    ``model_nn_matches``, else None), for the estimator's update.
+    """
+    n = zhat.shape[0]
+    if n == 0:
+        return associate_nearest_neighbour(np.zeros((z.shape[0], 0)), p.gate_chi2,
+                                           p.new_chi2), None
+    d2 = mahalanobis_table(z, zhat, S)
+    pairs = compatible_pairs(d2, p.gate_chi2) if p.method == "jcbb" else None
+    if pairs is None or pairs.shape[0] > p.jcbb_max_pairs:
+        nn = associate_nearest_neighbour(d2, p.gate_chi2, p.new_chi2)
+        if pairs is not None:
+            nn = replace(nn, method="nn_fallback")
+        if not (nn.matches and model_nn_matches):
+            return nn, None
+        return nn, pair_model(np.array(nn.matches, dtype=np.intp))
+    if not pairs.shape[0]:
+        return associate_joint(d2, pairs, np.zeros((0, 2)), np.zeros((0, 0)), p.gate_chi2,
+                               p.new_chi2, p.jcbb_max_nodes), None
+    model = pair_model(pairs)
+    M = pairs.shape[0]
+    nu = model.nu.reshape(-1, 2)
+    if (len(set(pairs[:, 0].tolist())) == M and len(set(pairs[:, 1].tolist())) == M
+            and model.joint_nis() <= chi2_quantile_even_dof(gate_probability(p.gate_chi2),
+                                                            2 * M)):
+        return associate_joint(d2, pairs, nu, model.S, p.gate_chi2, p.new_chi2,
+                               p.jcbb_max_nodes, chosen=list(range(M))), model
+    return associate_joint(d2, pairs, nu, model.S, p.gate_chi2, p.new_chi2, p.jcbb_max_nodes,
+                           unique=p.jcbb_unique), model
 
 
 # --- visibility -------------------------------------------------------------------------

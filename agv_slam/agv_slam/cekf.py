@@ -16,14 +16,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from agv_slam.ekf import (
-    Block,
-    CalibratedBlock,
-    EkfSlam,
-    ObservationReport,
-    PairSystem,
-    SlamError,
-)
+from agv_slam.ekf import EkfSlam, SlamError
+from agv_slam.gaussian_update import PairSystem
+from agv_slam.map_file import LandmarkMap
+from agv_slam.map_maintenance import ObservationReport
+from agv_slam.motion_model import Block, CalibratedBlock
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -82,9 +79,9 @@ class ActiveFilter(EkfSlam):
         self._P[:] = 0.0
         self._x[:d] = x
         self._P[:d, :d] = P
-        for arr, src in zip(self._records(), counters, strict=True):
-            arr[:] = 0
-            arr[:n] = src
+        life = self.life
+        life.kept(np.zeros(0, dtype=np.intp), life.visible.size)  # all slots zero
+        life.set_counters(np.arange(n), counters)
         self._n = n
         self.ids = ids
         self.tracking = tracking
@@ -99,8 +96,7 @@ class ActiveFilter(EkfSlam):
 
     def counters(self) -> Counters:
         """Copies of the visibility records of the active landmarks."""
-        n = self._n
-        return tuple(a[:n].copy() for a in self._records())
+        return self.life.counters(np.arange(self._n))
 
     def _accumulate(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
                     w: FloatArray) -> None:
@@ -201,15 +197,15 @@ class ActiveFilter(EkfSlam):
     def take_memory(self, ekf: EkfSlam) -> None:
         """Take copies of ``ekf``'s tentative landmarks and clutter places (the active
         filter keeps them for the whole map: they are where the robot is)."""
-        self.tentatives = copy.deepcopy(ekf.tentatives)
-        self._clutter = ekf.place_memory()
+        self.life.tentatives = copy.deepcopy(ekf.life.tentatives)
+        self.life.places = ekf.place_memory()
 
 
 class MapFilter(EkfSlam):
     """The full state of a :class:`CompressedEkf`: current at the last global update."""
 
     def counters(self, ids: IntArray) -> Counters:
-        return tuple(a[ids].copy() for a in self._records())
+        return self.life.counters(ids)
 
     def global_update(self, active: ActiveFilter, a0_ids: IntArray, P_A0B: FloatArray
                       ) -> None:
@@ -254,8 +250,7 @@ class MapFilter(EkfSlam):
         P[np.ix_(a_cols, a_cols)] = Pa[np.ix_(a_rows, a_rows)]
         P[np.ix_(a_cols, b_cols)] = P_AB[a_rows]
         P[np.ix_(b_cols, a_cols)] = P_AB[a_rows].T
-        for arr, src in zip(self._records(), cnt, strict=True):
-            arr[ids[old]] = src[old]
+        self.life.set_counters(ids[old], tuple(c[old] for c in cnt))
         if gone.size:
             remap = np.full(n, -1, dtype=np.intp)
             keep_lm = np.setdiff1d(np.arange(n), gone)
@@ -281,11 +276,10 @@ class MapFilter(EkfSlam):
             P[np.ix_(n_cols, n_cols)] = Pa[np.ix_(n_rows, n_rows)]
             P[np.ix_(n_cols, b_cols)] = P_AB[n_rows]
             P[np.ix_(b_cols, n_cols)] = P_AB[n_rows].T
-            for arr, src in zip(self._records(), cnt, strict=True):
-                arr[ids[new]] = src[new]
+            self.life.set_counters(ids[new], tuple(c[new] for c in cnt))
         active.ids = ids.tolist()
-        self.tentatives = active.tentatives
-        self._clutter = active.place_memory()
+        self.life.tentatives = active.life.tentatives
+        self.life.places = active.place_memory()
 
     def copy_from(self, ekf: EkfSlam) -> None:
         """Take the state, visibility records, tentatives and clutter places of ``ekf``
@@ -299,11 +293,11 @@ class MapFilter(EkfSlam):
         self._x[:d] = ekf.x
         self._P[:d, :d] = ekf.P
         self._n = n
-        for arr, src in zip(self._records(), ekf._records(), strict=True):
-            arr[:] = 0
-            arr[:n] = src[:n]
-        self.tentatives = copy.deepcopy(ekf.tentatives)
-        self._clutter = ekf.place_memory()
+        life = self.life
+        life.kept(np.zeros(0, dtype=np.intp), life.visible.size)  # all slots zero
+        life.set_counters(np.arange(n), ekf.life.counters(np.arange(n)))
+        life.tentatives = copy.deepcopy(ekf.life.tentatives)
+        life.places = ekf.place_memory()
 
 
 
@@ -383,6 +377,33 @@ class CompressedEkf:
     @property
     def n_landmarks(self) -> int:
         return self._map.n_landmarks - self._a0.size + self._active.n_landmarks
+
+    # --- the Estimator interface (agv_slam.estimator) ----------------------------------------
+    @property
+    def estimates_map(self) -> bool:
+        return True
+
+    @property
+    def localized(self) -> bool:
+        return True
+
+    @property
+    def relocalizations(self) -> int:
+        return 0
+
+    @property
+    def relocalization_time(self) -> tuple[int, float] | None:
+        return None
+
+    def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
+        """The full map (a global update if needed), as :meth:`EkfSlam.map_snapshot`."""
+        return self.full().map_snapshot(stamp_ns, pose)
+
+    def load_map(self, landmark_map: LandmarkMap) -> None:
+        self.set_map(landmark_map.landmarks, landmark_map.covariance)
+
+    def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:
+        return False
 
     def pose(self) -> FloatArray:
         """Robot pose (exact: the robot is in A)."""

@@ -61,7 +61,6 @@ from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
 from agv_msgs_py.qos import qos_for_topic
 from agv_slam.consistency import Health
-from agv_slam.localization import Localizer
 from agv_slam.map_file import (
     LandmarkMap,
     MapFileError,
@@ -313,7 +312,7 @@ class EkfSlamNode(Node):
         if not self._pipe.localized:
             return
         loc = self._pipe.ekf
-        if isinstance(loc, Localizer) and loc.relocalizations != self._relocalizations:
+        if loc.relocalizations != self._relocalizations:
             self._relocalizations = loc.relocalizations
             scans, dt = loc.relocalization_time or (0, 0.0)
             self.get_logger().info(f"relocalized at ({est.pose[0]:.3f}, {est.pose[1]:.3f}, "

@@ -9,34 +9,30 @@ scans. Design notes: ``docs/maps.md``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam.association import (
-    associate_joint,
-    associate_nearest_neighbour,
-    compatible_pairs,
+    associate_scan,
     gate_probability,
-    mahalanobis_table,
+    joint_nis,
     predicted_visible,
 )
-from agv_slam.chi2 import chi2_quantile_even_dof
-from agv_slam.ekf import (
-    Block,
-    CalibratedBlock,
-    ObservationReport,
-    RobotBlock,
-    SlamError,
-    predict_robot_block,
-)
+from agv_slam.ekf import SlamError
+from agv_slam.gaussian_update import Whitened, apply_whitened, jointly_gated
 from agv_slam.map_file import LandmarkMap
+from agv_slam.map_maintenance import ObservationReport
+from agv_slam.motion_model import Block, CalibratedBlock, RobotBlock, predict_robot_block
+from agv_slam.observation_model import predict_range_bearing, valid_detections
 from agv_slam.relocalization import (
+    SEEDS_PER_SCAN,
     ConstellationMatcher,
     Relocalization,
     RelocalizationParams,
-    observation_model,
+    RelocalizationSearch,
 )
 from agv_slam.slam_config import SlamConfig
 
@@ -57,6 +53,44 @@ def relocalization_params(c: SlamConfig) -> RelocalizationParams:
         ambiguity_margin=c.relocalization_ambiguity_margin)
 
 
+@dataclass(frozen=True)
+class _StackedPairs:
+    """The localizer's stacked model of (detection, landmark) pairs at the estimate ``P``
+    (a PairModel for the association, whitenable for the joint gate and the update)."""
+
+    H: FloatArray  # (2M, 3)
+    nu: FloatArray  # (2M,)
+    S: FloatArray  # (2M, 2M)
+    P: FloatArray  # (3, 3) the robot covariance it was built at
+
+    def joint_nis(self) -> float:
+        try:
+            return joint_nis(self.S, self.nu)[0]
+        except np.linalg.LinAlgError:
+            return math.inf
+
+    def whitened(self, rows: list[int]) -> Whitened:
+        r2 = (2 * np.asarray(rows, dtype=np.intp)[:, None] + (0, 1)).reshape(-1)
+        S, nu = self.S[np.ix_(r2, r2)], self.nu[r2]
+        Linv = np.linalg.inv(np.linalg.cholesky(S))
+        return S, self.H[r2] @ self.P, nu, Linv, Linv @ nu
+
+
+def relative_pose(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Pose ``b`` in the frame of pose ``a`` (both (x, y, θ) in one frame): ``a⁻¹ ⊕ b``."""
+    c, s = math.cos(float(a[2])), math.sin(float(a[2]))
+    dx, dy = float(b[0] - a[0]), float(b[1] - a[1])
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(float(b[2] - a[2]))])
+
+
+def compose(a: FloatArray, d: FloatArray) -> FloatArray:
+    """Pose ``a ⊕ d``: the motion ``d`` (in ``a``'s frame) applied at ``a``."""
+    c, s = math.cos(float(a[2])), math.sin(float(a[2]))
+    return np.array([float(a[0]) + c * float(d[0]) - s * float(d[1]),
+                     float(a[1]) + s * float(d[0]) + c * float(d[1]),
+                     wrap_angle(float(a[2] + d[2]))])
+
+
 class Localizer:
     """Robot pose (x, y, θ) and its 3×3 covariance against the landmarks of a fixed map."""
 
@@ -68,6 +102,7 @@ class Localizer:
         self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(config))
         self._x = np.zeros(3)
         self._P = np.zeros((3, 3))
+        self._scratch = np.empty((3, 3))  # apply_whitened's buffer
         self.localized = False
         self.last_relocalization: Relocalization | None = None
         self.relocalizations = 0  # poses found globally
@@ -76,6 +111,8 @@ class Localizer:
         self.relocalization_time: tuple[int, float] | None = None
         self._unknown_since: tuple[int, float] | None = None  # (scans seen, first stamp)
         self._candidate: FloatArray | None = None  # found, awaiting confirmation
+        self._search: RelocalizationSearch | None = None  # a scan being matched
+        self._search_odom = np.zeros(3)  # the (dead-reckoned) pose at that scan
         self._confirmed = 0
         self._missed_scans = 0
         self._prior_mean = np.array([config.initial_x_m, config.initial_y_m,
@@ -94,6 +131,29 @@ class Localizer:
     @property
     def n_landmarks(self) -> int:
         return int(self._L.shape[0])
+
+    # --- the Estimator interface (agv_slam.estimator) ----------------------------------------
+    @property
+    def estimates_map(self) -> bool:
+        return False
+
+    def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
+        """The fixed map as it was loaded (its own stamp and parameters), with ``pose``."""
+        m = self.map
+        return LandmarkMap(m.landmarks, m.covariance, m.frame_id, m.stamp_ns, m.parameters, pose)
+
+    def load_map(self, landmark_map: LandmarkMap) -> None:
+        """Localize on ``landmark_map`` from now on (the relocalization index rebuilt)."""
+        if landmark_map is self.map:
+            return
+        self.map = landmark_map
+        self._L = np.array(landmark_map.landmarks)
+        self._Sigma = landmark_map.marginals()
+        self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(self._cfg))
+
+    def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        """:meth:`set_pose` (the map is fixed: nothing else to decorrelate)."""
+        self.set_pose(pose, covariance)
 
     @property
     def x(self) -> FloatArray:
@@ -133,8 +193,8 @@ class Localizer:
                                   c.initial_sigma_yaw_rad ** 2])
         self.set_pose(pose, covariance)
 
-    def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
-        """A trusted pose (``/initialpose``, the parameters): localized from here on."""
+    def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:
+        """A trusted pose (``/initialpose``, the parameters): localized from here on (True)."""
         p = np.asarray(pose, dtype=float).reshape(3)
         cov = np.asarray(covariance, dtype=float).reshape(3, 3)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
@@ -145,9 +205,12 @@ class Localizer:
         self.localized = True
         self._candidate, self._confirmed, self._missed_scans = None, 0, 0
         self._unknown_since = None
+        self._search = None
+        return True
 
     def _set_unknown(self) -> None:
         self._candidate, self._confirmed = None, 0
+        self._search = None
         self._x = self._prior_mean.copy()
         self._P = np.diag([UNKNOWN_SIGMA_XY_M ** 2, UNKNOWN_SIGMA_XY_M ** 2,
                            UNKNOWN_SIGMA_YAW_RAD ** 2])
@@ -216,21 +279,9 @@ class Localizer:
         nu[:, 1] = wrap_angles(nu[:, 1])
         return H, nu.reshape(-1), 0.5 * (S + S.T)
 
-    def _update(self, H: FloatArray, nu: FloatArray, S: FloatArray) -> FloatArray:
-        """Stacked EKF update (Joseph form; 3×3 state): returns the whitened innovation."""
-        Lc = np.linalg.cholesky(S)
-        Linv = np.linalg.inv(Lc)
-        w = Linv @ nu
-        PHt = self._P @ H.T
-        K = PHt @ Linv.T @ Linv
-        self._x = self._x + K @ nu
-        self._x[2] = wrap_angle(float(self._x[2]))
-        IKH = np.eye(3) - K @ H
-        # R' of the chosen pairs (distinct landmarks): S − H P Hᵀ
-        Rp = S - H @ PHt
-        P = IKH @ self._P @ IKH.T + K @ Rp @ K.T
-        self._P = 0.5 * (P + P.T)
-        return w
+    def _stacked(self, z: FloatArray, pairs: npt.NDArray[np.intp], zhat: FloatArray,
+                 HR: FloatArray, land: FloatArray) -> _StackedPairs:
+        return _StackedPairs(*self._pair_model(z, pairs, zhat, HR, land), self._P)
 
     def observe(self, z: npt.ArrayLike, stamp_s: float, allow_new: bool = True
                 ) -> ObservationReport:
@@ -238,59 +289,39 @@ class Localizer:
         or NN, as ``association_method``), one stacked update with the joint gate. Never adds,
         merges or deletes a landmark (``allow_new`` has no effect)."""
         c = self._cfg
-        zz = np.asarray(z, dtype=float).reshape(-1, 2)
-        valid = np.all(np.isfinite(zz), axis=1) & (zz[:, 0] >= 1e-3)
-        refused = int(np.count_nonzero(~valid))
-        zz = zz[valid].copy()
-        zz[:, 1] = wrap_angles(zz[:, 1])
+        zz, refused = valid_detections(z)
+        n_detections = zz.shape[0] + refused
         if not self.localized:
             n, t0 = self._unknown_since or (0, stamp_s)
             self._unknown_since = (n + 1, t0)
             if self._candidate is None:  # no pose at all: match the scan against the map
                 self._relocalize(zz)
                 self._note_localized(stamp_s)
-                return ObservationReport(int(valid.size), (), (), 0, 0, refused, (), 0, 0, 0,
+                return ObservationReport(n_detections, (), (), 0, 0, refused, (), 0, 0, 0,
                                          "relocalization")
-        zhat, HR, HL = observation_model(self._x, self._L, c.robot.laser_mount_pose)
+        zhat, HR, HL = predict_range_bearing(self._x, self._L, c.robot.laser_mount_pose)
         S, land = self._innovation(zhat, HR, HL)
-        gate, new = c.association_gate_chi2, c.new_landmark_chi2
-        d2 = mahalanobis_table(zz, zhat, S)
-        matches: list[tuple[int, int]]
-        method = "nn"
-        rejected = 0
-        pairs = compatible_pairs(d2, gate) if c.association_method == "jcbb" else None
-        if pairs is not None and 0 < pairs.shape[0] <= c.jcbb_max_pairs:
-            _, nu_p, S_p = self._pair_model(zz, pairs, zhat, HR, land)
-            assoc = associate_joint(d2, pairs, nu_p.reshape(-1, 2), S_p, gate, new,
-                                    c.jcbb_max_nodes)
-            matches, method, rejected = list(assoc.matches), assoc.method, len(assoc.rejected)
-            ambiguous = len(assoc.ambiguous)
-        else:
-            assoc = associate_nearest_neighbour(d2, gate, new)
-            matches, ambiguous = list(assoc.matches), len(assoc.ambiguous)
-            method = "nn_fallback" if pairs is not None else "nn"
+        assoc, _ = associate_scan(
+            zz, zhat, S, lambda pairs: self._stacked(zz, pairs, zhat, HR, land), c.association)
+        matches = list(assoc.matches)
+        method, rejected, ambiguous = assoc.method, len(assoc.rejected), len(assoc.ambiguous)
         nis: list[float] = []
         updated: list[int] = []
         if matches:
-            prob = gate_probability(gate)
-            keep = list(matches)
-            while keep:
-                arr = np.array(keep, dtype=np.intp)
-                H, nu, Sj = self._pair_model(zz, arr, zhat, HR, land)
-                try:
-                    w = np.linalg.solve(np.linalg.cholesky(Sj), nu)
-                except np.linalg.LinAlgError as exc:
-                    raise SlamError("innovation covariance not positive definite",
-                                    pairs=keep) from exc
-                if float(w @ w) <= chi2_quantile_even_dof(prob, 2 * len(keep)):
-                    break
-                ind = [float(d2[i, j]) for i, j in keep]
-                del keep[int(np.argmax(ind))]
-                rejected += 1
-            if keep:
-                w = self._update(H, nu, Sj)
+            system = self._stacked(zz, np.array(matches, dtype=np.intp), zhat, HR, land)
+            try:
+                chosen = jointly_gated(system, list(range(len(matches))),
+                                       gate_probability(c.association_gate_chi2))
+            except np.linalg.LinAlgError as exc:
+                raise SlamError("innovation covariance not positive definite",
+                                pairs=matches) from exc
+            kept = [] if chosen is None else chosen[0]
+            rejected += len(matches) - len(kept)
+            if chosen is not None and kept:
+                Sk, HP, _nu, Linv, w = chosen[1]
+                apply_whitened(self._x, self._P, self._scratch, 3, HP, Sk, Linv, w, joseph=True)
                 nis = (w.reshape(-1, 2) ** 2).sum(axis=1).tolist()
-                updated = [j for _, j in keep]
+                updated = [matches[q][1] for q in kept]
         if not self.localized:  # a candidate pose: confirmed by scans that it explains
             if len(updated) >= c.relocalization_min_matches:
                 self._confirmed += 1
@@ -299,11 +330,11 @@ class Localizer:
                     self._note_localized(stamp_s)
             else:
                 self._set_unknown()
-            return ObservationReport(int(valid.size), tuple(updated), (), 0, ambiguous,
+            return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
                                      refused + len(assoc.new), tuple(nis), rejected, 0, 0,
                                      method)
         visible = predicted_visible(zhat, c.visibility_max_range_m, c.visibility_half_fov_rad,
-                                    c.occlusion_radius_m)
+                                    c.occlusion_radius_m, c.visibility_min_range_m)
         if updated or int(np.count_nonzero(visible)) < 2:
             self._missed_scans = 0
         else:
@@ -313,7 +344,7 @@ class Localizer:
                 self._set_unknown()  # relocalize from the next scan on
         seen = visible.copy()  # every map landmark is established; matched ones count in
         seen[updated] = True
-        return ObservationReport(int(valid.size), tuple(updated), (), 0, ambiguous,
+        return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
                                  refused + len(assoc.new), tuple(nis), rejected, 0, 0, method,
                                  int(np.count_nonzero(seen)), len(updated))
 
@@ -331,16 +362,26 @@ class Localizer:
         return self._prior_mean.copy(), np.diag(var)
 
     def _relocalize(self, z: FloatArray) -> None:
-        """Match this scan against the map. A pose found is a candidate: tracked from the
-        next scan on, taken after ``relocalization_confirmations`` scans (this one counted)
-        whose update matched at least ``relocalization_min_matches`` landmarks."""
-        res = self._matcher.match(z, self.relocalization_prior())
+        """Match a scan against the map, :data:`SEEDS_PER_SCAN` votes per scan: a search
+        started on one scan goes on over the next ones (the same decision as all at once)
+        and its pose is carried to the current scan by the odometry since. A pose found is
+        a candidate: tracked from the next scan on, taken after
+        ``relocalization_confirmations`` scans (this one counted) whose update matched at
+        least ``relocalization_min_matches`` landmarks."""
+        if self._search is None:
+            self._search = self._matcher.start(z, self.relocalization_prior())
+            self._search_odom = self._x.copy()  # where the odometry had the robot then
+        if not self._search.advance(SEEDS_PER_SCAN):
+            return
+        res = self._search.result()
+        self._search = None
         self.last_relocalization = res
         best = res.best
         if res.status != "found" or best is None:
             return
-        self._candidate = best.pose
-        self._x = best.pose.copy()
+        pose = compose(best.pose, relative_pose(self._search_odom, self._x))
+        self._candidate = pose
+        self._x = pose.copy()
         self._P = best.covariance.copy()
         self._confirmed = 1
         if self._confirmed >= self._cfg.relocalization_confirmations:

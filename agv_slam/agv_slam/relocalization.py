@@ -12,12 +12,28 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial import cKDTree
 
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam.association import predicted_visible
 from agv_slam.chi2 import chi2_quantile
+from agv_slam.observation_model import laser_in_map, predict_range_bearing
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Work a search does per scan while it runs (:meth:`RelocalizationSearch.advance`), in
+#: votes: a two-point vote is one k-d tree lookup of the scan's detections; scoring a new set
+#: of pairs costs :data:`PRESCORE_COST` votes, verifying one :data:`VERIFY_COST`. The bound
+#: does not depend on the map's size; a scan with more work is searched on over the next
+#: scans. Measured with ``bench/bench_relocalization.py`` (``make bench``): at 1000 landmarks
+#: 4.6 ms median CPU per scan, 44 ms the largest (the scan that ranks the sets of pairs).
+SEEDS_PER_SCAN = 48
+#: A verification's cost in votes (~2 ms against ~0.05-0.1 ms for a vote, measured with
+#: the same benchmark on the 2-core reference machine).
+VERIFY_COST = 24
+#: The cost in votes of scoring a new set of pairs at its vote's pose (the landmarks in view
+#: that it leaves undetected, from the k-d tree).
+PRESCORE_COST = 2
 
 
 @dataclass(frozen=True)
@@ -70,33 +86,6 @@ class Relocalization:
         return self.hypotheses[0] if self.hypotheses else None
 
 
-def observation_model(pose: npt.ArrayLike, landmarks: FloatArray,
-                      mount: tuple[float, float, float]
-                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Predicted (range, bearing) of map landmarks from the laser at ``pose`` (base_link in
-    map), their Jacobians w.r.t. the pose ``H_R`` (k, 2, 3) and the landmark ``H_L`` (k, 2, 2).
-
-    The model of :class:`agv_slam.ekf.EkfSlam`; ranges are floored at 1 mm.
-    """
-    X, Y, th = (float(v) for v in np.asarray(pose, dtype=float).reshape(3))
-    mx, my, myaw = mount
-    ct, st = math.cos(th), math.sin(th)
-    sx, sy = X + ct * mx - st * my, Y + st * mx + ct * my
-    dsx, dsy = -(st * mx + ct * my), ct * mx - st * my
-    dx, dy = landmarks[:, 0] - sx, landmarks[:, 1] - sy
-    q = np.maximum(dx * dx + dy * dy, 1e-6)
-    rng = np.sqrt(q)
-    zhat = np.column_stack([rng, wrap_angles(np.arctan2(dy, dx) - th - myaw)])
-    HL = np.empty((landmarks.shape[0], 2, 2))
-    HL[:, 0, 0], HL[:, 0, 1] = dx / rng, dy / rng
-    HL[:, 1, 0], HL[:, 1, 1] = -dy / q, dx / q
-    HR = np.empty((landmarks.shape[0], 2, 3))
-    HR[:, :, :2] = -HL
-    HR[:, :, 2] = -(HL[:, :, 0] * dsx + HL[:, :, 1] * dsy)
-    HR[:, 1, 2] -= 1.0
-    return zhat, HR, HL
-
-
 def detections_in_base(z: FloatArray, mount: tuple[float, float, float]) -> FloatArray:
     """(k, 2) laser (range, bearing) → (k, 2) points in base_link."""
     mx, my, myaw = mount
@@ -132,6 +121,7 @@ class ConstellationMatcher:
         self._pair_d, self._pair_i, self._pair_j = d[order], i[order], j[order]
         self._map_sigma2 = (np.trace(self.marginals, axis1=1, axis2=2).max() / 2.0
                             if n else 0.0)
+        self._tree = cKDTree(self.landmarks) if n else None
 
     # --- hypothesis generation ---------------------------------------------------------------
     def _point_sigma(self, z: FloatArray) -> FloatArray:
@@ -140,32 +130,42 @@ class ConstellationMatcher:
         return np.sqrt(p.range_sigma_m ** 2 + (z[:, 0] * p.bearing_sigma_rad) ** 2
                        + self._map_sigma2)
 
-    def _seeds(self, q: FloatArray, sig: FloatArray) -> list[FloatArray]:
-        """Two-point poses: each long detection pair against each map pair of its length."""
+    def _seed_ranges(self, q: FloatArray, sig: FloatArray
+                     ) -> tuple[list[tuple[int, int, int, int]], npt.NDArray[np.int64]]:
+        """The two-point votes of a scan, not built: each long detection pair (``ia``,
+        ``ib``, longest first) with the range ``[lo, hi)`` of map pairs of its length, and
+        the cumulative vote counts (two orientations per map pair)."""
         p = self.params
         k = q.shape[0]
         a, b = np.triu_indices(k, k=1)
         d = np.hypot(*(q[b] - q[a]).T)
         keep = np.flatnonzero(d >= p.min_baseline_m)
         keep = keep[np.argsort(-d[keep], kind="stable")][: p.max_seed_pairs]
-        seeds = []
+        ranges = []
         for e in keep:
             ia, ib, dab = int(a[e]), int(b[e]), float(d[e])
             tol = 3.0 * math.hypot(sig[ia], sig[ib])
-            lo = np.searchsorted(self._pair_d, dab - tol, side="left")
-            hi = np.searchsorted(self._pair_d, dab + tol, side="right")
-            ang_q = math.atan2(*(q[ib] - q[ia])[::-1])
-            mid_q = 0.5 * (q[ia] + q[ib])
-            for m in range(lo, hi):
-                for li, lj in ((self._pair_i[m], self._pair_j[m]),
-                               (self._pair_j[m], self._pair_i[m])):
-                    L_i, L_j = self.landmarks[li], self.landmarks[lj]
-                    yaw = wrap_angle(math.atan2(*(L_j - L_i)[::-1]) - ang_q)
-                    c, s = math.cos(yaw), math.sin(yaw)
-                    mid_l = 0.5 * (L_i + L_j)
-                    t = mid_l - np.array([c * mid_q[0] - s * mid_q[1], s * mid_q[0] + c * mid_q[1]])
-                    seeds.append(np.array([t[0], t[1], yaw]))
-        return seeds
+            lo = int(np.searchsorted(self._pair_d, dab - tol, side="left"))
+            hi = int(np.searchsorted(self._pair_d, dab + tol, side="right"))
+            ranges.append((ia, ib, lo, hi))
+        counts = np.array([2 * (hi - lo) for _, _, lo, hi in ranges], dtype=np.int64)
+        return ranges, np.concatenate(([0], np.cumsum(counts)))
+
+    def _seed(self, q: FloatArray, rng: tuple[int, int, int, int], k: int) -> FloatArray:
+        """Vote ``k`` of a detection pair's range: map pair ``lo + k // 2``, orientation
+        ``k % 2`` — the pose that puts the two detections on the two landmarks."""
+        ia, ib, lo, _ = rng
+        m = lo + k // 2
+        li, lj = ((self._pair_i[m], self._pair_j[m]) if k % 2 == 0
+                  else (self._pair_j[m], self._pair_i[m]))
+        ang_q = math.atan2(*(q[ib] - q[ia])[::-1])
+        mid_q = 0.5 * (q[ia] + q[ib])
+        L_i, L_j = self.landmarks[li], self.landmarks[lj]
+        yaw = wrap_angle(math.atan2(*(L_j - L_i)[::-1]) - ang_q)
+        c, s = math.cos(yaw), math.sin(yaw)
+        mid_l = 0.5 * (L_i + L_j)
+        t = mid_l - np.array([c * mid_q[0] - s * mid_q[1], s * mid_q[0] + c * mid_q[1]])
+        return np.array([t[0], t[1], yaw])
 
     def _assign(self, pose: FloatArray, q: FloatArray, radius: FloatArray
                 ) -> list[tuple[int, int]]:
@@ -173,12 +173,16 @@ class ConstellationMatcher:
         c, s = math.cos(pose[2]), math.sin(pose[2])
         pm = np.column_stack([pose[0] + c * q[:, 0] - s * q[:, 1],
                               pose[1] + s * q[:, 0] + c * q[:, 1]])
-        dist = np.hypot(pm[:, None, 0] - self.landmarks[None, :, 0],
-                        pm[:, None, 1] - self.landmarks[None, :, 1])
-        cand = np.argwhere(dist <= radius[:, None])
-        if not cand.size:
+        if self._tree is None:
             return []
-        cand = cand[np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")]
+        near = self._tree.query_ball_point(pm, radius, return_sorted=True)
+        rows = [(da, lb) for da, lbs in enumerate(near) for lb in lbs]
+        if not rows:
+            return []
+        cand = np.array(rows, dtype=np.intp)  # by detection, then landmark
+        dist = np.hypot(pm[cand[:, 0], 0] - self.landmarks[cand[:, 1], 0],
+                        pm[cand[:, 0], 1] - self.landmarks[cand[:, 1], 1])
+        cand = cand[np.argsort(dist, kind="stable")]
         used_d: set[int] = set()
         used_l: set[int] = set()
         out = []
@@ -201,7 +205,7 @@ class ConstellationMatcher:
         R = np.diag([p.range_sigma_m ** 2, p.bearing_sigma_rad ** 2])
         x = pose.copy()
         for _ in range(5):
-            zhat, HR, HL = observation_model(x, L, p.laser_mount)
+            zhat, HR, HL = predict_range_bearing(x, L, p.laser_mount)
             Sinv = np.linalg.inv(R + HL @ self.marginals[lm] @ HL.transpose(0, 2, 1))
             nu = z[det] - zhat
             nu[:, 1] = wrap_angles(nu[:, 1])
@@ -216,7 +220,7 @@ class ConstellationMatcher:
             x[2] = wrap_angle(float(x[2]))
             if float(np.max(np.abs(dx))) < 1e-9:
                 break
-        zhat, HR, HL = observation_model(x, L, p.laser_mount)
+        zhat, HR, HL = predict_range_bearing(x, L, p.laser_mount)
         Sinv = np.linalg.inv(R + HL @ self.marginals[lm] @ HL.transpose(0, 2, 1))
         nu = z[det] - zhat
         nu[:, 1] = wrap_angles(nu[:, 1])
@@ -249,48 +253,136 @@ class ConstellationMatcher:
         bound = chi2_quantile(p.probability, dof)
         if not (nis <= bound and np.all(np.isfinite(cov))):
             return None
-        zhat = observation_model(pose, self.landmarks, p.laser_mount)[0]
+        return Hypothesis(pose, cov, tuple(matches), nis, bound,
+                          self._missed(pose, [m[1] for m in matches]))
+
+    def _missed(self, pose: FloatArray, matched: list[int]) -> int:
+        """Landmarks the laser at ``pose`` should see (in range and field of view, not
+        occluded) that are not in ``matched``: those within range, from the k-d tree."""
+        p = self.params
+        sx, sy = laser_in_map(pose, p.laser_mount)[:2]
+        assert self._tree is not None
+        in_range = np.asarray(self._tree.query_ball_point((sx, sy), p.max_range_m,
+                                                          return_sorted=True), dtype=np.intp)
+        zhat = predict_range_bearing(pose, self.landmarks[in_range], p.laser_mount)[0]
         visible = predicted_visible(zhat, p.max_range_m, p.half_fov_rad, p.occlusion_radius_m)
-        visible[[m[1] for m in matches]] = False
-        return Hypothesis(pose, cov, tuple(matches), nis, bound, int(np.count_nonzero(visible)))
+        visible[np.isin(in_range, matched)] = False
+        return int(np.count_nonzero(visible))
 
     def match(self, z: npt.ArrayLike, prior: tuple[FloatArray, FloatArray] | None = None
               ) -> Relocalization:
-        """Relocalize from one scan's detections ``z`` (k, 2) laser (range, bearing).
+        """Relocalize from one scan's detections ``z`` (k, 2) laser (range, bearing), all
+        of its votes at once (:meth:`start`, then the search to its end)."""
+        search = self.start(z, prior)
+        search.advance(None)
+        return search.result()
+
+    def start(self, z: npt.ArrayLike, prior: tuple[FloatArray, FloatArray] | None = None
+              ) -> RelocalizationSearch:
+        """A search over one scan's detections ``z`` (k, 2) laser (range, bearing): its
+        two-point votes verified ``budget`` at a time (:meth:`RelocalizationSearch.advance`),
+        the decision taken when all are (:meth:`RelocalizationSearch.result`).
 
         ``prior`` (mean pose, 3x3 covariance) drops hypotheses outside its 99.9 % region
         (a rough start: which half of the hall, which way the AGV faces). Found when the
         best hypothesis's score beats every distinct other by ``ambiguity_margin``.
         """
-        p = self.params
+        return RelocalizationSearch(self, z, prior)
+
+
+class RelocalizationSearch:
+    """One scan's global relocalization, spread over calls (see
+    :meth:`ConstellationMatcher.start`): the result is the same however it is sliced."""
+
+    def __init__(self, matcher: ConstellationMatcher, z: npt.ArrayLike,
+                 prior: tuple[FloatArray, FloatArray] | None) -> None:
+        p = matcher.params
+        self._m = matcher
         zz = np.asarray(z, dtype=float).reshape(-1, 2)
-        zz = zz[np.all(np.isfinite(zz), axis=1)]
-        if zz.shape[0] < p.min_inliers or self.landmarks.shape[0] < p.min_inliers:
-            return Relocalization("none", ())
-        q = detections_in_base(zz, p.laser_mount)
-        sig = self._point_sigma(zz)
-        seen: set[tuple[tuple[int, int], ...]] = set()
-        hyps: list[Hypothesis] = []
-        prior_mean = prior_inv = None
-        prior_bound = chi2_quantile(0.999, 3)
+        self._z = zz[np.all(np.isfinite(zz), axis=1)]
+        #: each distinct set of (detection, landmark) pairs a vote gave: its score at the
+        #: vote's pose (pairs less landmarks in view not detected) and the pose
+        self._keys: dict[tuple[tuple[int, int], ...], tuple[int, FloatArray]] = {}
+        self._queue: list[tuple[tuple[tuple[int, int], ...], FloatArray]] | None = None
+        self._hyps: list[Hypothesis] = []
+        self._prior_mean: FloatArray | None = None
+        self._prior_inv: FloatArray | None = None
+        self._prior_bound = chi2_quantile(0.999, 3)
         if prior is not None:
-            prior_mean = np.asarray(prior[0], dtype=float).reshape(3)
-            prior_inv = np.linalg.pinv(np.asarray(prior[1], dtype=float).reshape(3, 3))
-        for seed in self._seeds(q, sig):
-            key = tuple(self._assign(seed, q, np.full(q.shape[0], p.seed_radius_m)))
-            if len(key) < p.min_inliers or key in seen:
-                continue
-            seen.add(key)
-            h = self._verify(seed, zz, q, sig)
+            self._prior_mean = np.asarray(prior[0], dtype=float).reshape(3)
+            self._prior_inv = np.linalg.pinv(np.asarray(prior[1], dtype=float).reshape(3, 3))
+        self._next = 0
+        self._trivial = (self._z.shape[0] < p.min_inliers
+                         or matcher.landmarks.shape[0] < p.min_inliers)
+        if self._trivial:
+            self._q = self._sig = np.zeros((0, 2))
+            self._ranges: list[tuple[int, int, int, int]] = []
+            self._offsets = np.zeros(1, dtype=np.int64)
+            return
+        self._q = detections_in_base(self._z, p.laser_mount)
+        self._sig = matcher._point_sigma(self._z)
+        self._ranges, self._offsets = matcher._seed_ranges(self._q, self._sig)
+
+    @property
+    def votes(self) -> int:
+        """Two-point votes of this scan in all."""
+        return int(self._offsets[-1])
+
+    @property
+    def done(self) -> bool:
+        return self._next >= self.votes and self._queue is not None and not self._queue
+
+    def advance(self, budget: int | None) -> bool:
+        """Do the next ``budget`` votes of work (None: all that is left); True when done.
+
+        First every vote's pose pairs the detections within ``seed_radius_m`` of a
+        landmark (one k-d tree lookup); a new set of pairs is scored there like a
+        hypothesis (pairs less the landmarks in view left undetected). Then the sets are
+        verified, best score first, down to the best score less ``ambiguity_margin``: one
+        below cannot compete with the best (it could not make the scan ambiguous).
+        """
+        m, p = self._m, self._m.params
+        left = math.inf if budget is None else float(budget)
+        seed_r = np.full(self._q.shape[0], p.seed_radius_m)
+        while left > 0 and self._next < self.votes:
+            v = self._next
+            self._next += 1
+            left -= 1
+            e = int(np.searchsorted(self._offsets, v, side="right")) - 1
+            seed = m._seed(self._q, self._ranges[e], v - int(self._offsets[e]))
+            key = tuple(m._assign(seed, self._q, seed_r))
+            if len(key) >= p.min_inliers and key not in self._keys:
+                left -= PRESCORE_COST
+                score = len(key) - m._missed(seed, [lb for _, lb in key])
+                self._keys[key] = (score, seed)
+        if self._next < self.votes:
+            return False
+        if self._queue is None:
+            best = max((sc for sc, _ in self._keys.values()), default=0)
+            floor = best - p.ambiguity_margin
+            kept = [(-sc, i, k, sd) for i, (k, (sc, sd)) in enumerate(self._keys.items())
+                    if sc >= floor]  # the few that compete, then sorted: best first
+            self._queue = [(k, sd) for _, _, k, sd in sorted(kept, key=lambda t: t[:2])]
+        while left > 0 and self._queue:
+            _, seed = self._queue.pop(0)
+            left -= VERIFY_COST
+            h = m._verify(seed, self._z, self._q, self._sig)
             if h is None:
                 continue
-            if prior_mean is not None and prior_inv is not None:
-                e = h.pose - prior_mean
-                e[2] = wrap_angle(float(e[2]))
-                if float(e @ prior_inv @ e) > prior_bound:
+            if self._prior_mean is not None and self._prior_inv is not None:
+                d = h.pose - self._prior_mean
+                d[2] = wrap_angle(float(d[2]))
+                if float(d @ self._prior_inv @ d) > self._prior_bound:
                     continue
-            hyps.append(h)
-        hyps.sort(key=lambda h: (-h.score, h.nis))
+            self._hyps.append(h)
+        return self.done
+
+    def result(self) -> Relocalization:
+        """The decision on this scan (the search must be done)."""
+        if not self.done:
+            raise ValueError("the relocalization search is not done: advance() it further")
+        p = self._m.params
+        hyps = sorted(self._hyps, key=lambda h: (-h.score, h.nis))
         distinct: list[Hypothesis] = []
         for h in hyps:
             if all(np.hypot(*(h.pose[:2] - o.pose[:2])) > p.distinct_xy_m

@@ -15,6 +15,7 @@ from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.diagnostics import DiagnosticsConfig
 from agv_msgs_py.robot import MAX_WHEEL_SPEED_RAD_S
 from agv_msgs_py.robot_description import RobotDescription
+from agv_slam.association import AssociationParams
 from agv_slam.chi2 import chi2_quantile_even_dof
 
 
@@ -260,6 +261,14 @@ class SlamConfig:
         0.1, "map -> odom is stamped this long after its estimate (future-dated, as "
         "slam_toolbox's transform_timeout) so that lookups up to that much after the "
         "newest joint state succeed [s]", min=0.0, max=10.0)
+
+    @property
+    def association(self) -> AssociationParams:
+        """The association parameters, as :func:`agv_slam.association.associate_scan`
+        takes them."""
+        return AssociationParams(self.association_method, self.association_gate_chi2,
+                                 self.new_landmark_chi2, self.jcbb_max_pairs,
+                                 self.jcbb_max_nodes, self.jcbb_unique)
 
     def __post_init__(self) -> None:
         validate_fields(self)

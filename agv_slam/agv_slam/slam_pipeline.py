@@ -18,19 +18,14 @@ from agv_msgs_py.conventions import FRAME_LASER, DiagnosticLevel
 from agv_msgs_py.diff_drive import arc_terms, wheel_rates_to_twist
 from agv_msgs_py.geometry import wrap_angle
 from agv_msgs_py.tf import StampedTransform, odometry_transforms
-from agv_slam.cekf import AreaConfig, CompressedEkf
 from agv_slam.consistency import ConsistencyMonitor, Health
-from agv_slam.ekf import (
-    Block,
-    EkfSlam,
-    SlamError,
-    block_covariance,
-    block_pose,
-    range_bearing_from_points,
-)
+from agv_slam.ekf import SlamError
 from agv_slam.errors import AgvSlamError
+from agv_slam.estimator import Estimator, make_estimator
 from agv_slam.localization import Localizer
-from agv_slam.map_file import LandmarkMap, load_map, map_parameters
+from agv_slam.map_file import LandmarkMap, load_map
+from agv_slam.motion_model import Block, block_covariance, block_pose
+from agv_slam.observation_model import range_bearing_from_points
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -179,18 +174,7 @@ class SlamPipeline:
     def __post_init__(self) -> None:
         if self.start_map is None and self.config.map_file:
             self.start_map = load_map(self.config.map_file)
-        self.ekf: EkfSlam | Localizer | CompressedEkf
-        if self.config.mode == "localization":
-            if self.start_map is None:
-                raise SlamError("localization mode without a map")
-            self.ekf = Localizer(self.config, self.start_map)
-        elif self.config.compressed_ekf:
-            c = self.config
-            self.ekf = CompressedEkf(c, AreaConfig(c.compressed_reach_m,
-                                                   c.compressed_switch_distance_m,
-                                                   c.compressed_active_radius_m))
-        else:
-            self.ekf = EkfSlam(self.config)
+        self.ekf: Estimator = make_estimator(self.config, self.start_map)
         self.monitor = self._make_monitor(self.config)
         self.warnings: list[tuple[str, str]] = []
         self.map_version = 0
@@ -241,21 +225,19 @@ class SlamPipeline:
     def _load_start_map(self) -> None:
         if self.start_map is None:
             return
-        if not isinstance(self.ekf, Localizer):
-            self.ekf.set_map(self.start_map.landmarks, self.start_map.covariance)
+        self.ekf.load_map(self.start_map)
         self.map_stamp_ns = self.start_map.stamp_ns
 
     @property
     def localized(self) -> bool:
         """False while a localization has no pose yet (relocalization pending)."""
-        return not isinstance(self.ekf, Localizer) or self.ekf.localized
+        return self.ekf.localized
 
     def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:
         """A start pose (``/initialpose``) for the committed filter; False in mapping mode
         (the map is anchored to the robot's estimate: moving one would tear the other)."""
-        if not isinstance(self.ekf, Localizer):
+        if not self.ekf.set_pose(pose, covariance):
             return False
-        self.ekf.set_pose(pose, covariance)
         self.monitor.clear()  # a new pose: the old one's verdict no longer holds
         if self._committed is not None:
             self._refresh_head()
@@ -268,13 +250,7 @@ class SlamPipeline:
         pose = None if not self.localized else (
             block_pose(self._head) if self._head is not None else self.ekf.pose())
         stamp = self.map_stamp_ns if stamp_ns is None else stamp_ns
-        if isinstance(self.ekf, Localizer):
-            m = self.ekf.map
-            return LandmarkMap(m.landmarks, m.covariance, m.frame_id, m.stamp_ns,
-                               m.parameters, pose)
-        o = self.ekf.landmark_offset
-        return LandmarkMap(self.ekf.landmarks(), self.ekf.P[o:, o:], self.config.robot.map_frame,
-                           stamp, map_parameters(self.config), pose)
+        return self.ekf.map_snapshot(stamp, pose)
 
     def reset(self, reason: str) -> None:
         """Start over: the start map (empty, map_file's, the fixed one), initial pose, no
@@ -555,7 +531,7 @@ class SlamPipeline:
         self._last_detection_ns = det.stamp_ns
         allow_new = not (self.config.freeze_map_on_error
                          and self.monitor.health().level >= DiagnosticLevel.ERROR)
-        relocalized = self.ekf.relocalizations if isinstance(self.ekf, Localizer) else 0
+        relocalized = self.ekf.relocalizations
         if self._recover(det):
             return
         try:
@@ -564,7 +540,7 @@ class SlamPipeline:
             self.stats.errors += 1
             self._warn("update_error", str(exc))
             return
-        if isinstance(self.ekf, Localizer) and self.ekf.relocalizations != relocalized:
+        if self.ekf.relocalizations != relocalized:
             self.monitor.clear()  # a new pose: the old one's verdict (lost) no longer holds
         self.monitor.on_updates(rep.nis)
         self.monitor.on_matches(rep.established_visible, rep.established_matched,
@@ -588,7 +564,7 @@ class SlamPipeline:
         the same wheel increments; once it has confirmed a pose, the robot is re-seated there
         (uncorrelated with the map) and the monitor cleared. True while recovering."""
         ekf = self.ekf
-        if not (isinstance(ekf, EkfSlam | CompressedEkf) and self.config.recover_when_lost):
+        if not (ekf.estimates_map and self.config.recover_when_lost):
             return False
         if self._recovery is None:
             if not self.monitor.starved or ekf.n_landmarks < self.config.relocalization_min_matches:

@@ -9,13 +9,8 @@ import pytest
 
 from agv_msgs_py.diff_drive import arc_terms
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.ekf import (
-    CalibratedBlock,
-    EkfSlam,
-    SlamError,
-    calibrated_arc,
-    predict_calibrated_block,
-)
+from agv_slam.ekf import EkfSlam, SlamError
+from agv_slam.motion_model import CalibratedBlock, calibrated_arc, predict_calibrated_block
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 from tests.support import evaluation as ev

@@ -234,7 +234,7 @@ def test_one_off_spurious_detection_never_enters_the_state() -> None:
     assert rep.updated == (0,) and ekf.n_landmarks == 1
     # The ghost's tentative expires without ever entering the state.
     ekf.observe(np.zeros((0, 2)), 10.0)
-    assert len(ekf.tentatives) == 0 and ekf.n_landmarks == 1
+    assert len(ekf.life.tentatives) == 0 and ekf.n_landmarks == 1
 
 
 def test_invalid_detections_are_refused_not_fatal() -> None:

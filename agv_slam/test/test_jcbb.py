@@ -139,7 +139,7 @@ def test_outlier_between_two_rods_is_rejected_not_mapped() -> None:
     assert a.matches == ((0, 0), (1, 1)) and a.rejected == (2,)
     rep = jc.observe(z, 0.0)
     assert rep.updated == (0, 1) and rep.rejected == 1
-    assert rep.tentative == 0 and len(jc.tentatives) == 0 and jc.n_landmarks == 2
+    assert rep.tentative == 0 and len(jc.life.tentatives) == 0 and jc.n_landmarks == 2
     assert jc.pose()[1] == pytest.approx(-0.15, abs=0.01)
 
 

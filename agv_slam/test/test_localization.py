@@ -10,7 +10,7 @@ import pytest
 
 from agv_slam.localization import Localizer
 from agv_slam.map_file import LandmarkMap, save_map
-from agv_slam.relocalization import observation_model
+from agv_slam.observation_model import predict_range_bearing
 from agv_slam.slam_config import SlamConfig
 from tests.support import evaluation as ev
 
@@ -30,7 +30,7 @@ def test_one_update_is_the_three_state_ekf_with_the_landmark_covariance_in_s() -
     rep = loc.observe(z, 0.0)
     assert rep.updated == (0,) and rep.initialized == ()
     # hand-derived: K = P Hᵀ (H P Hᵀ + H_L Σ H_Lᵀ + R)⁻¹ at the prior
-    zhat, HR, HL = observation_model(x0, np.array([[3.0, 1.0]]), cfg.robot.laser_mount_pose)
+    zhat, HR, HL = predict_range_bearing(x0, np.array([[3.0, 1.0]]), cfg.robot.laser_mount_pose)
     H = HR[0]
     R = np.diag([cfg.range_sigma_m ** 2, cfg.bearing_sigma_rad ** 2]) + HL[0] @ Sigma @ HL[0].T
     S = H @ P0 @ H.T + R
@@ -47,7 +47,7 @@ def test_one_update_is_the_three_state_ekf_with_the_landmark_covariance_in_s() -
 def test_unmapped_rods_never_enter_the_map() -> None:
     loc = Localizer(SlamConfig(), LandmarkMap([[3.0, 1.0], [4.0, -2.0]], np.eye(4) * 1e-6))
     for k in range(10):  # a third rod seen in ten scans: a mapping filter would add it
-        zz = observation_model(loc.pose(), np.array([[3.0, 1.0], [4.0, -2.0], [5.0, 0.0]]),
+        zz = predict_range_bearing(loc.pose(), np.array([[3.0, 1.0], [4.0, -2.0], [5.0, 0.0]]),
                                loc.config.robot.laser_mount_pose)[0]
         rep = loc.observe(zz, 0.1 * k)
         assert rep.initialized == () and set(rep.updated) == {0, 1}

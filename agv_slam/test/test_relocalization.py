@@ -14,7 +14,8 @@ from agv_hw_sim.world import World, default_world
 from agv_msgs_py.geometry import wrap_angle
 from agv_slam.detector import DetectorConfig, detect_landmarks
 from agv_slam.map_file import LandmarkMap
-from agv_slam.relocalization import ConstellationMatcher, RelocalizationParams, observation_model
+from agv_slam.observation_model import predict_range_bearing
+from agv_slam.relocalization import ConstellationMatcher, RelocalizationParams
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 
@@ -24,7 +25,7 @@ MOUNT = PARAMS.laser_mount
 
 def _scan_of(landmarks: np.ndarray, pose: tuple[float, float, float], visible: list[int],
              rng: np.random.Generator | None = None) -> np.ndarray:
-    z = observation_model(np.array(pose), landmarks[visible], MOUNT)[0]
+    z = predict_range_bearing(np.array(pose), landmarks[visible], MOUNT)[0]
     if rng is not None:
         z = z + rng.normal(0.0, 1.0, z.shape) * (PARAMS.range_sigma_m, PARAMS.bearing_sigma_rad)
     return z
@@ -233,3 +234,84 @@ def test_relocalization_from_random_starts_within_5_s(hall: str, prior_yaw_sigma
         results.append(_relocalize(world, s, _config(**kw), 200 + i, turn))
     good, wrong = _report(f"{hall} hall, prior yaw sigma {prior_yaw_sigma}", results)
     assert good >= 9 and wrong == 0
+
+
+# --- the per-scan budget ----------------------------------------------------------------------
+def _field(n: int, seed: int) -> np.ndarray:
+    """``n`` rods scattered over a 40 m × 40 m field (no lattice: a jittered grid)."""
+    rng = np.random.default_rng(seed)
+    side = int(math.ceil(math.sqrt(n)))
+    g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+    return g * (40.0 / side) + rng.uniform(-0.8, 0.8, (n, 2))
+
+
+def _visible_scan(landmarks: np.ndarray, pose: tuple[float, float, float],
+                  rng: np.random.Generator) -> np.ndarray:
+    from agv_slam.association import predicted_visible
+
+    zhat = predict_range_bearing(np.array(pose), landmarks, MOUNT)[0]
+    vis = predicted_visible(zhat, PARAMS.max_range_m, PARAMS.half_fov_rad,
+                            PARAMS.occlusion_radius_m)
+    return _scan_of(landmarks, pose, np.flatnonzero(vis).tolist(), rng)
+
+
+def test_a_search_in_slices_decides_as_the_whole_search_and_keeps_to_its_budget() -> None:
+    """However the votes are spread over calls, the decision is the same; each call does
+    at most its budget of votes (verifications and scores counted at their cost)."""
+    from agv_slam import relocalization as rl
+
+    L = _field(150, 4)
+    pose = (20.3, 19.1, 0.7)
+    z = _visible_scan(L, pose, np.random.default_rng(5))
+    m = ConstellationMatcher(L, None, PARAMS)
+    whole = m.match(z)
+    search = m.start(z)
+    calls, budget = 0, 10
+    while True:
+        before = search._next
+        done = search.advance(budget)
+        assert search._next - before <= budget
+        calls += 1
+        if done:
+            break
+    assert calls > 3 and search.votes > 3 * budget
+    sliced = search.result()
+    assert sliced.status == whole.status == "found"
+    assert sliced.best is not None and whole.best is not None
+    assert np.array_equal(sliced.best.pose, whole.best.pose)
+    assert _pose_error(sliced.best.pose, pose)[0] < 0.05
+    with pytest.raises(ValueError, match="not done"):
+        m.start(z).result()
+    assert rl.VERIFY_COST > rl.PRESCORE_COST >= 1
+
+
+def test_a_localizer_searching_over_several_scans_carries_the_pose_found_to_the_current_scan(
+        ) -> None:
+    """The robot drives while the search runs over many scans: the pose found for the scan
+    the search started on is moved by the odometry since, so it is where the robot is."""
+    from agv_slam import relocalization as rl
+    from agv_slam.localization import Localizer
+
+    L = _field(400, 7)
+    n = L.shape[0]
+    cfg = SlamConfig(mode="localization", map_file="field.yaml", initial_pose_known=False,
+                     relocalization_prior_sigma_xy_m=0.0, relocalization_prior_sigma_yaw_rad=0.0,
+                     wheel_noise_var_per_rad=1e-12, wheel_noise_floor_rad=1e-9)
+    loc = Localizer(cfg, LandmarkMap(L, 1e-6 * np.eye(2 * n)))
+    r, s = cfg.robot.wheel_radius_m, cfg.robot.half_separation_m
+    rng = np.random.default_rng(8)
+    pose = np.array([20.3, 19.1, 0.7])
+    d_r, d_l = 0.02 / r, 0.019 / r  # a gentle left curve, 2 cm per scan
+    scans = 0
+    while not loc.localized and scans < 3000:
+        loc.observe(_visible_scan(L, tuple(pose), rng), 0.05 * scans)
+        scans += 1
+        if loc.localized:
+            break
+        loc.predict(d_r, d_l)  # the true robot moves the same (noise-free odometry)
+        ds, dth = 0.5 * r * (d_r + d_l), 0.5 * r * (d_r - d_l) / s
+        pose = pose + [ds * math.cos(pose[2] + dth / 2), ds * math.sin(pose[2] + dth / 2), dth]
+    assert scans > 10 * (1 + rl.SEEDS_PER_SCAN // 100)  # the search spanned many scans
+    assert loc.localized
+    dxy, dyaw = _pose_error(loc.pose(), tuple(pose))
+    assert dxy < 0.05 and dyaw < 0.02

@@ -15,7 +15,7 @@ import numpy.typing as npt
 from agv_msgs_py.diff_drive import integrate_pose
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.ekf import wheel_increment_variance
+from agv_slam.motion_model import wheel_increment_variance
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 

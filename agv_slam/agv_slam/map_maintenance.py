@@ -1,0 +1,206 @@
+"""The map kept up to date with each scan (paper Sec. 2.3): association, the update, the
+landmarks' records, merges and deletions, and new landmarks through the tentative list.
+
+Pure numpy; :meth:`agv_slam.ekf.EkfSlam.observe` is :func:`observe_scan` on the filter (the
+compressed EKF's active filter inherits it, its steps recorded). The rules that decide a
+landmark's life are :mod:`agv_slam.landmark_lifecycle`. Design notes: ``docs/design.md``
+(## Association and map).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from agv_slam.association import gate_probability, predicted_visible
+from agv_slam.observation_model import valid_detections
+
+if TYPE_CHECKING:
+    from agv_slam.ekf import EkfSlam
+
+
+@dataclass(frozen=True)
+class ObservationReport:
+    """What :func:`observe_scan` did with one set of detections."""
+
+    n_detections: int
+    updated: tuple[int, ...]  # landmark index per applied update
+    initialized: tuple[int, ...]  # landmark indices added to the state
+    tentative: int  # detections that fed the tentative list
+    ambiguous: int  # detections discarded (between gate and new threshold, or too close)
+    refused: int  # invalid detections (non-finite, too close) or state full
+    nis: tuple[float, ...]  # normalized innovation squared of each update
+    #: detections individually compatible with a landmark but not in the jointly compatible
+    #: set, or dropped when the gate was re-checked at the update (outliers near a landmark)
+    rejected: int = 0
+    deleted: int = 0  # landmarks deleted for failing their visibility record
+    merged: int = 0  # landmarks merged into another one (converged closer than the separation)
+    association: str = "nn"  # Association.method
+    #: established landmarks (matched in ≥ ``match_established_min`` scans before this one)
+    #: predicted visible at the prior estimate (in range and field of view, not occluded;
+    #: the matched ones counted in), and how many of them this scan matched — the monitor's
+    #: starvation test (ghosts mapped after a kidnap are matched, the old map is not)
+    established_visible: int = 0
+    established_matched: int = 0
+    clutter: int = 0  # new candidates where a landmark was deleted as clutter (not mapped)
+
+
+
+def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool = True
+                 ) -> ObservationReport:
+    """Associate, update and manage the map with one set of (range, bearing) detections.
+
+    The matches are applied in one stacked update (``batch_update``; joint gate
+    re-checked) or one at a time, each re-linearized and re-gated at the updated
+    estimate. Every landmark's visibility record counts the scan (predicted visible
+    at the prior estimate: in range, in the field of view, not occluded by a nearer
+    landmark; matched). Then landmarks that converged closer than
+    ``min_landmark_separation_m`` to an updated one are merged, and landmarks whose
+    record fails are deleted (marginalized). New candidates go through the tentative
+    list and enter the state after ``min_sightings`` sightings, initialized from the
+    latest one. ``allow_new`` False (an inconsistent filter) freezes the map: no new
+    landmarks (refused), no merges, no deletions.
+    """
+    c = ekf.config
+    zz, refused = valid_detections(z)
+    n_detections = zz.shape[0] + refused
+    life = ekf.life
+    life.tentatives.expire(stamp_s, c.tentative_timeout_s)
+    ekf.begin_scan(round(stamp_s * 1e9))
+    n0 = ekf.n_landmarks
+    assoc, zhat, system = ekf.associate_with_predictions(zz)
+    visible = (predicted_visible(zhat, c.visibility_max_range_m, c.visibility_half_fov_rad,
+                                 c.occlusion_radius_m, c.visibility_min_range_m)
+               if n0 else np.zeros(0, dtype=bool))
+    rejected = len(assoc.rejected)
+    updated: list[int] = []
+    nis: list[float] = []
+    if assoc.matches and c.batch_update and system is not None:
+        rows = assoc.pairs if assoc.method.startswith("jcbb") else None
+        kept, nis_kept = ekf.update_pairs(system, rows,
+                                           gate_probability(c.association_gate_chi2))
+        updated = [int(system.pairs[q, 1]) for q in kept]
+        nis = list(nis_kept)
+        rejected += len(assoc.matches) - len(kept)
+    else:
+        for i, j in assoc.matches:
+            v, applied = ekf.update_gated(j, zz[i], c.association_gate_chi2)
+            if applied:
+                updated.append(j)
+                nis.append(v)
+            else:
+                rejected += 1
+    established = life.established(n0)
+    est_seen = visible.copy()
+    est_seen[updated] = True
+    est_seen &= established
+    est_matched = int(np.count_nonzero(established[updated])) if updated else 0
+    near_mask = (zhat[:, 0] < c.landmark_near_range_m
+                 if n0 and c.landmark_near_range_m > 0.0 else None)
+    missed = bool(n0) and life.record_scan(visible, updated, ekf.stamp_ns, near_mask)
+    if near_mask is not None and c.landmark_min_near_match_ratio > 0.0:
+        # Clutter suspects (predicted within landmark_near_range_m, missed, matched there
+        # in fewer than the near ratio so far: a table leg mapped from afar) are no
+        # evidence that the filter is lost; the near rule judges them.
+        suspect = life.near_suspects(near_mask)
+        suspect[updated] = False
+        est_seen &= ~suspect
+    merged = deleted = 0
+    if allow_new and ekf.n_landmarks:
+        merged = ekf.merge_converged(updated)
+        if missed or merged:
+            failing = ekf.failing_landmarks()
+            ekf.remember_deleted(failing)
+            ekf.marginalize_landmarks(failing)
+            deleted = len(failing)
+    ambiguous = len(assoc.ambiguous)
+    initialized: list[int] = []
+    tentative = clutter = 0
+    if assoc.new and not allow_new:
+        refused += len(assoc.new)
+    elif assoc.new:
+        cand = zz[list(assoc.new)]
+        pts = ekf.observation_to_map(cand)
+        lms = ekf.landmarks()
+        seen: set[int] = set()
+        for k in range(cand.shape[0]):
+            near = lms.shape[0] and float(np.min(np.hypot(*(lms - pts[k]).T)))
+            if lms.shape[0] and near < c.min_landmark_separation_m:
+                ambiguous += 1
+                continue
+            if life.refused_place(pts[k], float(cand[k, 0])):
+                clutter += 1
+                continue
+            t_idx, count = life.tentatives.sight(pts[k], stamp_s, exclude=seen)
+            seen.add(t_idx)
+            tentative += 1
+            if (count >= c.min_sightings
+                    and life.tentatives.span_s(t_idx) >= c.min_tentative_span_s
+                    and life.tentative_static(t_idx)):
+                if ekf.n_landmarks >= c.max_landmarks:
+                    refused += 1
+                    continue
+                life.tentatives.remove(t_idx)
+                seen = {s - 1 if s > t_idx else s for s in seen if s != t_idx}
+                initialized.append(ekf.add_landmark(cand[k]))
+                lms = ekf.landmarks()
+    return ObservationReport(n_detections, tuple(updated), tuple(initialized), tentative,
+                             ambiguous, refused, tuple(nis), rejected, deleted, merged,
+                             assoc.method, clutter=clutter,
+                             established_visible=int(np.count_nonzero(est_seen)),
+                             established_matched=est_matched)
+
+
+def merge_converged(ekf: EkfSlam, candidates: Iterable[int]) -> int:
+    """Merge landmarks closer than ``min_landmark_separation_m`` to one of ``candidates``.
+
+    Of a pair, the landmark matched more often is kept. If the fusion's NIS exceeds
+    ``new_landmark_chi2`` the two are distinct points closer than the sensor can tell
+    apart: the other one is deleted without fusing. Returns the landmarks removed.
+    """
+    sep = ekf.config.min_landmark_separation_m
+    if sep <= 0.0 or ekf.n_landmarks < 2:
+        return 0
+    cand = sorted({int(j) for j in candidates})
+    if not cand:
+        return 0
+    L = ekf.landmarks()
+    diff = L[cand][:, None, :] - L[None, :, :]
+    close = np.einsum("knc,knc->kn", diff, diff) < sep * sep
+    if int(np.count_nonzero(close)) <= len(cand):  # only each candidate itself
+        return 0
+    cur = {j: j for j in cand}  # original → current index (−1: gone)
+    removed = 0
+    for u in sorted(cur):
+        cu = cur[u]
+        if cu < 0 or ekf.n_landmarks < 2:
+            continue
+        lms = ekf.landmarks()
+        dist = np.hypot(*(lms - lms[cu]).T)
+        dist[cu] = np.inf
+        near = int(np.argmin(dist))
+        if dist[near] >= sep:
+            continue
+        matched = ekf.life.matched
+        keep, drop = (cu, near) if matched[cu] >= matched[near] else (near, cu)
+        o, x, P = ekf.landmark_offset, ekf.x, ekf.P  # views of the state as it is now
+        a, b = o + 2 * keep, o + 2 * drop
+        nu = x[b:b + 2] - x[a:a + 2]
+        Pd = (P[a:a + 2, a:a + 2] + P[b:b + 2, b:b + 2]
+              - P[a:a + 2, b:b + 2] - P[b:b + 2, a:a + 2])
+        try:
+            nis = float(nu @ np.linalg.solve(Pd, nu))
+        except np.linalg.LinAlgError:
+            nis = 0.0
+        if nis <= ekf.config.new_landmark_chi2:
+            ekf.fuse_landmarks(keep, drop)
+        else:
+            ekf.marginalize_landmarks([drop])
+        removed += 1
+        for v, cv in cur.items():
+            cur[v] = -1 if cv == drop else (cv - 1 if cv > drop else cv)
+    return removed
