@@ -25,7 +25,7 @@ export RAY_USAGE_STATS_ENABLED := 0
 # Everything runs inside the venv and the colcon install space.
 ENV := set +u && source $(VENV)/bin/activate && source install/setup.bash && set -u &&
 
-.PHONY: all venv build test test-fast demo report bench eval-real soak soak-overload sample-bag params-doc lint clean sweep replay-all
+.PHONY: all venv build test test-fast demo report bench eval-real soak soak-overload sample-bag params-doc lint clean sweep replay-all detection-profile
 all: build
 
 $(VENV)/.stamp: requirements.txt
@@ -66,10 +66,15 @@ demo: build
 bench: build
 	$(ENV) python bench/run_all.py --report docs/results/bench.md $(BENCH_ARGS)
 
+# The landmark evidence model's detection profile (Pd, Pf per range bin) measured on the
+# simulator's default and hard halls and on MRCLAM Dataset 1 -> docs/results/detection_profile.md.
+detection-profile: build
+	$(ENV) python -m bench.detection_profile --report docs/results/detection_profile.md $(PROFILE_ARGS)
+
 # slam_offline on the five robots of UTIAS MRCLAM Dataset 1 (data/mrclam/, barcodes dropped):
 # ATE, map size, landmark RMSE, x real time per robot -> out/eval-real/results.json.
 eval-real: build
-	$(ENV) python bench/eval_real.py --report docs/results/eval_real.md $(EVAL_ARGS)
+	$(ENV) python bench/eval_real.py --report docs/results/eval_real.md --windows 0,250,500 $(EVAL_ARGS)
 
 # Monte Carlo: scenarios x seeds of the in-process closed loop (and open-loop replays) as Ray
 # tasks on a local cluster (127.0.0.1, no dashboard, no usage statistics) or RAY_ADDRESS ->
@@ -107,7 +112,7 @@ params-doc: build
 # Pure cores (no rclpy): type-checked strictly enough to matter.
 CORE_MODULES := agv_msgs_py/agv_msgs_py/{errors,geometry,diff_drive,config,robot,robot_description,conventions,msg_definitions,type_hash,bag_metadata,tf,param_overrides,diagnostics}.py \
   agv_hw_sim/agv_hw_sim/{errors,world,lidar,encoders,drive,sim_core,play_core,record_core}.py \
-  agv_slam/agv_slam/{errors,chi2,detector,motion_model,observation_model,estimator,ekf,cekf,association,slam_config,slam_pipeline,map_file,localization,relocalization}.py \
+  agv_slam/agv_slam/{errors,chi2,detector,motion_model,observation_model,gaussian_update,estimator,ekf,cekf,association,landmark_evidence,landmark_lifecycle,map_maintenance,slam_config,slam_pipeline,map_file,localization,relocalization}.py \
   agv_control/agv_control/{errors,paths,trajectories,waypoints,backstepping,limits,tracker_core}.py \
   bringup/closed_loop.py bench/{fanout,sweep,replay}.py
 

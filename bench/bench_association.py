@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from agv_slam.landmark_evidence import EvidenceConfig
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 from bench.bench_common import Row, SectionResult
@@ -21,7 +22,7 @@ from tests.support import evaluation as ev
 #: name -> SlamConfig overrides
 VARIANTS: dict[str, dict[str, object]] = {
     "NN sequential, no deletion": {"association_method": "nn", "batch_update": False,
-                                   "landmark_min_match_ratio": 0.0, "landmark_max_missed": 0},
+                                   "landmarks": EvidenceConfig().without_evidence()},
     "NN batched + quality": {"association_method": "nn"},
     "JCBB sequential + quality": {"batch_update": False},
     "JCBB batched + quality (default)": {},

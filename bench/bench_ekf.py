@@ -70,11 +70,12 @@ def build_scenario(n: int, n_scans: int, seed: int = 0, n_obs: int = N_OBS
                    ) -> tuple[object, list[Scan]]:
     """A populated :class:`agv_slam.ekf.EkfSlam` with n landmarks and the scans to apply."""
     from agv_slam.ekf import EkfSlam
+    from agv_slam.landmark_evidence import EvidenceConfig
     from agv_slam.slam_config import SlamConfig
 
     rng = np.random.default_rng(seed + n)
     cfg = SlamConfig(max_landmarks=max(n, 1), initial_landmark_capacity=min(32, max(n, 1)),
-                     landmark_min_match_ratio=0.0, landmark_max_missed=0)
+                     landmarks=EvidenceConfig().without_evidence())
     ekf = EkfSlam(cfg)
     mount = (cfg.robot.laser_mount_x_m, cfg.robot.laser_mount_y_m, cfg.robot.laser_mount_yaw_rad)
     sr, sb = cfg.range_sigma_m, cfg.bearing_sigma_rad

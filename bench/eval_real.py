@@ -2,7 +2,7 @@
 
     python bench/eval_real.py [--robots 1 2 3 4 5] [--params-file agv_slam/config/mrclam.yaml]
         [--dataset data/mrclam/MRCLAM_Dataset1] [--out out/eval-real] [--duration-s D]
-        [--figure docs/mrclam_robot1.png]
+        [--figure docs/mrclam_robot1.png] [--windows 0,250,500 --window-duration-s 1000]
 
 Per robot: ``mrclam_to_mcap`` (barcodes dropped) → ``slam_offline --landmarks bag`` with
 the params file → ATE (RMS position error after an SE(2) Umeyama alignment of the
@@ -11,7 +11,10 @@ the params file → ATE (RMS position error after an SE(2) Umeyama alignment of 
 the trajectory's alignment (each true landmark to its nearest map landmark), spurious
 map landmarks (none of the true ones within 0.5 m) and bag seconds per CPU-second of the
 replay. Prints the table with a median row, the targets and met/missed per column;
-``--figure`` draws the first robot's paths and map against the truth. Writes
+``--figure`` draws the first robot's paths and map against the truth. ``--windows``
+also runs every robot from each of those start times for ``--window-duration-s`` (one run
+per robot is one sample of a filter that can commit to a wrong pairing early or late) and
+adds the distribution over those runs: ATE median / p75 / max, spurious and map size. Writes
 ``OUT/results.json``; exit 0 (a missed target is a result), 1 if a robot
 could not be evaluated.
 """
@@ -231,6 +234,23 @@ def format_table(results: Sequence[RobotResult], summ: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_windows(windowed: Sequence[tuple[float, RobotResult]], duration_s: float) -> str:
+    """The distribution over the windowed runs (each robot from each start time)."""
+    ate = np.array([r.ate_m for _, r in windowed])
+    spur = np.array([r.spurious for _, r in windowed])
+    size = np.array([r.landmarks for _, r in windowed])
+    starts = sorted({s for s, _ in windowed})
+    lines = [f"{len(windowed)} runs: every robot from {', '.join(f'{s:g}' for s in starts)} s "
+             f"for {duration_s:g} s",
+             f"ATE median {np.median(ate):.3f} m, p75 {np.percentile(ate, 75):.3f} m, max "
+             f"{ate.max():.3f} m; spurious median {np.median(spur):.0f}, total {spur.sum()}; map "
+             f"size median {np.median(size):.0f}, max {size.max()}",
+             "start [s]  robot  ATE [m]  landmarks  spurious"]
+    lines += [f"{s:9g}  {r.robot:5d}  {r.ate_m:7.3f}  {r.landmarks:9d}  {r.spurious:8d}"
+              for s, r in sorted(windowed, key=lambda sr: (sr[0], sr[1].robot))]
+    return "\n".join(lines)
+
+
 def save_figure(robot: int, dataset: Path, out_dir: Path, path: Path) -> None:
     """One robot's SLAM path, dead reckoning and the map against the Vicon truth, all in
     the Vicon frame (each estimate by its own SE(2) alignment, as the ATE), as a PNG."""
@@ -299,6 +319,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--start-s", type=float, default=0.0)
     ap.add_argument("--duration-s", type=float, default=None)
+    ap.add_argument("--windows", default="",
+                    help="comma-separated start times [s]: also every robot from each, for "
+                    "--window-duration-s, summarized as a distribution")
+    ap.add_argument("--window-duration-s", type=float, default=1000.0)
     ap.add_argument("--figure", type=Path, default=None,
                     help="PNG of the first robot's paths and map against the truth")
     ap.add_argument("--report", type=Path, default=None,
@@ -317,16 +341,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall0 = time.perf_counter()
     jobs = [RobotJob(k, args.dataset.resolve(), args.params_file.resolve(), args.out.resolve(),
                      args.start_s, args.duration_s) for k in args.robots]
+    starts = [float(s) for s in args.windows.split(",") if s.strip()]
+    window_jobs = [RobotJob(k, args.dataset.resolve(), args.params_file.resolve(),
+                            (args.out / f"window_{s:g}").resolve(), s, args.window_duration_s)
+                   for s in starts for k in args.robots]
+    windowed: list[tuple[float, RobotResult]] = []
     try:
         # The robots as Ray tasks (bench/fanout.py, the path of make replay-all), or serially.
-        for job, outcome in fan_out(evaluate_robot_job, jobs, serial=args.serial,
+        for job, outcome in fan_out(evaluate_robot_job, jobs + window_jobs, serial=args.serial,
                                     address=args.address, workers=args.workers):
             if isinstance(outcome, Failure):
-                failed.append(f"robot {job.robot}: {outcome.text}")
+                failed.append(f"robot {job.robot} from {job.start_s:g} s: {outcome.text}")
                 print(f"eval-real: robot {job.robot}: {outcome.kind}: {outcome.text}",
                       file=sys.stderr)
                 continue
             r = outcome
+            if job in window_jobs:
+                windowed.append((job.start_s, r))
+                continue
             results.append(r)
             print(f"eval-real: robot {r.robot}: ATE {r.ate_m:.3f} m (dead reckoning "
                   f"{r.ate_dead_reckoning_m:.3f} m), {r.landmarks} landmarks", flush=True)
@@ -340,6 +372,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"UTIAS MRCLAM Dataset 1, unknown association (barcodes dropped), params "
           f"{args.params_file}")
     print(format_table(results, summ))
+    windows_text = format_windows(windowed, args.window_duration_s) if windowed else ""
+    if windows_text:
+        print()
+        print(windows_text)
     args.out.mkdir(parents=True, exist_ok=True)
     doc = {
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
@@ -347,6 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "window": {"start_s": args.start_s, "duration_s": args.duration_s},
         "spurious_gate_m": SPURIOUS_GATE_M, "robots": [asdict(r) for r in results],
         "summary": summ, "failed": failed,
+        "windows": [{"start_s": s, **asdict(r)} for s, r in windowed],
         "wall_s": time.perf_counter() - wall0, "load_average": list(os.getloadavg()),
     }
     if args.figure is not None:
@@ -361,6 +398,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    "(as `evo_ape --align`); landmarks against the 15 surveyed ones; "
                    f"{doc['wall_s']:.0f} s wall ({'serial' if args.serial else 'Ray'}).\n\n"
                    f"```\n{format_table(results, summ)}\n```"
+                   + (f"\n\n```\n{windows_text}\n```" if windows_text else "")
                    + (f"\n\nFailed: {'; '.join(failed)}" if failed else ""))
         print(f"-> {args.report}")
     path = args.out / "results.json"

@@ -34,17 +34,18 @@ ekf_slam:
     calibration_random_walk_sigma: 1.0e-4
     wheel_noise_var_per_rad: 2.5e-4  # = 0.5 % slip per metre at r = 0.1 m (0.005^2 / 0.1)
     range_sigma_m: 0.025             # rod centres from 2 cm beams at 1 deg
-    # Clutter taken for a rod from afar: within 2.6 m a 5 cm rod spans more than one beam at
-    # 1 deg (the detector resolves it from a 12 cm leg or a 10 cm post), so a landmark
-    # predicted visible that close in landmark_min_visible scans and matched in fewer than
-    # half of them is deleted and its place remembered (docs/hard_profile.md).
-    landmark_near_range_m: 2.6
-    landmark_min_near_match_ratio: 0.5
+    # The 1 deg laser and the hall's clutter (12 cm legs, posts): a rod beyond ~3 m falls
+    # between two beams in many scans, and from afar a leg passes for a rod
+    # (docs/results/detection_profile.md, make detection-profile; repeated runs differ by
+    # up to 0.02: the laps follow the estimate).
+    landmarks:
+      range_edges_m: [0.2, 2.6, 4.0, 6.0, 7.5]
+      detection_probability: [0.975, 0.855, 0.535, 0.409]  # rods, hard hall, 3 laps
+      false_probability: [0.0004, 0.0011, 0.0012, 0.0011]  # lone detections
+      clutter_probability: [0.236, 0.602, 0.818, 0.934]    # its most rod-like post
     # A new landmark needs sightings spanning 1.5 s: the walking person's legs stand still
-    # for less. docs/results/knobs.md (python -m bench.knob_check, hard x 50 seeds): 1.5 s:
-    # 0 runs with a landmark on clutter, 32 meeting every demo target; 1.0 s: 1 and 39;
-    # 0.5 s: 5 and 43; 0 s: 13 and 37 (a later rod costs accuracy; the span buys no clutter).
-    min_tentative_span_s: 1.5
+    # for less (docs/results/knobs.md).
+    tentative_min_span_s: 1.5
     # Match starvation (lost) judged over 25 detection sets (1 s at 25 Hz) from 20 predicted
     # visible: at 1 deg a rod beyond ~3 m falls between two beams for many scans in a row.
     # docs/results/knobs.md: 0 of 50 runs latch lost; with the default 3 sets / 6 visible, 7

@@ -22,7 +22,9 @@ START_TIMEOUT_S = 30.0
 REFUSED = [
     # (package, executable, params, parameter named, words of the reason)
     ("agv_slam", "ekf_slam", {"range_sigma_m": -0.01}, "range_sigma_m", "1e-05"),
-    ("agv_slam", "ekf_slam", {"min_sightings": "three"}, "min_sightings", "int"),
+    ("agv_slam", "ekf_slam", {"jcbb_max_pairs": "sixty"}, "jcbb_max_pairs", "int"),
+    ("agv_slam", "ekf_slam", {"landmarks.detection_probability": [0.9, 0.9]},
+     "landmarks.detection_probability", "range bins"),
     ("agv_slam", "ekf_slam", {"association_gate_chi2": 50.0, "new_landmark_chi2": 20.0},
      "new_landmark_chi2", "must exceed association_gate_chi2"),
     ("agv_slam", "ekf_slam", {"robot.left_wheel_joint": "w", "robot.right_wheel_joint": "w"},

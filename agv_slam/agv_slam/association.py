@@ -93,24 +93,36 @@ class TentativeLandmarks:
     first_seen_s: list[float] = field(default_factory=list)
     #: per tentative: Σt, Σt², Σp (2), Σt·p (2) with t from its first sighting
     sums: list[FloatArray] = field(default_factory=list)
+    #: per tentative: existence log-odds and the time of its last look [s]
+    #: (:mod:`agv_slam.landmark_evidence`)
+    log_odds: list[float] = field(default_factory=list)
+    clutter_log_odds: list[float] = field(default_factory=list)
+    last_look_s: list[float] = field(default_factory=list)
+
+    def _lists(self) -> tuple[list, ...]:  # type: ignore[type-arg]
+        return (self.points, self.counts, self.last_seen_s, self.first_seen_s, self.sums,
+                self.log_odds, self.clutter_log_odds, self.last_look_s)
 
     def __len__(self) -> int:
         return len(self.points)
 
     def clear(self) -> None:
-        for lst in (self.points, self.counts, self.last_seen_s, self.first_seen_s, self.sums):
+        for lst in self._lists():
             lst.clear()
 
     def span_s(self, index: int) -> float:
         """Time from the first to the last sighting of a tentative [s]."""
         return self.last_seen_s[index] - self.first_seen_s[index]
 
-    def sight(self, point: FloatArray, stamp_s: float, exclude: set[int] | None = None
+    def sight(self, point: FloatArray, stamp_s: float, exclude: set[int] | None = None,
+              prior_log_odds: float = 0.0, prior_clutter_log_odds: float = 0.0
               ) -> tuple[int, int]:
         """Record a sighting at map ``point``; returns (tentative index, its sighting count).
 
         The nearest tentative within ``radius_m`` (not in ``exclude``, e.g. already sighted
-        in this scan) absorbs it (running mean); otherwise a new tentative starts.
+        in this scan) absorbs it (running mean); otherwise a new tentative starts, with
+        existence log-odds ``prior_log_odds`` (landmark versus clutter
+        ``prior_clutter_log_odds``) and its first look at ``stamp_s``.
         """
         best, best_d = -1, self.radius_m
         for k, p in enumerate(self.points):
@@ -126,6 +138,9 @@ class TentativeLandmarks:
             self.last_seen_s.append(stamp_s)
             self.first_seen_s.append(stamp_s)
             self.sums.append(np.array((0.0, 0.0, px, py, 0.0, 0.0)))
+            self.log_odds.append(prior_log_odds)
+            self.clutter_log_odds.append(prior_clutter_log_odds)
+            self.last_look_s.append(stamp_s)
             return len(self.points) - 1, 1
         n = self.counts[best] + 1
         self.points[best] = self.points[best] + (point - self.points[best]) / n
@@ -149,7 +164,7 @@ class TentativeLandmarks:
         return span, math.hypot(vx, vy)
 
     def remove(self, index: int) -> None:
-        for lst in (self.points, self.counts, self.last_seen_s, self.first_seen_s, self.sums):
+        for lst in self._lists():
             del lst[index]
 
     def expire(self, stamp_s: float, timeout_s: float) -> int:
@@ -157,12 +172,13 @@ class TentativeLandmarks:
         keep = [k for k, t in enumerate(self.last_seen_s) if stamp_s - t <= timeout_s]
         dropped = len(self.points) - len(keep)
         if dropped:
-            self.points = [self.points[k] for k in keep]
-            self.counts = [self.counts[k] for k in keep]
-            self.last_seen_s = [self.last_seen_s[k] for k in keep]
-            self.first_seen_s = [self.first_seen_s[k] for k in keep]
-            self.sums = [self.sums[k] for k in keep]
+            self.keep(keep)
         return dropped
+
+    def keep(self, keep: list[int]) -> None:
+        """Only the tentatives ``keep`` (in that order) stay."""
+        for lst in self._lists():
+            lst[:] = [lst[k] for k in keep]
 
 
 # --- joint compatibility (Neira & Tardós 2001) ---------------------------------------------

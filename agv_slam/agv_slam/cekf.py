@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.gaussian_update import PairSystem
+from agv_slam.landmark_lifecycle import Counters
 from agv_slam.map_file import LandmarkMap
 from agv_slam.map_maintenance import ObservationReport
 from agv_slam.motion_model import Block, CalibratedBlock
@@ -35,8 +36,6 @@ def _columns(offset: int, landmarks: IntArray) -> IntArray:
                            (offset + 2 * lm[:, None] + _PAIR).reshape(-1)))
 
 
-#: The per-landmark visibility records of :class:`EkfSlam`, in this order.
-Counters = tuple[npt.NDArray[np.int64], ...]
 
 
 class ActiveFilter(EkfSlam):
@@ -80,7 +79,7 @@ class ActiveFilter(EkfSlam):
         self._x[:d] = x
         self._P[:d, :d] = P
         life = self.life
-        life.kept(np.zeros(0, dtype=np.intp), life.visible.size)  # all slots zero
+        life.kept(np.zeros(0, dtype=np.intp), life.matched.size)  # all slots cleared
         life.set_counters(np.arange(n), counters)
         self._n = n
         self.ids = ids
@@ -95,7 +94,7 @@ class ActiveFilter(EkfSlam):
         self.theta = np.zeros(d)
 
     def counters(self) -> Counters:
-        """Copies of the visibility records of the active landmarks."""
+        """Copies of the existence records of the active landmarks."""
         return self.life.counters(np.arange(self._n))
 
     def _accumulate(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
@@ -170,10 +169,10 @@ class ActiveFilter(EkfSlam):
             self._accumulate(cols, H, HP, Linv, Linv @ nu)
         return super().fuse_landmarks(keep, drop)
 
-    def add_landmark(self, z: npt.ArrayLike) -> int:
+    def add_landmark(self, z: npt.ArrayLike, log_odds: float | None = None) -> int:
         zz = np.asarray(z, dtype=float).reshape(2)
         sx, sy, dsx, dsy, yaw = self._sensor()
-        j = super().add_landmark(zz)
+        j = super().add_landmark(zz, log_odds)
         rng, brg = float(zz[0]), float(zz[1])
         phi_b = yaw + brg
         G_R = np.array([[1.0, 0.0, dsx - rng * math.sin(phi_b)],
@@ -294,7 +293,7 @@ class MapFilter(EkfSlam):
         self._P[:d, :d] = ekf.P
         self._n = n
         life = self.life
-        life.kept(np.zeros(0, dtype=np.intp), life.visible.size)  # all slots zero
+        life.kept(np.zeros(0, dtype=np.intp), life.matched.size)  # all slots cleared
         life.set_counters(np.arange(n), ekf.life.counters(np.arange(n)))
         life.tentatives = copy.deepcopy(ekf.life.tentatives)
         life.places = ekf.place_memory()

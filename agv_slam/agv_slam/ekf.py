@@ -194,12 +194,11 @@ class EkfSlam:
         return np.stack([np.stack([P[i, i], P[i, i + 1]], -1),
                          np.stack([P[i + 1, i], P[i + 1, i + 1]], -1)], -2)
 
-    def landmark_visibility(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64],
-                                           npt.NDArray[np.int64]]:
-        """Per landmark (copies): scans predicted visible, scans matched, consecutive misses."""
+    def landmark_existence(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        """Per landmark (copies): scans matched, existence log-odds
+        (:mod:`agv_slam.landmark_evidence`)."""
         n = self._n
-        life = self.life
-        return life.visible[:n].copy(), life.matched[:n].copy(), life.missed[:n].copy()
+        return self.life.matched[:n].copy(), self.life.log_odds[:n].copy()
 
     def reset(self, pose: npt.ArrayLike | None = None,
               covariance: npt.ArrayLike | None = None) -> None:
@@ -238,7 +237,9 @@ class EkfSlam:
         self._P[o:d, :o] = 0.0
         self._P[:o, o:d] = 0.0
         self._P[o:d, o:d] = 0.5 * (cov + cov.T)
-        self.life.kept(np.zeros(0, dtype=np.intp), n)  # records from zero
+        life = self.life
+        life.kept(np.zeros(0, dtype=np.intp), n)  # records from zero, the map trusted:
+        life.log_odds[:n] = self._cfg.landmarks.confirm_log_odds  # as if just confirmed
         self._n = n
 
     def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
@@ -613,8 +614,10 @@ class EkfSlam:
         self._scratch = np.empty((size, size))
         self.life.grow(new_cap, self._n)
 
-    def add_landmark(self, z: npt.ArrayLike) -> int:
-        """Initialize a landmark from one (range, bearing) at the current estimate; its index."""
+    def add_landmark(self, z: npt.ArrayLike, log_odds: float | None = None) -> int:
+        """Initialize a landmark from one (range, bearing) at the current estimate; its index.
+
+        ``log_odds``: its existence evidence (default ``landmarks.confirm_log_odds``)."""
         zz = np.asarray(z, dtype=float).reshape(2)
         if not (np.all(np.isfinite(zz)) and zz[0] >= MIN_RANGE_M):
             raise SlamError("invalid observation for a new landmark", z=zz.tolist())
@@ -638,7 +641,8 @@ class EkfSlam:
         P[a:a + 2, :d] = p_lx
         P[:d, a:a + 2] = p_lx.T
         P[a:a + 2, a:a + 2] = 0.5 * (pll + pll.T)
-        self.life.added(self._n)
+        self.life.added(self._n, self._cfg.landmarks.confirm_log_odds if log_odds is None
+                        else log_odds, self._stamp_ns * 1e-9)
         self._n += 1
         return self._n - 1
 
@@ -697,34 +701,21 @@ class EkfSlam:
 
     def remember_deleted(self, deleted: list[int]) -> None:
         """:meth:`LandmarkLife.remember` of landmarks about to be deleted, at their map
-        positions and ranges from the laser now."""
+        positions."""
         if not deleted:
             return
         idx = np.asarray(deleted, dtype=np.intp)
-        pts = self._x[self._o + 2 * idx[:, None] + _PAIR]
-        sx, sy = self._sensor()[:2]
-        self.life.remember(deleted, pts, np.hypot(pts[:, 0] - sx, pts[:, 1] - sy), self._n,
-                           self._stamp_ns)
-
-    def clutter_places(self) -> FloatArray:
-        """(k, 2) map positions of landmarks deleted as clutter (a copy)."""
-        mem = self.life.places
-        return mem[mem[:, 2] <= 0.0, :2].copy()
-
-    def suspect_places(self) -> FloatArray:
-        """(k, 3) landmarks deleted by another rule: x, y and the range from the laser at
-        the deletion, which a new landmark there must be seen from closer than (a copy)."""
-        mem = self.life.places
-        return mem[mem[:, 2] > 0.0].copy()
+        self.life.remember(deleted, self._x[self._o + 2 * idx[:, None] + _PAIR])
 
     def place_memory(self) -> FloatArray:
-        """(k, 3) clutter and suspect places: x, y and the range a new landmark there must
-        be seen from closer than, 0 for clutter (a copy, for the compressed filter)."""
+        """(k, 3) places of retired landmarks: x, y and the existence log-odds they left
+        with (a copy, for the compressed filter)."""
         return self.life.places.copy()
 
     def failing_landmarks(self) -> list[int]:
-        """Landmarks whose visibility record fails (:meth:`LandmarkLife.failing`)."""
-        return self.life.failing(self._n, self._stamp_ns)
+        """Landmarks whose existence evidence fell to the retirement threshold
+        (:meth:`LandmarkLife.failing`)."""
+        return self.life.failing(self._n)
 
     def merge_converged(self, candidates: Iterable[int]) -> int:
         """:func:`agv_slam.map_maintenance.merge_converged` on this filter."""

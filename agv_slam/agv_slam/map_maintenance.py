@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_slam.association import gate_probability, predicted_visible
-from agv_slam.observation_model import valid_detections
+from agv_slam.observation_model import laser_in_map, valid_detections
 
 if TYPE_CHECKING:
     from agv_slam.ekf import EkfSlam
@@ -46,7 +46,6 @@ class ObservationReport:
     #: starvation test (ghosts mapped after a kidnap are matched, the old map is not)
     established_visible: int = 0
     established_matched: int = 0
-    clutter: int = 0  # new candidates where a landmark was deleted as clutter (not mapped)
 
 
 
@@ -69,7 +68,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     zz, refused = valid_detections(z)
     n_detections = zz.shape[0] + refused
     life = ekf.life
-    life.tentatives.expire(stamp_s, c.tentative_timeout_s)
+    life.retire_tentatives(stamp_s)
     ekf.begin_scan(round(stamp_s * 1e9))
     n0 = ekf.n_landmarks
     assoc, zhat, system = ekf.associate_with_predictions(zz)
@@ -99,16 +98,8 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     est_seen[updated] = True
     est_seen &= established
     est_matched = int(np.count_nonzero(established[updated])) if updated else 0
-    near_mask = (zhat[:, 0] < c.landmark_near_range_m
-                 if n0 and c.landmark_near_range_m > 0.0 else None)
-    missed = bool(n0) and life.record_scan(visible, updated, ekf.stamp_ns, near_mask)
-    if near_mask is not None and c.landmark_min_near_match_ratio > 0.0:
-        # Clutter suspects (predicted within landmark_near_range_m, missed, matched there
-        # in fewer than the near ratio so far: a table leg mapped from afar) are no
-        # evidence that the filter is lost; the near rule judges them.
-        suspect = life.near_suspects(near_mask)
-        suspect[updated] = False
-        est_seen &= ~suspect
+    missed = bool(n0) and life.record_scan(visible, updated, zhat[:, 0] if n0 else
+                                           np.zeros(0), stamp_s)
     merged = deleted = 0
     if allow_new and ekf.n_landmarks:
         merged = ekf.merge_converged(updated)
@@ -119,38 +110,45 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
             deleted = len(failing)
     ambiguous = len(assoc.ambiguous)
     initialized: list[int] = []
-    tentative = clutter = 0
+    tentative = 0
+    sighted: dict[int, int] = {}  # tentative → the detection that sighted it in this scan
     if assoc.new and not allow_new:
         refused += len(assoc.new)
     elif assoc.new:
         cand = zz[list(assoc.new)]
         pts = ekf.observation_to_map(cand)
         lms = ekf.landmarks()
-        seen: set[int] = set()
         for k in range(cand.shape[0]):
             near = lms.shape[0] and float(np.min(np.hypot(*(lms - pts[k]).T)))
             if lms.shape[0] and near < c.min_landmark_separation_m:
                 ambiguous += 1
                 continue
-            if life.refused_place(pts[k], float(cand[k, 0])):
-                clutter += 1
-                continue
-            t_idx, count = life.tentatives.sight(pts[k], stamp_s, exclude=seen)
-            seen.add(t_idx)
+            prior, prior_c = life.place_log_odds(pts[k])
+            t_idx, _count = life.tentatives.sight(pts[k], stamp_s, exclude=set(sighted),
+                                                  prior_log_odds=prior,
+                                                  prior_clutter_log_odds=prior_c)
+            sighted[t_idx] = k
             tentative += 1
-            if (count >= c.min_sightings
-                    and life.tentatives.span_s(t_idx) >= c.min_tentative_span_s
-                    and life.tentative_static(t_idx)):
-                if ekf.n_landmarks >= c.max_landmarks:
-                    refused += 1
-                    continue
-                life.tentatives.remove(t_idx)
-                seen = {s - 1 if s > t_idx else s for s in seen if s != t_idx}
-                initialized.append(ekf.add_landmark(cand[k]))
-                lms = ekf.landmarks()
+    if allow_new:
+        sx, sy, _dsx, _dsy, yaw = laser_in_map(ekf.x[:3], c.robot.laser_mount_pose)
+        life.look_at_tentatives(np.array((sx, sy, yaw)), set(sighted), stamp_s,
+                                c.visibility_half_fov_rad)
+        added: set[int] = set()
+        for t_idx in sorted(sighted):
+            if not life.confirmed(t_idx):
+                continue
+            if ekf.n_landmarks >= c.max_landmarks:
+                refused += 1
+                continue
+            j = ekf.add_landmark(cand[sighted[t_idx]], life.tentatives.log_odds[t_idx])
+            life.clutter_log_odds[j] = life.tentatives.clutter_log_odds[t_idx]
+            initialized.append(j)
+            added.add(t_idx)
+        if added:
+            life.tentatives.keep([t for t in range(len(life.tentatives)) if t not in added])
     return ObservationReport(n_detections, tuple(updated), tuple(initialized), tentative,
                              ambiguous, refused, tuple(nis), rejected, deleted, merged,
-                             assoc.method, clutter=clutter,
+                             assoc.method,
                              established_visible=int(np.count_nonzero(est_seen)),
                              established_matched=est_matched)
 

@@ -17,6 +17,7 @@ from agv_msgs_py.robot import MAX_WHEEL_SPEED_RAD_S
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.association import AssociationParams
 from agv_slam.chi2 import chi2_quantile_even_dof
+from agv_slam.landmark_evidence import EvidenceConfig
 
 
 @dataclass(frozen=True)
@@ -80,54 +81,22 @@ class SlamConfig:
         True, "All matched observations of a scan in one stacked update (one pass over P), "
         "the joint gate re-checked; false: one observation at a time, each re-linearized and "
         "re-gated (the reference)")
-    # --- landmark quality (visibility, deletion) -------------------------------------------
-    visibility_max_range_m: float = param(
-        7.5, "A landmark is predicted visible up to this range from the laser (keep it below "
-        "the detector's max_range_m) [m]", min=0.0, max=1e4)
-    visibility_min_range_m: float = param(
-        0.0, "... and from this range on (a camera that cannot see a landmark too close) [m]",
-        min=0.0, max=1e4)
+    # --- landmarks: visibility, existence (agv_slam.landmark_evidence) ------------------
+    landmarks: EvidenceConfig = field(default_factory=EvidenceConfig)
     visibility_half_fov_rad: float = param(
-        1.48, "... and within this bearing of the laser's axis [rad]", min=0.0, max=math.pi)
+        1.48, "A landmark is predicted visible within this bearing of the laser's axis (and "
+        "in the ranges of landmarks.range_edges_m) [rad]", min=0.0, max=math.pi)
     occlusion_radius_m: float = param(
         0.05, "A nearer landmark closer than this to the line of sight hides a landmark "
         "(discs of this radius around both) [m]", min=0.0, max=10.0)
-    landmark_min_visible: int = param(
-        20, "Scans a landmark must have been predicted visible in before its match ratio is "
-        "judged", min=1, max=10_000_000)
-    landmark_min_match_ratio: float = param(
-        0.3, "A judged landmark matched in fewer than this share of the scans it was predicted "
-        "visible in is deleted (ghost, outlier-born; 0: never)", min=0.0, max=1.0)
-    landmark_max_missed: int = param(
-        150, "Consecutive scans a landmark was predicted visible in without a match after "
-        "which it is deleted (an object that moved; 0: never)", min=0, max=10_000_000)
-    landmark_near_range_m: float = param(
-        0.0, "Within this range of the laser the detector resolves a rod from anything wider "
-        "(3+ beams on a 12 cm leg: 2.3 m at 1 deg, 4.6 m at 0.5 deg), so a landmark predicted "
-        "visible this close is matched nearly always if it is a rod (0: no such range) [m]",
-        min=0.0, max=1e4)
-    landmark_min_near_match_ratio: float = param(
-        0.0, "A landmark predicted visible within landmark_near_range_m in landmark_min_visible "
-        "scans or more and matched in fewer than this share of them is deleted (clutter "
-        "taken for a rod from afar: a table leg, a post), and no landmark is made there "
-        "again (0: never)", min=0.0, max=1.0)
-    landmark_near_min_span_s: float = param(
-        0.0, "... judged only once this long has passed since the first scan that predicted "
-        "it visible within landmark_near_range_m: a person walking past hides a rod mapped a "
-        "moment before for a fraction of a second (0: no wait) [s]", min=0.0, max=1e4)
-    min_sightings: int = param(3, "Sightings a tentative landmark needs to enter the state",
-                               min=1, max=1000)
-    min_tentative_span_s: float = param(
-        0.0, "... and sightings spanning at least this long: a walking person's legs stay "
-        "put for a fraction of a second, a rod for as long as it is in view (0: any) [s]",
-        min=0.0, max=1e4)
-    tentative_radius_m: float = param(0.15, "Radius matching a detection to a tentative [m]",
+    tentative_radius_m: float = param(0.15, "Radius matching a detection to a candidate [m]",
                                       min=1e-3, max=10.0)
-    tentative_timeout_s: float = param(2.0, "A tentative not seen for this long is dropped [s]",
-                                       min=0.0, max=1e4)
+    tentative_timeout_s: float = param(2.0, "A candidate not sighted for this long is dropped "
+                                       "[s]", min=0.0, max=1e4)
     tentative_min_span_s: float = param(
-        0.0, "A tentative enters the state only once its sightings span this long [s]",
-        min=0.0, max=1e4)
+        0.0, "A candidate enters the map only once its sightings span this long: a walking "
+        "person's legs stay put for a fraction of a second, a rod for as long as it is in "
+        "view (0: any) [s]", min=0.0, max=1e4)
     tentative_max_speed_m_s: float = param(
         0.0, "... and only while the least-squares line through its sightings moves slower "
         "than this (a moving object's sightings drift; 0: not checked) [m/s]", min=0.0,
@@ -261,6 +230,17 @@ class SlamConfig:
         0.1, "map -> odom is stamped this long after its estimate (future-dated, as "
         "slam_toolbox's transform_timeout) so that lookups up to that much after the "
         "newest joint state succeed [s]", min=0.0, max=10.0)
+
+    @property
+    def visibility_max_range_m(self) -> float:
+        """Farthest range at which a landmark is predicted visible: the detection profile's
+        last edge [m]."""
+        return self.landmarks.max_range_m
+
+    @property
+    def visibility_min_range_m(self) -> float:
+        """Nearest range at which a landmark is predicted visible: its first edge [m]."""
+        return self.landmarks.min_range_m
 
     @property
     def association(self) -> AssociationParams:

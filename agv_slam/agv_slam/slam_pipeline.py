@@ -116,9 +116,8 @@ class PipelineStats:
     gap_substeps: int = 0
     ambiguous: int = 0
     rejected: int = 0  # outliers near a landmark (jointly incompatible, re-checked gate)
-    landmarks_deleted: int = 0  # failed their visibility record
+    landmarks_deleted: int = 0  # retired: existence evidence below the threshold
     landmarks_merged: int = 0  # converged onto another landmark
-    clutter_refused: int = 0  # new candidates where a landmark was deleted as clutter
     errors: int = 0
     dropped_pending: int = 0
     estimates_held: int = 0  # wheel-state estimates that waited for an expected detection
@@ -552,7 +551,6 @@ class SlamPipeline:
         self.stats.rejected += rep.rejected
         self.stats.landmarks_deleted += rep.deleted
         self.stats.landmarks_merged += rep.merged
-        self.stats.clutter_refused += rep.clutter
         if rep.updated or rep.initialized or rep.deleted or rep.merged:
             self.map_version += 1
             self.map_stamp_ns = det.stamp_ns

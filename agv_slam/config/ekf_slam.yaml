@@ -30,21 +30,20 @@ ekf_slam:
     jcbb_max_nodes: 2000                    # branch-and-bound budget per scan (best so far beyond)
     jcbb_unique: false                      # true: a pairing the scan does not decide is ambiguous
     batch_update: true                      # one stacked update per scan (false: sequential)
-    # Landmark quality: predicted visible (range, field of view, not occluded) vs matched
-    visibility_max_range_m: 7.5             # [m] below the detector's max_range_m
-    visibility_min_range_m: 0.0             # [m] nearer: not predicted visible (cameras)
+    # Landmarks: predicted visible (field of view, the profile's ranges, not occluded), and
+    # their existence from the detection profile (docs/results/detection_profile.md)
+    landmarks:
+      range_edges_m: [0.2, 2.0, 4.0, 6.0, 7.5]      # [m] bins; below the detector's max_range_m
+      detection_probability: [1.0, 1.0, 0.997, 0.848]  # Pd per bin (simulator, 3 laps)
+      false_probability: [0.0, 0.0, 0.0, 0.0]          # Pf per bin (floored at 1e-3)
+      look_interval_s: 0.2                  # [s] closer looks count as a fraction of one
+      max_log_odds: 12.0                    # existence log-odds bound
+      confirm_log_odds: 4.6                 # a candidate enters the map (99 %)
+      retire_log_odds: -4.6                 # a landmark leaves it (1 %)
     visibility_half_fov_rad: 1.48           # [rad] of the laser's 180 deg
     occlusion_radius_m: 0.05                # [m] a nearer landmark this close to the line of sight hides
-    landmark_min_visible: 20                # visible scans before the match ratio is judged
-    landmark_min_match_ratio: 0.3           # matched / visible below -> deleted (0: never)
-    landmark_max_missed: 150                # consecutive visible misses -> deleted (0: never)
-    landmark_near_range_m: 0.0              # [m] a rod this close is always detected (0: none)
-    landmark_min_near_match_ratio: 0.0      # matched / visible that close below -> deleted (0: never)
-    landmark_near_min_span_s: 0.0           # [s] ... judged this long after first seen that close
-    min_sightings: 3                        # before a tentative enters the state
-    min_tentative_span_s: 0.0               # [s] ... seen over at least this long (0: any)
-    tentative_radius_m: 0.15                # Radius matching a detection to a tentative
-    tentative_timeout_s: 2.0                # A tentative not seen for this long is dropped
+    tentative_radius_m: 0.15                # [m] a detection this close sights a candidate
+    tentative_timeout_s: 2.0                # [s] a candidate not sighted this long is dropped
     tentative_min_span_s: 0.0               # [s] sightings must span this long (0: any)
     tentative_max_speed_m_s: 0.0            # [m/s] sightings drifting faster: moving (0: off)
     max_landmarks: 1000                     # Landmarks the state may hold

@@ -31,8 +31,10 @@ ekf_slam:
     # Visibility as the camera sees: |bearing| <= 0.58 rad in all 33947 measurements (a
     # landmark in 0.55-0.6 rad is seen in 14 % of frames, below 0.5 rad in ~50 %); ranges
     # 0.87 m and up, a landmark nearer than 1 m seen in 7 % of frames, 4-5 m in 36 %.
-    visibility_max_range_m: 4.5
-    visibility_min_range_m: 1.0
+    landmarks:
+      range_edges_m: [1.0, 2.0, 3.0, 4.5]
+      detection_probability: [0.637, 0.579, 0.503]  # Dataset 1, 5 robots, Vicon truth
+      false_probability: [0.0, 0.0, 0.0009]  # lone detections (not the other robots)
     visibility_half_fov_rad: 0.5
     # A landmark needs 5 sightings within 0.3 m (2.5 sigma_range) spanning 6 s whose
     # least-squares line moves slower than 0.03 m/s: the other robots drive at 0.067 m/s
@@ -40,7 +42,6 @@ ekf_slam:
     # there. Gaps of 5 s between sightings of a landmark are common (2.8 frames/s, each
     # sees a landmark in view with p ~ 0.5). Real landmarks are >= 0.3 m apart, so no new one
     # within 0.25 m of another.
-    min_sightings: 5
     tentative_radius_m: 0.3
     tentative_timeout_s: 5.0
     tentative_min_span_s: 6.0

@@ -12,6 +12,7 @@ from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.chi2 import chi2_quantile_even_dof
 from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.slam_config import SlamConfig
+from tests.support import evaluation as ev
 
 
 def _scene(seed: int, n: int = 8, sigma_xy: float = 0.05, sigma_yaw: float = 0.02,
@@ -137,7 +138,8 @@ def _robot_dominated_scene() -> EkfSlam:
     rad): every innovation covariance is dominated by the shared robot error."""
     from dataclasses import replace
 
-    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3, min_sightings=1)
+    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
+                     landmarks=ev.FIRST_SIGHTING)
     ekf = EkfSlam(replace(cfg, range_sigma_m=1e-4, bearing_sigma_rad=1e-5))
     for r, b in ((3.0, 0.6), (4.0, 0.1), (3.5, -0.4), (5.0, -0.9)):
         ekf.add_landmark([r, b])

@@ -12,6 +12,7 @@ import pytest
 from agv_slam.cekf import AreaConfig, CompressedEkf
 from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.slam_config import SlamConfig
+from tests.support import evaluation as ev
 
 
 @dataclass
@@ -23,11 +24,12 @@ class _Step:
 
 def _corridor(n_steps: int, seed: int, ghost: bool = True) -> tuple[SlamConfig, list[_Step]]:
     """An out-and-back drive along two rows of rods (y = ±4.5 m, x = 0 … 30 m): 0.5 m/s,
-    10 Hz, detections of every rod within 8 m and ±85° with noise; a ghost rod seen for
-    20 scans near the start (mapped, then deleted for failing its record)."""
+    10 Hz, detections of every rod within 8 m (beyond the profile's 7.5 m: matches there
+    count, misses do not) and ±85° with noise; a ghost rod seen for 20 scans near the start
+    (mapped, then retired by its misses)."""
     rng = np.random.default_rng(seed)
-    cfg = SlamConfig(min_sightings=3, min_tentative_span_s=0.0, tentative_min_span_s=0.0,
-                     tentative_max_speed_m_s=0.0, landmark_min_visible=10)
+    cfg = SlamConfig(landmarks=ev.FULL_LOOKS, tentative_min_span_s=0.0,
+                     tentative_max_speed_m_s=0.0)
     xs = np.arange(0.0, 30.01, 2.5)
     rods = np.concatenate([np.column_stack([xs + 0.3 * rng.uniform(-1, 1, xs.size),
                                             np.full(xs.size, y)]) for y in (-4.5, 4.5)])

@@ -63,7 +63,7 @@ def test_late_detections_warn_and_a_large_covariance_is_lost() -> None:
 
 
 def test_no_new_landmark_while_not_allowed() -> None:
-    ekf = EkfSlam(SlamConfig(min_sightings=1))
+    ekf = EkfSlam(SlamConfig(landmarks=ev.FIRST_SIGHTING))
     rep = ekf.observe([[2.0, 0.1]], 0.0, allow_new=False)
     assert rep.initialized == () and rep.refused == 1 and ekf.n_landmarks == 0
     rep = ekf.observe([[2.0, 0.1]], 0.1)
@@ -71,7 +71,7 @@ def test_no_new_landmark_while_not_allowed() -> None:
 
 
 def test_the_pipeline_freezes_the_map_while_its_status_is_error() -> None:
-    pipe = SlamPipeline(SlamConfig(min_sightings=1, initial_sigma_xy_m=1.0))  # trace 2 m^2
+    pipe = SlamPipeline(SlamConfig(landmarks=ev.FIRST_SIGHTING, initial_sigma_xy_m=1.0))  # trace 2 m^2
     pipe.on_wheel_state(0, 0.0, 0.0)
     assert pipe.health().level is DiagnosticLevel.ERROR and pipe.health().cause == "lost"
     pipe.on_wheel_state(20_000_000, 0.0, 0.0)

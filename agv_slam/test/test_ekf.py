@@ -222,7 +222,7 @@ def test_tentative_list_counts_merges_and_expires() -> None:
 
 
 def test_one_off_spurious_detection_never_enters_the_state() -> None:
-    ekf = EkfSlam(SlamConfig(min_sightings=3))
+    ekf = EkfSlam(SlamConfig(landmarks=ev.FULL_LOOKS))
     rod = np.array([3.0, 1.0])
     ghost = _obs_of(ekf, np.array([2.0, -2.0]))
     rep = ekf.observe(np.vstack([_obs_of(ekf, rod), ghost]), 0.0)
@@ -238,7 +238,7 @@ def test_one_off_spurious_detection_never_enters_the_state() -> None:
 
 
 def test_invalid_detections_are_refused_not_fatal() -> None:
-    ekf = EkfSlam(SlamConfig(min_sightings=1))
+    ekf = EkfSlam(SlamConfig(landmarks=ev.FIRST_SIGHTING))
     rep = ekf.observe([[math.nan, 0.1], [0.0, 0.2], [2.0, 0.3]], 0.0)
     assert rep.refused == 2 and rep.initialized == (0,)
 
@@ -311,9 +311,9 @@ def test_scan_of_10_observations_against_100_landmarks_updates_each_once() -> No
     """10 observations of 10 of 100 mapped rods: each one matched, no landmark added.
 
     The time of this scan is a benchmark figure (bench/bench_ekf.py), not a test. The 90
-    rods never re-observed would be deleted by their visibility record: off here."""
-    ekf = EkfSlam(SlamConfig(min_sightings=1, max_landmarks=200, initial_landmark_capacity=128,
-                             landmark_min_match_ratio=0.0, landmark_max_missed=0))
+    rods never re-observed would be retired by their existence evidence: none here."""
+    ekf = EkfSlam(SlamConfig(landmarks=ev.NO_EVIDENCE, max_landmarks=200,
+                             initial_landmark_capacity=128))
     pts = np.array([[1.0 + 0.9 * (i % 10), -4.5 + 0.9 * (i // 10)] for i in range(100)])
     for p in pts:
         ekf.add_landmark(_obs_of(ekf, p))
@@ -328,10 +328,10 @@ def test_scan_of_10_observations_against_100_landmarks_updates_each_once() -> No
     assert ekf.n_landmarks == 100
 
 
-def test_a_tentative_needs_sightings_spanning_min_tentative_span_s() -> None:
+def test_a_tentative_needs_sightings_spanning_tentative_min_span_s() -> None:
     """A leg that stands still for 0.4 s (a walking person's stance) is sighted 10 times but
     never mapped with a 1.5 s span; a rod seen at 25 Hz enters after 1.5 s of sightings."""
-    ekf = EkfSlam(SlamConfig(min_sightings=3, min_tentative_span_s=1.5))
+    ekf = EkfSlam(SlamConfig(tentative_min_span_s=1.5))
     rod, leg = np.array([3.0, 0.5]), np.array([2.0, -0.8])
     entered_s = None
     for k in range(60):

@@ -18,6 +18,7 @@ from agv_slam.localization import Localizer
 from agv_slam.map_file import LandmarkMap
 from agv_slam.observation_model import predict_range_bearing
 from agv_slam.slam_config import SlamConfig
+from tests.support import evaluation as ev
 
 PKG = Path(__file__).resolve().parents[1] / "agv_slam"
 LANDMARKS = np.array([[3.0, 1.0], [4.0, -2.0], [6.0, 0.5], [2.5, -1.0]])
@@ -109,7 +110,7 @@ def test_the_ekf_and_the_localizer_make_the_same_update_from_the_same_associatio
     the innovation covariance (linear-Gaussian marginalization): same pairs, same pose,
     same covariance."""
     cfg = SlamConfig(association_method=method, localization_landmark_covariance=True,
-                     min_sightings=100)  # no new landmark in the EKF either
+                     landmarks=ev.NEVER_MAPPED)  # no new landmark in the EKF either
     pose0 = np.array([0.2, -0.1, 0.05])
     P0 = np.diag([0.03 ** 2, 0.03 ** 2, 0.01 ** 2])
     ekf = EkfSlam(cfg)

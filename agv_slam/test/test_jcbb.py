@@ -20,6 +20,7 @@ from agv_slam.association import (
 from agv_slam.chi2 import chi2_cdf_even_dof, chi2_quantile_even_dof
 from agv_slam.ekf import EkfSlam
 from agv_slam.slam_config import SlamConfig
+from tests.support import evaluation as ev
 
 # --- χ² of even dof --------------------------------------------------------------------------
 
@@ -273,20 +274,22 @@ def test_tentative_span_and_least_squares_speed() -> None:
 def test_moving_object_never_enters_the_state_a_static_rod_does() -> None:
     """A detection drifting at 0.1 m/s and a static rod, 1.5 sightings/s for 10 s: with a 3 s
     span and a 0.03 m/s bound only the rod becomes a landmark."""
-    def run(cfg: SlamConfig) -> EkfSlam:
+    def run(cfg: SlamConfig) -> tuple[EkfSlam, int]:
         ekf = EkfSlam(cfg)
+        mapped = 0
         for k in range(15):
             t = k / 1.5
             rod = np.array([3.0, 1.0])
             walker = np.array([2.0 + 0.1 * t, -1.5])
             z = np.array([[math.hypot(*p), math.atan2(p[1], p[0])] for p in (rod, walker)])
-            ekf.observe(z, t)
-        return ekf
+            mapped += len(ekf.observe(z, t).initialized)
+        return ekf, mapped
 
-    plain = SlamConfig(min_sightings=3, tentative_radius_m=0.3, tentative_timeout_s=5.0)
+    plain = SlamConfig(landmarks=ev.FULL_LOOKS, tentative_radius_m=0.3,
+                       tentative_timeout_s=5.0)
     # without the checks the walker is mapped, again each time it walks out of its gate
-    assert run(plain).n_landmarks > 2
+    assert run(plain)[1] > 2
     cfg = replace(plain, tentative_min_span_s=3.0, tentative_max_speed_m_s=0.03)
-    ekf = run(cfg)
-    assert ekf.n_landmarks == 1  # the rod, 3 m ahead of the laser (mounted 0.45 m forward)
+    ekf, mapped = run(cfg)
+    assert ekf.n_landmarks == 1 and mapped == 1  # the rod, 3 m ahead of the laser (mounted 0.45 m forward)
     assert np.allclose(ekf.landmarks()[0], [3.0 + cfg.robot.laser_mount_x_m, 1.0], atol=1e-9)

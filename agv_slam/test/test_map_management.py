@@ -1,15 +1,18 @@
-"""Landmark quality: visibility records, exact deletion (marginalization), merging."""
+"""Landmark quality: existence evidence, exact deletion (marginalization), merging."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.ekf import EkfSlam, SlamError
+from agv_slam.landmark_evidence import EvidenceConfig
 from agv_slam.slam_config import SlamConfig
+from tests.support import evaluation as ev
 
 
 def _filled(n: int = 5, **cfg: object) -> EkfSlam:
@@ -97,25 +100,22 @@ def test_converged_duplicates_are_merged_when_one_is_updated() -> None:
     assert ekf.merge_converged([0, 1, 2]) == 0  # nothing left closer than 0.1 m
 
 
-def test_visibility_record_counts_predicted_visible_and_matched_scans() -> None:
-    cfg = SlamConfig(min_sightings=1, landmark_min_match_ratio=0.0, landmark_max_missed=0)
+def test_existence_rises_with_matches_and_falls_with_misses_of_landmarks_in_view() -> None:
+    cfg = SlamConfig(landmarks=replace(ev.FULL_LOOKS, confirm_log_odds=0.0))
     ekf = EkfSlam(cfg)
     rods = np.array([[3.0, 0.5], [4.0, -1.0], [-2.0, 0.0]])  # the third behind the laser
     ekf.observe(_z(ekf, rods[:2]), 0.0)
     ekf.add_landmark(_z(ekf, rods[2:])[0])
-    for k in range(1, 11):
-        ekf.predict(0.0, 0.0)
-        ekf.observe(_z(ekf, rods[:1]), 0.04 * k)  # rod 1 unseen, rod 2 out of view
-    vis, hit, miss = ekf.landmark_visibility()
-    assert vis.tolist() == [11, 11, 1] and hit.tolist() == [11, 1, 1]
-    assert miss.tolist() == [0, 10, 0]
+    ekf.observe(_z(ekf, rods[:1]), 0.04)  # rod 1 unseen, rod 2 out of view
+    hit, lo = ekf.landmark_existence()
+    assert hit.tolist() == [2, 1, 1]
+    assert lo.tolist() == pytest.approx([math.log(0.99 / 0.01), math.log(0.01 / 0.99), 0.0])
 
 
-def test_ghost_is_deleted_and_a_frozen_map_keeps_it() -> None:
-    cfg = SlamConfig(min_sightings=1, landmark_min_visible=10, landmark_min_match_ratio=0.5)
+def test_ghost_is_retired_and_a_frozen_map_keeps_it() -> None:
     rods = np.array([[3.0, 0.5], [4.0, -1.0]])
     for allow in (True, False):
-        ekf = EkfSlam(cfg)
+        ekf = EkfSlam(SlamConfig(landmarks=ev.FIRST_SIGHTING))
         ekf.observe(_z(ekf, rods), 0.0)  # the second is a one-off ghost
         deleted = 0
         for k in range(1, 12):
@@ -127,17 +127,17 @@ def test_ghost_is_deleted_and_a_frozen_map_keeps_it() -> None:
 # --- closed loop: a moving object among static rods ----------------------------------------------
 
 
-def test_moving_object_is_deleted_and_static_rods_survive() -> None:
+def test_moving_object_is_retired_and_static_rods_survive() -> None:
     """The robot drives slowly past three rods seen at every scan (25 Hz); an object
     stands still for 1.6 s (it enters the map), then walks away at 1 m/s and vanishes.
-    Every landmark it left behind is deleted; the rods stay, matched in every scan."""
+    Every landmark it left behind is retired; the rods stay, matched in every scan."""
     cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3)
     ekf = EkfSlam(cfg)
     rods = np.array([[4.0, 1.0], [5.0, -1.2], [6.0, 0.4]])
     pose = np.zeros(3)
     rng = np.random.default_rng(5)
     r = cfg.robot.wheel_radius_m
-    deleted = 0
+    deleted = mapped = 0
     for k in range(300):
         t = 0.04 * k
         if k:
@@ -150,38 +150,44 @@ def test_moving_object_is_deleted_and_static_rods_survive() -> None:
         elif k < 120:
             pts.append(np.array([[2.5, -0.3 + 1.0 * (t - 1.6)]]))  # walks off at 1 m/s
         z = _z(ekf, np.vstack(pts), pose) + rng.normal(0, [0.01, 0.003], (sum(map(len, pts)), 2))
-        deleted += ekf.observe(z, t).deleted
+        rep = ekf.observe(z, t)
+        deleted += rep.deleted
+        mapped += len(rep.initialized)
     lms = ekf.landmarks()
-    assert deleted >= 1
+    assert mapped >= 4 and deleted == mapped - 3  # the object was mapped, then retired
     assert lms.shape[0] == 3, lms
     assert np.abs(lms - rods).max() < 0.05
-    vis, hit, _ = ekf.landmark_visibility()
-    assert np.all(hit >= 0.97 * vis)
+    hit, lo = ekf.landmark_existence()
+    assert np.all(hit >= 0.97 * 300) and np.all(lo == cfg.landmarks.max_log_odds)
     assert np.hypot(*(ekf.pose()[:2] - pose[:2])) < 0.03
     _assert_sym_psd(ekf.P)
 
 
-# --- clutter: taken for a rod from afar, not matched up close ------------------------------------
+# --- clutter: taken for a rod from afar, not detected up close ------------------------------------
+
+#: A laser that resolves a rod from a 12 cm leg within 2.2 m and not beyond: from afar a leg
+#: is reported as often as a rod is (Pf = Pd: no evidence), up close only a rod.
+LEG_PROFILE = EvidenceConfig(range_edges_m=(0.2, 2.2, 8.0), detection_probability=(0.99, 0.6),
+                             false_probability=(0.01, 0.55))
 
 
 @pytest.mark.parametrize("calibrate", [False, True])
-def test_clutter_seen_close_is_deleted_and_not_mapped_again(calibrate: bool) -> None:
+def test_clutter_seen_from_afar_is_retired_up_close_and_its_place_remembered(
+        calibrate: bool) -> None:
     """The robot drives along x at 0.5 m/s (25 Hz scans) past two rods and a table leg
     1.2 m to the side of its path; the detector reports the leg as a rod beyond 2.2 m
-    (one or two beams) and never closer (three beams or more). The leg is mapped from afar,
-    judged once it has been predicted visible in 20 scans within 2.2 m with a match ratio
-    of 0 there (a rod's is 1), deleted, and its place remembered: sightings from afar
-    afterwards map nothing. The rods, passed as close, stay."""
+    and never closer. From afar a sighting of it is (almost) no evidence; up close every
+    scan without it is: it is not mapped (or late), retired once near, and its place
+    keeps the evidence, so that sightings from afar afterwards map nothing. The rods,
+    passed as close, stay."""
     cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
-                     landmark_near_range_m=2.2, landmark_min_near_match_ratio=0.5,
-                     calibrate_odometry=calibrate)
+                     landmarks=LEG_PROFILE, calibrate_odometry=calibrate)
     ekf = EkfSlam(cfg)
     rods = np.array([[6.0, -1.2], [9.0, 1.2]])
     leg = np.array([7.5, 1.2])
     r = cfg.robot.wheel_radius_m
     rng = np.random.default_rng(8)
     pose = np.zeros(3)
-    deleted = clutter = 0
     for k in range(600):  # 12 m
         if k:
             d = 0.5 * 0.04 / r
@@ -193,106 +199,67 @@ def test_clutter_seen_close_is_deleted_and_not_mapped_again(calibrate: bool) -> 
         far = np.hypot(*(ahead - laser).T) > 2.2
         seen = ahead[far | np.any(ahead != leg, axis=1)]  # the leg only from afar
         z = _z(ekf, seen, pose) + rng.normal(0, [0.01, 0.003], (len(seen), 2))
-        rep = ekf.observe(z, 0.04 * k)
-        deleted += rep.deleted
-        clutter += rep.clutter
+        ekf.observe(z, 0.04 * k)
     lms = ekf.landmarks()
-    assert deleted == 1 and clutter == 0  # the leg is behind the laser once passed
-    assert ekf.clutter_places() == pytest.approx(leg[None], abs=0.05)
-    assert lms.shape[0] == 2 and np.abs(lms - rods).max() < 0.05
+    # mapped from 2.2 m on (from afar a rod's sighting is no evidence either), the last one
+    # while the odometry scales are still 1 % uncertain with calibration on
+    assert lms.shape[0] == 2 and np.abs(lms - rods).max() < (0.1 if calibrate else 0.05)
+    places = ekf.place_memory()
+    near_leg = np.hypot(*(places[:, :2] - leg).T) < 0.1
+    assert near_leg.any() and places[near_leg, 2].max() <= cfg.landmarks.retire_log_odds
     # coming back towards it (from +x, looking -x): seen from afar again, not mapped
-    ekf2_obs = 0
-    for k in range(10):
+    for k in range(100):
         z = _z(ekf, leg[None] + rng.normal(0, 0.01, 2), ekf.pose())
-        ekf2_obs += ekf.observe(z, 30.0 + 0.04 * k).clutter
-    assert ekf2_obs == 10 and ekf.n_landmarks == 2
+        ekf.observe(z, 30.0 + 0.04 * k)
+    assert ekf.n_landmarks == 2
     _assert_sym_psd(ekf.P)
     ekf.reset()
-    assert ekf.clutter_places().shape == (0, 2)
+    assert ekf.place_memory().shape == (0, 4)
 
 
-@pytest.mark.parametrize("span_s", [0.0, 1.5])
-def test_a_rod_hidden_right_after_it_was_mapped_survives_the_near_span(span_s: float) -> None:
-    """The robot stands still (25 Hz scans) with a rod and a table leg 2 m away, both just
-    mapped. A person hides the rod in the first 12 scans, then it is matched in every scan;
-    the leg is never matched that close. Judged at 20 near scans (no span), the rod has
-    8/20 < 0.5 and is deleted with the leg. With ``landmark_near_min_span_s`` 1.5 s both
-    are judged from 1.5 s after their first near scan: the rod then has 27/39 and stays,
-    the leg (0 matched) goes at exactly that scan."""
+def test_a_rod_hidden_for_less_than_the_retirement_bound_survives() -> None:
+    """The robot stands still (25 Hz scans) 2 m from a rod seen for 10 s. A person hides
+    it: for fewer scans than ``looks_to_retire`` (in looks of ``look_interval_s``) it
+    stays, for more it is retired."""
+    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3)
+    rod = np.array([1.9, 0.6])
+    bound_s = cfg.landmarks.look_interval_s * EkfSlam(cfg).life.evidence.looks_to_retire(1.5)
+    for hidden_s, survives in ((0.8 * bound_s, True), (1.2 * bound_s, False)):
+        ekf = EkfSlam(cfg)
+        ekf.add_landmark(_z(ekf, rod[None])[0])
+        t = 0.0
+        for _ in range(250):
+            t += 0.04
+            ekf.observe(_z(ekf, rod[None], np.zeros(3)), t)
+        t_hide = t
+        while t < t_hide + hidden_s:
+            t += 0.04
+            ekf.observe(np.zeros((0, 2)), t)
+        assert (ekf.n_landmarks == 1) is survives, (hidden_s, bound_s)
+
+
+def test_a_retired_place_needs_more_evidence_to_be_mapped_again() -> None:
+    """A post the detector took for a rod, then misses from 4.6 m: retired, its place
+    remembered at the retirement threshold. Sighted again from there, it needs the looks
+    from that threshold to the confirmation one, where a fresh candidate needs those from
+    0: it is mapped again (a rod that was hidden) but later."""
     cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
-                     landmark_near_range_m=2.6, landmark_min_near_match_ratio=0.5,
-                     landmark_min_visible=20, landmark_near_min_span_s=span_s,
-                     landmark_min_match_ratio=0.0, landmark_max_missed=0)
-    ekf = EkfSlam(cfg)
-    rod, leg = np.array([1.9, 0.6]), np.array([1.9, -0.6])
-    for p in (rod, leg):
-        ekf.add_landmark(_z(ekf, p[None])[0])
-    deleted_at: list[int] = []
-    for k in range(60):
-        seen = rod[None] if k >= 12 else np.zeros((0, 2))
-        rep = ekf.observe(_z(ekf, seen, np.zeros(3)), 0.04 * k)
-        deleted_at += [k] * rep.deleted
-    if span_s == 0.0:
-        assert deleted_at == [19, 19] and ekf.n_landmarks == 0  # 20th near scan: 8/20, 0/20
-    else:
-        # the first near scan is k = 0 (stamp 0 s): judged from stamp 1.5 s, k = 38 on
-        assert deleted_at == [38] and ekf.n_landmarks == 1
-        assert ekf.landmarks() == pytest.approx(rod[None], abs=0.02)
-        assert ekf.clutter_places() == pytest.approx(leg[None], abs=0.02)
-    _assert_sym_psd(ekf.P)
-
-
-def test_a_place_deleted_by_the_match_ratio_is_mapped_again_only_from_closer() -> None:
-    """With the near rule on, a landmark deleted by another rule leaves a suspect place.
-    The laser stands 4.56 m from a post that the detector took for a rod and then misses:
-    1 of 20 predicted visible scans matched, deleted by the match ratio before it ever
-    came within the near range. Sightings of it from there afterwards map nothing (the
-    hard hall mapped a 15 cm post again from 4.8 m after deleting it 2.6 m away); seen
-    from closer than where it was deleted, the same place is mapped again (a rod that
-    was hidden)."""
-    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
-                     landmark_near_range_m=2.6, landmark_min_near_match_ratio=0.5,
-                     landmark_min_visible=20, landmark_min_match_ratio=0.3)
-    ekf = EkfSlam(cfg)
+                     landmarks=ev.FULL_LOOKS)
     post = np.array([5.0, 0.3])
+
+    def scans_to_map(ekf: EkfSlam, t0: float) -> int:
+        for k in range(100):
+            if ekf.observe(_z(ekf, post[None]), t0 + 0.04 * k).initialized:
+                return k
+        return -1
+
+    fresh = scans_to_map(EkfSlam(cfg), 0.0)
+    ekf = EkfSlam(cfg)
     ekf.add_landmark(_z(ekf, post[None])[0])
-    deleted_at = [k for k in range(30)
-                  if ekf.observe(np.zeros((0, 2)), 0.04 * k).deleted]
-    assert deleted_at == [18] and ekf.n_landmarks == 0  # its first sighting + 19 misses
-    laser_range = _z(ekf, post[None])[0, 0]  # 4.56 m
-    assert ekf.suspect_places() == pytest.approx(np.array([[*post, laser_range]]), abs=1e-6)
-    assert ekf.clutter_places().shape == (0, 2)  # no near evidence: not clutter
-    refused = 0
-    for k in range(60):  # 2.4 s of sightings from where it was deleted
-        refused += ekf.observe(_z(ekf, post[None]), 2.0 + 0.04 * k).clutter
-    assert refused == 60 and ekf.n_landmarks == 0
-    r = cfg.robot.wheel_radius_m
-    for _ in range(10):  # drive 0.28 m towards it: the laser 4.27 m from it
-        ekf.predict(0.028 / r, 0.028 / r)
-    assert _z(ekf, post[None])[0, 0] < laser_range - 0.25
-    refused = mapped = 0
-    for k in range(10):
-        rep = ekf.observe(_z(ekf, post[None]), 10.0 + 0.04 * k)
-        refused += rep.clutter
-        mapped += len(rep.initialized)
-    assert refused == 0 and mapped == 1 and ekf.n_landmarks == 1
+    deleted_at = [k for k in range(30) if ekf.observe(np.zeros((0, 2)), 0.04 * k).deleted]
+    assert len(deleted_at) == 1 and ekf.n_landmarks == 0
+    assert ekf.place_memory()[:, :2] == pytest.approx(post[None], abs=1e-6)
+    again = scans_to_map(ekf, 2.0)
+    assert fresh == 2 and again > fresh
     assert ekf.landmarks() == pytest.approx(post[None], abs=0.02)
     _assert_sym_psd(ekf.P)
-    ekf.reset()
-    assert ekf.suspect_places().shape == (0, 3)
-
-
-def test_without_the_near_rule_no_place_is_remembered() -> None:
-    """The default profile (near rule off): the same deletion leaves no place, and the
-    landmark is mapped again from afar as before."""
-    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
-                     landmark_min_visible=20, landmark_min_match_ratio=0.3)
-    ekf = EkfSlam(cfg)
-    post = np.array([5.0, 0.3])
-    ekf.add_landmark(_z(ekf, post[None])[0])
-    for k in range(30):
-        ekf.observe(np.zeros((0, 2)), 0.04 * k)
-    assert ekf.n_landmarks == 0 and ekf.place_memory().shape == (0, 3)
-    for k in range(10):
-        ekf.observe(_z(ekf, post[None]), 2.0 + 0.04 * k)
-    assert ekf.n_landmarks == 1

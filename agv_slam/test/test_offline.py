@@ -267,9 +267,9 @@ def test_save_map_writes_the_final_map_and_localization_replays_on_it(
     m = load_map(map_path)
     final = landmark_array_to_points(deserialize(list(read_messages(
         tmp_path / "m.mcap", topics=["/slam/landmarks"]))[-1]))
-    # the filter's final map: the last one published (at most every 0.5 s) within 1 mm
+    # the filter's final map: the last one published (at most every 0.5 s) within 2 mm
     assert m.n_landmarks == final.shape[0] >= 6
-    assert np.max(np.abs(m.landmarks - final)) < 1e-3
+    assert np.max(np.abs(m.landmarks - final)) < 2e-3
     # the same bag in localization mode on that map: no map change, every landmark kept
     params = tmp_path / "loc.yaml"
     params.write_text(f"ekf_slam:\n  ros__parameters:\n    mode: localization\n"

@@ -14,6 +14,7 @@ from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.ekf import EkfSlam
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline, estimate_transforms, laser_mount_transform
+from tests.support import evaluation as ev
 
 MS = 1_000_000  # ns
 ROD_LASER = np.array([[3.0, 0.5], [4.0, -1.0]])  # detections in the laser frame
@@ -23,7 +24,7 @@ ROBOT_FIELDS = frozenset(f.name for f in dataclasses.fields(RobotDescription))
 
 
 def _cfg(**kw: object) -> SlamConfig:
-    base: dict[str, object] = {"min_sightings": 1}
+    base: dict[str, object] = {"landmarks": ev.FIRST_SIGHTING}
     base.update(kw)
     robot_kw = {k: base.pop(k) for k in list(base) if k in ROBOT_FIELDS}
     if robot_kw:

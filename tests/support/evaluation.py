@@ -15,6 +15,7 @@ import numpy.typing as npt
 from agv_msgs_py.diff_drive import integrate_pose
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_msgs_py.robot_description import RobotDescription
+from agv_slam.landmark_evidence import EvidenceConfig
 from agv_slam.motion_model import wheel_increment_variance
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
@@ -60,6 +61,24 @@ def default_rods() -> FloatArray:
     from agv_hw_sim.world import default_world
 
     return default_world().rod_positions
+
+
+#: Evidence presets of the SLAM tests (agv_slam.landmark_evidence, the shipped profile
+#: otherwise): a candidate mapped at its first sighting; every look a full one (scans as
+#: independent looks: a candidate mapped at its third sighting); and no evidence either way
+#: (Pf = Pd: mapped at the first sighting, never retired).
+FIRST_SIGHTING = EvidenceConfig(confirm_log_odds=0.0)
+#: A flat profile for hand-derived sequences: Pd 0.99, Pf 0.01 in every bin (a match adds
+#: log 99 = 4.595, a miss −4.595: a candidate is confirmed at its second look after the one
+#: that created it, a landmark at the bound retired after 4 full misses).
+FLAT_PROFILE = EvidenceConfig(detection_probability=(0.99,) * 4, false_probability=(0.01,) * 4)
+#: ... every scan a full look.
+FULL_LOOKS = EvidenceConfig(look_interval_s=0.0, detection_probability=(0.99,) * 4,
+                            false_probability=(0.01,) * 4)
+NO_EVIDENCE = EvidenceConfig(confirm_log_odds=0.0,
+                             false_probability=EvidenceConfig().detection_probability)
+#: ... and no evidence with the shipped threshold: no candidate is ever mapped.
+NEVER_MAPPED = EvidenceConfig(false_probability=EvidenceConfig().detection_probability)
 
 
 def lap_config(**overrides: object) -> SlamConfig:
