@@ -182,9 +182,20 @@ def test_tf_tree_live_lookup_matches_ground_truth_and_bag_holds_the_chain(
           f"max {pos_gt * 1e3:.3f} mm, {yaw_gt * 1e3:.3f} mrad")
 
     # --- phase B: a short drive (open loop), then standing again -------------------------
+    # Driven until the truth has moved 1 m (about 3 s at 0.4 m/s), not for a fixed time: a
+    # probe that publishes late makes the simulator brake on the stale command
+    # (cmd_timeout_s), and the same seconds cover less ground.
     t0 = _sim_time_ns(probe)
+    start = _poses_by_stamp(probe.messages(cv.TOPIC_GROUND_TRUTH))[t0]
     n_gt = len(probe.messages(cv.TOPIC_GROUND_TRUTH))
-    while _sim_time_ns(probe) - t0 < 3_000_000_000:
+    drive_deadline = time.monotonic() + 60.0
+
+    def travelled() -> float:
+        last = probe.messages(cv.TOPIC_GROUND_TRUTH)[-1].pose.pose.position
+        return float(np.hypot(last.x - start[0], last.y - start[1]))
+
+    while travelled() < 1.0:
+        assert time.monotonic() < drive_deadline, f"drove {travelled():.2f} m of 1 m in 60 s"
         cmd.publish(make_twist(0.4, 0.3))
         n_gt += 1
         probe.wait_for(lambda n=n_gt: len(probe.messages(cv.TOPIC_GROUND_TRUTH)) >= n, 10.0,
@@ -216,7 +227,7 @@ def test_tf_tree_live_lookup_matches_ground_truth_and_bag_holds_the_chain(
     moved = between(buf.lookup(cv.FRAME_ODOM, cv.FRAME_BASE_LINK, t0),
                     buf.lookup(cv.FRAME_ODOM, cv.FRAME_BASE_LINK, t1))
     truth = between(gt[t0], gt[t1])
-    assert np.hypot(*truth[:2]) > 0.8  # it drove ~1.2 m along an arc
+    assert np.hypot(*truth[:2]) > 0.8  # it drove 1 m and then braked to a stop
     dr_pos, dr_yaw = _pose_err(moved, truth)  # odom -> base_link = the encoders' dead reckoning
     assert dr_pos < 0.02 and dr_yaw < 0.02, (dr_pos, dr_yaw)
     print(f"drive: {n_checked} /tf messages compose to /slam/odom within {chain_err:.1e}; "
