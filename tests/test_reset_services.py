@@ -76,12 +76,23 @@ def test_ekf_reset_empties_the_map_and_restarts_at_the_initial_pose(launch: Any,
     probe.wait_for(lambda: any(len(m.poses) == 0 for m in
                                after(probe, cv.TOPIC_SLAM_LANDMARKS, t_res)),
                    10.0, "an empty /slam/landmarks after the reset")
-    probe.wait_for(lambda: len(after(probe, cv.TOPIC_SLAM_ODOM, t_res)) >= 50, 10.0,
-                   "50 /slam/odom after the reset")
-    # the odometry received since the call: the estimates before the reset (near the AGV),
-    # then the restarted ones (from the initial pose)
-    poses = [odometry_to_planar(m).pose for m in after(probe, cv.TOPIC_SLAM_ODOM, t_res)]
-    k = next(i for i, p in enumerate(poses) if math.hypot(*(p[:2] - INITIAL[:2])) < 0.5)
+    # the odometry received since the call: the estimates before the reset (near the AGV;
+    # as many as a loaded machine had queued), then the restarted ones (from the initial pose)
+    def since_reset() -> list[np.ndarray]:
+        return [odometry_to_planar(m).pose for m in after(probe, cv.TOPIC_SLAM_ODOM, t_res)]
+
+    def restart_index() -> int | None:
+        near = [i for i, p in enumerate(since_reset())
+                if math.hypot(*(p[:2] - INITIAL[:2])) < 0.5]
+        return near[0] if near else None
+
+    probe.wait_for(lambda: restart_index() is not None, 10.0,
+                   "a /slam/odom at the initial pose after the reset")
+    k = restart_index()
+    assert k is not None
+    probe.wait_for(lambda: len(since_reset()) >= k + 50, 10.0,
+                   "50 /slam/odom after the restart")
+    poses = since_reset()
     first = poses[k]
     probe.wait_for(lambda: any(diagnostic_values(m).get("resets") == "1"
                                for m in after(probe, cv.TOPIC_SLAM_STATUS, t_res)),
