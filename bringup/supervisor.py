@@ -523,9 +523,22 @@ class Supervisor:
         return proc
 
     def start(self) -> None:
-        """Start every node in order, each once the previous one's topics are up."""
-        for spec in self.specs:
+        """Start the first node and wait for its topics (the recorder of the default stack,
+        so that nothing is missed), then all the others at once and wait for each one's.
+
+        The nodes need no start order among themselves (the tracker holds the AGV until it
+        has a pose, ekf_slam waits for joint states); starting them together lets their
+        imports and DDS discovery overlap (tests/test_namespaced_stacks.py, 8 nodes on this
+        2-core machine: up in 19 s one after the other, in 10 s this way).
+        """
+        if not self.specs:
+            return
+        first, *rest = self.specs
+        self.launch(first)
+        self.wait_for_graph(first)
+        for spec in rest:
             self.launch(spec)
+        for spec in rest:
             self.wait_for_graph(spec)
 
     def wait_for_graph(self, spec: NodeSpec, timeout_s: float | None = None) -> None:

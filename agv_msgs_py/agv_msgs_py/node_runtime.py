@@ -3,13 +3,21 @@
 ``run_node`` prints the node's parameters for ``--help`` without touching DDS,
 refuses to start with a one-line message naming a bad parameter (exit code 2), and
 otherwise spins until Ctrl-C / SIGTERM / external shutdown.
+
+While the node spins, Ctrl-C ends it the way SIGTERM does: rclpy's signal handler shuts the
+context down and the executor returns. Python's own SIGINT handler would also raise
+KeyboardInterrupt at whatever line a callback is on (inside an MCAP write, a ``take_message``,
+a filter update), leaving that object half-updated for the node's clean-up
+(:class:`SpinInterruptGuard`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -63,6 +71,7 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
             print(parameter_help(configs))
         return 0
     register_process_arguments(argv)
+    _GUARD.install()  # before rclpy.init: rclpy's handler chains to this one
     rclpy.init(args=argv)
     node: Node | None = None
     try:
@@ -72,7 +81,8 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
             print(f"[{executable}] refusing to start: {exc}", file=sys.stderr)
             return EXIT_BAD_PARAMETER
         watchdog = SimClockWatchdog(node)  # noqa: F841 - kept alive by the node's timer
-        rclpy.spin(node)
+        with _GUARD.spinning():
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
@@ -90,6 +100,43 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
         rclpy.try_shutdown()
     return 0
 
+
+class SpinInterruptGuard:
+    """A SIGINT handler that raises KeyboardInterrupt only when no executor is spinning.
+
+    rclpy (Jazzy) handles SIGINT itself, shutting the contexts down, and then calls the
+    handler that was installed before ``rclpy.init``. Python's default one raises
+    KeyboardInterrupt at an arbitrary bytecode of the main thread: a recorder stopped with
+    Ctrl-C while a message was being added to its MCAP chunk closed the file with a record
+    longer than its chunk (a corrupt bag; seen in a ``make test`` run). Installed before
+    ``rclpy.init``, this handler lets rclpy's shutdown end the spin; outside the spin
+    (start-up, clean-up) Ctrl-C still interrupts at once.
+    """
+
+    def __init__(self) -> None:
+        self._spinning = False
+        self.interrupts = 0  # SIGINTs received while spinning
+
+    def install(self) -> None:
+        """Make this the process's Python SIGINT handler (main thread only)."""
+        signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if not self._spinning:
+            raise KeyboardInterrupt
+        self.interrupts += 1
+
+    @contextlib.contextmanager
+    def spinning(self) -> Iterator[None]:
+        """Context manager: the executor is spinning inside it."""
+        self._spinning = True
+        try:
+            yield
+        finally:
+            self._spinning = False
+
+
+_GUARD = SpinInterruptGuard()
 
 #: How long a node that raised waits to see whether a shutdown caused it [s].
 SHUTDOWN_GRACE_S = 0.5
@@ -137,12 +184,15 @@ class SimClockWatchdog:
     timers stop and nothing it would log about stale data ever fires. This watchdog
     runs on the steady (wall) clock, checks every ``stall_s / 2`` whether the node's
     ROS time advanced, warns once per stall (then every ``stall_s * 5``) and logs when
-    time resumes. It does nothing for nodes on the system clock.
+    time resumes. Before the first /clock it waits ``start_grace_s``: the nodes of a stack
+    start together, and one that is up before agv_sim (or play) publishes its first /clock
+    is waiting for it, not stalled. It does nothing for nodes on the system clock.
     """
 
-    def __init__(self, node: Node, stall_s: float = 2.0) -> None:
+    def __init__(self, node: Node, stall_s: float = 2.0, start_grace_s: float = 10.0) -> None:
         self._node = node
         self._stall_s = stall_s
+        self._start_grace_s = start_grace_s
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_ros_ns: int | None = None
         self._last_change_s = time.monotonic()
@@ -169,7 +219,7 @@ class SimClockWatchdog:
             self._last_ros_ns, self._last_change_s, self._stalled = ros_ns, now_s, False
             return
         idle = now_s - self._last_change_s
-        if idle < self._stall_s:
+        if idle < (self._stall_s if ros_ns else max(self._stall_s, self._start_grace_s)):
             return
         if not self._stalled or now_s - self._last_warn_s >= 5.0 * self._stall_s:
             if not self._stalled:
