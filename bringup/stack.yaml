@@ -25,7 +25,7 @@
       frame_prefix: ''               # 'agv1/' -> agv1/odom, agv1/base_link, agv1/laser (supervisor --namespace)
       map_frame: map                 # shared by the robots of one hall; never prefixed
 
-record:
+/**/record:
   ros__parameters:
     use_sim_time: true
     output: out/demo/demo.mcap       # demo.py sets <output>/demo.mcap
@@ -34,7 +34,7 @@ record:
     compression: zstd
     flush_period_s: 5.0
 
-agv_sim:
+/**/agv_sim:
   ros__parameters:
     use_sim_time: false              # it publishes /clock itself
     publish_clock: true
@@ -54,14 +54,14 @@ agv_sim:
       rate_hz: 25.0
       range_sigma_m: 0.01
 
-landmark_detector:
+/**/landmark_detector:
   ros__parameters:
     use_sim_time: true
     method: cluster                  # cluster | spike (the paper's rule)
     rod_diameter_m: 0.05             # paper Sec. 3
     max_range_m: 8.0
 
-ekf_slam:
+/**/ekf_slam:
   ros__parameters:
     use_sim_time: true
     initial_x_m: 0.0                 # = trajectory start
@@ -69,7 +69,7 @@ ekf_slam:
     initial_yaw_rad: 0.0
     marker_n_sigma: 2.0              # /slam/markers ellipses: 2 sigma (the figure draws these)
 
-backstepping_tracker:
+/**/backstepping_tracker:
   ros__parameters:
     use_sim_time: true
     pose_topic: slam/odom            # demo.py --pose-source ground_truth -> ground_truth (relative: in the namespace)

@@ -9,7 +9,7 @@
 # robot.* says, and its wheels slip (0.5 % per metre rolled, a random walk). ekf_slam
 # calibrates the three scale factors online (calibrate_odometry) and publishes them in
 # /slam/status; report.py compares them with agv_sim's true_geometry.
-agv_sim:
+/**/agv_sim:
   ros__parameters:
     true_geometry:
       left_wheel_radius_scale: 1.004
@@ -23,11 +23,11 @@ agv_sim:
       dropout_probability: 0.01      # no return (+inf)
       nan_probability: 0.01          # invalid beam (NaN)
 
-landmark_detector:
+/**/landmark_detector:
   ros__parameters:
     range_sigma_m: 0.02              # the laser's: weighs the circle fit of the diameter
 
-ekf_slam:
+/**/ekf_slam:
   ros__parameters:
     calibrate_odometry: true
     calibration_initial_sigma: 0.02  # 2 %: the drawing's values are off by up to 1.2 %

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agv_msgs_py.config import WILDCARD_SECTIONS, flatten_parameters
+from agv_msgs_py.config import ANY_NAMESPACE, WILDCARD_SECTIONS, flatten_parameters
 from agv_msgs_py.conventions import node_topic, resolve_topic
 from agv_msgs_py.ros_run import param_literal
 
@@ -141,7 +141,8 @@ def load_stack(path: str | Path) -> dict[str, dict[str, Any]]:
 
 
 def load_stack_sections(path: str | Path) -> dict[str, dict[str, Any]]:
-    """``{section: parameters}`` of a stack YAML as written (``/**`` under :data:`WILDCARD`)."""
+    """``{section: parameters}`` of a stack YAML as written (``/**`` under :data:`WILDCARD`,
+    ``/**/ekf_slam`` and ``ekf_slam`` both under ``ekf_slam``)."""
     import yaml
 
     with open(path, encoding="utf-8") as fh:
@@ -152,7 +153,9 @@ def load_stack_sections(path: str | Path) -> dict[str, dict[str, Any]]:
     for k, v in doc.items():
         if not isinstance(v, dict):
             continue
-        name = WILDCARD if k in WILDCARD_SECTIONS else str(k).lstrip("/")
+        key = str(k)
+        name = (WILDCARD if key in WILDCARD_SECTIONS
+                else key.removeprefix(ANY_NAMESPACE).lstrip("/"))
         out.setdefault(name, {}).update(flatten_parameters(v.get("ros__parameters") or {}))
     return out
 

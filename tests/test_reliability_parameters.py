@@ -18,6 +18,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 pytestmark = pytest.mark.integration
 
 START_TIMEOUT_S = 30.0
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 REFUSED = [
     # (package, executable, params, parameter named, words of the reason)
@@ -83,7 +84,7 @@ def _stack_with(tmp_path: Path, edit: Any) -> Path:
 def test_a_typo_in_the_params_file_refuses_the_start_naming_it(launch: Any,
                                                                tmp_path: Path) -> None:
     def typo(doc: dict[str, Any]) -> None:
-        doc["backstepping_tracker"]["ros__parameters"]["cruise_sped_m_s"] = 0.4
+        doc["/**/backstepping_tracker"]["ros__parameters"]["cruise_sped_m_s"] = 0.4
 
     proc = launch("agv_control", "backstepping_tracker", name="backstepping_tracker",
                   params_file=_stack_with(tmp_path, typo))
@@ -169,3 +170,25 @@ def test_runtime_updates_are_validated_and_the_node_keeps_running(launch: Any, p
         assert res.successful, res.reason
         assert get_param(probe, node, good[0]).double_value == good[1]
     assert proc.alive
+
+
+def test_a_node_started_by_hand_in_a_namespace_gets_its_section_of_the_stack_file(
+        launch: Any, probe: Any, tmp_path: Path) -> None:
+    """``-r __ns:=/agv1 --params-file bringup/stack.yaml``: the ``/**/agv_sim`` section applies
+    (real_time_factor 1.5, not the node's 1.0); a file keyed for the root namespace only
+    (plain ``agv_sim:``) makes the node say that its section does not apply."""
+    stack = REPO_ROOT / "bringup" / "stack.yaml"
+    sim = launch("agv_hw_sim", "agv_sim", params_file=stack, remaps={"__ns": "/agv1"})
+    assert get_param(probe, "agv1/agv_sim", "real_time_factor").double_value == 1.5
+    assert "[params_file]" not in sim.log_text()
+    assert sim.stop() == 0  # (the second node's log takes the same file name)
+
+    doc = yaml.safe_load(stack.read_text(encoding="utf-8"))
+    doc["agv_sim"] = doc.pop("/**/agv_sim")
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    other = launch("agv_hw_sim", "agv_sim", params_file=plain, remaps={"__ns": "/agv2"})
+    assert get_param(probe, "agv2/agv_sim", "real_time_factor").double_value == 1.0
+    probe.wait_for(lambda: "[params_file]" in other.log_text(), 10.0, "the [params_file] warning")
+    assert "'agv_sim'" in other.log_text() and "'/**/agv_sim'" in other.log_text()
+    assert other.alive

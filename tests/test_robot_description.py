@@ -87,7 +87,7 @@ def test_a_wildcard_section_reaches_every_node_config(tmp_path: Path) -> None:
         assert config_from_mapping(cls, load_ros_parameters(str(path), node)).robot == OTHER
         assert config_from_mapping(cls, stack[node]).robot == OTHER
     # rcl's precedence: a node's own section wins over /** (the stack sets none)
-    doc["ekf_slam"]["ros__parameters"]["robot"] = {"wheel_radius_m": 0.2}
+    doc["/**/ekf_slam"]["ros__parameters"]["robot"] = {"wheel_radius_m": 0.2}
     path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     ekf = config_from_mapping(node_configs()["ekf_slam"], load_ros_parameters(str(path), "ekf_slam"))
     assert ekf.robot == dataclasses.replace(OTHER, wheel_radius_m=0.2)

@@ -120,7 +120,7 @@ def stack_file(tmp_path: Path, tracker: dict[str, Any]) -> Path:
     if not tracker:
         return sv.DEFAULT_PARAMS_FILE
     doc = yaml.safe_load(sv.DEFAULT_PARAMS_FILE.read_text(encoding="utf-8"))
-    doc["backstepping_tracker"]["ros__parameters"].update(tracker)
+    doc["/**/backstepping_tracker"]["ros__parameters"].update(tracker)
     path = tmp_path / "stack.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return path

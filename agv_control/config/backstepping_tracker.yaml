@@ -23,7 +23,7 @@
 # rate_hz and a stale pose brakes within pose_timeout_s + one period.
 # Reversing references (V_r < 0) are handled by the law (Lyapunov argument is sign-free); the
 # trajectory library generates forward motion only.
-backstepping_tracker:
+/**/backstepping_tracker:
   ros__parameters:
     pose_topic: slam/odom           # nav_msgs/Odometry (relative: in the node's namespace); ground_truth for a perfect-pose run
     estimator_status_topic: slam/status  # DiagnosticStatus of the pose source ('' = none)

@@ -5,7 +5,7 @@
 # encoder.*, laser.*.
 # robot.* is the robot description every node shares (agv_msgs_py.robot_description); a stack
 # sets it once in its params file's /** section (bringup/stack.yaml).
-agv_sim:
+/**/agv_sim:
   ros__parameters:
     # timing: the sim publishes /clock and is the time source (it never uses sim time)
     physics_rate_hz: 200.0        # physics step in sim time [Hz]

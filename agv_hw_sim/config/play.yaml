@@ -1,5 +1,5 @@
 # Defaults of the `play` node (agv_hw_sim/play_node.py); `input` must be given.
-play:
+/**/play:
   ros__parameters:
     input: ""                  # the MCAP file to play (required)
     rate: 1.0

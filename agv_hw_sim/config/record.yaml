@@ -1,6 +1,6 @@
 # Defaults of the `record` node (agv_hw_sim/record_node.py); every key is documented by
 # `ros2 run agv_hw_sim record --help`.
-record:
+/**/record:
   ros__parameters:
     output: ""                 # '' = ./recording_<date>_<time>.mcap; a directory gets that name
     topics: []                 # empty = every discovered topic

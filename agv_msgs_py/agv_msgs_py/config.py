@@ -241,17 +241,20 @@ def flatten_parameters(params: Mapping[str, Any], prefix: str = "") -> dict[str,
 
 #: Sections of a ROS params YAML that apply to every node (rcl's wildcard).
 WILDCARD_SECTIONS = ("/**", "**")
+#: Prefix of a section key naming one node in any namespace (``/**/ekf_slam``).
+ANY_NAMESPACE = "/**/"
 
 
 def ros_parameters_section(yaml_doc: Mapping[str, Any], node_name: str) -> dict[str, Any]:
     """The parameters ``node_name`` receives from a ROS params YAML document, dotted names.
 
-    Accepts ``node_name:``, ``/node_name:`` and the ``/**:`` wildcard (merged, the
-    node's own section winning), as rcl does for the common cases; nested maps are
-    flattened to dotted names as rcl does.
+    Accepts ``/**/node_name:`` (the shipped files' key: the node in any namespace),
+    ``node_name:``, ``/node_name:`` and the ``/**:`` wildcard (merged, the node's own
+    section winning), as rcl does for the common cases; nested maps are flattened to
+    dotted names as rcl does.
     """
     out: dict[str, Any] = {}
-    for key in (*WILDCARD_SECTIONS, node_name, "/" + node_name):
+    for key in (*WILDCARD_SECTIONS, ANY_NAMESPACE + node_name, node_name, "/" + node_name):
         sec = yaml_doc.get(key)
         if isinstance(sec, Mapping):
             out.update(flatten_parameters(sec.get("ros__parameters", {}) or {}))

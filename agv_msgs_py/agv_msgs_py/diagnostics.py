@@ -17,6 +17,12 @@ from dataclasses import dataclass, field
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import DiagnosticLevel
 
+#: A latency beyond this, of either sign, is no delay but two time bases [s]: header stamps
+#: on the wall clock read on sim time, or the reverse (they differ by the epoch, ~1.8e9 s;
+#: a node started by hand without ``use_sim_time`` beside a simulator does it). Any real
+#: input's latency is below the stale timeout (600 s at most), far under this.
+CLOCK_MISMATCH_S = 3600.0
+
 #: Field name of the diagnostics sub-configuration in a node's config (``diagnostics.*``).
 DIAGNOSTICS_FIELD = "diagnostics"
 
@@ -113,8 +119,16 @@ class InputMonitor:
     def stale(self, now_s: float) -> bool:
         return self.age_s(now_s) > self.config.stale_timeout_s
 
+    def clock_mismatch(self, now_s: float) -> bool:
+        """True when a latency in the window is beyond :data:`CLOCK_MISMATCH_S`."""
+        self._trim(now_s)
+        return any(abs(lt) > CLOCK_MISMATCH_S for _, lt in self._arrivals if math.isfinite(lt))
+
     def level(self, now_s: float) -> DiagnosticLevel:
-        """ERROR (WARN if optional) when stale; WARN below half the expected rate; else OK."""
+        """ERROR on a clock mismatch; ERROR (WARN if optional) when stale; WARN below half
+        the expected rate; else OK."""
+        if self.clock_mismatch(now_s):
+            return DiagnosticLevel.ERROR
         if self.stale(now_s):
             return DiagnosticLevel.ERROR if self.required else DiagnosticLevel.WARN
         if (self.expected_rate_hz is not None and self._window_full(now_s)
@@ -146,7 +160,10 @@ class InputMonitor:
         rate = self.rate_hz(now_s)
         mean_lat, max_lat = self.latency_s(now_s)
         age = self.age_s(now_s)
-        if self.stale(now_s):
+        if self.clock_mismatch(now_s):
+            msg = (f"clock mismatch: latency {mean_lat:.3g} s, the stamps and this node's clock "
+                   "are on different time bases (use_sim_time?)")
+        elif self.stale(now_s):
             msg = (f"no message for {age:.1f} s" if self.last_wall_s is not None
                    else f"no message received in {age:.1f} s")
         elif level is DiagnosticLevel.WARN:

@@ -36,6 +36,7 @@ from agv_msgs_py.config import (
 )
 from agv_msgs_py.param_overrides import (
     UnknownParametersError,
+    missing_section,
     process_arguments,
     read_yaml_file,
     ros_argument_sources,
@@ -144,12 +145,14 @@ def refuse_unknown_parameters(node: Node, argv: list[str] | None = None) -> None
     """
     overridden = list(getattr(node, "_parameter_overrides", {}))
     declared = list(node.list_parameters([], 0).names)
+    sources = ros_argument_sources(argv if argv is not None else process_arguments())
     unknown = unknown_overrides(node.get_fully_qualified_name(), declared, overridden,
-                                ros_argument_sources(argv if argv is not None
-                                                     else process_arguments()),
-                                read_yaml_file)
+                                sources, read_yaml_file)
     if unknown:
         raise UnknownParametersError(node.get_name(), unknown)
+    reason = missing_section(node.get_fully_qualified_name(), sources, read_yaml_file)
+    if reason is not None:
+        node.get_logger().warning(f"[params_file] {reason}")
 
 
 class ConfigBinding(Generic[T]):

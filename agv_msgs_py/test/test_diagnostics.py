@@ -46,6 +46,23 @@ def test_a_required_input_is_error_once_older_than_the_timeout_an_optional_one_w
     assert opt.level(1.5) == DiagnosticLevel.WARN
 
 
+def test_stamps_on_another_time_base_are_a_clock_mismatch_error() -> None:
+    """Wall-clock stamps read on sim time (or the reverse) give latencies of ~1.8e9 s: an
+    ERROR naming the mismatch, not an OK input with an impossible latency."""
+    for latency_s in (1.8e9, -1.8e9):
+        m = InputMonitor("/scan", CFG, created_s=0.0)
+        for k in range(25):
+            m.on_message(0.04 * (k + 1), latency_s=latency_s)
+        assert m.level(1.0) == DiagnosticLevel.ERROR
+        assert "clock mismatch" in m.status("ekf_slam", 1.0).message
+    ok = InputMonitor("/scan", CFG, created_s=0.0)
+    ok.on_message(0.5, latency_s=0.9)  # late, not on another clock
+    assert ok.level(1.0) == DiagnosticLevel.OK
+    # once the mismatched messages left the window, the input is judged on the rest
+    m.on_message(6.0, latency_s=0.01)
+    assert m.level(6.5) == DiagnosticLevel.OK
+
+
 def test_below_half_the_expected_rate_warns_once_the_window_is_full() -> None:
     m = InputMonitor("/scan", CFG, created_s=0.0, expected_rate_hz=25.0)
     for k in range(60):  # 10 Hz

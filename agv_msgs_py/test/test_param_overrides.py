@@ -6,6 +6,7 @@ from typing import Any
 
 from agv_msgs_py.param_overrides import (
     UnknownParametersError,
+    missing_section,
     node_pattern_matches,
     params_file_sections,
     ros_argument_sources,
@@ -91,3 +92,40 @@ def test_the_error_names_every_unknown_parameter_on_one_line() -> None:
     assert isinstance(err, ValueError) and err.parameter == "initail_y_m"
     text = str(err)
     assert "\n" not in text and "'initail_y_m', 'whel_radius_m'" in text and "ekf_slam" in text
+
+
+def test_a_params_file_without_a_section_for_the_node_is_named() -> None:
+    src = ros_argument_sources(["exe", "--ros-args", "--params-file", "s.yaml"])
+    files = _files(**{"s.yaml": STACK})
+    assert missing_section("/ekf_slam", src, files) is None
+    # a plain key is the root namespace's node: named, with the key that applies anywhere
+    reason = missing_section("/agv1/ekf_slam", src, files)
+    assert reason is not None and "'ekf_slam' (s.yaml)" in reason and "'/**/ekf_slam'" in reason
+    # only the wildcard applies to a node the file does not name
+    reason = missing_section("/agv1/backstepping_tracker", src, files)
+    assert reason is not None and "running on defaults" in reason
+    any_ns = {"/**/ekf_slam": {"ros__parameters": {"initial_x_m": 1.0}}}
+    assert missing_section("/agv1/ekf_slam", src, _files(**{"s.yaml": any_ns})) is None
+    assert missing_section("/agv1/ekf_slam", ros_argument_sources(["exe"]), files) is None
+
+
+def test_every_shipped_params_file_keys_its_nodes_for_any_namespace() -> None:
+    """A node started by hand in a namespace with a shipped file gets its section."""
+    from pathlib import Path
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[2]
+    files = [*root.glob("*/config/*.yaml"), *root.glob("bringup/*.yaml")]
+    checked = 0
+    for path in files:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        sections = [p for p, _ in params_file_sections(doc)]
+        if not sections:
+            continue  # not a ROS params file (a world, a map)
+        checked += 1
+        for pattern in sections:
+            assert pattern == "/**" or pattern.startswith("/**/"), (path.name, pattern)
+            if pattern != "/**":
+                assert node_pattern_matches(pattern, "/agv1" + pattern[3:]), (path, pattern)
+    assert checked >= 9

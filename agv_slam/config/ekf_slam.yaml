@@ -1,6 +1,6 @@
 # Shipped defaults of the ekf_slam node (agv_slam.slam_config.SlamConfig); slam_offline reads
 # the same section. `ekf_slam --help` lists every parameter with its range.
-ekf_slam:
+/**/ekf_slam:
   ros__parameters:
     robot:                  # the robot description every node shares (a stack: /** section)
       wheel_radius_m: 0.1           # r, paper Eq. (1)

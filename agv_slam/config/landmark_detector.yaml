@@ -1,6 +1,6 @@
 # Shipped defaults of the landmark_detector node (agv_slam.detector.DetectorConfig);
 # slam_offline reads the same section. `landmark_detector --help` lists every parameter.
-landmark_detector:
+/**/landmark_detector:
   ros__parameters:
     method: cluster              # cluster (default) | spike (the paper's rule)
     rod_diameter_m: 0.05         # paper Sec. 3: 5 cm metal rods

@@ -3,7 +3,7 @@
 # defaults (agv_slam/config/ekf_slam.yaml). Every value comes from odometry/measurement
 # statistics of Dataset 1 against the Vicon truth, pooled over the five robots (printed by
 # `python bench/mrclam_stats.py`; docs/mrclam.md), none from barcodes and none from one robot.
-ekf_slam:
+/**/ekf_slam:
   ros__parameters:
     # Virtual diff-drive that mrclam_to_mcap turns (v, omega) into: any r, 2s reproduce the
     # motion exactly; 2s = 1 m makes the per-wheel random walk below give the heading and
