@@ -27,6 +27,7 @@ setup(
             'agv_sim = agv_hw_sim.sim_node:main',
             'record = agv_hw_sim.record_node:main',
             'play = agv_hw_sim.play_node:main',
+            'robot_state = agv_hw_sim.robot_state_node:main',
         ],
     },
 )

@@ -84,7 +84,7 @@ MOVING_SPEED_M_S = 0.02
 SUSTAINED_RATE = 2.5
 #: The demo's real-time factor: the stack's sim-time timeouts are tuned for it.
 DEMO_RATE = 1.5
-NODES = ("record", "agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker")
+NODES = ("record", "agv_sim", "robot_state", "landmark_detector", "ekf_slam", "backstepping_tracker")
 _STAMP_RE = re.compile(r"^\[(?:WARN|ERROR|INFO|DEBUG)\] \[(\d+\.\d+)\]")
 _WARN_RE = re.compile(r"\[WARN\].*?\]: \[(\w+)\](.*?)(?:\(x(\d+) so far\))?\s*$")
 

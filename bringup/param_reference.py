@@ -16,6 +16,7 @@ from agv_hw_sim.record_core import RecordConfig
 from agv_hw_sim.sim_core import SimConfig
 from agv_msgs_py.config import parameter_fields
 from agv_msgs_py.robot_description import ROBOT_FIELD, RobotDescription
+from agv_msgs_py.urdf import RobotStateConfig
 from agv_slam.detector import DetectorConfig
 from agv_slam.slam_config import SlamConfig
 
@@ -27,6 +28,7 @@ NODES: list[tuple[str, str, list[tuple[str, type]]]] = [
     ("agv_hw_sim", "agv_sim", [("", SimConfig)]),
     ("agv_hw_sim", "record", [("", RecordConfig)]),
     ("agv_hw_sim", "play", [("", PlayConfig)]),
+    ("agv_hw_sim", "robot_state", [("", RobotStateConfig)]),
     ("agv_slam", "landmark_detector", [("", DetectorConfig)]),
     ("agv_slam", "ekf_slam", [("", SlamConfig)]),
     ("agv_control", "backstepping_tracker", [("", TrackerConfig)]),

@@ -54,6 +54,10 @@
       rate_hz: 25.0
       range_sigma_m: 0.01
 
+/**/robot_state:                     # the URDF of robot.* on /robot_description, wheels on /tf
+  ros__parameters:
+    use_sim_time: true
+
 /**/landmark_detector:
   ros__parameters:
     use_sim_time: true

@@ -109,6 +109,7 @@ def default_stack() -> list[NodeSpec]:
         NodeSpec("record", "agv_hw_sim", "record"),
         NodeSpec("agv_sim", "agv_hw_sim", "agv_sim",
                  publishes=("/clock", "/scan", "/joint_states", "/ground_truth")),
+        NodeSpec("robot_state", "agv_hw_sim", "robot_state", publishes=("/robot_description",)),
         NodeSpec("landmark_detector", "agv_slam", "landmark_detector", publishes=("/landmarks",)),
         NodeSpec("ekf_slam", "agv_slam", "ekf_slam", publishes=("/slam/odom",)),
         NodeSpec("backstepping_tracker", "agv_control", "backstepping_tracker",

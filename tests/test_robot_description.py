@@ -22,7 +22,7 @@ from agv_msgs_py.robot_description import ROBOT_FIELD, RobotDescription
 from bringup import param_reference
 from bringup import supervisor as sv
 
-ROBOT_NODES = ("agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker")
+ROBOT_NODES = ("agv_sim", "landmark_detector", "ekf_slam", "backstepping_tracker", "robot_state")
 #: Words of a parameter that describes the robot's body (old and new spellings).
 GEOMETRY = re.compile(r"wheel_radius|wheel_separation|joint_name|wheel_joint|mount|laser_frame")
 #: A description unlike the defaults in every field.
@@ -93,6 +93,27 @@ def test_a_wildcard_section_reaches_every_node_config(tmp_path: Path) -> None:
     assert ekf.robot == dataclasses.replace(OTHER, wheel_radius_m=0.2)
 
 
+OTHER_PREFIXED = dataclasses.replace(OTHER, frame_prefix="agv1/")
+
+
+def test_the_urdf_laser_joint_is_the_transform_ekf_slam_publishes() -> None:
+    """With a real robot_state_publisher (ekf_slam publish_laser_tf: false) the laser edge
+    comes from the URDF: the same transform."""
+    import math
+
+    from agv_msgs_py.urdf import fixed_transforms, laser_link
+    from agv_slam.slam_config import SlamConfig
+    from agv_slam.slam_pipeline import laser_mount_transform
+
+    cfg = SlamConfig(robot=OTHER_PREFIXED)
+    planar = laser_mount_transform(cfg)
+    (laser,) = [t for t in fixed_transforms(OTHER_PREFIXED) if t.child == laser_link(OTHER_PREFIXED)]
+    assert (laser.parent, laser.child) == (planar.parent, planar.child)
+    x, y, yaw = planar.pose
+    assert laser.translation == pytest.approx((x, y, 0.0))
+    assert 2.0 * math.atan2(laser.rotation[2], laser.rotation[3]) == pytest.approx(yaw)
+
+
 @pytest.mark.integration
 def test_nodes_started_with_a_wildcard_file_use_its_robot(launch: Any, probe: Any,
                                                           tmp_path: Path) -> None:
@@ -109,6 +130,7 @@ def test_nodes_started_with_a_wildcard_file_use_its_robot(launch: Any, probe: An
     sim = launch("agv_hw_sim", "agv_sim", params_file=path)
     ekf = launch("agv_slam", "ekf_slam", params_file=path)
     tracker = launch("agv_control", "backstepping_tracker", params_file=path)
+    state = launch("agv_hw_sim", "robot_state", params_file=path)
     js = probe.wait_for_count(cv.TOPIC_JOINT_STATES, 1, 30.0)[0]
     assert list(js.name) == ["lw", "rw"]
     scan = probe.wait_for_count(cv.TOPIC_SCAN, 1, 30.0)[0]
@@ -121,4 +143,45 @@ def test_nodes_started_with_a_wildcard_file_use_its_robot(launch: Any, probe: An
         "peak_wheel_speed_rad_s"]
     probe.wait_for(lambda: "tracking '" in tracker.log_text(), 30.0, "tracker start-up line")
     assert f"peak_wheel_speed_rad_s={peak}" in tracker.log_text()
-    assert sim.alive and ekf.alive and tracker.alive
+    # robot_state: the URDF latched for a late subscriber, the wheels on /tf at the joint
+    # states' stamps and angles, the castors on /tf_static
+    import math
+    import xml.etree.ElementTree as ET
+
+    from std_msgs.msg import String
+    from tf2_msgs.msg import TFMessage
+
+
+    probe.wait_for(lambda: "robot description:" in state.log_text(), 30.0, "robot_state up")
+    probe.watch(cv.TOPIC_TF, TFMessage)
+    probe.watch(cv.TOPIC_TF_STATIC, TFMessage)  # (a deep queue: two latched publishers)
+    probe.watch(cv.TOPIC_ROBOT_DESCRIPTION, String)
+    urdf = ET.fromstring(probe.wait_for_count(cv.TOPIC_ROBOT_DESCRIPTION, 1, 10.0)[0].data)
+    cyl = urdf.find("link[@name='lw_link']/visual/geometry/cylinder")
+    assert cyl is not None and float(cyl.get("radius", "nan")) == OTHER.wheel_radius_m
+    lw_joint = urdf.find("joint[@name='lw']/origin")
+    assert lw_joint is not None and lw_joint.get("xyz") == f"0 {OTHER.half_separation_m:.10g} 0"
+
+    def wheel_tfs() -> list[Any]:
+        return [t for m in probe.messages(cv.TOPIC_TF) for t in m.transforms
+                if t.child_frame_id == "lw_link"]
+
+    probe.wait_for(lambda: len(wheel_tfs()) >= 5, 10.0, "wheel transforms on /tf")
+    angles = {(m.header.stamp.sec, m.header.stamp.nanosec): m.position[0]
+              for m in probe.messages(cv.TOPIC_JOINT_STATES)}
+    matched = 0
+    for t in wheel_tfs():
+        key = (t.header.stamp.sec, t.header.stamp.nanosec)
+        if key in angles:
+            q = t.transform.rotation
+            assert 2.0 * math.atan2(q.y, q.w) == pytest.approx(
+                math.remainder(angles[key], 2 * math.pi), abs=1e-9)
+            matched += 1
+    assert matched >= 3
+    def static_children() -> set[str]:  # ekf_slam's laser edge and robot_state's castors
+        return {t.child_frame_id for m in probe.messages(cv.TOPIC_TF_STATIC)
+                for t in m.transforms}
+
+    probe.wait_for(lambda: {"front_castor_link", "rear_castor_link", "lms"} <= static_children(),
+                   10.0, "the castors and the laser on /tf_static")
+    assert sim.alive and ekf.alive and tracker.alive and state.alive

@@ -154,7 +154,10 @@ def test_encoders_reproduce_ground_truth_and_scans_match_raycast(launch: Any, pr
 
 
 def test_cmd_vel_timeout_brakes(launch: Any, probe: Any) -> None:
-    start_sim(launch, probe)  # default cmd_timeout_s = 0.5
+    # default cmd_timeout_s = 0.5, at real time: at RTF's 4x a 0.1 s wall stall of the probe
+    # or of the simulator (a loaded machine) is 0.4 s of sim time without a command, close to
+    # the timeout measured here (a fresh-clone CI run saw braking 0.16 s after the last one)
+    start_sim(launch, probe, real_time_factor=1.0)
     pub = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
     settle(probe, pub, lambda: make_twist(0.5, 0.0), 0.5, 0.0)
     t_last = drive(probe, pub, 0.5, lambda: make_twist(0.5, 0.0))

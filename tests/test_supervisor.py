@@ -90,7 +90,7 @@ def test_command_is_ros2_run_with_stack_arguments(tmp_path: Path) -> None:
 
 def test_default_stack_order_and_duplicates(tmp_path: Path) -> None:
     names = [s.name for s in default_stack()]
-    assert names == ["record", "agv_sim", "landmark_detector", "ekf_slam",
+    assert names == ["record", "agv_sim", "robot_state", "landmark_detector", "ekf_slam",
                      "backstepping_tracker"]
     with pytest.raises(ValueError, match="duplicate node names"):
         Supervisor([NodeSpec("a", "p", "e"), NodeSpec("a", "p", "f")], domain_id=161,

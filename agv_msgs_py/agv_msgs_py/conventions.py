@@ -42,6 +42,7 @@ TOPIC_TF = "/tf"
 TOPIC_TF_STATIC = "/tf_static"
 #: The AGV's body as a marker in base_link (visualization_msgs/Marker, latched).
 TOPIC_ROBOT_FOOTPRINT = "/robot/footprint"
+TOPIC_ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/String, the URDF (latched)
 #: A start pose for localization (geometry_msgs/PoseWithCovarianceStamped in map, as RViz sends).
 TOPIC_INITIAL_POSE = "/initialpose"
 

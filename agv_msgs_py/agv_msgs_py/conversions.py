@@ -35,6 +35,7 @@ from agv_msgs_py.diagnostics import TaskStatus
 from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.geometry import covariance_ellipse, quaternion_to_yaw, yaw_to_quaternion
 from agv_msgs_py.tf import StampedTransform
+from agv_msgs_py.urdf import Transform3D
 
 try:  # a ROS install's, or the one `make build` generates from third_party/tf2_msgs
     from tf2_msgs.msg import TFMessage
@@ -211,6 +212,23 @@ def make_transform_stamped(t: StampedTransform) -> TransformStamped:
     r = msg.transform.rotation
     r.x, r.y, r.z, r.w = yaw_to_quaternion(float(yaw))
     return msg
+
+
+def make_transform_stamped_3d(stamp: Time | int, t: Transform3D) -> TransformStamped:
+    """geometry_msgs/TransformStamped of a URDF joint's transform (:mod:`agv_msgs_py.urdf`)."""
+    msg = TransformStamped(header=make_header(stamp, t.parent), child_frame_id=t.child)
+    tr, r = msg.transform.translation, msg.transform.rotation
+    tr.x, tr.y, tr.z = (float(v) for v in t.translation)
+    r.x, r.y, r.z, r.w = (float(v) for v in t.rotation)
+    return msg
+
+
+def make_tf_message_3d(stamp: Time | int, transforms: Sequence[Transform3D]):  # type: ignore[no-untyped-def]
+    """tf2_msgs/TFMessage of URDF joint transforms, all at ``stamp``."""
+    if TFMessage is None:
+        raise ConversionError("tf2_msgs is not importable: source a ROS install or run "
+                              "`make build` (it generates third_party/tf2_msgs)")
+    return TFMessage(transforms=[make_transform_stamped_3d(stamp, t) for t in transforms])
 
 
 def transform_stamped_to_planar(msg: TransformStamped) -> StampedTransform:

@@ -178,31 +178,33 @@ def unknown_overrides(node_fqn: str, declared: Iterable[str], overridden: Iterab
 
 def missing_section(node_fqn: str, sources: OverrideSources,
                     read_params_file: Callable[[str], Mapping[str, Any]]) -> str | None:
-    """Why none of the params files names ``node_fqn`` in a section, or None.
+    """Why the params files given to ``node_fqn`` do not reach it, or None.
 
-    A node given params files none of whose sections names it (only wildcards, or other
-    nodes) runs on its defaults for everything but the wildcard's values: a plain
-    ``ekf_slam:`` key is ``/ekf_slam`` to rcl and applies only in the root namespace, so the
-    same file given to ``/agv1/ekf_slam`` is silently not applied. The reason names the
-    sections that would have applied elsewhere and the key that applies everywhere.
+    A plain ``ekf_slam:`` key is ``/ekf_slam`` to rcl and applies only in the root
+    namespace: the same file given to ``/agv1/ekf_slam`` is silently not applied, but for its
+    wildcard section. Named: a section for this node's name that names another namespace
+    (with the key that applies everywhere), or files none of whose sections applies at all.
+    A file of wildcard sections alone (``/**``: robot.* for every node) reaches every node.
     """
     if not sources.params_files:
         return None
     name = node_fqn.rstrip("/").rpartition("/")[2]
     near: list[str] = []
+    applies = named = False
     for path in sources.params_files:
         for pattern, _ in params_file_sections(read_params_file(path)):
-            if _names_any_node(pattern):
-                continue
             if node_pattern_matches(pattern, node_fqn):
-                return None
-            if pattern.rstrip("/").rpartition("/")[2] == name:
+                applies = True
+                named = named or not _names_any_node(pattern)
+            elif pattern.rstrip("/").rpartition("/")[2] == name:
                 near.append(f"'{pattern}' ({path})")
     files = ", ".join(sources.params_files)
-    if near:
+    if near and not named:
         return (f"no section of {files} applies to {node_fqn}: {', '.join(near)} names another "
                 f"namespace; key it '/**/{name}' to apply in any namespace")
-    return f"no section of {files} names {node_fqn} (key '/**/{name}'): running on defaults"
+    if not applies:
+        return f"no section of {files} applies to {node_fqn} (key '/**/{name}'): running on defaults"
+    return None
 
 
 def read_yaml_file(path: str) -> Mapping[str, Any]:

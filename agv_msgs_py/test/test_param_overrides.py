@@ -101,8 +101,11 @@ def test_a_params_file_without_a_section_for_the_node_is_named() -> None:
     # a plain key is the root namespace's node: named, with the key that applies anywhere
     reason = missing_section("/agv1/ekf_slam", src, files)
     assert reason is not None and "'ekf_slam' (s.yaml)" in reason and "'/**/ekf_slam'" in reason
-    # only the wildcard applies to a node the file does not name
-    reason = missing_section("/agv1/backstepping_tracker", src, files)
+    # the wildcard applies to a node the file does not name: no warning
+    assert missing_section("/agv1/backstepping_tracker", src, files) is None
+    # a file of other nodes' sections only
+    others = {"record": {"ros__parameters": {"output": "x.mcap"}}}
+    reason = missing_section("/ekf_slam", src, _files(**{"s.yaml": others}))
     assert reason is not None and "running on defaults" in reason
     any_ns = {"/**/ekf_slam": {"ros__parameters": {"initial_x_m": 1.0}}}
     assert missing_section("/agv1/ekf_slam", src, _files(**{"s.yaml": any_ns})) is None
