@@ -28,6 +28,7 @@ setup(
             'record = agv_hw_sim.record_node:main',
             'play = agv_hw_sim.play_node:main',
             'robot_state = agv_hw_sim.robot_state_node:main',
+            'live_view = agv_hw_sim.live_view_node:main',
         ],
     },
 )

@@ -85,6 +85,9 @@ def make_plan(args: argparse.Namespace, stack: dict[str, dict[str, Any]]) -> Pla
         overrides["backstepping_tracker"]["pose_topic"] = "ground_truth"
     specs = [replace(s, params={**s.params, **overrides.get(s.name, {})})
              for s in sv.default_stack()]
+    if not getattr(args, "no_live_view", False):
+        specs.append(sv.NodeSpec("live_view", "agv_hw_sim", "live_view",
+                                 params={"port": int(getattr(args, "live_view_port", 8765))}))
     return Plan(specs, float(traj.duration_s), start, end, bag,  # type: ignore[arg-type]
                 str(tracker_params.get("trajectory", "rounded_rectangle")))
 
@@ -162,6 +165,10 @@ def run_stack(plan: Plan, args: argparse.Namespace, params_file: Path) -> float:
         sup.wait_for_data(FLOW_TOPICS, timeout_s=args.start_timeout, what="data flow")
         print(f"[demo] stack up and data flowing after {time.monotonic() - t0:.1f} s wall",
               flush=True)
+        if any(s.name == "live_view" for s in plan.specs):
+            port = args.live_view_port or "<port in logs/live_view.log>"
+            print(f"[demo] live view: ws://127.0.0.1:{port} (Foxglove: Open connection -> "
+                  "Foxglove WebSocket; layout docs/foxglove_layout.json)", flush=True)
         budget = args.timeout or (2.0 * plan.duration_s / args.rate + 60.0)
         next_note = [time.monotonic() + 10.0]
 
@@ -200,6 +207,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     help="what the tracker follows: /slam/odom or /ground_truth")
     ap.add_argument("--rate", type=float, default=1.5, help="real_time_factor of the sim")
     ap.add_argument("--output", default="out/demo", help="output folder")
+    ap.add_argument("--live-view-port", type=int, default=8765,
+                    help="port of the Foxglove live view on 127.0.0.1 (0: any free port)")
+    ap.add_argument("--no-live-view", action="store_true", help="run without the live view")
     ap.add_argument("--seed", type=int, default=None,
                     help="agv_sim's noise seed (default: the params file's)")
     ap.add_argument("--domain-id", type=int, default=None,

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from agv_control.tracker_core import TrackerConfig
+from agv_hw_sim.live_view_core import LiveViewConfig
 from agv_hw_sim.play_core import PlayConfig
 from agv_hw_sim.record_core import RecordConfig
 from agv_hw_sim.sim_core import SimConfig
@@ -29,6 +30,7 @@ NODES: list[tuple[str, str, list[tuple[str, type]]]] = [
     ("agv_hw_sim", "record", [("", RecordConfig)]),
     ("agv_hw_sim", "play", [("", PlayConfig)]),
     ("agv_hw_sim", "robot_state", [("", RobotStateConfig)]),
+    ("agv_hw_sim", "live_view", [("", LiveViewConfig)]),
     ("agv_slam", "landmark_detector", [("", DetectorConfig)]),
     ("agv_slam", "ekf_slam", [("", SlamConfig)]),
     ("agv_control", "backstepping_tracker", [("", TrackerConfig)]),

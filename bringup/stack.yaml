@@ -58,6 +58,12 @@
   ros__parameters:
     use_sim_time: true
 
+/**/live_view:                       # make demo's Foxglove WebSocket server (demo.py --live-view-port)
+  ros__parameters:
+    use_sim_time: true               # log times on the sim clock, as the messages' stamps
+    host: 127.0.0.1                  # loopback: a control surface of a moving machine
+    allow_client_publish: false
+
 /**/landmark_detector:
   ros__parameters:
     use_sim_time: true

@@ -145,10 +145,10 @@ def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
     params_file = stack_file(tmp_path, CASES[case])
     args = demo.parse_args(["--params-file", str(params_file), "--rate", str(RATE),
                             "--output", str(tmp_path), "--domain-id", str(ros_domain),
-                            "--start-timeout", str(START_TIMEOUT_S)])
+                            "--start-timeout", str(START_TIMEOUT_S), "--live-view-port", "0"])
     stack = sv.load_stack(params_file)
     plan = demo.make_plan(args, stack)
-    assert [s.name for s in plan.specs] == [s.name for s in sv.default_stack()]
+    assert [s.name for s in plan.specs] == [s.name for s in sv.default_stack()] + ["live_view"]
     try:
         with ChildCpu() as cpu:
             wall_s = demo.run_stack(plan, args, params_file)

@@ -73,7 +73,8 @@ def test_localization_on_a_saved_map_relocalizes_and_tracks(case: str, demo_map:
     saved = tmp_path / "saved_on_shutdown.yaml"
     args = demo.parse_args(["--rate", str(RATE), "--output", str(tmp_path),
                             "--domain-id", str(ros_domain), "--start-timeout",
-                            str(START_TIMEOUT_S), "--timeout", str(RUN_TIMEOUT_S)])
+                            str(START_TIMEOUT_S), "--timeout", str(RUN_TIMEOUT_S),
+                            "--no-live-view"])
     stack = sv.load_stack(sv.DEFAULT_PARAMS_FILE)
     plan = demo.make_plan(args, stack)
     ekf = {"mode": "localization", "map_file": str(demo_map), "save_map_file": str(saved),

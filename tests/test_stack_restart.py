@@ -61,7 +61,7 @@ def inverse(pose: np.ndarray) -> np.ndarray:
 def test_ekf_slam_killed_the_tracker_brakes_and_a_restarted_one_is_picked_up(
         ros_domain: int, probe: Any, tmp_path: Path) -> None:
     args = demo.parse_args(["--rate", str(RATE), "--output", str(tmp_path),
-                            "--domain-id", str(ros_domain)])
+                            "--domain-id", str(ros_domain), "--no-live-view"])
     stack = sv.load_stack(sv.DEFAULT_PARAMS_FILE)
     plan = demo.make_plan(args, stack)
     # The restarted ekf_slam anchors a new map at the initial pose, the trajectory's start,
