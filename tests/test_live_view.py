@@ -127,6 +127,9 @@ def test_a_foxglove_client_sees_the_stack_and_may_publish_only_initialpose(
                    "the live view's start-up line")
     m = re.search(r"live view on ws://127\.0\.0\.1:(\d+)", view.log_text())
     assert m, view.log_text()
+    # the probe knows the live view's /initialpose publisher before a client publishes on it
+    probe.wait_for(lambda: probe.node.count_publishers(cv.TOPIC_INITIAL_POSE) > 0,
+                   START_TIMEOUT_S, "the live view's /initialpose publisher")
     got = asyncio.run(client_session(int(m.group(1)), 40.0))
     assert set(WANTED) <= set(got), (sorted(got), view.log_text()[-2000:])
     assert len(got["/scan"].ranges) == 361 and got["/scan"].header.frame_id == "laser"

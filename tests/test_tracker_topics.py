@@ -368,3 +368,43 @@ def test_pose_to_cmd_vel_latency(launch: Any, probe: Any) -> None:
     assert len(slow) >= 0.6 * rate * span
     assert np.median(gaps) < 1.0 / rate + 0.005
     assert n_tracking >= 0.8 * len(slow)
+
+
+def test_a_path_on_goal_path_is_followed_and_a_malformed_one_refused(launch: Any,
+                                                                     probe: Any) -> None:
+    """/goal_path while the AGV stands at the end of a short line: a malformed path (one
+    pose) is refused with its reason and changes nothing; an L path is followed from the
+    AGV's pose to its end (within 5 cm of the truth), /reference_path becomes it."""
+    from agv_msgs_py.conversions import make_path
+
+    traj = {"trajectory": "line", "length_m": 1.0}
+    tracker = start_stack(launch, probe, 2.0, traj, {"pose_topic": GT, "pose_timeout_s": 1.0},
+                          sim={"cmd_timeout_s": 2.0})
+    pub = probe.publisher(cv.TOPIC_GOAL_PATH, Path)
+    probe.wait_for(lambda: probe.node.count_subscribers(cv.TOPIC_GOAL_PATH) > 0,
+                   START_TIMEOUT_S, "the tracker's /goal_path subscription")
+    probe.wait_for_count(cv.TOPIC_REFERENCE_PATH, 1, START_TIMEOUT_S)
+    start = make_trajectory("line", length_m=1.0).start_pose()
+    end = start[:2] + np.array([math.cos(start[2]), math.sin(start[2])])
+
+    def standing_at(xy: np.ndarray) -> bool:
+        gt = probe.messages(GT)
+        last = odometry_to_planar(gt[-1]) if gt else None
+        return (last is not None and abs(last.linear_velocity) < 1e-3
+                and float(np.hypot(*(last.pose[:2] - xy))) < 0.05)
+
+    probe.wait_for(lambda: standing_at(end), 60.0, "the AGV at the line's end")
+    n_paths = len(probe.messages(cv.TOPIC_REFERENCE_PATH))
+    pub.publish(make_path(0, "map", [[end[0] + 1.0, end[1], 0.0]]))
+    probe.wait_for(lambda: "[path_rejected]" in tracker.log_text(), 10.0, "the refusal")
+    assert "at least 2 distinct poses" in tracker.log_text()
+    assert len(probe.messages(cv.TOPIC_REFERENCE_PATH)) == n_paths  # nothing changed
+    goal = np.array([[end[0] + 1.0, end[1]], [end[0] + 2.0, end[1]],
+                     [end[0] + 2.0, end[1] + 1.0]])  # an L: 0.22 m at its corner
+    pub.publish(make_path(0, "map", np.column_stack([goal, np.zeros(3)])))
+    probe.wait_for(lambda: "[path] following" in tracker.log_text(), 10.0, "the new path")
+    probe.wait_for(lambda: standing_at(goal[-1]), 60.0, "the AGV at the path's end")
+    new = path_to_array(probe.messages(cv.TOPIC_REFERENCE_PATH)[-1])
+    assert np.hypot(*(new[-1, :2] - goal[-1])) < 1e-6
+    assert np.hypot(*(new[0, :2] - end)) < 0.05  # joined from where the AGV stood
+    assert tracker.alive

@@ -20,6 +20,7 @@ from agv_control.limits import (
     max_wheel_speed,
     saturate_wheel_speeds,
 )
+from agv_control.paths import TrajectoryError
 from agv_control.safety import (
     ErrorAllowance,
     Fault,
@@ -37,6 +38,7 @@ from agv_control.trajectories import (
 )
 from agv_control.trajectories import TRAJECTORY_DEFAULTS as _TD
 from agv_control.trajectories import trajectory_parameter_names as _traj_names
+from agv_control.waypoints import spline_path, time_parametrize
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.conventions import (
     TOPIC_SLAM_ODOM,
@@ -242,6 +244,71 @@ def check_feasible(cfg: TrackerConfig) -> None:
                           f"{peak_acc:.3f} m/s^2 (ramp_accel_m_s2)")
 
 
+#: A path given at run time is joined from the AGV's pose: its position, and a point this far
+#: ahead along its heading (at most half way to the path's first pose), go before the path's
+#: poses, so the reference starts where the AGV stands and as it faces [m] (a third of the
+#: 1.0 m body).
+PATH_JOIN_LEAD_M = 0.3
+#: The tightest turn of a path given at run time, as a fraction of the half wheel separation
+#: s: the turning centre no closer to the axle centre than half way to a wheel. Tighter, the
+#: reference spins nearly in place, where Eq. 5's lateral term k2·V_r·e2 vanishes with V_r
+#: (a 1 m L corner through its spline: 0.22 m; a path back on itself: 0.085 m).
+PATH_MIN_RADIUS_OF_S = 0.5
+#: A path's first pose this close to the AGV is its start as given [m].
+PATH_JOIN_TOLERANCE_M = 0.05
+
+
+def trajectory_from_path(cfg: TrackerConfig, points_xy: npt.ArrayLike,
+                         pose: npt.ArrayLike | None = None) -> PathTrajectory:
+    """A path given at run time (a nav_msgs/Path's positions, map frame) as a trajectory.
+
+    The waypoints kind's construction: a C² spline through the points (joined from ``pose``,
+    see :data:`PATH_JOIN_LEAD_M`), timed rest to rest with ``cruise_speed_m_s``,
+    ``ramp_accel_m_s2`` and ``max_lateral_accel_m_s2``. Consecutive repeated points are
+    merged. Refused with :class:`TrajectoryError` naming the reason, never followed in part:
+    non-finite points, fewer than two distinct points, a turn tighter than
+    :data:`PATH_MIN_RADIUS_OF_S` × s (a cusp), or a reference whose feed-forward (V_r, ω_r)
+    needs more than ``max_wheel_speed_rad_s``.
+    """
+    pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.argmax(~np.all(np.isfinite(pts), axis=1)))
+        raise TrajectoryError("path", f"pose {bad} is not finite")
+    def distinct(p: FloatArray) -> FloatArray:
+        if len(p) < 2:
+            return p
+        return p[np.concatenate([[True], np.hypot(*np.diff(p, axis=0).T) > 1e-3])]
+
+    pts = distinct(pts)
+    if len(pts) < 2:  # the path as given: the join below is no path of its own
+        raise TrajectoryError("path", f"needs at least 2 distinct poses, got {len(pts)}")
+    if pose is not None:
+        x, y, th = (float(v) for v in np.asarray(pose, dtype=float)[:3])
+        if not all(math.isfinite(v) for v in (x, y, th)):
+            raise TrajectoryError("path", "the AGV's pose is not finite")
+        if len(pts) and math.hypot(pts[0, 0] - x, pts[0, 1] - y) > PATH_JOIN_TOLERANCE_M:
+            lead = min(PATH_JOIN_LEAD_M, 0.5 * math.hypot(pts[0, 0] - x, pts[0, 1] - y))
+            pts = distinct(np.vstack([[x, y], [x + lead * math.cos(th), y + lead * math.sin(th)],
+                                      pts]))
+    path = spline_path(pts, closed=False)
+    profile = time_parametrize(path, path.length_m, cfg.cruise_speed_m_s, cfg.ramp_accel_m_s2,
+                               cfg.max_lateral_accel_m_s2, cfg.path_step_m)
+    traj = PathTrajectory("path", path, profile)
+    s_grid = np.linspace(0.0, path.length_m, max(2, math.ceil(path.length_m / 0.01) + 1))
+    kappa = np.abs(path.evaluate(s_grid)[3])
+    i = int(np.argmax(kappa))
+    s_half = cfg.robot.half_separation_m
+    if kappa[i] * PATH_MIN_RADIUS_OF_S * s_half > 1.0:
+        raise TrajectoryError("path", f"turns with a radius of {1.0 / kappa[i]:.3f} m at "
+                                      f"{s_grid[i]:.2f} m along it, tighter than "
+                                      f"{PATH_MIN_RADIUS_OF_S * s_half:g} m (a cusp)")
+    need = required_wheel_speed(traj, cfg.robot.wheel_radius_m, s_half)
+    if need > cfg.max_wheel_speed_rad_s:
+        raise TrajectoryError("path", f"needs {need:.2f} rad/s of a wheel, above "
+                                      f"max_wheel_speed_rad_s {cfg.max_wheel_speed_rad_s}")
+    return traj
+
+
 class Status(StrEnum):
     WAITING = "waiting"
     START_DELAY = "start_delay"
@@ -344,6 +411,17 @@ class TrackerCore:
         self._tracking_since_s: float | None = None
 
     # --- inputs ---
+    def follow(self, trajectory: PathTrajectory) -> None:
+        """Track ``trajectory`` from its start, now (a path given at run time replaces the
+        configured one; the start checks apply again, as after :meth:`reset`)."""
+        self.trajectory = trajectory
+        self.reset()
+
+    @property
+    def pose(self) -> FloatArray | None:
+        """The last accepted pose (x, y, θ), None before the first."""
+        return None if self._pose is None else np.asarray(self._pose.pose, dtype=float)
+
     def update_config(self, config: TrackerConfig) -> None:
         """Run-time parameter change (gains, limits, timeouts; the trajectory is read-only)."""
         self.config = config

@@ -14,6 +14,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from agv_control.errors import AgvControlError
+from agv_control.paths import TrajectoryError
 from agv_control.tracker_core import (
     PoseSample,
     Status,
@@ -21,10 +22,12 @@ from agv_control.tracker_core import (
     TrackerCore,
     TrackerOutput,
     config_summary,
+    trajectory_from_path,
 )
 from agv_msgs_py.conventions import (
     SERVICE_RESET,
     TOPIC_CMD_VEL,
+    TOPIC_GOAL_PATH,
     TOPIC_REFERENCE_PATH,
     TOPIC_REFERENCE_POSE,
     TOPIC_TRACKER_STATUS,
@@ -41,6 +44,7 @@ from agv_msgs_py.conversions import (
     make_twist_stamped,
     make_vector3_stamped,
     odometry_to_planar,
+    path_to_array,
 )
 from agv_msgs_py.diagnostics import TaskStatus, status_name, summary_status
 from agv_msgs_py.node_diagnostics import NodeDiagnostics
@@ -93,6 +97,8 @@ class BacksteppingTrackerNode(Node):
         self._pose_since_tick = False  # a pose arrived since the watchdog's last tick
         self.create_timer(1.0 / cfg.rate_hz, self._on_watchdog)
         self.create_service(Trigger, SERVICE_RESET, self._on_reset)
+        self.create_subscription(Path, node_topic(TOPIC_GOAL_PATH), self._on_goal_path,
+                                 qos_for_topic(TOPIC_GOAL_PATH))
         summary = ", ".join(f"{k}={v}" for k, v in config_summary(cfg, self._core.trajectory).items())
         self.get_logger().info(f"tracking '{cfg.pose_topic}', commands on every pose, watchdog "
                                f"{cfg.rate_hz:g} Hz: {summary}")
@@ -117,6 +123,28 @@ class BacksteppingTrackerNode(Node):
         response.success = True
         response.message = f"trajectory restarted (was at {tau:.2f} s)"
         return response
+
+    def _on_goal_path(self, msg: Path) -> None:
+        """/goal_path: follow this path from the AGV's pose, now; a malformed or infeasible
+        one is refused with its reason and the current trajectory goes on."""
+        cfg = self._binding.config
+        frame = msg.header.frame_id
+        if frame not in ("", cfg.robot.map_frame):
+            self.get_logger().warning(f"[path_rejected] a path in frame '{frame}', not "
+                                      f"'{cfg.robot.map_frame}': refused")
+            return
+        try:
+            traj = trajectory_from_path(cfg, path_to_array(msg)[:, :2], self._core.pose)
+        except TrajectoryError as exc:
+            # every refusal logged: a path is one operator action, not a stream
+            self.get_logger().warning(f"[path_rejected] a path of {len(msg.poses)} poses "
+                                      f"refused: {exc}")
+            return
+        self._core.follow(traj)
+        self._last_status = None
+        self._publish_path()
+        self.get_logger().info(f"[path] following a path of {len(msg.poses)} poses: "
+                               f"{traj.length_m:.2f} m in {traj.duration_s:.1f} s")
 
     def _on_pose(self, msg: Odometry) -> None:
         if self._diag.received(self._diag_pose, msg.header.stamp) > \

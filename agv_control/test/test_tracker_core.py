@@ -522,3 +522,51 @@ def test_irregular_intervals_track_to_the_millimetre(kind: str) -> None:
     tracking = np.array([o.status is Status.TRACKING for o in outs])
     taus = np.array([o.trajectory_time_s for o in outs])
     assert np.allclose(np.diff(taus)[tracking[1:]][1:], dts[1:][tracking[1:]][1:], atol=1e-12)
+
+
+# --- a path given at run time (/goal_path) ---------------------------------------------------
+def test_a_malformed_or_infeasible_path_is_refused_with_its_reason() -> None:
+    from agv_control.paths import TrajectoryError
+    from agv_control.tracker_core import trajectory_from_path
+
+    cfg = ideal()
+    cases = [
+        ([[0.0, 0.0]], "at least 2 distinct poses"),
+        ([[0.0, 0.0], [0.0, 0.0]], "at least 2 distinct poses"),
+        ([[0.0, 0.0], [math.nan, 1.0], [2.0, 0.0]], "pose 1 is not finite"),
+        ([[0.0, 0.0], [2.0, 0.0], [0.0, 0.05]], "a cusp"),  # back on itself
+    ]
+    for pts, why in cases:
+        with pytest.raises(TrajectoryError, match=why):
+            trajectory_from_path(cfg, pts)
+    # the wheels' limit: a line at 0.5 m/s needs 5 rad/s, a 90° bend through (1.5, 0.5)
+    # 6.4 rad/s of the outer wheel (V_r (1 + κ s) / r at the lateral-acceleration bound)
+    slow = ideal(trajectory="line", length_m=5.0, max_wheel_speed_rad_s=5.3)
+    trajectory_from_path(slow, [[0.0, 0.0], [3.0, 0.0]])
+    with pytest.raises(TrajectoryError, match="6.4.* rad/s of a wheel, above max_wheel_speed"):
+        trajectory_from_path(slow, [[0.0, 0.0], [1.0, 0.0], [1.5, 0.5], [1.5, 1.0]])
+
+
+def test_a_path_given_while_tracking_is_joined_from_the_pose_and_tracked_to_its_end() -> None:
+    """Half way along a line, a new path (an L, starting 1 m to the side) replaces it: the
+    reference starts at the AGV as it faces (within 0.1 rad: the spline's natural end
+    condition bends the lead a little), the AGV reaches the path's end within 2 cm and
+    stops there; the wheel and acceleration limits hold throughout."""
+    from agv_control.tracker_core import trajectory_from_path
+
+    core = line_core(length_m=8.0)
+    outs, poses, _ = run_closed_loop(core, core.trajectory.start_pose(), 8.0)
+    pose = poses[-1]
+    assert pose[0] > 2.0
+    goal = np.array([[pose[0] + 1.5, pose[1] + 1.0], [pose[0] + 3.0, pose[1] + 1.0],
+                     [pose[0] + 3.0, pose[1] + 3.0]])
+    traj = trajectory_from_path(core.config, goal, pose)
+    np.testing.assert_allclose(traj.start_pose()[:2], pose[:2], atol=1e-9)
+    assert abs(traj.start_pose()[2] - pose[2]) < 0.1
+    core.follow(traj)
+    outs2, poses2, errs2 = run_closed_loop(core, pose, traj.duration_s + 2.0)
+    assert outs2[-1].status is Status.FINISHED
+    assert np.linalg.norm(poses2[-1][:2] - goal[-1]) < 0.02
+    assert np.max(errs2) < 0.02
+    peak = max(max_wheel_speed(o.v, o.w, 0.1, 0.25) for o in outs2)
+    assert peak <= core.config.max_wheel_speed_rad_s + 1e-9

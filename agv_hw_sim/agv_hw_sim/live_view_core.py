@@ -4,7 +4,7 @@ The ``live_view`` node serves the stack's topics over the Foxglove WebSocket pro
 (foxglove-sdk): CDR bytes as received, with the ``ros2msg`` schema text the recorder writes.
 It is a control surface of a moving machine, so the defaults are closed: it listens on the
 loopback address, client publishing is off, and when it is on a client message is passed to
-ROS only on :data:`CLIENT_TOPICS`, with the type advertised there, within a size bound and
+ROS only on :data:`CLIENT_TOPICS` (``/initialpose``, ``/goal_path``), with the type advertised there, within a size bound and
 decodable; everything else is dropped and counted by cause (:class:`ClientPublishGate`).
 """
 
@@ -13,11 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
-from agv_msgs_py.conventions import TOPIC_INITIAL_POSE
+from agv_msgs_py.conventions import TOPIC_GOAL_PATH, TOPIC_INITIAL_POSE
 
 #: Topics a client may publish on, with their one accepted type.
 CLIENT_TOPICS: dict[str, str] = {
     TOPIC_INITIAL_POSE: "geometry_msgs/msg/PoseWithCovarianceStamped",
+    TOPIC_GOAL_PATH: "nav_msgs/msg/Path",
 }
 #: Addresses that keep the server on this machine.
 LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
@@ -40,7 +41,7 @@ class LiveViewConfig:
     exclude_topics: tuple[str, ...] = param(("/rosout", "/parameter_events"),
                                             "Topics never served", read_only=True)
     allow_client_publish: bool = param(
-        False, "Let clients publish on /initialpose (and nothing else); off by default",
+        False, "Let clients publish on /initialpose and /goal_path (and nothing else); off by default",
         read_only=True)
     max_client_message_bytes: int = param(
         65536, "A client message longer than this is dropped [bytes]", min=64,

@@ -45,6 +45,7 @@ TOPIC_ROBOT_FOOTPRINT = "/robot/footprint"
 TOPIC_ROBOT_DESCRIPTION = "/robot_description"  # std_msgs/String, the URDF (latched)
 #: A start pose for localization (geometry_msgs/PoseWithCovarianceStamped in map, as RViz sends).
 TOPIC_INITIAL_POSE = "/initialpose"
+TOPIC_GOAL_PATH = "/goal_path"  # nav_msgs/Path: a path for the tracker to follow, given at run time
 
 #: Topics one graph shares between robots: one clock, one TF tree (frames told apart by
 #: robot.frame_prefix, as robot_state_publisher's frame_prefix), one diagnostics bus.
