@@ -205,13 +205,16 @@ def test_forwards_ctrl_c_to_every_node(ros_domain: int, tmp_path: Path, standin:
 def _node_configs() -> dict[str, type]:
     """The config dataclass each node of the stack declares (sub-configurations included)."""
     from agv_control.tracker_core import TrackerConfig
+    from agv_hw_sim.live_view_core import LiveViewConfig
     from agv_hw_sim.record_core import RecordConfig
     from agv_hw_sim.sim_core import SimConfig
+    from agv_msgs_py.urdf import RobotStateConfig
     from agv_slam.detector import DetectorConfig
     from agv_slam.slam_config import SlamConfig
 
-    return {"record": RecordConfig, "agv_sim": SimConfig, "landmark_detector": DetectorConfig,
-            "ekf_slam": SlamConfig, "backstepping_tracker": TrackerConfig}
+    return {"record": RecordConfig, "agv_sim": SimConfig, "robot_state": RobotStateConfig,
+            "landmark_detector": DetectorConfig, "ekf_slam": SlamConfig,
+            "backstepping_tracker": TrackerConfig, "live_view": LiveViewConfig}
 
 
 def test_stack_yaml_is_valid_for_every_node() -> None:
@@ -220,7 +223,8 @@ def test_stack_yaml_is_valid_for_every_node() -> None:
 
     sections = load_stack_sections(DEFAULT_PARAMS_FILE)
     wildcard = sections.pop(WILDCARD)
-    assert sorted(sections) == sorted(s.name for s in default_stack())
+    # the default stack's nodes and the live view make demo adds
+    assert sorted(sections) == sorted([s.name for s in default_stack()] + ["live_view"])
     declared: set[str] = set()
     for node, cls in _node_configs().items():
         params = dict(sections[node])
