@@ -127,6 +127,12 @@ def test_a_foxglove_client_sees_the_stack_and_may_publish_only_initialpose(
                    "the live view's start-up line")
     m = re.search(r"live view on ws://127\.0\.0\.1:(\d+)", view.log_text())
     assert m, view.log_text()
+    # the channels exist before the client connects: it gets them in the first advertise (a
+    # channel advertised while a client subscribes to another was refused as "unknown
+    # channel" once in a loaded CI run: the server's race, not what this test is about)
+    for topic in WANTED:
+        probe.wait_for(lambda t=topic: f"serving {t} [" in view.log_text(), START_TIMEOUT_S,
+                       f"the live view's {topic} channel")
     # the probe knows the live view's /initialpose publisher before a client publishes on it
     probe.wait_for(lambda: probe.node.count_publishers(cv.TOPIC_INITIAL_POSE) > 0,
                    START_TIMEOUT_S, "the live view's /initialpose publisher")

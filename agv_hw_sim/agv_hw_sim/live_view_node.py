@@ -92,6 +92,7 @@ class LiveViewNode(Node):
             self._channels[topic] = self._fg.Channel(
                 topic, message_encoding="cdr",
                 schema=self._fg.Schema(name=type_name, encoding="ros2msg", data=schema))
+            self.get_logger().info(f"serving {topic} [{type_name}]")
 
     def _subscribe(self, topic: str) -> None:
         if topic in self._subs or topic not in self._types:
