@@ -33,6 +33,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 # spin raises KeyboardInterrupt or, when the shutdown wins the race, ExternalShutdownException
 # (seen on a loaded machine: exit code 1 from the uncaught one).
 STANDIN = textwrap.dedent("""
+    import signal
     import sys
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -42,6 +43,11 @@ STANDIN = textwrap.dedent("""
     args = rclpy.utilities.remove_ros_args(sys.argv)
     topic = args[1]
     marker = args[2] if len(args) > 2 else None
+    # as agv_msgs_py.node_runtime does: rclpy's SIGINT handler shuts the context down and
+    # then calls this one, which only notes it (Python's default would raise
+    # KeyboardInterrupt wherever the script is, e.g. in the clean-up: exit code 1)
+    signals = []
+    signal.signal(signal.SIGINT, lambda *_: signals.append("SIGINT"))
     rclpy.init(args=sys.argv)
     node = Node("standin")
     if topic != "-":
@@ -49,11 +55,12 @@ STANDIN = textwrap.dedent("""
         node.create_timer(0.05, lambda: pub.publish(String(data="hi")))
     try:
         rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):  # which one: a race in rclpy
-        if marker:
+    except ExternalShutdownException:
+        pass
+    finally:
+        if marker and (signals or not rclpy.ok()):  # SIGINT, or SIGTERM's shutdown
             with open(marker, "w") as fh:
                 fh.write("SIGINT")
-    finally:
         node.destroy_node()
         rclpy.try_shutdown()
 """)
