@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from agv_msgs_py import robot
 from agv_msgs_py.config import validate_fields
 from agv_msgs_py.conventions import FRAME_LASER
+from agv_msgs_py.geometry import yaw_to_quaternion
 from agv_msgs_py.robot_description import RobotDescription
 
 #: Wheel width [m] (visual and collision only).
@@ -110,11 +111,6 @@ def joints(desc: RobotDescription) -> list[Joint]:
     ]
 
 
-def yaw_quaternion(yaw_rad: float) -> Quaternion:
-    """Rotation about z by ``yaw_rad``."""
-    return (0.0, 0.0, math.sin(0.5 * yaw_rad), math.cos(0.5 * yaw_rad))
-
-
 def pitch_quaternion(angle_rad: float) -> Quaternion:
     """Rotation about y by ``angle_rad`` (a wheel joint's axis)."""
     return (0.0, math.sin(0.5 * angle_rad), 0.0, math.cos(0.5 * angle_rad))
@@ -122,7 +118,7 @@ def pitch_quaternion(angle_rad: float) -> Quaternion:
 
 def fixed_transforms(desc: RobotDescription) -> list[Transform3D]:
     """The fixed joints' transforms (robot_state_publisher's /tf_static)."""
-    return [Transform3D(j.parent, j.child, j.xyz, yaw_quaternion(j.yaw_rad))
+    return [Transform3D(j.parent, j.child, j.xyz, yaw_to_quaternion(j.yaw_rad))
             for j in joints(desc) if j.kind == "fixed"]
 
 
