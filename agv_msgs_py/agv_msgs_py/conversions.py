@@ -225,10 +225,7 @@ def make_transform_stamped_3d(stamp: Time | int, t: Transform3D) -> TransformSta
 
 def make_tf_message_3d(stamp: Time | int, transforms: Sequence[Transform3D]):  # type: ignore[no-untyped-def]
     """tf2_msgs/TFMessage of URDF joint transforms, all at ``stamp``."""
-    if TFMessage is None:
-        raise ConversionError("tf2_msgs is not importable: source a ROS install or run "
-                              "`make build` (it generates third_party/tf2_msgs)")
-    return TFMessage(transforms=[make_transform_stamped_3d(stamp, t) for t in transforms])
+    return _tf_message([make_transform_stamped_3d(stamp, t) for t in transforms])
 
 
 def transform_stamped_to_planar(msg: TransformStamped) -> StampedTransform:
@@ -245,12 +242,17 @@ def tf_message_available() -> bool:
     return TFMessage is not None
 
 
-def make_tf_message(transforms: Sequence[StampedTransform]):  # type: ignore[no-untyped-def]
-    """tf2_msgs/TFMessage of planar transforms; ConversionError without tf2_msgs."""
+def _tf_message(transforms: list[TransformStamped]):  # type: ignore[no-untyped-def]
+    """tf2_msgs/TFMessage of ``transforms``; ConversionError without tf2_msgs."""
     if TFMessage is None:
         raise ConversionError("tf2_msgs is not importable: source a ROS install or run "
                               "`make build` (it generates third_party/tf2_msgs)")
-    return TFMessage(transforms=[make_transform_stamped(t) for t in transforms])
+    return TFMessage(transforms=transforms)
+
+
+def make_tf_message(transforms: Sequence[StampedTransform]):  # type: ignore[no-untyped-def]
+    """tf2_msgs/TFMessage of planar transforms; ConversionError without tf2_msgs."""
+    return _tf_message([make_transform_stamped(t) for t in transforms])
 
 
 def tf_message_to_planar(msg) -> list[StampedTransform]:  # type: ignore[no-untyped-def]
