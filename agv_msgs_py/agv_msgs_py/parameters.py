@@ -6,6 +6,7 @@ Design notes: ``docs/design.md`` (agv_msgs_py/agv_msgs_py/parameters.py).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
@@ -146,11 +147,12 @@ def refuse_unknown_parameters(node: Node, argv: list[str] | None = None) -> None
     overridden = list(getattr(node, "_parameter_overrides", {}))
     declared = list(node.list_parameters([], 0).names)
     sources = ros_argument_sources(argv if argv is not None else process_arguments())
+    read = functools.cache(read_yaml_file)  # each params file parsed once for both checks
     unknown = unknown_overrides(node.get_fully_qualified_name(), declared, overridden,
-                                sources, read_yaml_file)
+                                sources, read)
     if unknown:
         raise UnknownParametersError(node.get_name(), unknown)
-    reason = missing_section(node.get_fully_qualified_name(), sources, read_yaml_file)
+    reason = missing_section(node.get_fully_qualified_name(), sources, read)
     if reason is not None:
         node.get_logger().warning(f"[params_file] {reason}")
 
