@@ -14,10 +14,11 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from agv_msgs_py.conventions import FRAME_LASER, DiagnosticLevel
+from agv_msgs_py.conventions import DiagnosticLevel
 from agv_msgs_py.diff_drive import arc_terms, wheel_rates_to_twist
 from agv_msgs_py.geometry import wrap_angle
 from agv_msgs_py.tf import StampedTransform, odometry_transforms
+from agv_msgs_py.urdf import laser_link
 from agv_slam.consistency import ConsistencyMonitor, Health
 from agv_slam.ekf import SlamError
 from agv_slam.errors import AgvSlamError
@@ -70,8 +71,7 @@ def detections_in_laser_frame(points: npt.ArrayLike, frame_id: str, config: Slam
 def laser_mount_transform(config: SlamConfig, stamp_ns: int = 0) -> StampedTransform:
     """``base_link → laser`` of the ``laser_mount_*`` parameters (the /tf_static edge)."""
     robot = config.robot
-    return StampedTransform(int(stamp_ns), robot.base_frame,
-                            robot.laser_frame_id or robot.frame_prefix + FRAME_LASER,
+    return StampedTransform(int(stamp_ns), robot.base_frame, laser_link(robot),
                             robot.laser_mount_pose)
 
 
