@@ -15,6 +15,9 @@ TF2_MSGS := $(shell $(PY) -c "import os, sys, tf2_msgs; \
   sys.exit(os.path.abspath(tf2_msgs.__file__).startswith('$(CURDIR)/install/'))" >/dev/null 2>&1 \
   || echo third_party/tf2_msgs)
 SOURCES += $(if $(TF2_MSGS),$(shell find $(TF2_MSGS) -type f))
+# The stack's own interface types (agv_interfaces/action/FollowPath), generated with rosidl.
+IFACES := agv_interfaces
+SOURCES += $(shell find $(IFACES) cmake -type f)
 
 # DDS stays on this machine. ROS_DOMAIN_ID is reserved per run by the demo and the
 # tests (domain_coordinator); set it yourself to pick one.
@@ -40,7 +43,7 @@ install/.stamp: $(VENV)/.stamp $(SOURCES)
 	  export AMENT_PREFIX_PATH="$(abspath $(VENV))$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" && \
 	  export CMAKE_PREFIX_PATH="$(abspath $(VENV))$${CMAKE_PREFIX_PATH:+:$$CMAKE_PREFIX_PATH}" && \
 	  colcon --log-base log build --merge-install --symlink-install \
-	  --base-paths $(PKGS) $(TF2_MSGS) --build-base build --install-base install \
+	  --base-paths $(PKGS) $(IFACES) $(TF2_MSGS) --build-base build --install-base install \
 	  --event-handlers console_cohesion- summary-
 	touch $@
 build: install/.stamp
@@ -113,7 +116,7 @@ params-doc: build
 CORE_MODULES := agv_msgs_py/agv_msgs_py/{errors,geometry,diff_drive,config,robot,robot_description,conventions,msg_definitions,type_hash,bag_metadata,tf,param_overrides,diagnostics,urdf}.py \
   agv_hw_sim/agv_hw_sim/{errors,world,lidar,encoders,drive,sim_core,play_core,record_core,live_view_core}.py \
   agv_slam/agv_slam/{errors,chi2,detector,motion_model,observation_model,gaussian_update,estimator,ekf,cekf,association,landmark_evidence,landmark_lifecycle,map_maintenance,slam_config,slam_pipeline,map_file,localization,relocalization}.py \
-  agv_control/agv_control/{errors,paths,trajectories,waypoints,backstepping,limits,tracker_core}.py \
+  agv_control/agv_control/{errors,paths,trajectories,waypoints,backstepping,limits,tracker_core,follow_path}.py \
   bringup/closed_loop.py bench/{fanout,sweep,replay}.py
 
 lint: venv

@@ -33,7 +33,14 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_control.errors import AgvControlError
-from agv_control.tracker_core import PoseSample, Status, TrackerConfig, TrackerCore
+from agv_control.follow_path import GoalCode, GoalEnd, PathGoal
+from agv_control.tracker_core import (
+    PoseSample,
+    Status,
+    TrackerConfig,
+    TrackerCore,
+    trajectory_from_path,
+)
 from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig
 from agv_hw_sim.world import World, default_world, load_world
 from agv_msgs_py.config import ConfigError, config_from_mapping
@@ -136,6 +143,16 @@ class ScanRelay:
 
 
 @dataclass(frozen=True)
+class GoalEvent:
+    """A path given to the tracker at run time, as a ``follow_path`` goal is: at ``at_s`` of
+    sim time, ``points_xy`` (map frame [m]) at ``cruise_speed_m_s`` (0: the tracker's)."""
+
+    at_s: float
+    points_xy: tuple[tuple[float, float], ...]
+    cruise_speed_m_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class StackSetup:
     """What the loop runs: the four nodes' configurations and the world."""
 
@@ -147,6 +164,7 @@ class StackSetup:
     pose_source: str = "slam"  # "slam" (/slam/odom) or "ground_truth"
     timing: LoopTiming = field(default_factory=LoopTiming)
     scan_relay: ScanRelay = field(default_factory=ScanRelay)
+    goals: tuple[GoalEvent, ...] = ()  # paths given at run time; the run ends with the last
 
     def __post_init__(self) -> None:
         if self.pose_source not in ("slam", "ground_truth"):
@@ -261,6 +279,7 @@ class LoopResult:
     sim_s: float
     tracker_statuses: dict[str, int] = field(default_factory=dict)
     landmark_map: LandmarkMap | None = None  # the final map (as ~/save_map writes it)
+    goal_ends: list[tuple[float, GoalEnd]] = field(default_factory=list)  # StackSetup.goals
 
     @property
     def x_real_time_per_cpu_s(self) -> float:
@@ -373,6 +392,8 @@ class _Loop:
         self.health_changes: list[tuple[float, int, str]] = []  # /slam/status changes
         self.counts = {t: 0 for t in ("/scan", "/joint_states", "/landmarks", "/slam/odom",
                                       "/cmd_vel", "/reference_pose")}
+        self.goal: PathGoal | None = None  # the running goal (follow_path's bookkeeping)
+        self.goal_ends: list[tuple[float, GoalEnd]] = []  # (sim time [s], how it ended)
 
     # --- agv_sim -----------------------------------------------------------------------
     def _state(self, t_ns: int) -> None:
@@ -453,6 +474,22 @@ class _Loop:
                 est.angular_velocity))
 
     # --- backstepping_tracker ----------------------------------------------------------
+    def _on_goal(self, t_ns: int, event: GoalEvent) -> None:
+        """A path given at run time, as the node's follow_path execute callback takes it (a
+        refused one raises: a test's goal is meant to be feasible)."""
+        core = self.core
+        speed = event.cruise_speed_m_s or None
+        traj = trajectory_from_path(core.config, np.asarray(event.points_xy, dtype=float),
+                                    core.pose, cruise_speed_m_s=speed,
+                                    start_speed_m_s=core.speed_m_s)
+        if self.goal is not None:
+            self.goal_ends.append((t_ns * 1e-9, GoalEnd(GoalCode.PREEMPTED, "a newer goal",
+                                                        self.goal.distance_to_goal_m(core.pose))))
+        core.follow(traj)
+        self.goal = PathGoal(traj)
+        self.end = TrajectoryEnd(tuple(float(v) for v in traj.sample(traj.duration_s).pose),
+                                 traj.duration_s)
+
     def _on_estimator_status(self, _t: int, level: int, message: str) -> None:
         self.core.on_estimator_status(level, message)
 
@@ -478,6 +515,11 @@ class _Loop:
             return
         if out is None:
             return
+        if self.goal is not None:
+            goal_end = self.goal.outcome(out, self.core.pose)
+            if goal_end is not None:
+                self.goal_ends.append((now_s, goal_end))
+                self.goal = None
         self.counts["/cmd_vel"] += 1
         self.counts["/reference_pose"] += 1
         self.statuses[out.status.value] = self.statuses.get(out.status.value, 0) + 1
@@ -499,17 +541,21 @@ class _Loop:
         dt_ns = round(1e9 / s.physics_rate_hz)
         js_ns = round(1e9 / s.joint_states_rate_hz)
         scan_ns = round(1e9 / s.laser.rate_hz)
-        sim, events, end = self.sim, self.events, self.end
+        sim, events = self.sim, self.events
         self._state(0)  # agv_sim publishes its initial state at start
         next_js, next_scan = js_ns, scan_ns
         events.send(round(1e9 / self.setup.tracker.rate_hz), self._on_watchdog)
+        for goal in self.setup.goals:
+            events.send(round(goal.at_s * 1e9), self._on_goal, goal)
+        last_goal_ns = max((round(g.at_s * 1e9) for g in self.setup.goals), default=-1)
         limit_ns = round(max_sim_s * 1e9)
         dt_s = dt_ns * 1e-9
         while True:
             t = sim.time_ns
             events.deliver_until(t)
+            end = self.end
             end.on_clock(t * 1e-9)
-            if end.done():
+            if end.done() and t > last_goal_ns:
                 return "finished"
             if t >= limit_ns:
                 return (f"timeout: the trajectory's end was not reached within {max_sim_s:.0f} s "
@@ -531,12 +577,15 @@ def _timed(poses_t: list[float], poses: list[Any]) -> TimedPoses:
 
 def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> LoopResult:
     """Run the trajectory to its end (plus ``demo.TAIL_S``), as ``make demo`` does, and
-    score it with the demo's metrics. ``max_sim_s`` (default twice the trajectory's
-    duration plus 30 s) bounds a run whose trajectory never ends (status ``timeout``)."""
+    score it with the demo's metrics; with ``setup.goals``, to the end of the last goal's
+    path. ``max_sim_s`` (default twice the trajectory's duration plus 30 s, after the last
+    goal) bounds a run whose trajectory never ends (status ``timeout``)."""
     c0, w0 = time.process_time(), time.perf_counter()
     loop = _Loop(setup)
     duration = loop.core.trajectory.duration_s
-    status = loop.run(max_sim_s if max_sim_s is not None else 2.0 * duration + 30.0)
+    last_goal_s = max((g.at_s for g in setup.goals), default=0.0)
+    status = loop.run(max_sim_s if max_sim_s is not None
+                      else last_goal_s + 2.0 * duration + 30.0)
     pipe = loop.pipe
     lms, lcov = pipe.landmark_map()
     n_sigma = setup.slam.marker_n_sigma
@@ -572,9 +621,11 @@ def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> Loo
                  "timing": dataclasses.asdict(setup.timing),
                  "scan_relay": dataclasses.asdict(setup.scan_relay), "seed": setup.sim.seed,
                  "tracker_statuses": dict(loop.statuses), "tail_s": TAIL_S,
-                 "slam_health_changes": [list(c) for c in loop.health_changes]}
+                 "slam_health_changes": [list(c) for c in loop.health_changes],
+                 "goal_ends": [[t, e.code.name, e.reason] for t, e in loop.goal_ends]}
     sim_s = loop.sim.time_s
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     m["sim_time_s"] = sim_s
     return LoopResult(m, run, status, np.asarray(loop.lyap_t), np.asarray(loop.lyap), st, nees,
-                      cpu, wall, sim_s, dict(loop.statuses), pipe.current_map())
+                      cpu, wall, sim_s, dict(loop.statuses), pipe.current_map(),
+                      list(loop.goal_ends))

@@ -329,3 +329,34 @@ def test_perfect_pose_tracking_within_2cm(overrides: dict[str, object]) -> None:
     end = res.run.ground_truth.poses[-1]
     ref_end = res.run.reference.poses[-1]
     assert float(np.hypot(*(end[:2] - ref_end[:2]))) < 0.02
+
+
+# --- paths given at run time (the follow_path action's core), SLAM in the loop ---
+#: Two goals on the demo lap in the default hall: at 8 s (AGV at cruise on the lower side) a
+#: path up the right end and back along the top, preempted at 22 s by a path down the left
+#: side. Both inside the rods' rectangle (±8 m × ±5 m).
+GOALS = (cl.GoalEvent(8.0, ((5.5, -2.5), (6.5, 0.0), (5.0, 2.5), (0.0, 3.0), (-4.0, 2.5))),
+         cl.GoalEvent(22.0, ((0.0, 3.5), (-4.0, 3.5), (-6.0, 1.0), (-5.5, -2.0)), 0.4))
+
+
+@pytest.mark.parametrize("seed", [31, 32])
+def test_paths_given_at_run_time_meet_the_demo_targets(seed: int) -> None:
+    """The demo lap, then two paths given under way as follow_path goals (the second
+    preempts the first): the first ends PREEMPTED at 22 s, the second REACHED within 2 cm of
+    its last pose; every target of make demo holds over the whole run (tracking against
+    whichever reference ran, SLAM in the loop) and no command ever stopped the AGV at a
+    switch."""
+    setup = dataclasses.replace(cl.seeded_setup(cl.load_setup(), seed), goals=GOALS)
+    res = cl.run_closed_loop(setup)
+    m = res.metrics
+    assert res.status == "finished"
+    codes = [(round(t, 2), e.code.name) for t, e in res.goal_ends]
+    assert codes[0] == (22.0, "PREEMPTED") and codes[1][1] == "REACHED" and len(codes) == 2
+    assert res.goal_ends[1][1].distance_to_goal_m < 0.02
+    assert m["targets_missed"] == []
+    assert m["landmarks"]["spurious"] == 0
+    assert set(res.tracker_statuses) <= {"waiting", "tracking", "finished"}
+    gt = res.run.ground_truth
+    speed = np.hypot(*np.diff(gt.poses[:, :2], axis=0).T) / np.diff(gt.t)
+    switching = (gt.t[1:] > 8.5) & (gt.t[1:] < 23.0)
+    assert speed[switching].min() > 0.1  # under way through both switches

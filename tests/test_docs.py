@@ -51,3 +51,6 @@ def test_foxglove_layout_shows_the_stack_in_map() -> None:
     assert sorted(leaves(layout["layout"])) == sorted(panels)  # every panel placed once
     assert panels["Plot!agverr"]["paths"][0]["value"].startswith(cv.TOPIC_TRACKING_ERROR + ".")
     assert panels["RawMessages!agvstatus"]["topicPath"] == cv.TOPIC_SLAM_STATUS
+    urdf = [lay for lay in three_d["layers"].values() if lay["layerId"] == "foxglove.Urdf"]
+    assert [(u["sourceType"], u["topic"]) for u in urdf] == [("topic",
+                                                             cv.TOPIC_ROBOT_DESCRIPTION)]

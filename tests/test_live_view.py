@@ -1,5 +1,6 @@
-"""The live view over the Foxglove WebSocket protocol: a client subscribes to /scan, /tf and
-/slam/odom of a running stack and decodes them; client publishing reaches ROS only on
+"""The live view over the Foxglove WebSocket protocol: a client subscribes to /scan, /tf,
+/slam/odom and every topic docs/foxglove_layout.json shows, of a running stack, and decodes
+them; client publishing reaches ROS only on
 /initialpose, and a refused, oversized or malformed client message is dropped and counted."""
 
 from __future__ import annotations
@@ -19,9 +20,12 @@ from agv_hw_sim.live_view_core import ClientPublishGate, LiveViewConfig
 from agv_msgs_py import conventions as cv
 from agv_msgs_py.config import ConfigError
 from agv_msgs_py.mcap_io import message_class
+from agv_msgs_py.msg_definitions import dependencies_of
+from tests.support.layout import layout_topics
 
 SUBPROTOCOL = "foxglove.sdk.v1"
-WANTED = ("/scan", "/tf", "/slam/odom")
+#: What the issue names, and what the layout draws (it works live when each is served).
+WANTED = tuple(sorted({"/scan", "/tf", "/slam/odom"} | layout_topics()))
 START_TIMEOUT_S = 30.0
 
 
@@ -70,7 +74,9 @@ async def client_session(port: int, deadline_s: float) -> dict[str, Any]:
         channels: dict[str, dict[str, Any]] = {}
         subs: dict[int, str] = {}
         t_end = time.monotonic() + deadline_s
-        while time.monotonic() < t_end and len(got) < len(WANTED):
+        tf_children: set[str] = set()  # /tf comes from robot_state (wheels) and ekf_slam
+        while time.monotonic() < t_end and (len(got) < len(WANTED)
+                                            or "base_link" not in tf_children):
             try:
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except TimeoutError:
@@ -93,8 +99,13 @@ async def client_session(port: int, deadline_s: float) -> dict[str, Any]:
             topic = subs[sid]
             ch = channels[topic]
             assert ch["encoding"] == "cdr" and ch["schemaEncoding"] == "ros2msg"
-            assert "MSG: " in ch["schema"] or topic == "/scan"
-            got.setdefault(topic, deserialize_message(raw[13:], message_class(ch["schemaName"])))
+            # the .msg text with its dependencies' definitions appended (rosbag2's form)
+            assert ("MSG: " in ch["schema"]) == bool(dependencies_of(ch["schemaName"]))
+            msg = deserialize_message(raw[13:], message_class(ch["schemaName"]))
+            got.setdefault(topic, msg)
+            if topic == "/tf":
+                tf_children |= {t.child_frame_id for t in msg.transforms}
+        got["_tf_children"] = tf_children
         got["_channels"] = channels
         # client publishing: one good /initialpose, one on a topic not allowed, one
         # malformed, one oversized
@@ -122,6 +133,12 @@ def test_a_foxglove_client_sees_the_stack_and_may_publish_only_initialpose(
     launch("agv_hw_sim", "agv_sim", params={"real_time_factor": 1.0})
     launch("agv_slam", "landmark_detector")
     launch("agv_slam", "ekf_slam")
+    launch("agv_hw_sim", "robot_state")
+    # /reference_path and /tracking_error; its commands go elsewhere (the AGV stands): this
+    # test checks that nothing from the client reaches /cmd_vel
+    launch("agv_control", "backstepping_tracker",
+           params={"use_sim_time": True, "pose_topic": cv.TOPIC_GROUND_TRUTH,
+                   "estimator_status_topic": ""}, remaps={"cmd_vel": "/tracker/cmd_vel"})
     view = launch("agv_hw_sim", "live_view", params={"port": 0, "allow_client_publish": True})
     probe.wait_for(lambda: "live view on ws://" in view.log_text(), START_TIMEOUT_S,
                    "the live view's start-up line")
@@ -139,9 +156,11 @@ def test_a_foxglove_client_sees_the_stack_and_may_publish_only_initialpose(
     got = asyncio.run(client_session(int(m.group(1)), 40.0))
     assert set(WANTED) <= set(got), (sorted(got), view.log_text()[-2000:])
     assert len(got["/scan"].ranges) == 361 and got["/scan"].header.frame_id == "laser"
-    assert {t.child_frame_id for t in got["/tf"].transforms} >= {"base_link"}
+    assert got["_tf_children"] >= {"base_link", "left_wheel_link", "right_wheel_link"}
     assert (got["/slam/odom"].header.frame_id, got["/slam/odom"].child_frame_id) == (
         "map", "base_link")
+    assert got[cv.TOPIC_ROBOT_DESCRIPTION].data.startswith("<?xml")  # the layout's URDF layer
+    assert len(got[cv.TOPIC_REFERENCE_PATH].poses) > 100
     # the good /initialpose reached ROS, decoded; nothing reached /cmd_vel from the client
     poses = probe.wait_for_count(cv.TOPIC_INITIAL_POSE, 1, 10.0)
     assert [p.pose.pose.position.x for p in poses] == [1.25]

@@ -408,3 +408,99 @@ def test_a_path_on_goal_path_is_followed_and_a_malformed_one_refused(launch: Any
     assert np.hypot(*(new[-1, :2] - goal[-1])) < 1e-6
     assert np.hypot(*(new[0, :2] - end)) < 0.05  # joined from where the AGV stood
     assert tracker.alive
+
+
+def test_the_follow_path_action_tracks_a_goal_is_preempted_and_cancels(launch: Any,
+                                                                       probe: Any) -> None:
+    """The follow_path action over DDS (agv_interfaces/action/FollowPath), the AGV standing
+    at the end of a short line: a goal with a NaN pose ends at once INVALID_PATH with the
+    reason; a goal A under way is preempted by a goal B (A ends PREEMPTED, the AGV never
+    stops at the switch); B ends REACHED within 5 cm of its last pose, its feedback counting
+    the distance down while tracking; a goal C is cancelled at speed: it ends CANCELED with
+    the AGV at rest, having slowed no faster than max_linear_accel_m_s2 (the accuracy over a
+    whole run: tests/test_closed_loop.py::test_paths_given_at_run_time_meet_the_demo_targets)."""
+    from rclpy.action import ActionClient
+
+    from agv_control.follow_path import GoalCode
+    from agv_interfaces.action import FollowPath
+    from agv_msgs_py.conversions import make_follow_path_goal, make_path
+
+    for code in GoalCode:  # the pure core's codes are the action's constants
+        assert getattr(FollowPath.Result, code.name) == code.value
+    traj = {"trajectory": "line", "length_m": 0.5}
+    accel = 1.0  # max_linear_accel_m_s2 (the default)
+    start_stack(launch, probe, 2.0, traj, {"pose_topic": GT, "pose_timeout_s": 1.0,
+                                           "max_linear_accel_m_s2": accel},
+                sim={"cmd_timeout_s": 2.0})
+    client = ActionClient(probe.node, FollowPath, cv.ACTION_FOLLOW_PATH)
+    probe.wait_for(client.server_is_ready, START_TIMEOUT_S, "the follow_path action server")
+
+    def truth() -> Any:
+        return odometry_to_planar(probe.messages(GT)[-1])
+
+    def standing() -> bool:
+        return bool(probe.messages(GT)) and abs(truth().linear_velocity) < 1e-3
+
+    def ahead(dist: float, side: float = 0.0) -> np.ndarray:
+        p = truth().pose
+        c, s = math.cos(p[2]), math.sin(p[2])
+        return p[:2] + dist * np.array([c, s]) + side * np.array([-s, c])
+
+    def path_of(points: list[np.ndarray]) -> Path:
+        pts = np.asarray(points, dtype=float)
+        return make_path(0, "map", np.column_stack([pts, np.zeros(len(pts))]))
+
+    feedback: dict[str, list[Any]] = {"A": [], "B": [], "C": []}
+
+    def send(name: str, path: Path) -> Any:
+        fut = client.send_goal_async(make_follow_path_goal(path),
+                                     feedback_callback=lambda m: feedback[name].append(m.feedback))
+        probe.wait_for(fut.done, 10.0, f"goal {name} answered")
+        handle = fut.result()
+        assert handle.accepted
+        return handle, handle.get_result_async()
+
+    probe.wait_for(lambda: len(probe.messages(GT)) > 10 and standing()
+                   and truth().pose[0] > 0.4, 60.0, "the AGV at the line's end")
+    _, bad = send("bad", path_of([ahead(1.0), np.array([math.nan, 0.0]), ahead(2.0)]))
+    probe.wait_for(bad.done, 10.0, "the malformed goal's result")
+    assert bad.result().result.code == FollowPath.Result.INVALID_PATH
+    assert "pose 1 is not finite" in bad.result().result.reason
+
+    _, res_a = send("A", path_of([ahead(1.0), ahead(3.0), ahead(4.0, 1.5), ahead(4.0, 3.0)]))
+    probe.wait_for(lambda: truth().linear_velocity > 0.3, 30.0, "goal A under way")
+    n_gt = len(probe.messages(GT))
+    goal_b = [ahead(1.0), ahead(2.0, 0.3), ahead(3.0, 0.3)]
+    _, res_b = send("B", path_of(goal_b))
+    probe.wait_for(res_a.done, 10.0, "goal A's result")
+    assert res_a.result().result.code == FollowPath.Result.PREEMPTED
+    probe.wait_for(res_b.done, 60.0, "goal B's result")
+    b = res_b.result().result
+    assert b.code == FollowPath.Result.REACHED, b.reason
+    assert b.distance_to_goal_m < 0.05
+    assert np.hypot(*(truth().pose[:2] - goal_b[-1])) < 0.05
+    switch = [odometry_to_planar(m).linear_velocity for m in probe.messages(GT)[n_gt:n_gt + 25]]
+    assert min(switch) > 0.2  # under way through the switch (0.5 s at 50 Hz)
+    fb = [f for f in feedback["B"] if f.state == "tracking"]
+    assert len(fb) >= 5
+    remaining = [f.distance_remaining_m for f in fb]
+    assert remaining[0] > 2.0 and np.all(np.diff(remaining) <= 1e-9)
+    assert max(math.hypot(f.tracking_error.x, f.tracking_error.y) for f in fb) < 0.05
+
+    handle_c, res_c = send("C", path_of([ahead(1.0), ahead(5.0)]))
+    probe.wait_for(lambda: truth().linear_velocity > 0.4, 30.0, "goal C at speed")
+    n_gt = len(probe.messages(GT))
+    cancel = handle_c.cancel_goal_async()
+    probe.wait_for(cancel.done, 10.0, "the cancel's answer")
+    assert len(cancel.result().goals_canceling) == 1
+    probe.wait_for(res_c.done, 10.0, "goal C's result")
+    assert res_c.result().result.code == FollowPath.Result.CANCELED
+    probe.wait_for(standing, 10.0, "the AGV at rest after the cancel")
+    braking = [odometry_to_planar(m) for m in probe.messages(GT)[n_gt:]]
+    t = np.array([o.stamp_ns for o in braking]) * 1e-9
+    v = np.array([o.linear_velocity for o in braking])
+    decel = -float(np.min(np.diff(v) / np.diff(t)))
+    print(f"\nfollow_path: B reached {100 * b.distance_to_goal_m:.1f} cm from its end, "
+          f"{len(fb)} feedback, {min(switch):.2f} m/s at the switch; C cancelled at "
+          f"{v[0]:.2f} m/s, stopped in {t[-1] - t[0]:.2f} s, peak deceleration {decel:.2f} m/s^2")
+    assert v[0] > 0.35 and decel <= 1.1 * accel

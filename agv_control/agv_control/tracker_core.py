@@ -256,20 +256,31 @@ PATH_JOIN_LEAD_M = 0.3
 PATH_MIN_RADIUS_OF_S = 0.5
 #: A path's first pose this close to the AGV is its start as given [m].
 PATH_JOIN_TOLERANCE_M = 0.05
+#: The highest cruise speed a path goal may ask for: the ``cruise_speed_m_s`` parameter's
+#: bound [m/s] (the wheel-speed check then decides what the AGV can do).
+MAX_PATH_CRUISE_SPEED_M_S = 10.0
 
 
 def trajectory_from_path(cfg: TrackerConfig, points_xy: npt.ArrayLike,
-                         pose: npt.ArrayLike | None = None) -> PathTrajectory:
+                         pose: npt.ArrayLike | None = None, *,
+                         cruise_speed_m_s: float | None = None,
+                         start_speed_m_s: float = 0.0) -> PathTrajectory:
     """A path given at run time (a nav_msgs/Path's positions, map frame) as a trajectory.
 
     The waypoints kind's construction: a C² spline through the points (joined from ``pose``,
-    see :data:`PATH_JOIN_LEAD_M`), timed rest to rest with ``cruise_speed_m_s``,
-    ``ramp_accel_m_s2`` and ``max_lateral_accel_m_s2``. Consecutive repeated points are
-    merged. Refused with :class:`TrajectoryError` naming the reason, never followed in part:
-    non-finite points, fewer than two distinct points, a turn tighter than
-    :data:`PATH_MIN_RADIUS_OF_S` × s (a cusp), or a reference whose feed-forward (V_r, ω_r)
-    needs more than ``max_wheel_speed_rad_s``.
+    see :data:`PATH_JOIN_LEAD_M`), timed to rest with ``cruise_speed_m_s`` (the argument, else
+    the parameter), ``ramp_accel_m_s2`` and ``max_lateral_accel_m_s2``, from
+    ``start_speed_m_s`` (the AGV's speed when a path replaces another under way; 0: from
+    rest). Consecutive repeated points are merged. Refused with :class:`TrajectoryError`
+    naming the reason, never followed in part: non-finite points, fewer than two distinct
+    points, a turn tighter than :data:`PATH_MIN_RADIUS_OF_S` × s (a cusp), a cruise speed
+    that is not in (0, 10] m/s, or a reference whose feed-forward (V_r, ω_r) needs more than
+    ``max_wheel_speed_rad_s``.
     """
+    cruise = cfg.cruise_speed_m_s if cruise_speed_m_s is None else float(cruise_speed_m_s)
+    if not (math.isfinite(cruise) and 0.0 < cruise <= MAX_PATH_CRUISE_SPEED_M_S):
+        raise TrajectoryError("cruise_speed_m_s", f"must be in (0, {MAX_PATH_CRUISE_SPEED_M_S:g}]"
+                                                  f" m/s, got {cruise}")
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     if not np.all(np.isfinite(pts)):
         bad = int(np.argmax(~np.all(np.isfinite(pts), axis=1)))
@@ -291,8 +302,10 @@ def trajectory_from_path(cfg: TrackerConfig, points_xy: npt.ArrayLike,
             pts = distinct(np.vstack([[x, y], [x + lead * math.cos(th), y + lead * math.sin(th)],
                                       pts]))
     path = spline_path(pts, closed=False)
-    profile = time_parametrize(path, path.length_m, cfg.cruise_speed_m_s, cfg.ramp_accel_m_s2,
-                               cfg.max_lateral_accel_m_s2, cfg.path_step_m)
+    profile = time_parametrize(path, path.length_m, cruise, cfg.ramp_accel_m_s2,
+                               cfg.max_lateral_accel_m_s2, cfg.path_step_m,
+                               start_speed_m_s=start_speed_m_s if math.isfinite(start_speed_m_s)
+                               else 0.0)
     traj = PathTrajectory("path", path, profile)
     s_grid = np.linspace(0.0, path.length_m, max(2, math.ceil(path.length_m / 0.01) + 1))
     kappa = np.abs(path.evaluate(s_grid)[3])
@@ -319,6 +332,7 @@ class Status(StrEnum):
     HOLD = "hold"  # stopped; waiting for a trustworthy pose and the AGV at rest to re-join
     FAULT = "fault"  # a latched safety stop (TrackerOutput.cause says which)
     FINISHED = "finished"
+    CANCELED = "canceled"  # braked to rest on request (cancel); holds zero until a new path
 
 
 @dataclass(frozen=True)
@@ -409,18 +423,38 @@ class TrackerCore:
         self._time_scale = 1.0
         self._fault_streak = 0  # latched faults since the AGV last tracked STREAK_RESET_S
         self._tracking_since_s: float | None = None
+        self._canceled = False  # cancel(): braking to rest, then holding zero
 
     # --- inputs ---
     def follow(self, trajectory: PathTrajectory) -> None:
-        """Track ``trajectory`` from its start, now (a path given at run time replaces the
-        configured one; the start checks apply again, as after :meth:`reset`)."""
+        """Track ``trajectory`` from its start, now: a path given at run time replaces the
+        current one. The pose, the last command (the acceleration limits go on from it), the
+        latency window and a latched stop are kept: a latched stop re-joins the new
+        trajectory under the usual rules, and before the first pose the start checks apply
+        to it."""
         self.trajectory = trajectory
-        self.reset()
+        self._tau = 0.0
+        self._ramp_s = None
+        self._ramp_t = 0.0
+        self._canceled = False
+        self._pos_allowance.rejoin()
+        self._yaw_allowance.rejoin()
+
+    def cancel(self) -> None:
+        """Stop following: brake to rest within the command acceleration limits and hold
+        zero (status CANCELED) until :meth:`follow` or :meth:`reset`."""
+        self._canceled = True
 
     @property
     def pose(self) -> FloatArray | None:
         """The last accepted pose (x, y, θ), None before the first."""
         return None if self._pose is None else np.asarray(self._pose.pose, dtype=float)
+
+    @property
+    def speed_m_s(self) -> float:
+        """The AGV's forward speed from the last accepted pose's twist [m/s] (0 before the
+        first, and when reversing): where a path given under way starts its speed profile."""
+        return 0.0 if self._pose is None else max(0.0, float(self._pose.v))
 
     def update_config(self, config: TrackerConfig) -> None:
         """Run-time parameter change (gains, limits, timeouts; the trajectory is read-only)."""
@@ -624,6 +658,8 @@ class TrackerCore:
                                             f" (max_rejoin_offset_m {cfg.max_rejoin_offset_m} m)")
         duration = self.trajectory.duration_s
 
+        if self._canceled:
+            return self._brake(Status.CANCELED, dt_lim, age, dt)
         if self._tau >= duration and self._start_at_s is not None:
             return self._brake(Status.FINISHED, dt_lim, age, dt)
         if pose_status is not Status.TRACKING:

@@ -10,10 +10,14 @@ import math
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry, Path
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
 from rclpy.node import Node
+from rclpy.task import Future
 from std_srvs.srv import Trigger
 
 from agv_control.errors import AgvControlError
+from agv_control.follow_path import GoalCode, GoalEnd, PathGoal
 from agv_control.paths import TrajectoryError
 from agv_control.tracker_core import (
     PoseSample,
@@ -24,7 +28,10 @@ from agv_control.tracker_core import (
     config_summary,
     trajectory_from_path,
 )
+from agv_control.trajectories import PathTrajectory
+from agv_interfaces.action import FollowPath
 from agv_msgs_py.conventions import (
+    ACTION_FOLLOW_PATH,
     SERVICE_RESET,
     TOPIC_CMD_VEL,
     TOPIC_GOAL_PATH,
@@ -38,6 +45,8 @@ from agv_msgs_py.conventions import (
 from agv_msgs_py.conversions import (
     diagnostic_level,
     make_diagnostic_status,
+    make_follow_path_feedback,
+    make_follow_path_result,
     make_path,
     make_pose_stamped,
     make_twist,
@@ -56,10 +65,24 @@ NODE_NAME = "backstepping_tracker"
 _OK, _WARN, _ERROR = DiagnosticLevel.OK, DiagnosticLevel.WARN, DiagnosticLevel.ERROR
 #: DiagnosticStatus level of each tracker status.
 STATUS_LEVEL = {Status.WAITING: _OK, Status.START_DELAY: _OK, Status.TRACKING: _OK,
-                Status.FINISHED: _OK, Status.STALE: _WARN, Status.HOLD: _WARN,
+                Status.FINISHED: _OK, Status.CANCELED: _OK, Status.STALE: _WARN, Status.HOLD: _WARN,
                 Status.INVALID: _ERROR, Status.LOST: _ERROR, Status.FAULT: _ERROR}
 #: Period of the /tracker/status heartbeat [s] (it is also sent on every change).
 STATUS_PERIOD_S = 1.0
+#: Period of the follow_path feedback while a goal runs [s] (10 Hz, Nav2's controller rate
+#: order; the command itself goes out on every pose).
+FEEDBACK_PERIOD_S = 0.1
+
+
+class _ActiveGoal:
+    """The running follow_path goal: its handle, its bookkeeping, the future its execute
+    callback awaits (resolved with the result when the goal ends)."""
+
+    def __init__(self, handle: ServerGoalHandle, goal: PathGoal) -> None:
+        self.handle = handle
+        self.goal = goal
+        self.done: Future = Future()
+        self.last_feedback_ns: int | None = None
 
 
 class BacksteppingTrackerNode(Node):
@@ -99,6 +122,11 @@ class BacksteppingTrackerNode(Node):
         self.create_service(Trigger, SERVICE_RESET, self._on_reset)
         self.create_subscription(Path, node_topic(TOPIC_GOAL_PATH), self._on_goal_path,
                                  qos_for_topic(TOPIC_GOAL_PATH))
+        self._active: _ActiveGoal | None = None
+        self._action = ActionServer(self, FollowPath, ACTION_FOLLOW_PATH,
+                                    execute_callback=self._execute_goal,
+                                    goal_callback=lambda _goal: GoalResponse.ACCEPT,
+                                    cancel_callback=self._on_cancel)
         summary = ", ".join(f"{k}={v}" for k, v in config_summary(cfg, self._core.trajectory).items())
         self.get_logger().info(f"tracking '{cfg.pose_topic}', commands on every pose, watchdog "
                                f"{cfg.rate_hz:g} Hz: {summary}")
@@ -124,27 +152,109 @@ class BacksteppingTrackerNode(Node):
         response.message = f"trajectory restarted (was at {tau:.2f} s)"
         return response
 
-    def _on_goal_path(self, msg: Path) -> None:
-        """/goal_path: follow this path from the AGV's pose, now; a malformed or infeasible
-        one is refused with its reason and the current trajectory goes on."""
+    def _path_trajectory(self, msg: Path, cruise_speed_m_s: float | None = None
+                         ) -> PathTrajectory:
+        """The trajectory of a path given at run time (raises TrajectoryError naming why)."""
         cfg = self._binding.config
         frame = msg.header.frame_id
         if frame not in ("", cfg.robot.map_frame):
-            self.get_logger().warning(f"[path_rejected] a path in frame '{frame}', not "
-                                      f"'{cfg.robot.map_frame}': refused")
-            return
+            raise TrajectoryError("path", f"its frame is '{frame}', not "
+                                          f"'{cfg.robot.map_frame}'")
+        return trajectory_from_path(cfg, path_to_array(msg)[:, :2], self._core.pose,
+                                    cruise_speed_m_s=cruise_speed_m_s,
+                                    start_speed_m_s=self._core.speed_m_s)
+
+    def _follow(self, traj: PathTrajectory, what: str) -> None:
+        self._core.follow(traj)
+        self._last_status = None
+        self._publish_path()
+        self.get_logger().info(f"[path] following {what}: {traj.length_m:.2f} m in "
+                               f"{traj.duration_s:.1f} s")
+
+    def _on_goal_path(self, msg: Path) -> None:
+        """/goal_path: follow this path from the AGV's pose, now (a running follow_path goal
+        is preempted); a malformed or infeasible one is refused with its reason and the
+        current trajectory goes on."""
         try:
-            traj = trajectory_from_path(cfg, path_to_array(msg)[:, :2], self._core.pose)
+            traj = self._path_trajectory(msg)
         except TrajectoryError as exc:
             # every refusal logged: a path is one operator action, not a stream
             self.get_logger().warning(f"[path_rejected] a path of {len(msg.poses)} poses "
                                       f"refused: {exc}")
             return
-        self._core.follow(traj)
-        self._last_status = None
-        self._publish_path()
-        self.get_logger().info(f"[path] following a path of {len(msg.poses)} poses: "
-                               f"{traj.length_m:.2f} m in {traj.duration_s:.1f} s")
+        self._end_goal(GoalEnd(GoalCode.PREEMPTED, "preempted by a path on /goal_path",
+                               math.nan))
+        self._follow(traj, f"a path of {len(msg.poses)} poses")
+
+    # --- follow_path action ---
+    async def _execute_goal(self, handle: ServerGoalHandle) -> FollowPath.Result:
+        """A follow_path goal: refused at once with its reason if the path is malformed or
+        infeasible; else it preempts the running goal and is tracked until it ends (see
+        agv_control.follow_path.PathGoal.outcome)."""
+        goal: FollowPath.Goal = handle.request
+        speed = goal.cruise_speed_m_s if goal.cruise_speed_m_s != 0.0 else None
+        try:
+            traj = self._path_trajectory(goal.path, speed)
+        except TrajectoryError as exc:
+            self.get_logger().warning(f"[path_rejected] a follow_path goal of "
+                                      f"{len(goal.path.poses)} poses refused: {exc}")
+            handle.abort()
+            return make_follow_path_result(GoalCode.INVALID_PATH, str(exc), math.nan)
+        self._end_goal(GoalEnd(GoalCode.PREEMPTED, "preempted by a newer goal", math.nan))
+        active = _ActiveGoal(handle, PathGoal(traj))
+        self._active = active
+        self._follow(traj, f"a follow_path goal of {len(goal.path.poses)} poses")
+        result: FollowPath.Result = await active.done
+        return result
+
+    def _on_cancel(self, handle: ServerGoalHandle) -> CancelResponse:
+        """A cancel of the running goal is accepted: the core brakes within the acceleration
+        limits and the goal ends CANCELED at rest (in _update_goal)."""
+        active = self._active
+        if active is None or bytes(active.handle.goal_id.uuid) != bytes(handle.goal_id.uuid):
+            return CancelResponse.REJECT
+        return CancelResponse.ACCEPT
+
+    def _end_goal(self, end: GoalEnd) -> None:
+        """End the running goal (if any) with ``end``: its state, its result, its log line."""
+        active, self._active = self._active, None
+        if active is None:
+            return
+        dist = end.distance_to_goal_m
+        if math.isnan(dist):
+            dist = active.goal.distance_to_goal_m(self._core.pose)
+        if active.handle.is_active:
+            if end.code is GoalCode.REACHED:
+                active.handle.succeed()
+            elif end.code is GoalCode.CANCELED and active.handle.is_cancel_requested:
+                active.handle.canceled()
+            else:
+                active.handle.abort()
+        self.get_logger().info(f"[goal] ended {end.code.name}: {end.reason}")
+        active.done.set_result(make_follow_path_result(end.code, end.reason, dist))
+
+    def _update_goal(self, now_ns: int, out: TrackerOutput) -> None:
+        """After each command: start a requested cancel's brake, send feedback (throttled),
+        end the goal when it ended."""
+        active = self._active
+        if active is None:
+            return
+        if active.handle.is_cancel_requested and not active.goal.canceling:
+            active.goal.canceling = True
+            self._core.cancel()
+            self.get_logger().info("[goal] cancel requested: braking to rest")
+        pose = self._core.pose
+        end = active.goal.outcome(out, pose)
+        if end is not None:
+            self._end_goal(end)
+            return
+        if (active.last_feedback_ns is None
+                or now_ns - active.last_feedback_ns >= FEEDBACK_PERIOD_S * 1e9):
+            active.last_feedback_ns = now_ns
+            p = active.goal.progress(out, pose)
+            active.handle.publish_feedback(make_follow_path_feedback(
+                p.distance_remaining_m, p.distance_to_goal_m, p.tracking_error, p.state,
+                p.cause))
 
     def _on_pose(self, msg: Odometry) -> None:
         if self._diag.received(self._diag_pose, msg.header.stamp) > \
@@ -197,6 +307,7 @@ class BacksteppingTrackerNode(Node):
         if out is None:
             return  # the clock did not advance since the last command
         self._publish(now_ns, out)
+        self._update_goal(now_ns, out)
 
     def _publish_cmd(self, now_ns: int, v: float, w: float) -> None:
         if self._binding.config.cmd_vel_stamped:

@@ -185,11 +185,13 @@ class TabulatedProfile:
 
 def time_parametrize(path: Any, length_m: float, max_speed_m_s: float, max_accel_m_s2: float,
                      max_lateral_accel_m_s2: float, step_m: float = 0.05,
-                     lap_length_m: float | None = None) -> TabulatedProfile:
-    """Rest-to-rest speed profile along ``length_m`` of ``path`` (forward/backward passes).
+                     lap_length_m: float | None = None,
+                     start_speed_m_s: float = 0.0) -> TabulatedProfile:
+    """Speed profile along ``length_m`` of ``path`` to rest (forward/backward passes).
 
     ``path.evaluate(s)`` gives the curvature; ``lap_length_m`` wraps ``s`` for multi-lap
-    closed paths.
+    closed paths. It starts at ``start_speed_m_s`` (0: from rest), capped by the speed and
+    lateral-acceleration limits at the start and by the distance to stop in.
     """
     n = max(2, math.ceil(length_m / step_m)) + 1
     s = np.linspace(0.0, length_m, n)
@@ -206,7 +208,8 @@ def time_parametrize(path: Any, length_m: float, max_speed_m_s: float, max_accel
     v_lim = np.minimum(max_speed_m_s,
                        np.sqrt(max_lateral_accel_m_s2 / np.maximum(k_max, 1e-12)))
     v = v_lim.copy()
-    v[0] = v[-1] = 0.0
+    v[0] = min(max(0.0, start_speed_m_s), v_lim[0])
+    v[-1] = 0.0
     two_a_ds = 2.0 * max_accel_m_s2 * ds
     for i in range(n - 1):
         v[i + 1] = min(v[i + 1], math.sqrt(v[i] * v[i] + two_a_ds))

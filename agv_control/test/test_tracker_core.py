@@ -37,16 +37,19 @@ def sample(t: float, pose: np.ndarray, v: float = 0.0, w: float = 0.0,
     return PoseSample(t, np.asarray(pose, dtype=float), cov, v, w)
 
 
-def run_closed_loop(core: TrackerCore, pose: np.ndarray, t_end: float, latency_ticks: int = 0
+def run_closed_loop(core: TrackerCore, pose: np.ndarray, t_end: float, latency_ticks: int = 0,
+                    t0: float = 0.0, twist: tuple[float, float] = (0.0, 0.0)
                     ) -> tuple[list[TrackerOutput], np.ndarray, np.ndarray]:
-    """Drive a unicycle with the core at 50 Hz; the pose reaches the core ``latency_ticks`` late.
+    """Drive a unicycle with the core at 50 Hz from time ``t0`` to ``t0 + t_end``, starting at
+    ``pose`` with ``twist`` (V, ω); the pose reaches the core ``latency_ticks`` late.
 
     Returns the outputs, the true poses at each tick and the true position error w.r.t.
     the reference published at that tick.
     """
-    history = [(0.0, pose.copy(), 0.0, 0.0)]  # (stamp, pose, v, w) measured at stamp
+    history = [(t0, pose.copy(), *twist)]  # (stamp, pose, v, w) measured at stamp
     outs, poses, errs = [], [], []
-    t = 0.0
+    t = t0
+    t_end = t0 + t_end
     while t < t_end:
         stamp, p_meas, v_meas, w_meas = history[max(0, len(history) - 1 - latency_ticks)]
         core.on_pose(sample(stamp, p_meas, v_meas, w_meas))
@@ -548,25 +551,127 @@ def test_a_malformed_or_infeasible_path_is_refused_with_its_reason() -> None:
 
 
 def test_a_path_given_while_tracking_is_joined_from_the_pose_and_tracked_to_its_end() -> None:
-    """Half way along a line, a new path (an L, starting 1 m to the side) replaces it: the
-    reference starts at the AGV as it faces (within 0.1 rad: the spline's natural end
-    condition bends the lead a little), the AGV reaches the path's end within 2 cm and
-    stops there; the wheel and acceleration limits hold throughout."""
+    """Half way along a line, at cruise speed, a new path (an L, starting 1 m to the side)
+    replaces it: the reference starts at the AGV as it faces (within 0.1 rad: the spline's
+    natural end condition bends the lead a little) and at its speed, the command goes on
+    within the acceleration limits (no stop at the switch), the AGV reaches the path's end
+    within 2 cm and stops there; the wheel and acceleration limits hold throughout."""
     from agv_control.tracker_core import trajectory_from_path
 
     core = line_core(length_m=8.0)
     outs, poses, _ = run_closed_loop(core, core.trajectory.start_pose(), 8.0)
-    pose = poses[-1]
-    assert pose[0] > 2.0
+    cfg = core.config
+    pose, last = poses[-1], outs[-1]
+    pose = unicycle_arc(pose, last.v, last.w, DT)  # where the last command took it
+    assert pose[0] > 2.0 and last.v > 0.9 * cfg.cruise_speed_m_s
     goal = np.array([[pose[0] + 1.5, pose[1] + 1.0], [pose[0] + 3.0, pose[1] + 1.0],
                      [pose[0] + 3.0, pose[1] + 3.0]])
-    traj = trajectory_from_path(core.config, goal, pose)
+    traj = trajectory_from_path(cfg, goal, pose, start_speed_m_s=last.v)
     np.testing.assert_allclose(traj.start_pose()[:2], pose[:2], atol=1e-9)
     assert abs(traj.start_pose()[2] - pose[2]) < 0.1
+    assert traj.sample(0.0).v == pytest.approx(last.v)
     core.follow(traj)
-    outs2, poses2, errs2 = run_closed_loop(core, pose, traj.duration_s + 2.0)
+    outs2, poses2, errs2 = run_closed_loop(core, pose, traj.duration_s + 2.0,
+                                           t0=round(8.0, 9), twist=(last.v, last.w))
+    assert all(o.status in (Status.TRACKING, Status.FINISHED) for o in outs2)
     assert outs2[-1].status is Status.FINISHED
     assert np.linalg.norm(poses2[-1][:2] - goal[-1]) < 0.02
     assert np.max(errs2) < 0.02
     peak = max(max_wheel_speed(o.v, o.w, 0.1, 0.25) for o in outs2)
-    assert peak <= core.config.max_wheel_speed_rad_s + 1e-9
+    assert peak <= cfg.max_wheel_speed_rad_s + 1e-9
+    for prev, out in zip([last, *outs2[:-1]], outs2, strict=True):
+        assert abs(out.v - prev.v) <= cfg.max_linear_accel_m_s2 * DT + 1e-9
+        assert abs(out.w - prev.w) <= cfg.max_angular_accel_rad_s2 * DT + 1e-9
+
+
+def test_a_cancel_brakes_within_the_limits_and_holds_zero() -> None:
+    """cancel() at cruise speed: V falls by at most max_linear_accel_m_s2·dt a tick, to zero
+    in v0/a (+ a tick) over at most v0²/(2a) (+ a tick's travel), then zero is held (status
+    canceled) until a new path; a new trajectory then drives again."""
+    core = line_core(length_m=8.0)
+    outs, poses, _ = run_closed_loop(core, core.trajectory.start_pose(), 5.0)
+    cfg = core.config
+    last = outs[-1]
+    v0, a = last.v, cfg.max_linear_accel_m_s2
+    assert v0 > 0.4
+    pose = unicycle_arc(poses[-1], last.v, last.w, DT)
+    core.cancel()
+    outs2, poses2, _ = run_closed_loop(core, pose, 3.0, t0=5.0, twist=(last.v, last.w))
+    assert all(o.status is Status.CANCELED for o in outs2)
+    vs = np.array([last.v] + [o.v for o in outs2])
+    assert np.all(np.diff(vs) <= 1e-12) and np.all(np.diff(vs) >= -a * DT - 1e-9)
+    stopped = int(np.argmax(vs == 0.0))
+    assert vs[stopped] == 0.0 and stopped * DT <= v0 / a + DT + 1e-9
+    assert np.all(vs[stopped:] == 0.0) and all(o.w == 0.0 for o in outs2[stopped:])
+    travel = float(np.hypot(*(poses2[-1][:2] - pose[:2])))
+    assert travel <= v0 * v0 / (2.0 * a) + v0 * DT
+    core.follow(core.trajectory)  # a new path: it drives again
+    out = core.step(8.0 + DT)
+    assert out is not None and out.status is not Status.CANCELED
+
+
+def test_a_path_goal_reports_its_progress_and_ends_as_reached_canceled_or_stopped() -> None:
+    """agv_control.follow_path.PathGoal on a 3 m line goal from rest: the distance remaining
+    falls from 3 m (the path's arc length) to 0, the goal ends REACHED once the AGV stands
+    at its end; canceled under way, it ends CANCELED only when the brake is done; an
+    off_path stop ends it STOPPED with the cause, other stops do not end it."""
+    from agv_control.follow_path import GoalCode, PathGoal
+    from agv_control.safety import Fault
+    from agv_control.tracker_core import trajectory_from_path
+
+    core = line_core(length_m=8.0)
+    start = core.trajectory.start_pose()
+    end_xy = start[:2] + 3.0 * np.array([math.cos(start[2]), math.sin(start[2])])
+    core.on_pose(sample(0.0, start))
+    traj = trajectory_from_path(core.config, [start[:2], end_xy], core.pose)
+    core.follow(traj)
+    goal = PathGoal(traj)
+    assert goal.distance_remaining_m(0.0) == pytest.approx(3.0, abs=1e-6)
+    assert goal.distance_to_goal_m(start) == pytest.approx(3.0, abs=1e-9)
+    outs, poses, _ = run_closed_loop(core, start, traj.duration_s + 1.0)
+    remaining = [goal.progress(o, p).distance_remaining_m for o, p in zip(outs, poses,
+                                                                          strict=True)]
+    assert remaining[0] == pytest.approx(3.0, abs=1e-6) and remaining[-1] == 0.0
+    assert np.all(np.diff(remaining) <= 1e-12)
+    ends = [goal.outcome(o, p) for o, p in zip(outs, poses, strict=True)]
+    first = next(i for i, e in enumerate(ends) if e is not None)
+    assert outs[first].status is Status.FINISHED and all(e is None for e in ends[:first])
+    reached = ends[first]
+    assert reached is not None and reached.code is GoalCode.REACHED
+    assert reached.distance_to_goal_m < 0.01
+
+    core2 = line_core(length_m=8.0)
+    core2.on_pose(sample(0.0, start))
+    core2.follow(traj)
+    goal2 = PathGoal(traj)
+    outs, poses, _ = run_closed_loop(core2, start, 2.0)
+    assert outs[-1].v > 0.2
+    goal2.canceling = True
+    core2.cancel()
+    outs, poses, _ = run_closed_loop(core2, poses[-1], 2.0, t0=2.0,
+                                     twist=(outs[-1].v, outs[-1].w))
+    ends = [goal2.outcome(o, p) for o, p in zip(outs, poses, strict=True)]
+    first = next(i for i, e in enumerate(ends) if e is not None)
+    assert outs[first].v == 0.0 and all(o.v > 0.0 for o in outs[:first])
+    canceled = ends[first]
+    assert canceled is not None and canceled.code is GoalCode.CANCELED
+
+    stopped = dataclasses.replace(outs[0], status=Status.FAULT, cause=Fault.OFF_PATH.value,
+                                  detail="the AGV stands 0.8 m from the trajectory")
+    end = PathGoal(traj).outcome(stopped, start)
+    assert end is not None and end.code is GoalCode.STOPPED and "0.8 m" in end.reason
+    held = dataclasses.replace(stopped, cause=Fault.FOLLOWING_ERROR.value)
+    assert PathGoal(traj).outcome(held, start) is None  # it re-joins by itself
+
+
+def test_a_path_goal_cruise_speed_is_checked() -> None:
+    from agv_control.paths import TrajectoryError
+    from agv_control.tracker_core import trajectory_from_path
+
+    cfg = ideal()
+    pts = [[0.0, 0.0], [3.0, 0.0]]
+    slow = trajectory_from_path(cfg, pts, cruise_speed_m_s=0.2)
+    assert max(slow.sample(t).v for t in np.linspace(0.0, slow.duration_s, 200)) <= 0.2 + 1e-9
+    for bad in (0.0, -1.0, math.nan, 11.0):
+        with pytest.raises(TrajectoryError, match="cruise_speed_m_s"):
+            trajectory_from_path(cfg, pts, cruise_speed_m_s=bad)

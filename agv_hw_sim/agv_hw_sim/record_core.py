@@ -75,17 +75,27 @@ def log_time_custom_data(use_sim_time: bool) -> dict[str, str]:
     return {LOG_TIME_KEY: LOG_TIME_RECEIPT, CLOCK_KEY: CLOCK_SIM if use_sim_time else CLOCK_SYSTEM}
 
 
+def is_hidden_name(name: str) -> bool:
+    """rcl's hidden-name rule: a token of the name starts with ``_``."""
+    return any(token.startswith("_") for token in name.split("/"))
+
+
 def topics_to_record(discovered: Iterable[tuple[str, list[str]]], wanted: Iterable[str],
                      excluded: Iterable[str], already: Iterable[str]) -> list[tuple[str, str]]:
     """New ``(topic, type)`` pairs to subscribe to from a graph snapshot.
 
-    ``wanted`` empty means every topic. Topics with several types on the graph are
-    skipped (ambiguous), as are excluded and already-recorded ones.
+    ``wanted`` empty means every topic but the hidden ones (a name token starting with
+    ``_``: an action's ``_action/feedback`` and ``_action/status``, as ``ros2 bag record``
+    leaves them out without ``--include-hidden-topics``); a hidden topic is recorded when
+    named in ``wanted``. Topics with several types on the graph are skipped (ambiguous), as
+    are excluded and already-recorded ones.
     """
     wanted_set, excluded_set, done = set(wanted), set(excluded), set(already)
     out = []
     for name, types in discovered:
         if name in done or name in excluded_set or (wanted_set and name not in wanted_set):
+            continue
+        if not wanted_set and is_hidden_name(name):
             continue
         if len(types) != 1:
             continue

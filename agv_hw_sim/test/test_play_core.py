@@ -124,6 +124,19 @@ def test_topics_to_record_selects_new_unambiguous_topics() -> None:
         ("/joint_states", "sensor_msgs/msg/JointState")]
 
 
+def test_hidden_topics_are_recorded_only_when_named() -> None:
+    """An action's topics are hidden (rcl: a token starting with '_'): left out of 'every
+    topic', as ros2 bag record does, and recorded when asked for by name."""
+    feedback = "/follow_path/_action/feedback"
+    graph = [("/scan", ["sensor_msgs/msg/LaserScan"]),
+             (feedback, ["agv_interfaces/action/FollowPath_FeedbackMessage"]),
+             ("/follow_path/_action/status", ["action_msgs/msg/GoalStatusArray"]),
+             ("/_private", ["std_msgs/msg/String"])]
+    assert topics_to_record(graph, (), (), ()) == [("/scan", "sensor_msgs/msg/LaserScan")]
+    assert topics_to_record(graph, (feedback,), (), ()) == [
+        (feedback, "agv_interfaces/action/FollowPath_FeedbackMessage")]
+
+
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 
 

@@ -71,6 +71,9 @@ def resolve_topic(name: str, namespace: str = "/") -> str:
 #: std_srvs/Trigger: ekf_slam restarts map and pose from its initial_* parameters,
 #: backstepping_tracker restarts its trajectory.
 SERVICE_RESET = "~/reset"
+#: backstepping_tracker's action server (agv_interfaces/action/FollowPath), relative: in the
+#: node's namespace, as Nav2's controller server names its follow_path.
+ACTION_FOLLOW_PATH = "follow_path"
 
 
 class DiagnosticLevel(IntEnum):

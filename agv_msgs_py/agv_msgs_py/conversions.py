@@ -31,6 +31,7 @@ from sensor_msgs.msg import JointState, LaserScan, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from agv_interfaces.action import FollowPath
 from agv_msgs_py.diagnostics import TaskStatus
 from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.geometry import covariance_ellipse, quaternion_to_yaw, yaw_to_quaternion
@@ -212,6 +213,31 @@ def make_transform_stamped(t: StampedTransform) -> TransformStamped:
     r = msg.transform.rotation
     r.x, r.y, r.z, r.w = yaw_to_quaternion(float(yaw))
     return msg
+
+
+# --- follow_path action (agv_interfaces/action/FollowPath) ---------------------------
+def make_follow_path_goal(path: Path, cruise_speed_m_s: float = 0.0) -> FollowPath.Goal:
+    """A ``follow_path`` goal: ``path`` at ``cruise_speed_m_s`` [m/s] (0: the tracker's)."""
+    return FollowPath.Goal(path=path, cruise_speed_m_s=float(cruise_speed_m_s))
+
+
+def make_follow_path_feedback(distance_remaining_m: float, distance_to_goal_m: float,
+                              tracking_error: Sequence[float], state: str,
+                              cause: str) -> FollowPath.Feedback:
+    """``FollowPath.Feedback``: distances [m], (e1 [m], e2 [m], e3 [rad]), tracker state."""
+    fb = FollowPath.Feedback(distance_remaining_m=float(distance_remaining_m),
+                             distance_to_goal_m=float(distance_to_goal_m),
+                             state=state, cause=cause)
+    fb.tracking_error.x, fb.tracking_error.y, fb.tracking_error.z = (
+        float(v) for v in tracking_error[:3])
+    return fb
+
+
+def make_follow_path_result(code: int, reason: str,
+                            distance_to_goal_m: float) -> FollowPath.Result:
+    """``FollowPath.Result``: ``code`` one of its constants (REACHED, CANCELED, ...)."""
+    return FollowPath.Result(code=int(code), reason=reason,
+                             distance_to_goal_m=float(distance_to_goal_m))
 
 
 def make_transform_stamped_3d(stamp: Time | int, t: Transform3D) -> TransformStamped:

@@ -14,7 +14,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("agv_msgs_py", "agv_hw_sim", "agv_slam", "agv_control")
 ROS_PACKAGES = ("rclpy", "sensor_msgs", "geometry_msgs", "nav_msgs", "std_msgs", "rosgraph_msgs",
-                "visualization_msgs", "diagnostic_msgs", "tf2_msgs", "std_srvs")
+                "visualization_msgs", "diagnostic_msgs", "tf2_msgs", "std_srvs",
+                "agv_interfaces", "action_msgs")
 #: The modules whose job is to talk ROS: message conversions, QoS, the node runtime and
 #: parameter binding, the bag reader's message (de)serialization, the offline tools that
 #: write messages. Everything else is a core.
