@@ -94,10 +94,10 @@ class PathGoal:
         dist = self.distance_to_goal_m(pose)
         if self.canceling:
             if out.status is Status.CANCELED and at_rest:
-                return GoalEnd(GoalCode.CANCELED, "canceled: the AGV braked to rest", dist)
+                return GoalEnd(GoalCode.CANCELED, "the AGV braked to rest", dist)
             return None
         if out.status is Status.FINISHED and at_rest:
-            return GoalEnd(GoalCode.REACHED, f"reached: {dist:.3f} m from the path's end", dist)
+            return GoalEnd(GoalCode.REACHED, f"{dist:.3f} m from the path's end", dist)
         if out.status is Status.FAULT and out.cause in GOAL_ENDING_FAULTS:
             return GoalEnd(GoalCode.STOPPED, f"{out.cause}: {out.detail}", dist)
         return None

@@ -2,9 +2,9 @@
 
 What robot_state_publisher does for this robot, without needing it installed: the URDF
 generated from ``robot.*`` (:func:`agv_msgs_py.urdf.robot_urdf`) published once, latched
-(reliable, transient local), the castors on /tf_static, and the wheel joints on /tf at each
-/joint_states message (its stamp, the wheels' angles), so a viewer draws the AGV with turning
-wheels. ``base_link → laser`` is left to ekf_slam's ``publish_laser_tf`` (one publisher per
+(reliable, transient local), the castors on /tf_static, and the wheel joints on /tf from
+/joint_states (its stamp, the wheels' angles; at most ``publish_frequency_hz`` by the stamps, as
+robot_state_publisher's publish_frequency), so a viewer draws the AGV with turning wheels. ``base_link → laser`` is left to ekf_slam's ``publish_laser_tf`` (one publisher per
 edge); on a full ROS install robot_state_publisher can take this node's place with the
 same URDF (``python -m agv_msgs_py.urdf``) and ``publish_laser_tf: false``.
 """
@@ -27,6 +27,7 @@ from agv_msgs_py.conventions import (
 from agv_msgs_py.conversions import (
     ConversionError,
     make_tf_message_3d,
+    stamp_to_ns,
     tf_message_available,
 )
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
@@ -57,6 +58,8 @@ class RobotStateNode(Node):
                                                qos_for_topic(TOPIC_ROBOT_DESCRIPTION))
         self._pub_desc.publish(String(data=self.urdf))
         self._wheels = {j.name for j in joints(desc) if j.kind == "continuous"}
+        self._min_period_ns = round(1e9 / self._binding.config.publish_frequency_hz)
+        self._last_ns: int | None = None  # stamp of the last wheel transforms sent
         self._pub_tf = None
         if not tf_message_available():
             self.get_logger().warning("tf2_msgs is not importable: no /tf, /tf_static (source "
@@ -79,12 +82,16 @@ class RobotStateNode(Node):
     def _on_joint_states(self, msg: JointState) -> None:
         if self._pub_tf is None:
             return
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if self._last_ns is not None and 0 <= stamp_ns - self._last_ns < self._min_period_ns:
+            return  # within publish_frequency_hz of the last one (a stamp back: sent anew)
         positions = {n: float(p) for n, p in zip(msg.name, msg.position, strict=False)
                      if n in self._wheels and math.isfinite(p)}
         if len(positions) != len(self._wheels):
             self._warner.warn("joint_states", f"a /joint_states without finite positions of "
                                               f"{sorted(self._wheels)}: skipped")
             return
+        self._last_ns = stamp_ns
         try:
             self._pub_tf.publish(make_tf_message_3d(
                 msg.header.stamp, moving_transforms(self._binding.config.robot, positions)))

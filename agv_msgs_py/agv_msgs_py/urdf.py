@@ -19,12 +19,13 @@ robot_state_publisher computes from it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 from agv_msgs_py import robot
-from agv_msgs_py.config import validate_fields
+from agv_msgs_py.config import param, validate_fields
 from agv_msgs_py.conventions import FRAME_LASER
 from agv_msgs_py.geometry import yaw_to_quaternion
 from agv_msgs_py.robot_description import RobotDescription
@@ -50,6 +51,9 @@ class RobotStateConfig:
     """Parameters of the ``robot_state`` node (agv_hw_sim): the robot description alone."""
 
     robot: RobotDescription = dataclasses.field(default_factory=RobotDescription)
+    publish_frequency_hz: float = param(
+        20.0, "Highest rate of the wheel joints on /tf, by the /joint_states stamps (as "
+        "robot_state_publisher's publish_frequency) [Hz]", min=0.1, max=1000.0)
 
     def __post_init__(self) -> None:
         validate_fields(self)
@@ -122,10 +126,15 @@ def fixed_transforms(desc: RobotDescription) -> list[Transform3D]:
             for j in joints(desc) if j.kind == "fixed"]
 
 
+@functools.lru_cache(maxsize=8)
+def _continuous_joints(desc: RobotDescription) -> tuple[Joint, ...]:
+    return tuple(j for j in joints(desc) if j.kind == "continuous")
+
+
 def moving_transforms(desc: RobotDescription, positions: dict[str, float]) -> list[Transform3D]:
     """The continuous joints' transforms at ``positions`` [rad] by joint name (those given)."""
     return [Transform3D(j.parent, j.child, j.xyz, pitch_quaternion(positions[j.name]))
-            for j in joints(desc) if j.kind == "continuous" and j.name in positions]
+            for j in _continuous_joints(desc) if j.name in positions]
 
 
 def _fmt(*values: float) -> str:
