@@ -27,6 +27,8 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 #: What the issue names, and what the layout draws (it works live when each is served).
 WANTED = tuple(sorted({"/scan", "/tf", "/slam/odom"} | layout_topics()))
 START_TIMEOUT_S = 30.0
+#: The /tf children a client must see: ekf_slam's base_link, robot_state's wheels.
+TF_CHILDREN = {"base_link", "left_wheel_link", "right_wheel_link"}
 
 
 def test_the_gate_passes_initialpose_only_and_counts_what_it_drops() -> None:
@@ -76,7 +78,7 @@ async def client_session(port: int, deadline_s: float) -> dict[str, Any]:
         t_end = time.monotonic() + deadline_s
         tf_children: set[str] = set()  # /tf comes from robot_state (wheels) and ekf_slam
         while time.monotonic() < t_end and (len(got) < len(WANTED)
-                                            or "base_link" not in tf_children):
+                                            or not TF_CHILDREN <= tf_children):
             try:
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except TimeoutError:
@@ -156,7 +158,7 @@ def test_a_foxglove_client_sees_the_stack_and_may_publish_only_initialpose(
     got = asyncio.run(client_session(int(m.group(1)), 40.0))
     assert set(WANTED) <= set(got), (sorted(got), view.log_text()[-2000:])
     assert len(got["/scan"].ranges) == 361 and got["/scan"].header.frame_id == "laser"
-    assert got["_tf_children"] >= {"base_link", "left_wheel_link", "right_wheel_link"}
+    assert got["_tf_children"] >= TF_CHILDREN
     assert (got["/slam/odom"].header.frame_id, got["/slam/odom"].child_frame_id) == (
         "map", "base_link")
     assert got[cv.TOPIC_ROBOT_DESCRIPTION].data.startswith("<?xml")  # the layout's URDF layer

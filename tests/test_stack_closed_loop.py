@@ -1,5 +1,6 @@
 """The whole stack in closed loop with SLAM over DDS: the ``make demo`` bringup (separate node
-processes, the recorder, the report) drives its lap and meets its targets. The accuracy over
+processes, the recorder, the report) drives a compact lap of the demo hall and meets the demo's
+targets. The accuracy over
 seeds and trajectories (the figure eight, the hard profile) is asserted in process by
 tests/test_closed_loop.py; this test is the wiring of the real processes.
 
@@ -37,10 +38,13 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 RATE = 1.0
 START_TIMEOUT_S = 60.0  # wall: each node up and data flowing, on a loaded machine
 
-CASES = {"default_loop": {}}
+#: The demo's rounded rectangle made 6 m × 4 m (32 s instead of 70 s at 0.5 m/s): every rod of
+#: the default hall still within 8 m and in view of its path, so the whole bringup, SLAM in
+#: the loop, is exercised in half the time (the full lap over seeds: tests/test_closed_loop.py).
+CASES = {"compact_loop": {"length_m": 6.0, "width_m": 4.0}}
 #: Rods the AGV passes within 8 m (in view, not occluded) on each trajectory of the default
 #: world — computed from the reference path with bringup/metrics.rods_in_view.
-MIN_RODS_PASSED = {"default_loop": 16}
+MIN_RODS_PASSED = {"compact_loop": 16}
 
 
 class ChildCpu:

@@ -143,7 +143,7 @@ def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float
 
 
 @pytest.mark.parametrize(("traj", "rtf"), [
-    ({"trajectory": "figure_eight", "length_m": 4.0, "width_m": 2.0}, 2.0),  # 28 s of sim time
+    ({"trajectory": "figure_eight", "length_m": 2.5, "width_m": 1.25}, 2.0),  # 18 s of sim time
 ], ids=["figure_eight"])  # the wiring; the accuracy over whole laps: tests/test_closed_loop.py
 def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[str, Any],
                                           rtf: float) -> None:
