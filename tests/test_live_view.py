@@ -78,7 +78,7 @@ async def client_session(port: int, deadline_s: float) -> dict[str, Any]:
         t_end = time.monotonic() + deadline_s
         tf_children: set[str] = set()  # /tf comes from robot_state (wheels) and ekf_slam
         while time.monotonic() < t_end and (len(got) < len(WANTED)
-                                            or not TF_CHILDREN <= tf_children):
+                                            or not tf_children >= TF_CHILDREN):
             try:
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except TimeoutError:

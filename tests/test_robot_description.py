@@ -180,7 +180,7 @@ def test_nodes_started_with_a_wildcard_file_use_its_robot(launch: Any, probe: An
     assert matched >= 3
     # at most publish_frequency_hz (20 Hz) of the 50 Hz joint states, by their stamps
     stamps = sorted({t.header.stamp.sec + 1e-9 * t.header.stamp.nanosec for t in wheel_tfs()})
-    assert min(b - a for a, b in zip(stamps, stamps[1:])) >= 0.05 - 1e-6
+    assert min(b - a for a, b in zip(stamps, stamps[1:], strict=False)) >= 0.05 - 1e-6
 
     def static_children() -> set[str]:  # ekf_slam's laser edge and robot_state's castors
         return {t.child_frame_id for m in probe.messages(cv.TOPIC_TF_STATIC)
