@@ -45,6 +45,9 @@ install/.stamp: $(VENV)/.stamp $(SOURCES)
 	  colcon --log-base log build --merge-install --symlink-install \
 	  --base-paths $(PKGS) $(IFACES) $(TF2_MSGS) --build-base build --install-base install \
 	  --event-handlers console_cohesion- summary-
+	@# Byte-code compiled once here: with PYTHONDONTWRITEBYTECODE set (as on CI machines)
+	@# every node start would compile these modules anew (0.3 s of CPU per ekf_slam start).
+	$(PY) -m compileall -q -j 0 $(foreach p,$(PKGS),$(p)/$(p)) bringup bench tests/support >/dev/null
 	touch $@
 build: install/.stamp
 

@@ -189,7 +189,13 @@ def test_closed_loop_with_slam_meets_the_targets(case: str, ros_domain: int,
           + f"; tracker stale_pose warnings: {stale}\nCPU [% of one core]: "
           + ", ".join(f"{k} {v:g}" for k, v in sorted(table.items(), key=lambda kv: -kv[1])))
 
-    # what was recorded: the SLAM pose in map, the whole trajectory, no reset of the filter
+    # what was recorded: every topic the Foxglove layout draws (docs/foxglove_layout.json
+    # works from this bag), the SLAM pose in map, the whole trajectory, no reset of the filter
+    from agv_msgs_py.mcap_io import bag_summary
+    from tests.support.layout import layout_topics
+
+    held = {t for t, n in bag_summary(plan.bag)["counts"].items() if n > 0}
+    assert layout_topics() <= held, sorted(layout_topics() - held)
     assert odom_frames(plan.bag) == {("map", "base_link")}
     assert run.counts["/slam/odom"] > 20 * plan.duration_s  # 50 Hz joint states -> estimates
     assert np.linalg.norm(run.reference.poses[-1, :2] - np.asarray(plan.end_pose[:2])) < 2e-3

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam.association import predicted_visible
@@ -121,6 +120,10 @@ class ConstellationMatcher:
         self._pair_d, self._pair_i, self._pair_j = d[order], i[order], j[order]
         self._map_sigma2 = (np.trace(self.marginals, axis1=1, axis2=2).max() / 2.0
                             if n else 0.0)
+        # scipy.spatial is imported here, not with the module: 0.35 s of every ekf_slam start
+        # (python -X importtime) for a map index that localization alone builds
+        from scipy.spatial import cKDTree
+
         self._tree = cKDTree(self.landmarks) if n else None
 
     # --- hypothesis generation ---------------------------------------------------------------
