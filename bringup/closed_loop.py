@@ -33,14 +33,8 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_control.errors import AgvControlError
-from agv_control.follow_path import GoalCode, GoalEnd, PathGoal
-from agv_control.tracker_core import (
-    PoseSample,
-    Status,
-    TrackerConfig,
-    TrackerCore,
-    trajectory_from_path,
-)
+from agv_control.follow_path import GoalEnd, PathGoal
+from agv_control.tracker_core import PoseSample, Status, TrackerConfig, TrackerCore
 from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig
 from agv_hw_sim.world import World, default_world, load_world
 from agv_msgs_py.config import ConfigError, config_from_mapping
@@ -478,13 +472,10 @@ class _Loop:
         """A path given at run time, as the node's follow_path execute callback takes it (a
         refused one raises: a test's goal is meant to be feasible)."""
         core = self.core
-        speed = event.cruise_speed_m_s or None
-        traj = trajectory_from_path(core.config, np.asarray(event.points_xy, dtype=float),
-                                    core.pose, cruise_speed_m_s=speed,
-                                    start_speed_m_s=core.speed_m_s)
+        traj = core.path_trajectory(np.asarray(event.points_xy, dtype=float),
+                                    event.cruise_speed_m_s)
         if self.goal is not None:
-            self.goal_ends.append((t_ns * 1e-9, GoalEnd(GoalCode.PREEMPTED, "a newer goal",
-                                                        self.goal.distance_to_goal_m(core.pose))))
+            self.goal_ends.append((t_ns * 1e-9, self.goal.preempted("a newer goal", core.pose)))
         core.follow(traj)
         self.goal = PathGoal(traj)
         self.end = TrajectoryEnd(tuple(float(v) for v in traj.sample(traj.duration_s).pose),

@@ -77,6 +77,10 @@ class PathGoal:
         s = self.trajectory.profile.evaluate(np.array([trajectory_time_s]))[0]
         return max(0.0, self.trajectory.length_m - float(s[0]))
 
+    def preempted(self, reason: str, pose: npt.ArrayLike | None) -> GoalEnd:
+        """The end of a goal replaced by a newer one (``reason`` says by what)."""
+        return GoalEnd(GoalCode.PREEMPTED, reason, self.distance_to_goal_m(pose))
+
     def progress(self, out: TrackerOutput, pose: npt.ArrayLike | None) -> GoalProgress:
         e = (0.0, 0.0, 0.0) if out.error is None else tuple(float(v) for v in out.error[:3])
         return GoalProgress(self.distance_remaining_m(out.trajectory_time_s),

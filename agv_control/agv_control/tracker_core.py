@@ -304,8 +304,7 @@ def trajectory_from_path(cfg: TrackerConfig, points_xy: npt.ArrayLike,
     path = spline_path(pts, closed=False)
     profile = time_parametrize(path, path.length_m, cruise, cfg.ramp_accel_m_s2,
                                cfg.max_lateral_accel_m_s2, cfg.path_step_m,
-                               start_speed_m_s=start_speed_m_s if math.isfinite(start_speed_m_s)
-                               else 0.0)
+                               start_speed_m_s=start_speed_m_s)
     traj = PathTrajectory("path", path, profile)
     s_grid = np.linspace(0.0, path.length_m, max(2, math.ceil(path.length_m / 0.01) + 1))
     kappa = np.abs(path.evaluate(s_grid)[3])
@@ -450,11 +449,16 @@ class TrackerCore:
         """The last accepted pose (x, y, θ), None before the first."""
         return None if self._pose is None else np.asarray(self._pose.pose, dtype=float)
 
-    @property
-    def speed_m_s(self) -> float:
-        """The AGV's forward speed from the last accepted pose's twist [m/s] (0 before the
-        first, and when reversing): where a path given under way starts its speed profile."""
-        return 0.0 if self._pose is None else max(0.0, float(self._pose.v))
+    def path_trajectory(self, points_xy: npt.ArrayLike,
+                        cruise_speed_m_s: float = 0.0) -> PathTrajectory:
+        """A path given at run time (``/goal_path``, a ``follow_path`` goal) as the trajectory
+        to :meth:`follow`: :func:`trajectory_from_path` joined from the last accepted pose and
+        starting at its forward speed (0 before the first pose, and when reversing);
+        ``cruise_speed_m_s`` 0 means the parameter. Raises TrajectoryError naming why."""
+        speed = 0.0 if self._pose is None else max(0.0, float(self._pose.v))
+        return trajectory_from_path(self.config, points_xy, self.pose,
+                                    cruise_speed_m_s=cruise_speed_m_s or None,
+                                    start_speed_m_s=speed)
 
     def update_config(self, config: TrackerConfig) -> None:
         """Run-time parameter change (gains, limits, timeouts; the trajectory is read-only)."""

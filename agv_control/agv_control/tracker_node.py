@@ -26,7 +26,6 @@ from agv_control.tracker_core import (
     TrackerCore,
     TrackerOutput,
     config_summary,
-    trajectory_from_path,
 )
 from agv_control.trajectories import PathTrajectory
 from agv_interfaces.action import FollowPath
@@ -152,19 +151,18 @@ class BacksteppingTrackerNode(Node):
         response.message = f"trajectory restarted (was at {tau:.2f} s)"
         return response
 
-    def _path_trajectory(self, msg: Path, cruise_speed_m_s: float | None = None
-                         ) -> PathTrajectory:
+    def _path_trajectory(self, msg: Path, cruise_speed_m_s: float = 0.0) -> PathTrajectory:
         """The trajectory of a path given at run time (raises TrajectoryError naming why)."""
-        cfg = self._binding.config
+        map_frame = self._binding.config.robot.map_frame
         frame = msg.header.frame_id
-        if frame not in ("", cfg.robot.map_frame):
-            raise TrajectoryError("path", f"its frame is '{frame}', not "
-                                          f"'{cfg.robot.map_frame}'")
-        return trajectory_from_path(cfg, path_to_array(msg)[:, :2], self._core.pose,
-                                    cruise_speed_m_s=cruise_speed_m_s,
-                                    start_speed_m_s=self._core.speed_m_s)
+        if frame not in ("", map_frame):
+            raise TrajectoryError("path", f"its frame is '{frame}', not '{map_frame}'")
+        return self._core.path_trajectory(path_to_array(msg)[:, :2], cruise_speed_m_s)
 
-    def _follow(self, traj: PathTrajectory, what: str) -> None:
+    def _follow(self, traj: PathTrajectory, what: str, preempted_by: str) -> None:
+        """Follow ``traj`` now; a running follow_path goal ends PREEMPTED by ``preempted_by``."""
+        if self._active is not None:
+            self._end_goal(self._active.goal.preempted(preempted_by, self._core.pose))
         self._core.follow(traj)
         self._last_status = None
         self._publish_path()
@@ -182,9 +180,8 @@ class BacksteppingTrackerNode(Node):
             self.get_logger().warning(f"[path_rejected] a path of {len(msg.poses)} poses "
                                       f"refused: {exc}")
             return
-        self._end_goal(GoalEnd(GoalCode.PREEMPTED, "preempted by a path on /goal_path",
-                               math.nan))
-        self._follow(traj, f"a path of {len(msg.poses)} poses")
+        self._follow(traj, f"a path of {len(msg.poses)} poses",
+                     "preempted by a path on /goal_path")
 
     # --- follow_path action ---
     async def _execute_goal(self, handle: ServerGoalHandle) -> FollowPath.Result:
@@ -192,18 +189,17 @@ class BacksteppingTrackerNode(Node):
         infeasible; else it preempts the running goal and is tracked until it ends (see
         agv_control.follow_path.PathGoal.outcome)."""
         goal: FollowPath.Goal = handle.request
-        speed = goal.cruise_speed_m_s if goal.cruise_speed_m_s != 0.0 else None
         try:
-            traj = self._path_trajectory(goal.path, speed)
+            traj = self._path_trajectory(goal.path, goal.cruise_speed_m_s)
         except TrajectoryError as exc:
             self.get_logger().warning(f"[path_rejected] a follow_path goal of "
                                       f"{len(goal.path.poses)} poses refused: {exc}")
             handle.abort()
             return make_follow_path_result(GoalCode.INVALID_PATH, str(exc), math.nan)
-        self._end_goal(GoalEnd(GoalCode.PREEMPTED, "preempted by a newer goal", math.nan))
+        self._follow(traj, f"a follow_path goal of {len(goal.path.poses)} poses",
+                     "preempted by a newer goal")
         active = _ActiveGoal(handle, PathGoal(traj))
         self._active = active
-        self._follow(traj, f"a follow_path goal of {len(goal.path.poses)} poses")
         result: FollowPath.Result = await active.done
         return result
 
@@ -216,13 +212,9 @@ class BacksteppingTrackerNode(Node):
         return CancelResponse.ACCEPT
 
     def _end_goal(self, end: GoalEnd) -> None:
-        """End the running goal (if any) with ``end``: its state, its result, its log line."""
+        """End the running goal with ``end``: its state, its result, its log line."""
         active, self._active = self._active, None
-        if active is None:
-            return
-        dist = end.distance_to_goal_m
-        if math.isnan(dist):
-            dist = active.goal.distance_to_goal_m(self._core.pose)
+        assert active is not None
         if active.handle.is_active:
             if end.code is GoalCode.REACHED:
                 active.handle.succeed()
@@ -231,7 +223,8 @@ class BacksteppingTrackerNode(Node):
             else:
                 active.handle.abort()
         self.get_logger().info(f"[goal] ended {end.code.name}: {end.reason}")
-        active.done.set_result(make_follow_path_result(end.code, end.reason, dist))
+        active.done.set_result(make_follow_path_result(end.code, end.reason,
+                                                       end.distance_to_goal_m))
 
     def _update_goal(self, now_ns: int, out: TrackerOutput) -> None:
         """After each command: start a requested cancel's brake, send feedback (throttled),

@@ -190,8 +190,8 @@ def time_parametrize(path: Any, length_m: float, max_speed_m_s: float, max_accel
     """Speed profile along ``length_m`` of ``path`` to rest (forward/backward passes).
 
     ``path.evaluate(s)`` gives the curvature; ``lap_length_m`` wraps ``s`` for multi-lap
-    closed paths. It starts at ``start_speed_m_s`` (0: from rest), capped by the speed and
-    lateral-acceleration limits at the start and by the distance to stop in.
+    closed paths. It starts at ``start_speed_m_s`` (0, or not finite: from rest), capped by
+    the speed and lateral-acceleration limits at the start and by the distance to stop in.
     """
     n = max(2, math.ceil(length_m / step_m)) + 1
     s = np.linspace(0.0, length_m, n)
@@ -208,7 +208,7 @@ def time_parametrize(path: Any, length_m: float, max_speed_m_s: float, max_accel
     v_lim = np.minimum(max_speed_m_s,
                        np.sqrt(max_lateral_accel_m_s2 / np.maximum(k_max, 1e-12)))
     v = v_lim.copy()
-    v[0] = min(max(0.0, start_speed_m_s), v_lim[0])
+    v[0] = min(max(0.0, start_speed_m_s), v_lim[0]) if math.isfinite(start_speed_m_s) else 0.0
     v[-1] = 0.0
     two_a_ds = 2.0 * max_accel_m_s2 * ds
     for i in range(n - 1):

@@ -3,10 +3,11 @@
 What robot_state_publisher does for this robot, without needing it installed: the URDF
 generated from ``robot.*`` (:func:`agv_msgs_py.urdf.robot_urdf`) published once, latched
 (reliable, transient local), the castors on /tf_static, and the wheel joints on /tf from
-/joint_states (its stamp, the wheels' angles; at most ``publish_frequency_hz`` by the stamps, as
-robot_state_publisher's publish_frequency), so a viewer draws the AGV with turning wheels. ``base_link → laser`` is left to ekf_slam's ``publish_laser_tf`` (one publisher per
-edge); on a full ROS install robot_state_publisher can take this node's place with the
-same URDF (``python -m agv_msgs_py.urdf``) and ``publish_laser_tf: false``.
+/joint_states (its stamp, the wheels' angles; at most ``publish_frequency_hz`` by the stamps,
+as robot_state_publisher's publish_frequency), so a viewer draws the AGV with turning wheels.
+``base_link → laser`` is left to ekf_slam's ``publish_laser_tf`` (one publisher per edge);
+on a full ROS install robot_state_publisher can take this node's place with the same URDF
+(``python -m agv_msgs_py.urdf``) and ``publish_laser_tf: false``.
 """
 
 from __future__ import annotations
