@@ -19,7 +19,7 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
 from agv_control.trajectories import make_trajectory
-from agv_hw_sim.sim_node import MIN_TICK_S
+from agv_hw_sim.sim_node import MAX_CATCH_UP_CLOCK_WALL_S, MIN_TICK_S
 from agv_msgs_py import conventions as cv
 from agv_msgs_py import qos
 from agv_msgs_py.conversions import (
@@ -50,11 +50,16 @@ def stamp_s(msg: Any) -> float:
     return stamp_to_ns(msg.header.stamp) * 1e-9
 
 
+def trajectory_of(traj: dict[str, Any]) -> Any:
+    """The trajectory the tracker builds from the parameters ``traj``."""
+    return make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
+                                                  if k != "trajectory"})
+
+
 def start_stack(launch: Any, probe: Any, rtf: float, traj: dict[str, Any],
                 tracker: dict[str, Any], sim: dict[str, Any] | None = None) -> Any:
     """Start agv_sim at the trajectory's start pose and the tracker on sim time."""
-    start = make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
-                                                   if k != "trajectory"}).start_pose()
+    start = trajectory_of(traj).start_pose()
     probe.watch(GT, Odometry)
     probe.watch(REF, PoseStamped)
     probe.watch(ERR, Vector3Stamped)
@@ -147,8 +152,10 @@ def check_tracking_error(probe: Any, t_from: float, pose_timeout_s: float
 ], ids=["figure_eight"])  # the wiring; the accuracy over whole laps: tests/test_closed_loop.py
 def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[str, Any],
                                           rtf: float) -> None:
-    duration = make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
-                                                      if k != "trajectory"}).duration_s
+    shape = trajectory_of(traj)
+    duration = shape.duration_s
+    # [rad/s] the reference's peak turn rate (1.92 on this figure eight)
+    peak_w = float(np.max(np.abs(shape.sample_many(np.linspace(0.0, duration, 2000))[:, 4])))
     # pose_timeout_s 1.0: on a loaded 2-core machine agv_sim sometimes catches up a late
     # wall tick in one batch, so a pose can be a few hundred ms (sim) old when the tracker
     # ticks; stopping for it is tested below, here it would only measure the CPU.
@@ -186,13 +193,16 @@ def test_perfect_pose_tracking_within_2cm(launch: Any, probe: Any, traj: dict[st
     # every message is Eq. (3) of the published reference and a recorded pose; a rare one
     # may come from a pose the probe's own record lost on a loaded machine: bounded, few
     assert np.mean(exact) > 0.99 and mismatch.max() < 2e-3, np.sort(mismatch)[-5:]
-    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.02 and np.max(np.abs(e[:, 2])) < 0.05
+    # heading: one catch-up batch of agv_sim steps the AGV on a command that old (0.04 s sim
+    # at rtf 2) while the reference turns on, so |e3| may reach peak_w x that lag (0.077 rad);
+    # in process, without the batches, this run's |e3| stays under 0.01 rad
+    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.02
+    assert np.max(np.abs(e[:, 2])) < peak_w * MAX_CATCH_UP_CLOCK_WALL_S * rtf
     # the latched path arrived and starts at the reference's start
     path = path_to_array(probe.messages(cv.TOPIC_REFERENCE_PATH)[-1])
     # (the trajectory's own start: on a loaded machine the probe may match the tracker's
     # /reference_pose only after the AGV started)
-    start = make_trajectory(traj["trajectory"], **{k: v for k, v in traj.items()
-                                                   if k != "trajectory"}).start_pose()
+    start = shape.start_pose()
     assert np.hypot(path[0, 0] - start[0], path[0, 1] - start[1]) < 1e-6
     # after the end the AGV stands still where the trajectory ends
     last = odometry_to_planar(probe.messages(GT)[-1])
