@@ -28,41 +28,33 @@ from bringup.supervisor import (
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # A stand-in node: ``standin.py <topic|-> [marker_file]`` publishes std_msgs/String on
-# <topic> at 20 Hz (or nothing for "-"), and on SIGINT writes "SIGINT" to marker_file. It stops
-# as the nodes do (agv_msgs_py.node_runtime): rclpy's signal handler shuts the context down, and
-# spin raises KeyboardInterrupt or, when the shutdown wins the race, ExternalShutdownException
-# (seen on a loaded machine: exit code 1 from the uncaught one).
+# <topic> at 20 Hz (or nothing for "-") and runs in agv_msgs_py.node_runtime.run_node, as the
+# nodes do; when a signal ended its spin it writes "SIGINT" to marker_file on destruction.
 STANDIN = textwrap.dedent("""
-    import signal
     import sys
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from std_msgs.msg import String
+    from agv_msgs_py import node_runtime
 
     args = rclpy.utilities.remove_ros_args(sys.argv)
     topic = args[1]
     marker = args[2] if len(args) > 2 else None
-    # as agv_msgs_py.node_runtime does: rclpy's SIGINT handler shuts the context down and
-    # then calls this one, which only notes it (Python's default would raise
-    # KeyboardInterrupt wherever the script is, e.g. in the clean-up: exit code 1)
-    signals = []
-    signal.signal(signal.SIGINT, lambda *_: signals.append("SIGINT"))
-    rclpy.init(args=sys.argv)
-    node = Node("standin")
-    if topic != "-":
-        pub = node.create_publisher(String, topic, 10)
-        node.create_timer(0.05, lambda: pub.publish(String(data="hi")))
-    try:
-        rclpy.spin(node)
-    except ExternalShutdownException:
-        pass
-    finally:
-        if marker and (signals or not rclpy.ok()):  # SIGINT, or SIGTERM's shutdown
-            with open(marker, "w") as fh:
-                fh.write("SIGINT")
-        node.destroy_node()
-        rclpy.try_shutdown()
+
+    class Standin(Node):
+        def __init__(self):
+            super().__init__("standin")
+            if topic != "-":
+                pub = self.create_publisher(String, topic, 10)
+                self.create_timer(0.05, lambda: pub.publish(String(data="hi")))
+
+        def destroy_node(self):
+            if marker and node_runtime.interrupts_received():
+                with open(marker, "w") as fh:
+                    fh.write("SIGINT")
+            super().destroy_node()
+
+    sys.exit(node_runtime.run_node(Standin, executable="standin", description="stand-in"))
 """)
 
 

@@ -4,16 +4,19 @@
 refuses to start with a one-line message naming a bad parameter (exit code 2), and
 otherwise spins until Ctrl-C / SIGTERM / external shutdown.
 
-While the node spins, Ctrl-C ends it the way SIGTERM does: rclpy's signal handler shuts the
-context down and the executor returns. Python's own SIGINT handler would also raise
-KeyboardInterrupt at whatever line a callback is on (inside an MCAP write, a ``take_message``,
-a filter update), leaving that object half-updated for the node's clean-up
-(:class:`SpinInterruptGuard`).
+While the node spins, SIGINT (Ctrl-C) and SIGTERM end it between two callbacks
+(:class:`SpinInterruptGuard`): the spin loop returns, the node is destroyed, and only then
+is the context shut down. rclpy's own handler would shut the context down at once, so a
+callback already running (or queued in the EventsExecutor) would publish on an invalid
+context; Python's default SIGINT handler would raise KeyboardInterrupt at whatever line a
+callback is on (inside an MCAP write, a ``take_message``, a filter update), leaving that
+object half-updated for the node's clean-up.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import time
@@ -21,8 +24,9 @@ from collections.abc import Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from agv_msgs_py.config import ConfigError, parameter_fields
 from agv_msgs_py.param_overrides import register_process_arguments
@@ -56,6 +60,36 @@ def wants_help(argv: Sequence[str]) -> bool:
     return "-h" in args or "--help" in args
 
 
+#: Environment variable choosing a node's executor: ``events`` (the default where rclpy has
+#: it) or ``single`` (rclpy's SingleThreadedExecutor, the ``rclpy.spin`` one).
+EXECUTOR_ENV = "AGV_RCLPY_EXECUTOR"
+EXECUTORS = ("events", "single")
+#: Longest wait of one ``spin_once`` [s]: how late a signal may end the spin.
+SPIN_TIMEOUT_S = 0.1
+
+
+def make_executor(kind: str | None = None) -> Executor:
+    """The executor a node spins in.
+
+    ``events``: rclpy's EventsExecutor (``rclpy.experimental``, Jazzy 7.1+), which waits and
+    dispatches in C++. Every wake-up of the SingleThreadedExecutor rebuilds its wait set in
+    Python: a node on sim time woken by 100 Hz /clock spends 14.4 % of a core on it, 5.3 %
+    with this one (``bench/executor_wakeups.py``). Where rclpy lacks it, ``single``.
+    ``kind`` None: the ``AGV_RCLPY_EXECUTOR`` environment variable, else ``events``.
+    """
+    kind = kind if kind is not None else os.environ.get(EXECUTOR_ENV, "events")
+    if kind not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_ENV}: {kind!r} is not one of {', '.join(EXECUTORS)}")
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:  # an rclpy older than Jazzy 7.1
+            pass
+        else:
+            return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def run_node(make_node: Callable[[], Node], *, executable: str, description: str,
              configs: Sequence[type] = (), usage_extra: str = "",
              argv: Sequence[str] | None = None) -> int:
@@ -71,8 +105,8 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
             print(parameter_help(configs))
         return 0
     register_process_arguments(argv)
-    _GUARD.install()  # before rclpy.init: rclpy's handler chains to this one
-    rclpy.init(args=argv)
+    _GUARD.install()
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node: Node | None = None
     try:
         try:
@@ -81,17 +115,20 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
             print(f"[{executable}] refusing to start: {exc}", file=sys.stderr)
             return EXIT_BAD_PARAMETER
         watchdog = SimClockWatchdog(node)  # noqa: F841 - kept alive by the node's timer
+        executor = make_executor()
+        executor.add_node(node)
         with _GUARD.spinning():
-            rclpy.spin(node)
+            # spin_once in a loop, not spin(): the EventsExecutor's spin() of rclpy 7.1.6
+            # holds the GIL at 100 % CPU and never runs a callback, nor returns on shutdown
+            while rclpy.ok() and not _GUARD.stop_requested:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        # A SIGINT/SIGTERM can invalidate the context while the executor builds its
-        # wait set; rclpy then raises RCLError ("context is not valid") instead of
-        # ExternalShutdownException. Or the KeyboardInterrupt of the signal lands inside a
-        # take_message and pybind11 turns it into RuntimeError ("Unable to convert call
-        # argument '0' to Python object", seen under load) a moment before rclpy's signal
-        # thread shuts the context down. Both are a shutdown, not a failure.
+        # An external shutdown (rclpy.shutdown from another thread) can invalidate the
+        # context while the executor waits or a callback publishes; rclpy then raises
+        # RCLError ("context is not valid") instead of ExternalShutdownException. That is a
+        # shutdown, not a failure.
         if not _shutting_down(SHUTDOWN_GRACE_S):
             raise
     finally:
@@ -102,28 +139,29 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
 
 
 class SpinInterruptGuard:
-    """A SIGINT handler that raises KeyboardInterrupt only when no executor is spinning.
+    """SIGINT and SIGTERM handlers that end the spin loop instead of interrupting it.
 
-    rclpy (Jazzy) handles SIGINT itself, shutting the contexts down, and then calls the
-    handler that was installed before ``rclpy.init``. Python's default one raises
-    KeyboardInterrupt at an arbitrary bytecode of the main thread: a recorder stopped with
-    Ctrl-C while a message was being added to its MCAP chunk closed the file with a record
-    longer than its chunk (a corrupt bag; seen in a ``make test`` run). Installed before
-    ``rclpy.init``, this handler lets rclpy's shutdown end the spin; outside the spin
-    (start-up, clean-up) Ctrl-C still interrupts at once.
+    Installed with rclpy's own signal handling off: while the executor spins, a signal only
+    sets :attr:`stop_requested`; the loop of :func:`run_node` sees it within
+    ``SPIN_TIMEOUT_S`` (or after the callback that is running) and returns, and the node is
+    destroyed before the context is shut down. Outside the spin (start-up, clean-up) a
+    signal raises KeyboardInterrupt at once.
     """
 
     def __init__(self) -> None:
         self._spinning = False
-        self.interrupts = 0  # SIGINTs received while spinning
+        self.stop_requested = False
+        self.interrupts = 0  # signals received while spinning
 
     def install(self) -> None:
-        """Make this the process's Python SIGINT handler (main thread only)."""
-        signal.signal(signal.SIGINT, self._handle)
+        """Make this the process's SIGINT and SIGTERM handler (main thread only)."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
 
     def _handle(self, signum: int, frame: object) -> None:
         if not self._spinning:
             raise KeyboardInterrupt
+        self.stop_requested = True
         self.interrupts += 1
 
     @contextlib.contextmanager
@@ -137,6 +175,11 @@ class SpinInterruptGuard:
 
 
 _GUARD = SpinInterruptGuard()
+
+
+def interrupts_received() -> int:
+    """How many SIGINT / SIGTERM ended (or arrived during) this process's spin."""
+    return _GUARD.interrupts
 
 #: How long a node that raised waits to see whether a shutdown caused it [s].
 SHUTDOWN_GRACE_S = 0.5
