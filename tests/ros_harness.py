@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from agv_msgs_py.node_runtime import make_executor
 from agv_msgs_py.qos import qos_for_topic, with_depth
 from agv_msgs_py.ros_run import loopback_environment, param_literal, resolve_executable
 
@@ -126,7 +126,7 @@ class TopicProbe:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = Node(name, context=self.context)
-        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor = make_executor(context=self.context)  # the nodes' executor
         self._executor.add_node(self.node)
         self._cond = threading.Condition()
         self._channels: dict[str, _Channel] = {}

@@ -14,12 +14,15 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as NavPath
 
 from agv_msgs_py import conventions as cv
-from agv_msgs_py.conversions import make_twist, odometry_to_planar
+from agv_msgs_py.conventions import FRAME_MAP
+from agv_msgs_py.conversions import make_twist, odometry_to_planar, path_to_array, stamp_to_ns
 from agv_msgs_py.mcap_io import deserialize, read_messages
 from agv_slam.detector import DetectorConfig
 from agv_slam.offline import replay
+from agv_slam.slam_config import SlamConfig
 from tests.support.evaluation import demo_trajectory, lap_config
 
 pytestmark = pytest.mark.integration
@@ -29,6 +32,7 @@ DRIVE_S = 24.0  # sim time driven: the first straight, a corner, most of the nex
 START_TIMEOUT_S = 40.0  # wall: process start + discovery on a loaded machine
 SLAM_PARAMS = {"use_sim_time": True, "initial_x_m": 0.0, "initial_y_m": -3.0,
                "initial_yaw_rad": 0.0, "detection_latency_s": 0.3}
+SLAM_PATH_SPACING_M = SlamConfig().path_min_spacing_m
 RECORDED = (cv.TOPIC_JOINT_STATES, cv.TOPIC_SCAN, cv.TOPIC_LANDMARKS, cv.TOPIC_SLAM_ODOM,
             cv.TOPIC_GROUND_TRUTH)
 
@@ -53,6 +57,7 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     probe.watch(cv.TOPIC_SLAM_ODOM, Odometry)
     probe.watch(cv.TOPIC_SLAM_LANDMARKS, PoseArray)
     probe.watch(cv.TOPIC_SLAM_STATUS, DiagnosticStatus)
+    probe.watch(cv.TOPIC_SLAM_PATH, NavPath)
     cmd = probe.publisher(cv.TOPIC_CMD_VEL, Twist)
     recorder = launch("agv_hw_sim", "record", params={
         "use_sim_time": True, "output": str(bag),
@@ -112,6 +117,18 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     assert moved > 5.0  # it really drove (straight + corner)
     lms = probe.messages(cv.TOPIC_SLAM_LANDMARKS)
     assert lms and len(lms[-1].poses) >= 4
+
+    # --- /slam/path (encoded as CDR bytes): published estimates, in order, spaced apart ---
+    path = probe.messages(cv.TOPIC_SLAM_PATH)[-1]
+    assert path.header.frame_id == FRAME_MAP and len(path.poses) >= 10
+    stamps = [stamp_to_ns(p.header.stamp) for p in path.poses]
+    assert stamps == sorted(stamps) and all(p.header.frame_id == FRAME_MAP for p in path.poses)
+    xy = path_to_array(path)
+    assert all(np.allclose(xy[i, :2], live[t][:2], atol=1e-12, rtol=0.0)
+               for i, t in enumerate(stamps) if t in live)
+    assert sum(t in live for t in stamps) >= 0.9 * len(stamps)
+    steps = np.hypot(*np.diff(xy[:, :2], axis=0).T)
+    assert steps.min() >= SLAM_PATH_SPACING_M - 1e-9, steps.min()
 
     # --- slam_offline on the recorded bag ------------------------------------------------
     # The recorder is a separate subscriber that may join a little later than the probe:

@@ -214,6 +214,51 @@ def encode_tf_message(transforms: Sequence[StampedTransform]) -> bytes:
     return _ENCAPSULATION + _tf_struct(frames).pack(*args)
 
 
+def _pose_stamped_dtype(start: int, frame_id: str) -> np.dtype:
+    """The CDR layout of a geometry_msgs/PoseStamped with ``frame_id`` that starts at body
+    offset ``start`` (mod 8): stamp, the frame string, padding, position and orientation."""
+    frame = _cdr_string(frame_id)
+    at = 8 + len(frame)
+    pose_at = at + (-(start + at) % 8)
+    return np.dtype({"names": ["sec", "nanosec", "frame", "pose"],
+                     "formats": ["<i4", "<u4", f"S{len(frame)}", ("<f8", (7,))],
+                     "offsets": [0, 4, 8, pose_at], "itemsize": pose_at + 56})
+
+
+def encode_path(stamp_ns: int, frame_id: str, stamps_ns: npt.ArrayLike,
+                poses2d: npt.ArrayLike) -> bytes:
+    """nav_msgs/Path bytes of planar poses (``path_from_poses`` of ``make_pose_stamped``
+    messages, each with ``frame_id``), built with numpy: O(n) copies, no message objects.
+
+    ``stamps_ns`` (n,) int nanoseconds, ``poses2d`` (n, 3) x [m], y [m], yaw [rad].
+    """
+    poses = np.asarray(poses2d, dtype=float).reshape(-1, 3)
+    stamps = np.maximum(np.asarray(stamps_ns, dtype=np.int64).reshape(-1), 0)
+    n = poses.shape[0]
+    if stamps.shape[0] != n:
+        raise CdrError(f"encode_path: {stamps.shape[0]} stamps for {n} poses")
+    w = _Buf()
+    w.stamp(*_split_ns(stamp_ns))
+    w.string(frame_id)
+    w.u32(n)
+    out = [_ENCAPSULATION, bytes(w.b)]
+    start = len(w.b)
+    # each element ends 8-aligned, so all but the first start at 0 (mod 8)
+    for lo, hi in ((0, min(1, n)), (1, n)):
+        if hi <= lo:
+            continue
+        elems = np.zeros(hi - lo, dtype=_pose_stamped_dtype(start, frame_id))
+        elems["sec"], elems["nanosec"] = np.divmod(stamps[lo:hi], 1_000_000_000)
+        elems["frame"] = _cdr_string(frame_id)
+        half = 0.5 * poses[lo:hi, 2]
+        elems["pose"][:, 0:2] = poses[lo:hi, 0:2]
+        elems["pose"][:, 5] = np.sin(half)
+        elems["pose"][:, 6] = np.cos(half)
+        out.append(elems.tobytes())
+        start = 0
+    return b"".join(out)
+
+
 # --- decoding -------------------------------------------------------------------------
 class CdrHeader(NamedTuple):
     """std_msgs/Header as read from CDR."""

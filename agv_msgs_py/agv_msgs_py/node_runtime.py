@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterator, Sequence
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -68,14 +69,15 @@ EXECUTORS = ("events", "single")
 SPIN_TIMEOUT_S = 0.1
 
 
-def make_executor(kind: str | None = None) -> Executor:
+def make_executor(kind: str | None = None, *, context: Context | None = None) -> Executor:
     """The executor a node spins in.
 
     ``events``: rclpy's EventsExecutor (``rclpy.experimental``, Jazzy 7.1+), which waits and
     dispatches in C++. Every wake-up of the SingleThreadedExecutor rebuilds its wait set in
     Python: a node on sim time woken by 100 Hz /clock spends 14.4 % of a core on it, 5.3 %
     with this one (``bench/executor_wakeups.py``). Where rclpy lacks it, ``single``.
-    ``kind`` None: the ``AGV_RCLPY_EXECUTOR`` environment variable, else ``events``.
+    ``kind`` None: the ``AGV_RCLPY_EXECUTOR`` environment variable, else ``events``;
+    ``context`` None: rclpy's default context.
     """
     kind = kind if kind is not None else os.environ.get(EXECUTOR_ENV, "events")
     if kind not in EXECUTORS:
@@ -86,8 +88,8 @@ def make_executor(kind: str | None = None) -> Executor:
         except ImportError:  # an rclpy older than Jazzy 7.1
             pass
         else:
-            return EventsExecutor()
-    return SingleThreadedExecutor()
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def run_node(make_node: Callable[[], Node], *, executable: str, description: str,

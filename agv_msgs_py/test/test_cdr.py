@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 from geometry_msgs.msg import Vector3Stamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState, LaserScan
@@ -24,6 +24,7 @@ from agv_msgs_py.cdr import (
     decode_tf_message,
     doubles_after_header,
     encode_joint_state,
+    encode_path,
     encode_planar_odometry,
     encode_point_array,
     encode_tf_message,
@@ -34,8 +35,10 @@ from agv_msgs_py.conversions import (
     make_joint_state,
     make_landmark_array,
     make_odometry,
+    make_pose_stamped,
     make_scan,
     make_tf_message,
+    path_from_poses,
     tf_message_available,
     tf_message_to_planar,
 )
@@ -235,3 +238,22 @@ def test_tf_message_decoder_reads_rclpy_serialization() -> None:
     assert back == decode_tf_message(encode_tf_message(transforms))
     with pytest.raises(CdrError, match="bad TFMessage"):
         decode_tf_message(raw[:-20])
+
+
+@pytest.mark.parametrize("frame", [FRAME_MAP, "odom", "a_frame_of_odd_length"])
+@pytest.mark.parametrize("n", [0, 1, 2, 5])
+def test_path_encoder_equals_rosbags_on_path_from_poses(frame: str, n: int) -> None:
+    rng = np.random.default_rng(n)
+    poses = np.column_stack([rng.uniform(-10, 10, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+    stamps = 1_700_000_000_000_000_000 + np.arange(n) * 20 * MS + 7
+    msg = path_from_poses(9 * MS, frame, [make_pose_stamped(int(t), frame, p)
+                                          for t, p in zip(stamps, poses, strict=True)])
+    data = encode_path(9 * MS, frame, stamps, poses)
+    assert data == rosbags_cdr(msg)
+    back = deserialize_message(data, Path)
+    assert len(back.poses) == n and all(p.header.frame_id == frame for p in back.poses)
+
+
+def test_path_encoder_refuses_mismatched_lengths() -> None:
+    with pytest.raises(CdrError, match="2 stamps for 3 poses"):
+        encode_path(0, "map", [1, 2], np.zeros((3, 3)))
