@@ -168,8 +168,8 @@ class SpinInterruptGuard:
 
     @contextlib.contextmanager
     def spinning(self) -> Iterator[None]:
-        """Context manager: the executor is spinning inside it."""
-        self._spinning = True
+        """Context manager: the executor is spinning inside it (until a signal comes)."""
+        self._spinning, self.stop_requested = True, False
         try:
             yield
         finally:
