@@ -29,6 +29,9 @@ def test_bag_loop_resets_and_a_long_pause_is_predicted_in_steps(launch: Any, pro
     proc = launch("agv_slam", "ekf_slam", params=INITIAL)
     probe.wait_for(lambda: probe.node.count_subscribers(cv.TOPIC_JOINT_STATES) >= 1,
                    START_TIMEOUT_S, "ekf_slam subscribed")
+    # and its answer can reach the probe: each /slam/odom below is published once
+    probe.wait_for(lambda: probe.node.count_publishers(cv.TOPIC_SLAM_ODOM) >= 1,
+                   START_TIMEOUT_S, "ekf_slam's /slam/odom publisher matched")
 
     def send(t_ns: int, phi: float, answered: bool = True) -> Any:
         pub.publish(make_joint_state(t_ns, NAMES, [phi, phi]))
