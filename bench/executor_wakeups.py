@@ -18,7 +18,8 @@ import subprocess
 import sys
 import time
 
-CLOCK_PERIOD_S = 0.01  # [s] agv_sim's /clock period (MIN_TICK_S)
+from agv_hw_sim.sim_node import MIN_TICK_S as CLOCK_PERIOD_S  # [s] agv_sim's /clock period
+
 TIMER_PERIOD_S = 0.02  # [s] the sim-time timer of the measured node
 
 

@@ -189,8 +189,8 @@ def make_path(stamp: Time | int, frame_id: str, poses2d: npt.ArrayLike,
 def path_from_poses(stamp: Time | int, frame_id: str, poses: Sequence[PoseStamped]) -> Path:
     """nav_msgs/Path from already-built PoseStamped messages (no per-pose rebuild).
 
-    For publishers that keep a long path: build each PoseStamped once when it is
-    appended (:func:`make_pose_stamped`) and publish the list at the path rate.
+    A publisher of a long planar path encodes it from arrays instead
+    (``agv_msgs_py.cdr.encode_path``, byte-identical to this message's serialization).
     """
     path = Path(header=make_header(stamp, frame_id))
     path.poses = list(poses)

@@ -107,8 +107,8 @@ class EkfSlamNode(Node):
         self._warner = ThrottledWarner(self)
         self._map_gate = MapPublishGate(1.0 / cfg.publish_rate_hz)
         self._resets = 0
-        # /slam/path is encoded from the trail's arrays (cdr.encode_path): 0.4 ms at 2000
-        # poses where building and serializing the Path message took 31 ms
+        # /slam/path is encoded from the trail's arrays (cdr.encode_path; its cost:
+        # docs/design.md, ekf_node.py)
         self._path = PoseTrail(cfg.path_max_length)
         self._last: PoseEstimate | None = None
         self._pub_odom = self.create_publisher(Odometry, node_topic(TOPIC_SLAM_ODOM),
