@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agv_slam.landmark_evidence import EvidenceConfig
+from agv_slam.landmark_evidence import LandmarksConfig
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 from bench.bench_common import Row, SectionResult
@@ -21,9 +21,9 @@ from tests.support import evaluation as ev
 
 #: name -> SlamConfig overrides
 VARIANTS: dict[str, dict[str, object]] = {
-    "NN sequential, no deletion": {"association_method": "nn", "batch_update": False,
-                                   "landmarks": EvidenceConfig().without_evidence()},
-    "NN batched + quality": {"association_method": "nn"},
+    "NN sequential, no deletion": {"association.method": "nn", "batch_update": False,
+                                   "landmarks": LandmarksConfig().without_evidence()},
+    "NN batched + quality": {"association.method": "nn"},
     "JCBB sequential + quality": {"batch_update": False},
     "JCBB batched + quality (default)": {},
 }
@@ -148,15 +148,15 @@ def run(quick: bool = False) -> SectionResult:
     table: dict[str, dict[str, dict[str, float]]] = {}
     for scene in SCENES:
         base = ev.lap_config()
-        cfg0 = replace(base, wheel_noise_var_per_rad=base.wheel_noise_var_per_rad
-                       * scene.odometry_scale ** 2,
-                       wheel_noise_floor_rad=base.wheel_noise_floor_rad * scene.odometry_scale,
-                       range_sigma_m=scene.range_sigma_m or base.range_sigma_m,
-                       bearing_sigma_rad=scene.bearing_sigma_rad or base.bearing_sigma_rad)
+        cfg0 = replace(base, noise=replace(
+            base.noise, wheel_var_per_rad=base.noise.wheel_var_per_rad * scene.odometry_scale ** 2,
+            wheel_floor_rad=base.noise.wheel_floor_rad * scene.odometry_scale,
+            range_sigma_m=scene.range_sigma_m or base.noise.range_sigma_m,
+            bearing_sigma_rad=scene.bearing_sigma_rad or base.noise.bearing_sigma_rad))
         laps = [cluttered_lap(scene, s, cfg0) for s in seeds]
         table[scene.name] = {}
         for name, over in VARIANTS.items():
-            cfg = replace(cfg0, **over)  # type: ignore[arg-type]
+            cfg = ev.slam_config(over, base=cfg0)
             runs = [run_lap(lap, cfg) for lap in laps]
             agg = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
             agg["max_m"] = float(max(r["max_m"] for r in runs))

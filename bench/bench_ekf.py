@@ -70,15 +70,15 @@ def build_scenario(n: int, n_scans: int, seed: int = 0, n_obs: int = N_OBS
                    ) -> tuple[object, list[Scan]]:
     """A populated :class:`agv_slam.ekf.EkfSlam` with n landmarks and the scans to apply."""
     from agv_slam.ekf import EkfSlam
-    from agv_slam.landmark_evidence import EvidenceConfig
-    from agv_slam.slam_config import SlamConfig
+    from agv_slam.landmark_evidence import LandmarksConfig
+    from tests.support.evaluation import slam_config
 
     rng = np.random.default_rng(seed + n)
-    cfg = SlamConfig(max_landmarks=max(n, 1), initial_landmark_capacity=min(32, max(n, 1)),
-                     landmarks=EvidenceConfig().without_evidence())
+    cfg = slam_config(landmarks__max_count=max(n, 1), landmarks__initial_capacity=min(32, max(n, 1)),
+                     landmarks=LandmarksConfig().without_evidence())
     ekf = EkfSlam(cfg)
     mount = (cfg.robot.laser_mount_x_m, cfg.robot.laser_mount_y_m, cfg.robot.laser_mount_yaw_rad)
-    sr, sb = cfg.range_sigma_m, cfg.bearing_sigma_rad
+    sr, sb = cfg.noise.range_sigma_m, cfg.noise.bearing_sigma_rad
     radius = max(math.sqrt(n * DENSITY_M2_PER_ROD / math.pi), 4.0)
     # rods at constant density, at least 1 m from the laser, at least 0.8 m apart
     pts: list[np.ndarray] = []
@@ -138,7 +138,8 @@ def apply_batch(ekf: object, sc: Scan) -> None:
 def sequential_reference(ekf: object) -> object:
     """A copy of ``ekf`` configured as the sequential reference (NN, one update at a time)."""
     ref = copy.deepcopy(ekf)
-    ref.set_config(replace(ref.config, association_method="nn",  # type: ignore[attr-defined]
+    cfg = ref.config  # type: ignore[attr-defined]
+    ref.set_config(replace(cfg, association=replace(cfg.association, method="nn"),  # type: ignore[attr-defined]
                            batch_update=False))
     return ref
 

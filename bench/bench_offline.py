@@ -180,7 +180,7 @@ def run_in_process(bag: Path, out: Path, profile: bool = False,
 
     slam_cfg, det_cfg = load_configs(str(PARAMS_FILE))
     if compressed:  # the opt-in compressed EKF (agv_slam/cekf.py)
-        slam_cfg = replace(slam_cfg, compressed_ekf=True)
+        slam_cfg = replace(slam_cfg, estimator="compressed_ekf")
     prof_text = ""
     if profile:
         import cProfile

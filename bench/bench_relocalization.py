@@ -26,15 +26,15 @@ def run(quick: bool = False) -> SectionResult:
     from agv_slam.localization import Localizer
     from agv_slam.map_file import LandmarkMap
     from agv_slam.observation_model import predict_range_bearing
-    from agv_slam.slam_config import SlamConfig
     from bench import bench_offline as bo
+    from tests.support.evaluation import slam_config
 
     world = bo.large_world(N_LANDMARKS, 0)
     L = np.asarray(world.rod_positions, dtype=float)
     n = L.shape[0]
     the_map = LandmarkMap(L, 1e-4 * np.eye(2 * n))
-    cfg = SlamConfig(mode="localization", map_file="bench.yaml", initial_pose_known=False,
-                     relocalization_prior_sigma_xy_m=0.0, relocalization_prior_sigma_yaw_rad=0.0)
+    cfg = slam_config(mode="localization", map__file="bench.yaml", map__initial_pose_known=False,
+                     map__relocalization_prior_sigma_xy_m=0.0, map__relocalization_prior_sigma_yaw_rad=0.0)
     rng = np.random.default_rng(3)
     per_scan_ms: list[float] = []
     scans_to_decision: list[int] = []
@@ -50,11 +50,11 @@ def run(quick: bool = False) -> SectionResult:
         pose = np.array([L[i, 0] + rng.uniform(-1.0, 1.0), L[i, 1] + rng.uniform(-1.0, 1.0),
                          rng.uniform(-np.pi, np.pi)])
         zhat = predict_range_bearing(pose, L, mount)[0]
-        vis = predicted_visible(zhat, cfg.visibility_max_range_m, cfg.visibility_half_fov_rad,
-                                cfg.occlusion_radius_m)
+        vis = predicted_visible(zhat, cfg.landmarks.max_range_m, cfg.landmarks.half_fov_rad,
+                                cfg.landmarks.occlusion_radius_m)
         scans = 0
         while not loc.localized and scans < 2000:
-            z = zhat[vis] + rng.normal(0.0, (cfg.range_sigma_m, cfg.bearing_sigma_rad),
+            z = zhat[vis] + rng.normal(0.0, (cfg.noise.range_sigma_m, cfg.noise.bearing_sigma_rad),
                                        (int(vis.sum()), 2))
             t0 = time.process_time()
             loc.observe(z, 0.05 * scans)

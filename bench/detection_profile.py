@@ -116,8 +116,8 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
         c, s = math.cos(lth), math.sin(lth)
         rl = np.column_stack([c * dx + s * dy, -s * dx + c * dy])  # rods in the laser frame
         zhat = np.column_stack([np.hypot(rl[:, 0], rl[:, 1]), np.arctan2(rl[:, 1], rl[:, 0])])
-        vis = predicted_visible(zhat, float(edges[-1]), slam.visibility_half_fov_rad,
-                                slam.occlusion_radius_m, float(edges[0]))
+        vis = predicted_visible(zhat, float(edges[-1]), slam.landmarks.half_fov_rad,
+                                slam.landmarks.occlusion_radius_m, float(edges[0]))
         if pts.shape[0]:
             d = np.hypot(*(rl[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
             hit = d.min(axis=1) < MATCH_RADIUS_M
@@ -133,8 +133,8 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
             ql = np.column_stack([c * qx + s * qy, -s * qx + c * qy])
             qhat = np.column_stack([np.hypot(ql[:, 0], ql[:, 1]),
                                     np.arctan2(ql[:, 1], ql[:, 0])])
-            qvis = predicted_visible(qhat, float(edges[-1]), slam.visibility_half_fov_rad,
-                                     slam.occlusion_radius_m, float(edges[0]))
+            qvis = predicted_visible(qhat, float(edges[-1]), slam.landmarks.half_fov_rad,
+                                     slam.landmarks.occlusion_radius_m, float(edges[0]))
             qhit = (np.hypot(*(ql[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)).min(axis=1)
                     < MATCH_RADIUS_M) if pts.shape[0] else np.zeros(posts.shape[0], dtype=bool)
             clutter_r.append(qhat[qvis, 0])
@@ -149,7 +149,7 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
         cl._Loop._scan_now = original  # type: ignore[method-assign]
     return profile_counts(edges, np.concatenate(looks_r), np.concatenate(looks_hit),
                           np.concatenate(false_r) if false_r else np.zeros(0), len(looks_r),
-                          slam.visibility_half_fov_rad, slam.tentative_radius_m,
+                          slam.landmarks.half_fov_rad, slam.landmarks.tentative_radius_m,
                           np.concatenate(clutter_r) if clutter_r else np.zeros(0),
                           np.concatenate(clutter_hit) if clutter_hit else np.zeros(0, bool),
                           np.concatenate(clutter_id) if clutter_id else np.zeros(0, int))
@@ -226,8 +226,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if src == "mrclam":
             cfg = load_configs(str(ROOT / "agv_slam" / "config" / "mrclam.yaml"))[0]
             edges = np.asarray(cfg.landmarks.range_edges_m, dtype=float)
-            prof = _mrclam_profile(edges, cfg.visibility_half_fov_rad, cfg.occlusion_radius_m,
-                                   cfg.tentative_radius_m)
+            prof = _mrclam_profile(edges, cfg.landmarks.half_fov_rad, cfg.landmarks.occlusion_radius_m,
+                                   cfg.landmarks.tentative_radius_m)
             name = "MRCLAM Dataset 1, agv_slam/config/mrclam.yaml (camera, 5 robots)"
         else:
             setup = cl.load_setup(profile=src)

@@ -201,8 +201,9 @@ def instrument() -> None:
 
 def known_config(cfg):  # type: ignore[no-untyped-def]
     """Known association: one sighting makes a landmark, nothing deleted or merged."""
-    return replace(cfg, landmarks=cfg.landmarks.without_evidence(), tentative_min_span_s=0.0,
-                   tentative_max_speed_m_s=0.0, min_landmark_separation_m=0.0)
+    return replace(cfg, landmarks=replace(cfg.landmarks.without_evidence(),
+                                          tentative_min_span_s=0.0, tentative_max_speed_m_s=0.0,
+                                          min_separation_m=0.0))
 
 
 def run(robot: int, dataset: Path, params: Path, out: Path, oracle: str, n_events: int,

@@ -473,8 +473,8 @@ def build_specs(args: argparse.Namespace, stack: dict[str, dict[str, Any]], bag:
         # in sim time, so they stay as in the stack whatever the rate.
         k = max(1.0, args.rate / DEMO_RATE)
         slam = stack.get("ekf_slam", {})
-        overrides["ekf_slam"]["detection_latency_s"] = round(
-            k * float(slam.get("detection_latency_s", 0.1)), 4)
+        overrides["ekf_slam"]["timing.detection_latency_s"] = round(
+            k * float(slam.get("timing.detection_latency_s", 0.1)), 4)
     specs = [replace(s, params={**s.params, **overrides.get(s.name, {})})
              for s in sv.default_stack() if not (args.no_record and s.name == "record")]
     return specs, float(traj.duration_s)
@@ -512,7 +512,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         bag.unlink()
     specs, traj_s = build_specs(args, stack, bag)
     overrides = {s.name: {k: v for k, v in s.params.items()
-                          if k in ("detection_latency_s", "pose_timeout_s", "laps", "cmd_timeout_s",
+                          if k in ("timing.detection_latency_s", "pose_timeout_s", "laps", "cmd_timeout_s",
                                    "real_time_factor")} for s in specs}
     sampler = Sampler(np.asarray(rods, dtype=float))
     report: dict[str, Any] = {"duration_wall_s": args.duration, "rate": args.rate,

@@ -185,7 +185,7 @@ def load_setup(params_file: str | Path = sv.DEFAULT_PARAMS_FILE, profile: str = 
                pose_source: str = "slam", timing: LoopTiming | None = None) -> StackSetup:
     """The stack of ``make demo --profile PROFILE`` as configurations.
 
-    ``overrides``: ``{"node.param": value}`` (``ekf_slam.match_window``, ``agv_sim.seed``,
+    ``overrides``: ``{"node.param": value}`` (``ekf_slam.consistency.match_window``, ``agv_sim.seed``,
     ``agv_sim.laser.rate_hz``); an unknown node or parameter raises :class:`ConfigError`
     naming it. The initial poses of the simulator and the EKF are the trajectory's start,
     as ``demo.py`` sets them.
@@ -367,7 +367,7 @@ class _Loop:
             ranges=np.zeros(0, dtype=np.float32))
         self._pose_since_tick = False
         self._health_key: tuple[int, str] | None = None
-        self._calib_period_ns = round(ns / setup.slam.publish_rate_hz)
+        self._calib_period_ns = round(ns / setup.slam.outputs.publish_rate_hz)
         self._next_calib_ns = 0
         # recordings (what the recorder would write)
         self.gt_t: list[float] = []
@@ -579,7 +579,7 @@ def run_closed_loop(setup: StackSetup, *, max_sim_s: float | None = None) -> Loo
                       else last_goal_s + 2.0 * duration + 30.0)
     pipe = loop.pipe
     lms, lcov = pipe.landmark_map()
-    n_sigma = setup.slam.marker_n_sigma
+    n_sigma = setup.slam.outputs.marker_n_sigma
     ellipses = np.zeros((lms.shape[0], 5))
     for i in range(lms.shape[0]):
         a, b, ang = covariance_ellipse(lcov[i], n_sigma)

@@ -77,7 +77,6 @@
     initial_x_m: 0.0                 # = trajectory start
     initial_y_m: -3.0
     initial_yaw_rad: 0.0
-    marker_n_sigma: 2.0              # /slam/markers ellipses: 2 sigma (the figure draws these)
 
 /**/backstepping_tracker:
   ros__parameters:

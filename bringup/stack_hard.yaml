@@ -29,11 +29,11 @@
 
 /**/ekf_slam:
   ros__parameters:
-    calibrate_odometry: true
-    calibration_initial_sigma: 0.02  # 2 %: the drawing's values are off by up to 1.2 %
-    calibration_random_walk_sigma: 1.0e-4
-    wheel_noise_var_per_rad: 2.5e-4  # = 0.5 % slip per metre at r = 0.1 m (0.005^2 / 0.1)
-    range_sigma_m: 0.025             # rod centres from 2 cm beams at 1 deg
+    noise:
+      calibrate_odometry: true
+      calibration_initial_sigma: 0.02  # 2 %: the drawing's values are off by up to 1.2 %
+      wheel_var_per_rad: 2.5e-4        # = 0.5 % slip per metre at r = 0.1 m (0.005^2 / 0.1)
+      range_sigma_m: 0.025             # rod centres from 2 cm beams at 1 deg
     # The 1 deg laser and the hall's clutter (12 cm legs, posts): a rod beyond ~3 m falls
     # between two beams in many scans, and from afar a leg passes for a rod
     # (docs/results/detection_profile.md, make detection-profile; repeated runs differ by
@@ -43,12 +43,13 @@
       detection_probability: [0.975, 0.855, 0.535, 0.409]  # rods, hard hall, 3 laps
       false_probability: [0.0004, 0.0011, 0.0012, 0.0011]  # lone detections
       clutter_probability: [0.236, 0.602, 0.818, 0.934]    # its most rod-like post
-    # A new landmark needs sightings spanning 1.5 s: the walking person's legs stand still
-    # for less (docs/results/knobs.md).
-    tentative_min_span_s: 1.5
+      # A new landmark needs sightings spanning 1.5 s: the walking person's legs stand still
+      # for less (docs/results/knobs.md).
+      tentative_min_span_s: 1.5
     # Match starvation (lost) judged over 25 detection sets (1 s at 25 Hz) from 20 predicted
     # visible: at 1 deg a rod beyond ~3 m falls between two beams for many scans in a row.
     # docs/results/knobs.md: 0 of 50 runs latch lost; with the default 3 sets / 6 visible, 7
     # runs latch lost on a good pose and the AGV stands.
-    match_window: 25
-    match_min_visible: 20
+    consistency:
+      match_window: 25
+      match_min_visible: 20

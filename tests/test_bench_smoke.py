@@ -63,7 +63,7 @@ def test_dense_prediction_hand_values() -> None:
     d_phi = 0.3  # both wheels: straight ahead by r·Δφ
     dense.predict(d_phi, d_phi)
     assert dense.x == pytest.approx([1.0 + cfg.robot.wheel_radius_m * d_phi, 2.0, 0.0, 5.0, 6.0])
-    var = cfg.wheel_noise_var_per_rad * d_phi + cfg.wheel_noise_floor_rad ** 2
+    var = cfg.noise.wheel_var_per_rad * d_phi + cfg.noise.wheel_floor_rad ** 2
     # straight motion: Var(x) = (r/2)²·2·var; the landmark block stays zero
     assert dense.P[0, 0] == pytest.approx(0.5 * cfg.robot.wheel_radius_m ** 2 * var)
     assert np.all(dense.P[3:, :] == 0.0)

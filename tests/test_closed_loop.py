@@ -297,9 +297,9 @@ def test_localization_on_a_saved_map_tracks_the_lap_within_a_centimetre(
     the first scans relocalize it (the tracker gets no pose before)."""
     from agv_slam.map_file import load_map
 
-    over = {"ekf_slam.mode": "localization", "ekf_slam.map_file": str(saved_map)}
+    over = {"ekf_slam.mode": "localization", "ekf_slam.map.file": str(saved_map)}
     if not known_start:
-        over["ekf_slam.initial_pose_known"] = False
+        over["ekf_slam.map.initial_pose_known"] = False
     res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=over), 32))
     m = res.metrics
     assert res.status == "finished"

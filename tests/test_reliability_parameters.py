@@ -22,16 +22,17 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 REFUSED = [
     # (package, executable, params, parameter named, words of the reason)
-    ("agv_slam", "ekf_slam", {"range_sigma_m": -0.01}, "range_sigma_m", "1e-05"),
-    ("agv_slam", "ekf_slam", {"jcbb_max_pairs": "sixty"}, "jcbb_max_pairs", "int"),
+    ("agv_slam", "ekf_slam", {"noise.range_sigma_m": -0.01}, "noise.range_sigma_m", "1e-05"),
+    ("agv_slam", "ekf_slam", {"landmarks.max_count": "sixty"}, "landmarks.max_count", "int"),
     ("agv_slam", "ekf_slam", {"landmarks.detection_probability": [0.9, 0.9]},
      "landmarks.detection_probability", "range bins"),
-    ("agv_slam", "ekf_slam", {"association_gate_chi2": 50.0, "new_landmark_chi2": 20.0},
-     "new_landmark_chi2", "must exceed association_gate_chi2"),
+    ("agv_slam", "ekf_slam", {"association.gate_chi2": 50.0,
+                              "association.new_landmark_chi2": 20.0},
+     "association.new_landmark_chi2", "must exceed gate_chi2"),
     ("agv_slam", "ekf_slam", {"robot.left_wheel_joint": "w", "robot.right_wheel_joint": "w"},
      "robot.right_wheel_joint", "must differ"),
-    ("agv_slam", "ekf_slam", {"mode": "localization"}, "map_file", "needs a map file"),
-    ("agv_slam", "ekf_slam", {"map_file": "/nonexistent/hall.yaml"}, "map_file",
+    ("agv_slam", "ekf_slam", {"mode": "localization"}, "map.file", "needs a map file"),
+    ("agv_slam", "ekf_slam", {"map.file": "/nonexistent/hall.yaml"}, "map.file",
      "cannot read"),
     ("agv_slam", "landmark_detector", {"rod_diameter_m": 5.0}, "rod_diameter_m", "1.0"),
     ("agv_slam", "landmark_detector", {"method": "hough"}, "method", "not one of"),
@@ -141,12 +142,12 @@ def get_param(probe: Any, node: str, name: str) -> Any:
 
 RUNTIME = {
     "ekf_slam": ("agv_slam", [
-        ("range_sigma_m", -1.0, "range_sigma_m"),
-        ("range_sigma_m", "wide", "range_sigma_m"),
-        ("new_landmark_chi2", 1.0, "association_gate_chi2"),
-        ("max_landmarks", 5, "read-only"),
+        ("noise.range_sigma_m", -1.0, "noise.range_sigma_m"),
+        ("noise.range_sigma_m", "wide", "noise.range_sigma_m"),
+        ("association.new_landmark_chi2", 1.0, "gate_chi2"),
+        ("landmarks.max_count", 5, "read-only"),
         ("robot.wheel_radius_m", 0.2, "read-only"),
-    ], ("range_sigma_m", 0.02)),
+    ], ("noise.range_sigma_m", 0.02)),
     "agv_sim": ("agv_hw_sim", [
         ("cmd_timeout_s", 0.0, "cmd_timeout_s"),
         ("real_time_factor", 3.0, "read-only"),

@@ -31,8 +31,8 @@ RTF = 2.5  # sim seconds per wall second
 DRIVE_S = 24.0  # sim time driven: the first straight, a corner, most of the next straight
 START_TIMEOUT_S = 40.0  # wall: process start + discovery on a loaded machine
 SLAM_PARAMS = {"use_sim_time": True, "initial_x_m": 0.0, "initial_y_m": -3.0,
-               "initial_yaw_rad": 0.0, "detection_latency_s": 0.3}
-SLAM_PATH_SPACING_M = SlamConfig().path_min_spacing_m
+               "initial_yaw_rad": 0.0, "timing.detection_latency_s": 0.3}
+SLAM_PATH_SPACING_M = SlamConfig().outputs.path_min_spacing_m
 RECORDED = (cv.TOPIC_JOINT_STATES, cv.TOPIC_SCAN, cv.TOPIC_LANDMARKS, cv.TOPIC_SLAM_ODOM,
             cv.TOPIC_GROUND_TRUTH)
 
@@ -151,7 +151,7 @@ def test_live_slam_tracks_ground_truth_and_offline_replay_reproduces_it(
     # test's 2.5x — so it is the machine's load, not a property of the code (a quarter to a
     # half of the held ones on this machine); bench/bench_live.py measures it.
     assert held > 0 and dropped < held
-    cfg = lap_config(detection_latency_s=0.3)
+    cfg = lap_config(timing__detection_latency_s=0.3)
     for source in ("bag", "scan"):
         out = tmp_path / f"offline_{source}.mcap"
         res = replay(str(bag), str(out), cfg, DetectorConfig(), landmarks=source)

@@ -52,7 +52,8 @@ def demo_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """slam_offline on the recorded demo lap, its final map saved (map frame = world)."""
     out = tmp_path_factory.mktemp("map")
     slam_cfg, det_cfg = offline.load_configs(str(sv.DEFAULT_PARAMS_FILE))
-    slam_cfg = dataclasses.replace(slam_cfg, save_map_file=str(out / "demo_map.yaml"))
+    slam_cfg = dataclasses.replace(
+        slam_cfg, map=dataclasses.replace(slam_cfg.map, save_file=str(out / "demo_map.yaml")))
     offline.replay(str(DEMO_BAG), str(out / "offline.mcap"), slam_cfg, det_cfg)
     return out / "demo_map.yaml"
 
@@ -61,7 +62,7 @@ def demo_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
 #: lap from a known start pose on a saved map (and from an unknown one) is asserted in
 #: process: tests/test_closed_loop.py::test_localization_on_a_saved_map_tracks_the_lap_*.
 CASES: dict[str, dict[str, Any]] = {
-    "relocalized": {"initial_pose_known": False},
+    "relocalized": {"map.initial_pose_known": False},
 }
 
 
@@ -77,8 +78,8 @@ def test_localization_on_a_saved_map_relocalizes_and_tracks(case: str, demo_map:
                             "--no-live-view"])
     stack = sv.load_stack(sv.DEFAULT_PARAMS_FILE)
     plan = demo.make_plan(args, stack)
-    ekf = {"mode": "localization", "map_file": str(demo_map), "save_map_file": str(saved),
-           "save_map_on_shutdown": True, **CASES[case]}
+    ekf = {"mode": "localization", "map.file": str(demo_map), "map.save_file": str(saved),
+           "map.save_on_shutdown": True, **CASES[case]}
     traj = trajectory_from_parameters({**stack["backstepping_tracker"], **FIRST_STRAIGHT})
     assert np.allclose(traj.start_pose(), plan.start_pose)  # the initial poses stand
     extra = {"ekf_slam": ekf, "backstepping_tracker": FIRST_STRAIGHT}
@@ -142,8 +143,8 @@ def test_initialpose_then_save_map_over_the_service(demo_map: Path, ros_domain: 
     specs = [s for s in sv.default_stack() if s.name in ("agv_sim", "ekf_slam")]
     over = {"agv_sim": {"initial_x_m": start[0], "initial_y_m": start[1],
                         "initial_yaw_rad": start[2], "real_time_factor": 1.0},
-            "ekf_slam": {"mode": "localization", "map_file": str(demo_map),
-                         "save_map_file": str(out), "initial_pose_known": False}}
+            "ekf_slam": {"mode": "localization", "map.file": str(demo_map),
+                         "map.save_file": str(out), "map.initial_pose_known": False}}
     specs = [dataclasses.replace(s, params={**s.params, **over[s.name]}) for s in specs]
     probe.watch(cv.TOPIC_SLAM_ODOM, Odometry)
     probe.watch(cv.TOPIC_GROUND_TRUTH, Odometry)

@@ -38,7 +38,7 @@ TOLERANCE_S = 0.1  # ekf_slam's default transform_tolerance_s
 SLAM_PARAMS = {"use_sim_time": True, "initial_x_m": START[0], "initial_y_m": START[1],
                "initial_yaw_rad": START[2], "robot.laser_mount_x_m": MOUNT[0],
                "robot.laser_mount_y_m": MOUNT[1], "robot.laser_mount_yaw_rad": MOUNT[2],
-               "detection_latency_s": 0.3, "transform_tolerance_s": TOLERANCE_S}
+               "timing.detection_latency_s": 0.3, "timing.transform_tolerance_s": TOLERANCE_S}
 SIM_PARAMS = {"real_time_factor": RTF, "cmd_timeout_s": 2.0, "seed": 3,
               "initial_x_m": START[0], "initial_y_m": START[1], "initial_yaw_rad": START[2],
               "robot.laser_mount_x_m": MOUNT[0], "robot.laser_mount_y_m": MOUNT[1],

@@ -84,6 +84,17 @@ def parameter_fields(cls: type, prefix: str = "") -> list[tuple[str, Any, datacl
     return out
 
 
+def declared_names(cls: type) -> set[str]:
+    """Fields of ``cls`` a parameter file may set: its parameters and its sub-configurations.
+
+    A field without :func:`param` metadata is a constant of the code (tests may construct
+    other values), not a parameter: a file that names it is refused as a typo would be.
+    """
+    subs = sub_configs(cls)
+    return {f.name for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+            if f.name in subs or "description" in f.metadata}
+
+
 def prefixed(exc: ConfigError, prefix: str) -> ConfigError:
     """``exc`` naming its parameter with ``prefix`` (a sub-configuration names its own fields)."""
     if not prefix or exc.parameter.startswith(prefix):
@@ -185,7 +196,7 @@ def config_from_mapping(cls: type[T], values: Mapping[str, Any] | None, *,
             nested[head].update(value)
         else:
             flat[key] = value
-    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    known = declared_names(cls)
     unknown = sorted(set(flat) - known - {"use_sim_time"})
     if strict and unknown:
         raise ConfigError(unknown[0], f"unknown parameter for {cls.__name__}")
@@ -209,7 +220,7 @@ def config_with(config: T, values: Mapping[str, Any]) -> T:
     cls = type(config)
     types = field_types(cls)
     subs = sub_configs(cls)
-    known = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    known = declared_names(cls)
     nested: dict[str, dict[str, Any]] = {}
     changes: dict[str, Any] = {}
     for key, value in values.items():

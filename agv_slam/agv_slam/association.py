@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_slam.chi2 import chi2_quantile_even_dof
 
 FloatArray = npt.NDArray[np.float64]
@@ -392,17 +393,42 @@ def associate_joint(d2: FloatArray, pairs: IntArray, nu: FloatArray, S_pairs: Fl
 
 
 # --- one scan's association, for every estimator -------------------------------------------
-@dataclass(frozen=True)
-class AssociationParams:
-    """How a scan's detections are paired with landmarks (``ekf_slam``'s association
-    parameters; :func:`association_params` builds it from a config)."""
+#: JCBB's bounds on the cost of one scan (``docs/design.md``, association: measured with
+#: ``python -m bench.bench_association``): more individually compatible pairs than
+#: JCBB_MAX_PAIRS go to nearest neighbour, and the search keeps its best hypothesis after
+#: JCBB_MAX_NODES branch-and-bound nodes.
+JCBB_MAX_PAIRS = 60
+JCBB_MAX_NODES = 2000
 
-    method: str  # "jcbb" or "nn"
-    gate_chi2: float  # individual compatibility gate on d² (2 dof)
-    new_chi2: float  # d² beyond which (to every landmark) a detection is a new landmark
-    jcbb_max_pairs: int  # more compatible pairs: nearest neighbour instead ("nn_fallback")
-    jcbb_max_nodes: int  # branch-and-bound node budget
-    jcbb_unique: bool  # leave out the pairings the scan does not decide
+
+@dataclass(frozen=True)
+class AssociationConfig:
+    """The ``association.*`` parameters: how a scan's detections are paired with landmarks."""
+
+    method: str = param(
+        "jcbb", "One-to-one association per scan: 'jcbb' (joint compatibility branch and "
+        "bound: the largest set of pairings whose joint NIS passes chi^2(2k) at the gate's "
+        "confidence) or 'nn' (nearest neighbour, individual gates)", choices=("jcbb", "nn"))
+    gate_chi2: float = param(
+        chi2_quantile_even_dof(0.99, 2),
+        "Mahalanobis gate (chi^2, 2 dof) to associate a detection with a landmark",
+        min=0.1, max=1e4)
+    new_landmark_chi2: float = param(
+        30.0, "A detection farther than this (chi^2, 2 dof) from every landmark is a new "
+        "candidate; between the gate and this it is ambiguous and discarded", min=0.1, max=1e6)
+    unique: bool = param(
+        False, "JCBB leaves out a pairing the scan does not decide: another compatible "
+        "landmark could take the detection's place with the hypothesis still jointly "
+        "compatible (one detection, two landmarks in its gate); counted ambiguous")
+    #: not parameters: the cost bounds above (tests and benchmarks set others)
+    jcbb_max_pairs: int = JCBB_MAX_PAIRS
+    jcbb_max_nodes: int = JCBB_MAX_NODES
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+        if self.new_landmark_chi2 <= self.gate_chi2:
+            raise ConfigError("new_landmark_chi2",
+                              f"{self.new_landmark_chi2} must exceed gate_chi2 {self.gate_chi2}")
 
 
 class PairModel(Protocol):
@@ -420,7 +446,7 @@ class PairModel(Protocol):
 
 
 def associate_scan(z: FloatArray, zhat: FloatArray, S: FloatArray,
-                   pair_model: Callable[[IntArray], PairModel], p: AssociationParams,
+                   pair_model: Callable[[IntArray], PairModel], p: AssociationConfig,
                    model_nn_matches: bool = False) -> tuple[Association, PairModel | None]:
     """Pair (m, 2) detections ``z`` with n landmarks predicted at ``zhat`` (n, 2) with
     marginal innovation covariances ``S`` (n, 2, 2): the one association path of the EKF,
@@ -437,11 +463,11 @@ def associate_scan(z: FloatArray, zhat: FloatArray, S: FloatArray,
     n = zhat.shape[0]
     if n == 0:
         return associate_nearest_neighbour(np.zeros((z.shape[0], 0)), p.gate_chi2,
-                                           p.new_chi2), None
+                                           p.new_landmark_chi2), None
     d2 = mahalanobis_table(z, zhat, S)
     pairs = compatible_pairs(d2, p.gate_chi2) if p.method == "jcbb" else None
     if pairs is None or pairs.shape[0] > p.jcbb_max_pairs:
-        nn = associate_nearest_neighbour(d2, p.gate_chi2, p.new_chi2)
+        nn = associate_nearest_neighbour(d2, p.gate_chi2, p.new_landmark_chi2)
         if pairs is not None:
             nn = replace(nn, method="nn_fallback")
         if not (nn.matches and model_nn_matches):
@@ -449,17 +475,17 @@ def associate_scan(z: FloatArray, zhat: FloatArray, S: FloatArray,
         return nn, pair_model(np.array(nn.matches, dtype=np.intp))
     if not pairs.shape[0]:
         return associate_joint(d2, pairs, np.zeros((0, 2)), np.zeros((0, 0)), p.gate_chi2,
-                               p.new_chi2, p.jcbb_max_nodes), None
+                               p.new_landmark_chi2, p.jcbb_max_nodes), None
     model = pair_model(pairs)
     M = pairs.shape[0]
     nu = model.nu.reshape(-1, 2)
     if (len(set(pairs[:, 0].tolist())) == M and len(set(pairs[:, 1].tolist())) == M
             and model.joint_nis() <= chi2_quantile_even_dof(gate_probability(p.gate_chi2),
                                                             2 * M)):
-        return associate_joint(d2, pairs, nu, model.S, p.gate_chi2, p.new_chi2,
+        return associate_joint(d2, pairs, nu, model.S, p.gate_chi2, p.new_landmark_chi2,
                                p.jcbb_max_nodes, chosen=list(range(M))), model
-    return associate_joint(d2, pairs, nu, model.S, p.gate_chi2, p.new_chi2, p.jcbb_max_nodes,
-                           unique=p.jcbb_unique), model
+    return associate_joint(d2, pairs, nu, model.S, p.gate_chi2, p.new_landmark_chi2, p.jcbb_max_nodes,
+                           unique=p.unique), model
 
 
 # --- visibility -------------------------------------------------------------------------

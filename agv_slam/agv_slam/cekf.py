@@ -223,8 +223,8 @@ class MapFilter(EkfSlam):
         old = np.flatnonzero(ids >= 0)  # active landmarks already in the full map
         new = np.flatnonzero(ids < 0)
         gone = np.setdiff1d(a0_ids, ids[old])  # deleted by the active filter
-        if n - gone.size + new.size > self._cfg.max_landmarks:  # before anything changes
-            raise SlamError("landmark state is full", max_landmarks=self._cfg.max_landmarks,
+        if n - gone.size + new.size > self._cfg.landmarks.max_count:  # before anything changes
+            raise SlamError("landmark state is full", max_landmarks=self._cfg.landmarks.max_count,
                             new_landmarks=int(new.size))
         in_b = np.ones(n, dtype=bool)
         in_b[a0_ids] = False
@@ -532,9 +532,9 @@ class CompressedEkf:
     @staticmethod
     def _active_config(cfg: SlamConfig, n_b: int) -> SlamConfig:
         """The active filter's configuration: it may add what the full map has room for."""
-        room = max(cfg.max_landmarks - n_b, 1)
-        return replace(cfg, max_landmarks=room,
-                       initial_landmark_capacity=min(cfg.initial_landmark_capacity, room))
+        room = max(cfg.landmarks.max_count - n_b, 1)
+        return replace(cfg, landmarks=replace(
+            cfg.landmarks, max_count=room, initial_capacity=min(cfg.landmarks.initial_capacity, room)))
 
     def switch(self) -> None:
         """Global update, then a new active area around the robot."""

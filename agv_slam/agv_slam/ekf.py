@@ -64,9 +64,9 @@ class EkfSlam:
 
     def __init__(self, config: SlamConfig) -> None:
         self._cfg = config
-        self._cap = min(config.initial_landmark_capacity, config.max_landmarks)
+        self._cap = min(config.landmarks.initial_capacity, config.landmarks.max_count)
         #: first landmark column: after the pose (and the odometry scale factors)
-        self._o = CALIBRATED_STATES if config.calibrate_odometry else ROBOT_STATES
+        self._o = CALIBRATED_STATES if config.noise.calibrate_odometry else ROBOT_STATES
         size = self._o + 2 * self._cap
         self._x = np.zeros(size)
         self._P = np.zeros((size, size))
@@ -87,9 +87,9 @@ class EkfSlam:
     def set_config(self, config: SlamConfig) -> None:
         """Swap noise/gate/geometry parameters; the state is kept (so its layout,
         ``calibrate_odometry``, cannot change)."""
-        if config.calibrate_odometry != self._cfg.calibrate_odometry:
+        if config.noise.calibrate_odometry != self._cfg.noise.calibrate_odometry:
             raise SlamError("calibrate_odometry changes the state layout: build a new filter",
-                            calibrate_odometry=config.calibrate_odometry)
+                            calibrate_odometry=config.noise.calibrate_odometry)
         self._cfg = config
         self.life.set_config(config)
 
@@ -217,7 +217,7 @@ class EkfSlam:
         self._place_robot(pose, covariance, "initial")
         if self._o == CALIBRATED_STATES:
             self._x[3:6] = 1.0
-            self._P[3:6, 3:6] = c.calibration_initial_sigma ** 2 * np.eye(3)
+            self._P[3:6, 3:6] = c.noise.calibration_initial_sigma ** 2 * np.eye(3)
 
     def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """Replace the map: (n, 2) landmarks with their (2n, 2n) joint covariance,
@@ -225,9 +225,9 @@ class EkfSlam:
         lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
         n = lm.shape[0]
         cov = np.asarray(covariance, dtype=float).reshape(2 * n, 2 * n)
-        if n > self._cfg.max_landmarks:
+        if n > self._cfg.landmarks.max_count:
             raise SlamError("map larger than max_landmarks", n_landmarks=n,
-                            max_landmarks=self._cfg.max_landmarks)
+                            max_landmarks=self._cfg.landmarks.max_count)
         self.marginalize_landmarks(range(self._n))
         while self._cap < n:
             self._grow()
@@ -272,8 +272,8 @@ class EkfSlam:
         """Diagonal of Q (Eq. 7) for the increments: variances of (Δφ_r, Δφ_l) [rad²]."""
         c = self._cfg
         return np.array([
-            wheel_increment_variance(d_phi_r, c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad),
-            wheel_increment_variance(d_phi_l, c.wheel_noise_var_per_rad, c.wheel_noise_floor_rad)])
+            wheel_increment_variance(d_phi_r, c.noise.wheel_var_per_rad, c.noise.wheel_floor_rad),
+            wheel_increment_variance(d_phi_l, c.noise.wheel_var_per_rad, c.noise.wheel_floor_rad)])
 
     def robot_block(self) -> Block:
         """The robot pose and the upper triangle of P_RR as plain floats (see RobotBlock);
@@ -295,16 +295,16 @@ class EkfSlam:
                             ) -> tuple[CalibratedBlock, FloatArray]:
         c = self._cfg
         return predict_calibrated_block(b, d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                        c.robot.half_separation_m, c.wheel_noise_var_per_rad,
-                                        c.wheel_noise_floor_rad,
-                                        c.calibration_random_walk_sigma ** 2)
+                                        c.robot.half_separation_m, c.noise.wheel_var_per_rad,
+                                        c.noise.wheel_floor_rad,
+                                        c.noise.calibration_random_walk_sigma ** 2)
 
     def _predict_plain(self, b: RobotBlock, d_phi_r: float, d_phi_l: float
                        ) -> tuple[RobotBlock, float, float]:
         c = self._cfg
         return predict_robot_block(b, d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                   c.robot.half_separation_m, c.wheel_noise_var_per_rad,
-                                   c.wheel_noise_floor_rad)
+                                   c.robot.half_separation_m, c.noise.wheel_var_per_rad,
+                                   c.noise.wheel_floor_rad)
 
     def predict(self, d_phi_r: float, d_phi_l: float) -> None:
         """Eq. (7): move the robot by wheel increments [rad]; O(n) in the landmark count."""
@@ -382,7 +382,7 @@ class EkfSlam:
     def measurement_covariance(self) -> FloatArray:
         """R = diag(σ_r², σ_b²)."""
         c = self._cfg
-        return np.diag([c.range_sigma_m ** 2, c.bearing_sigma_rad ** 2])
+        return np.diag([c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2])
 
     def innovation_covariances(self, HR: FloatArray, HL: FloatArray,
                                indices: npt.ArrayLike | None = None) -> FloatArray:
@@ -404,8 +404,8 @@ class EkfSlam:
         s01 = 0.5 * (S[:, 0, 1] + S[:, 1, 0])  # exactly symmetric
         S[:, 0, 1] = s01
         S[:, 1, 0] = s01
-        S[:, 0, 0] += self._cfg.range_sigma_m ** 2
-        S[:, 1, 1] += self._cfg.bearing_sigma_rad ** 2
+        S[:, 0, 0] += self._cfg.noise.range_sigma_m ** 2
+        S[:, 1, 1] += self._cfg.noise.bearing_sigma_rad ** 2
         return S
 
     # --- update ----------------------------------------------------------------------------
@@ -456,8 +456,8 @@ class EkfSlam:
         rows = self._P[:d]  # whole buffer rows: contiguous, zero beyond column d
         HP = H @ rows.take(cols, axis=0)  # (2, size) = (P Hᵀ)ᵀ
         (s00, s01), (s10, s11) = (HP.take(cols, axis=1) @ H.T).tolist()
-        s00 += c.range_sigma_m ** 2
-        s11 += c.bearing_sigma_rad ** 2
+        s00 += c.noise.range_sigma_m ** 2
+        s11 += c.noise.bearing_sigma_rad ** 2
         s01 = 0.5 * (s01 + s10)
         if not (s00 > 0.0 and math.isfinite(s00)):
             raise SlamError("innovation covariance not positive definite", landmark=j,
@@ -529,14 +529,14 @@ class EkfSlam:
         """Rows and columns of the H_L entries of M stacked pairs with distinct landmarks,
         and diag(R) stacked M times (cached per M)."""
         c = self._cfg
-        key = (M, c.range_sigma_m, c.bearing_sigma_rad)
+        key = (M, c.noise.range_sigma_m, c.noise.bearing_sigma_rad)
         pat = self._patterns.get(key)
         if pat is None:
             p = np.repeat(np.arange(M), 4)
             r = np.tile((0, 0, 1, 1), M)
             col = np.tile((0, 1, 0, 1), M)
             pat = (2 * p + r, 3 + 2 * p + col,
-                   np.tile((c.range_sigma_m ** 2, c.bearing_sigma_rad ** 2), M))
+                   np.tile((c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2), M))
             self._patterns[key] = pat
         return pat
 
@@ -603,7 +603,7 @@ class EkfSlam:
 
     # --- landmark initialization -------------------------------------------------------------
     def _grow(self) -> None:
-        new_cap = min(2 * self._cap, self._cfg.max_landmarks)
+        new_cap = min(2 * self._cap, self._cfg.landmarks.max_count)
         d = self.dim
         size = self._o + 2 * new_cap
         x = np.zeros(size)
@@ -621,8 +621,8 @@ class EkfSlam:
         zz = np.asarray(z, dtype=float).reshape(2)
         if not (np.all(np.isfinite(zz)) and zz[0] >= MIN_RANGE_M):
             raise SlamError("invalid observation for a new landmark", z=zz.tolist())
-        if self._n >= self._cfg.max_landmarks:
-            raise SlamError("landmark state is full", max_landmarks=self._cfg.max_landmarks)
+        if self._n >= self._cfg.landmarks.max_count:
+            raise SlamError("landmark state is full", max_landmarks=self._cfg.landmarks.max_count)
         if self._n >= self._cap:
             self._grow()
         rng, brg = zz

@@ -105,11 +105,11 @@ class EkfSlamNode(Node):
         self._pipe = SlamPipeline(cfg, start_map=self._load_start_map(cfg))
         self._relocalizations = 0
         self._warner = ThrottledWarner(self)
-        self._map_gate = MapPublishGate(1.0 / cfg.publish_rate_hz)
+        self._map_gate = MapPublishGate(1.0 / cfg.outputs.publish_rate_hz)
         self._resets = 0
         # /slam/path is encoded from the trail's arrays (cdr.encode_path; its cost:
         # docs/design.md, ekf_node.py)
-        self._path = PoseTrail(cfg.path_max_length)
+        self._path = PoseTrail(cfg.outputs.path_max_length)
         self._last: PoseEstimate | None = None
         self._pub_odom = self.create_publisher(Odometry, node_topic(TOPIC_SLAM_ODOM),
                                                qos_for_topic(TOPIC_SLAM_ODOM))
@@ -136,7 +136,7 @@ class EkfSlamNode(Node):
         self._diag = NodeDiagnostics(self, cfg.diagnostics, self._estimator_diagnostics)
         self._diag_js = self._diag.monitor(js_sub.topic_name)
         self._diag_lm = self._diag.monitor(lm_sub.topic_name)
-        self.create_timer(1.0 / cfg.publish_rate_hz, self._on_timer)
+        self.create_timer(1.0 / cfg.outputs.publish_rate_hz, self._on_timer)
         self.create_service(Trigger, SERVICE_RESET, self._on_reset)
         ip_sub = self.create_subscription(PoseWithCovarianceStamped,
                                           node_topic(TOPIC_INITIAL_POSE), self._on_initial_pose,
@@ -145,35 +145,35 @@ class EkfSlamNode(Node):
         self.create_service(Trigger, "~/save_map", self._on_save_map)
         start = (f"at ({cfg.initial_x_m:.3f}, {cfg.initial_y_m:.3f}, {cfg.initial_yaw_rad:.3f})"
                  if self._pipe.localized else "relocalizing from the first scans")
-        what = (f"{cfg.mode} on {cfg.map_file} ({self._pipe.ekf.n_landmarks} landmarks)"
-                if cfg.map_file else "mapping from scratch")
+        what = (f"{cfg.mode} on {cfg.map.file} ({self._pipe.ekf.n_landmarks} landmarks)"
+                if cfg.map.file else "mapping from scratch")
         self.get_logger().info(
             f"EKF-SLAM from {TOPIC_JOINT_STATES} ({cfg.robot.left_wheel_joint}, "
             f"{cfg.robot.right_wheel_joint}) and {TOPIC_LANDMARKS}; {what}, starting {start}")
 
     def _load_start_map(self, cfg: SlamConfig) -> LandmarkMap | None:
         """The map of ``map_file`` (None if unset); a bad file refuses the start (exit 2)."""
-        if not cfg.map_file:
+        if not cfg.map.file:
             return None
         try:
-            m = load_map(cfg.map_file)
+            m = load_map(cfg.map.file)
         except MapFileError as exc:
-            raise ConfigError("map_file", str(exc)) from None
+            raise ConfigError("map.file", str(exc)) from None
         if m.frame_id != cfg.robot.map_frame:
-            raise ConfigError("map_file", f"{cfg.map_file}: frame_id {m.frame_id!r}, this node "
+            raise ConfigError("map.file", f"{cfg.map.file}: frame_id {m.frame_id!r}, this node "
                               f"estimates in {cfg.robot.map_frame!r}")
         for diff in parameter_differences(m, map_parameters(cfg)):
-            self.get_logger().warning(f"map {cfg.map_file} was built with other parameters: "
+            self.get_logger().warning(f"map {cfg.map.file} was built with other parameters: "
                                       f"{diff}")
         return m
 
     def save_map_now(self) -> pathlib.Path:
-        """Write the current map to ``save_map_file`` (or ``map_file``); MapFileError if
+        """Write the current map to ``map.save_file`` (or ``map.file``); MapFileError if
         neither is set or the file cannot be written."""
         cfg = self._binding.config
-        path = cfg.save_map_file or cfg.map_file
+        path = cfg.map.save_file or cfg.map.file
         if not path:
-            raise MapFileError("save_map_file", "no path: set save_map_file or map_file")
+            raise MapFileError("map.save_file", "no path: set map.save_file or map.file")
         return save_map(self._pipe.current_map(), path)
 
     def _on_save_map(self, request: Trigger.Request, response: Trigger.Response
@@ -216,7 +216,7 @@ class EkfSlamNode(Node):
                               "mode anchors the map at the start pose (use mode localization)")
 
     def destroy_node(self) -> None:
-        if self._binding.config.save_map_on_shutdown:
+        if self._binding.config.map.save_on_shutdown:
             try:
                 path = self.save_map_now()
                 self.get_logger().info(f"map saved on shutdown to {path}")
@@ -230,7 +230,7 @@ class EkfSlamNode(Node):
 
     def _tf_publishers(self, cfg: SlamConfig) -> tuple[Any, Any]:
         """/tf and /tf_static publishers as the parameters ask (None where not published)."""
-        if not (cfg.publish_tf or cfg.publish_laser_tf):
+        if not (cfg.outputs.publish_tf or cfg.outputs.publish_laser_tf):
             return None, None
         if not tf_message_available():
             self.get_logger().warning(
@@ -240,9 +240,9 @@ class EkfSlamNode(Node):
         from tf2_msgs.msg import TFMessage
 
         return ((self.create_publisher(TFMessage, node_topic(TOPIC_TF), qos_for_topic(TOPIC_TF))
-                 if cfg.publish_tf else None),
+                 if cfg.outputs.publish_tf else None),
                 (self.create_publisher(TFMessage, node_topic(TOPIC_TF_STATIC), qos_for_topic(TOPIC_TF_STATIC))
-                 if cfg.publish_laser_tf else None))
+                 if cfg.outputs.publish_laser_tf else None))
 
     def _publish_laser_tf(self) -> None:
         """base_link → laser on /tf_static (transient-local: late joiners get it too)."""
@@ -256,8 +256,8 @@ class EkfSlamNode(Node):
         self._pipe.set_config(cfg)
         if laser_mount_transform(cfg).pose != mount:
             self._publish_laser_tf()
-        if self._path.max_length != cfg.path_max_length:
-            self._path.resize(cfg.path_max_length)
+        if self._path.max_length != cfg.outputs.path_max_length:
+            self._path.resize(cfg.outputs.path_max_length)
 
     def _flush_warnings(self) -> None:
         for cause, message in self._pipe.drain_warnings():
@@ -325,7 +325,7 @@ class EkfSlamNode(Node):
 
     def _remember(self, est: PoseEstimate) -> None:
         self._last = est
-        self._path.add(est.stamp_ns, est.pose, self._binding.config.path_min_spacing_m)
+        self._path.add(est.stamp_ns, est.pose, self._binding.config.outputs.path_min_spacing_m)
 
     def _publish_status(self, health: Health) -> None:
         """/slam/status (DiagnosticStatus): on every change of level or cause, and per timer."""
@@ -387,7 +387,7 @@ class EkfSlamNode(Node):
                                                self._path.poses))
         pts, covs = self._pipe.landmark_map()
         self._pub_markers.publish(make_landmark_markers(
-            stamp, map_frame, pts, covs, n_sigma=self._binding.config.marker_n_sigma,
+            stamp, map_frame, pts, covs, n_sigma=self._binding.config.outputs.marker_n_sigma,
             namespace="slam_landmarks", rod_diameter_m=robot.ROD_DIAMETER_M))
 
 

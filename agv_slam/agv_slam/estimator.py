@@ -132,7 +132,7 @@ class Estimator(Protocol):
 
 def make_estimator(config: SlamConfig, start_map: LandmarkMap | None) -> Estimator:
     """The back end ``config`` asks for: a localizer on ``start_map`` (``mode:
-    localization``), the compressed EKF (``compressed_ekf``) or the paper's EKF-SLAM."""
+    localization``), the compressed EKF (``estimator: compressed_ekf``) or the paper's EKF-SLAM."""
     from agv_slam.cekf import AreaConfig, CompressedEkf
     from agv_slam.ekf import EkfSlam, SlamError
     from agv_slam.localization import Localizer
@@ -141,10 +141,10 @@ def make_estimator(config: SlamConfig, start_map: LandmarkMap | None) -> Estimat
         if start_map is None:
             raise SlamError("localization mode without a map")
         return Localizer(config, start_map)
-    if config.compressed_ekf:
-        return CompressedEkf(config, AreaConfig(config.compressed_reach_m,
-                                                config.compressed_switch_distance_m,
-                                                config.compressed_active_radius_m))
+    if config.estimator == "compressed_ekf":
+        area, far = config.compressed, config.landmarks.max_range_m
+        return CompressedEkf(config, AreaConfig(area.reach_m(far), area.switch_distance_m(far),
+                                                area.active_radius_m))
     return EkfSlam(config)
 
 

@@ -42,14 +42,28 @@ from agv_msgs_py.config import ConfigError, param, validate_fields
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Constants of the evidence model and of the map's visibility (docs/design.md, "Landmark
+#: evidence"): look interval [s], log-odds bound, confirm (99 %) and retire (1 %) thresholds.
+LOOK_INTERVAL_S = 0.2
+MAX_LOG_ODDS = 12.0
+CONFIRM_LOG_ODDS = 4.6
+RETIRE_LOG_ODDS = -4.6
+#: Radius of the disc around a landmark that hides what lies behind it [m]: the diameter of
+#: the paper's 5 cm rods (Sec. 3), so that a rod within a rod's width of the line of sight
+#: to another hides it (docs/design.md, "Landmark evidence").
+OCCLUSION_RADIUS_M = 0.05
+#: Landmark slots preallocated in the state (it grows by doubling).
+INITIAL_LANDMARK_CAPACITY = 32
+
 #: Probabilities are kept inside [P_FLOOR, 1 − P_FLOOR] (a profile entry of 0 or 1 would
 #: make one look decisive for ever).
 P_FLOOR = 1e-3
 
 
 @dataclass(frozen=True)
-class EvidenceConfig:
-    """The ``landmarks.*`` parameters: the sensor's detection profile and the thresholds."""
+class LandmarksConfig:
+    """The ``landmarks.*`` parameters: visibility, the sensor's detection profile, candidates,
+    the map's size."""
 
     range_edges_m: tuple[float, ...] = param(
         [0.2, 2.0, 4.0, 6.0, 7.5], "Range bins of the detection profile, increasing edges "
@@ -69,19 +83,43 @@ class EvidenceConfig:
         "a landmark whose value falls to retire_log_odds is retired (all 0, of any length: no "
         "clutter known)",
         min=0.0, max=1.0, read_only=True)
-    look_interval_s: float = param(
-        0.2, "Looks closer together than this count as a fraction of one (the scene does "
-        "not change between two scans of a fast laser) [s]", min=0.0, max=100.0)
-    max_log_odds: float = param(
-        12.0, "Bound of a landmark's existence log-odds: a landmark seen for a long time is "
-        "retired after about (max_log_odds - retire_log_odds) / |miss evidence| looks without "
-        "it", min=0.1, max=1000.0)
-    confirm_log_odds: float = param(
-        4.6, "A candidate whose existence log-odds reaches this enters the map (4.6: 99 %)",
-        min=-1000.0, max=1000.0)
-    retire_log_odds: float = param(
-        -4.6, "A landmark whose existence log-odds falls to this leaves the map (-4.6: 1 %)",
-        min=-1000.0, max=1000.0)
+    half_fov_rad: float = param(
+        1.48, "A landmark is predicted visible within this bearing of the sensor's axis (and "
+        "between the first and the last of range_edges_m) [rad]", min=0.0, max=math.pi)
+    tentative_radius_m: float = param(0.15, "Radius matching a detection to a candidate [m]",
+                                      min=1e-3, max=10.0)
+    tentative_timeout_s: float = param(2.0, "A candidate not sighted for this long is dropped "
+                                       "[s]", min=0.0, max=1e4)
+    tentative_min_span_s: float = param(
+        0.0, "A candidate enters the map only once its sightings span this long: a walking "
+        "person's legs stay put for a fraction of a second, a rod for as long as it is in "
+        "view (0: any) [s]", min=0.0, max=1e4)
+    tentative_max_speed_m_s: float = param(
+        0.0, "... and only while the least-squares line through its sightings moves slower "
+        "than this (a moving object's sightings drift; 0: not checked) [m/s]", min=0.0,
+        max=100.0)
+    min_separation_m: float = param(
+        0.1, "A new candidate closer than this to a landmark is discarded, and two landmarks "
+        "that converge closer than this are merged (no duplicates) [m]", min=0.0, max=10.0)
+    max_count: int = param(1000, "Landmarks the state may hold (more are refused)",
+                           min=1, max=100000, read_only=True)
+    # --- constants of the model, not parameters (docs/design.md, landmark evidence);
+    # --- tests and benchmarks construct other values --------------------------------------
+    #: looks closer together than this count as a fraction of one: the scene does not change
+    #: between two scans of a fast laser [s]
+    look_interval_s: float = LOOK_INTERVAL_S
+    #: bound of the existence log-odds: a landmark seen for a long time is retired after
+    #: about (max_log_odds - retire_log_odds) / |miss evidence| looks without it
+    max_log_odds: float = MAX_LOG_ODDS
+    #: a candidate whose log-odds reaches this enters the map (log 99: 99 %)
+    confirm_log_odds: float = CONFIRM_LOG_ODDS
+    #: a landmark whose log-odds falls to this leaves it (1 %)
+    retire_log_odds: float = RETIRE_LOG_ODDS
+    #: a nearer landmark closer than this to the line of sight hides one (discs of this
+    #: radius around both) [m]
+    occlusion_radius_m: float = OCCLUSION_RADIUS_M
+    #: preallocated landmark slots of the state (grows x2 up to max_count)
+    initial_capacity: int = INITIAL_LANDMARK_CAPACITY
 
     def __post_init__(self) -> None:
         validate_fields(self)
@@ -104,7 +142,7 @@ class EvidenceConfig:
             raise ConfigError("retire_log_odds", f"{self.retire_log_odds} must exceed "
                               f"-max_log_odds {-self.max_log_odds}")
 
-    def without_evidence(self) -> EvidenceConfig:
+    def without_evidence(self) -> LandmarksConfig:
         """The same ranges with looks that carry no evidence: every sighting maps a candidate
         (``confirm_log_odds`` 0) and no landmark is retired (the oracle and benchmark runs
         that isolate association)."""
@@ -124,9 +162,9 @@ class EvidenceConfig:
 
 
 class EvidenceModel:
-    """The evidence of one look, per landmark, from an :class:`EvidenceConfig`."""
+    """The evidence of one look, per landmark, from an :class:`LandmarksConfig`."""
 
-    def __init__(self, config: EvidenceConfig) -> None:
+    def __init__(self, config: LandmarksConfig) -> None:
         self.config = config
         self._edges = np.asarray(config.range_edges_m, dtype=float)
         pd = np.clip(np.asarray(config.detection_probability, dtype=float), P_FLOOR,

@@ -48,7 +48,7 @@ class LandmarkLife:
         #: landmark versus clutter (``landmarks.clutter_probability``; 0 where none is known)
         self.clutter_log_odds = np.zeros(capacity)
         self.last_look_s = np.full(capacity, math.nan)
-        self.tentatives = TentativeLandmarks(config.tentative_radius_m)
+        self.tentatives = TentativeLandmarks(config.landmarks.tentative_radius_m)
         #: (k, 4) places of retired landmarks and candidates: x, y [m] and the existence and
         #: landmark-versus-clutter log-odds a new candidate within ``tentative_radius_m``
         #: starts from
@@ -57,7 +57,7 @@ class LandmarkLife:
     def set_config(self, config: SlamConfig) -> None:
         self.config = config
         self.evidence = EvidenceModel(config.landmarks)
-        self.tentatives.radius_m = config.tentative_radius_m
+        self.tentatives.radius_m = config.landmarks.tentative_radius_m
 
     # --- slots ---------------------------------------------------------------------------
     def _arrays(self) -> Counters:
@@ -134,7 +134,7 @@ class LandmarkLife:
 
     def established(self, n: int) -> npt.NDArray[np.bool_]:
         """Landmarks matched in at least ``match_established_min`` scans."""
-        return self.matched[:n] >= self.config.match_established_min
+        return self.matched[:n] >= self.config.consistency.match_established_min
 
     def failing(self, n: int) -> list[int]:
         """Landmarks whose existence log-odds fell to ``landmarks.retire_log_odds`` (ghosts,
@@ -157,7 +157,7 @@ class LandmarkLife:
         lo = np.clip(self.log_odds[idx], retire, 0.0)
         lc = np.clip(self.clutter_log_odds[idx], retire, 0.0)
         rows = np.column_stack((points, lo, lc))
-        self.places = np.vstack((self.places, rows))[-self.config.max_landmarks:]
+        self.places = np.vstack((self.places, rows))[-self.config.landmarks.max_count:]
 
     def place_log_odds(self, point: FloatArray) -> tuple[float, float]:
         """Existence and landmark-versus-clutter log-odds a new candidate at ``point`` starts
@@ -165,7 +165,7 @@ class LandmarkLife:
         mem = self.places
         if not mem.shape[0]:
             return 0.0, 0.0
-        close = np.hypot(mem[:, 0] - point[0], mem[:, 1] - point[1]) < self.config.tentative_radius_m
+        close = np.hypot(mem[:, 0] - point[0], mem[:, 1] - point[1]) < self.config.landmarks.tentative_radius_m
         if not close.any():
             return 0.0, 0.0
         return float(np.min(mem[close, 2])), float(np.min(mem[close, 3]))
@@ -206,11 +206,11 @@ class LandmarkLife:
         if (t.log_odds[index] < c.landmarks.confirm_log_odds
                 or t.clutter_log_odds[index] <= c.landmarks.retire_log_odds):
             return False
-        if c.tentative_min_span_s <= 0.0 and c.tentative_max_speed_m_s <= 0.0:
+        if c.landmarks.tentative_min_span_s <= 0.0 and c.landmarks.tentative_max_speed_m_s <= 0.0:
             return True
         span, speed = t.span_and_speed(index)
-        return span >= c.tentative_min_span_s and (
-            c.tentative_max_speed_m_s <= 0.0 or speed <= c.tentative_max_speed_m_s)
+        return span >= c.landmarks.tentative_min_span_s and (
+            c.landmarks.tentative_max_speed_m_s <= 0.0 or speed <= c.landmarks.tentative_max_speed_m_s)
 
     def retire_tentatives(self, stamp_s: float) -> int:
         """Drop the candidates not sighted for ``tentative_timeout_s`` or whose existence
@@ -218,12 +218,12 @@ class LandmarkLife:
         landmark's); returns how many."""
         t = self.tentatives
         retire = self.config.landmarks.retire_log_odds
-        timeout = self.config.tentative_timeout_s
+        timeout = self.config.landmarks.tentative_timeout_s
         gone = [k for k in range(len(t)) if t.log_odds[k] < retire]
         if gone:
             rows = np.array([[*t.points[k], retire, min(t.clutter_log_odds[k], 0.0)]
                              for k in gone])
-            self.places = np.vstack((self.places, rows))[-self.config.max_landmarks:]
+            self.places = np.vstack((self.places, rows))[-self.config.landmarks.max_count:]
         keep = [k for k in range(len(t))
                 if stamp_s - t.last_seen_s[k] <= timeout and t.log_odds[k] >= retire]
         dropped = len(t) - len(keep)

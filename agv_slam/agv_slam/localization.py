@@ -46,11 +46,11 @@ UNKNOWN_SIGMA_YAW_RAD = math.pi
 def relocalization_params(c: SlamConfig) -> RelocalizationParams:
     """The matcher's parameters from the ``ekf_slam`` config."""
     return RelocalizationParams(
-        range_sigma_m=c.range_sigma_m, bearing_sigma_rad=c.bearing_sigma_rad,
-        laser_mount=c.robot.laser_mount_pose, max_range_m=c.visibility_max_range_m,
-        half_fov_rad=c.visibility_half_fov_rad, occlusion_radius_m=c.occlusion_radius_m,
-        min_inliers=c.relocalization_min_matches, probability=c.nis_probability,
-        ambiguity_margin=c.relocalization_ambiguity_margin)
+        range_sigma_m=c.noise.range_sigma_m, bearing_sigma_rad=c.noise.bearing_sigma_rad,
+        laser_mount=c.robot.laser_mount_pose, max_range_m=c.landmarks.max_range_m,
+        half_fov_rad=c.landmarks.half_fov_rad, occlusion_radius_m=c.landmarks.occlusion_radius_m,
+        min_inliers=c.map.relocalization_min_matches, probability=c.consistency.nis_probability,
+        ambiguity_margin=c.map.relocalization_ambiguity_margin)
 
 
 @dataclass(frozen=True)
@@ -183,7 +183,7 @@ class Localizer:
         self._candidate, self._confirmed, self._missed_scans = None, 0, 0
         self._unknown_since = None
         self._prior_mean = np.array([c.initial_x_m, c.initial_y_m, c.initial_yaw_rad])
-        if pose is None and not c.initial_pose_known:
+        if pose is None and not c.map.initial_pose_known:
             self._set_unknown()
             return
         if pose is None:
@@ -227,8 +227,8 @@ class Localizer:
             raise SlamError("localization estimates no odometry calibration states")
         c = self._cfg
         return predict_robot_block(b, d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                   c.robot.half_separation_m, c.wheel_noise_var_per_rad,
-                                   c.wheel_noise_floor_rad)[0]
+                                   c.robot.half_separation_m, c.noise.wheel_var_per_rad,
+                                   c.noise.wheel_floor_rad)[0]
 
     def odometry_scales(self) -> None:
         """No odometry calibration in localization mode (the nominal geometry)."""
@@ -254,11 +254,11 @@ class Localizer:
                     ) -> tuple[FloatArray, FloatArray]:
         """Per landmark: S_j = H_R P H_Rᵀ + R (+ H_L Σ_j H_Lᵀ) and the landmark term alone."""
         c = self._cfg
-        land = (HL @ self._Sigma @ HL.transpose(0, 2, 1) if c.localization_landmark_covariance
+        land = (HL @ self._Sigma @ HL.transpose(0, 2, 1) if c.map.landmark_covariance
                 else np.zeros((zhat.shape[0], 2, 2)))
         S = HR @ self._P @ HR.transpose(0, 2, 1) + land
-        S[:, 0, 0] += c.range_sigma_m ** 2
-        S[:, 1, 1] += c.bearing_sigma_rad ** 2
+        S[:, 0, 0] += c.noise.range_sigma_m ** 2
+        S[:, 1, 1] += c.noise.bearing_sigma_rad ** 2
         return 0.5 * (S + S.transpose(0, 2, 1)), land
 
     def _pair_model(self, z: FloatArray, pairs: npt.NDArray[np.intp], zhat: FloatArray,
@@ -274,7 +274,7 @@ class Localizer:
         blocks = land[lm]  # (M, 2, 2)
         for p, q in np.argwhere(same).tolist():
             S[2 * p:2 * p + 2, 2 * q:2 * q + 2] += blocks[p]
-        S.ravel()[:: 2 * M + 1] += np.tile((c.range_sigma_m ** 2, c.bearing_sigma_rad ** 2), M)
+        S.ravel()[:: 2 * M + 1] += np.tile((c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2), M)
         nu = z[det] - zhat[lm]
         nu[:, 1] = wrap_angles(nu[:, 1])
         return H, nu.reshape(-1), 0.5 * (S + S.T)
@@ -311,7 +311,7 @@ class Localizer:
             system = self._stacked(zz, np.array(matches, dtype=np.intp), zhat, HR, land)
             try:
                 chosen = jointly_gated(system, list(range(len(matches))),
-                                       gate_probability(c.association_gate_chi2))
+                                       gate_probability(c.association.gate_chi2))
             except np.linalg.LinAlgError as exc:
                 raise SlamError("innovation covariance not positive definite",
                                 pairs=matches) from exc
@@ -323,9 +323,9 @@ class Localizer:
                 nis = (w.reshape(-1, 2) ** 2).sum(axis=1).tolist()
                 updated = [matches[q][1] for q in kept]
         if not self.localized:  # a candidate pose: confirmed by scans that it explains
-            if len(updated) >= c.relocalization_min_matches:
+            if len(updated) >= c.map.relocalization_min_matches:
                 self._confirmed += 1
-                if self._confirmed >= c.relocalization_confirmations:
+                if self._confirmed >= c.map.relocalization_confirmations:
                     self._take_candidate()
                     self._note_localized(stamp_s)
             else:
@@ -333,13 +333,13 @@ class Localizer:
             return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
                                      refused + len(assoc.new), tuple(nis), rejected, 0, 0,
                                      method)
-        visible = predicted_visible(zhat, c.visibility_max_range_m, c.visibility_half_fov_rad,
-                                    c.occlusion_radius_m, c.visibility_min_range_m)
+        visible = predicted_visible(zhat, c.landmarks.max_range_m, c.landmarks.half_fov_rad,
+                                    c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
         if updated or int(np.count_nonzero(visible)) < 2:
             self._missed_scans = 0
         else:
             self._missed_scans += 1
-            if 0 < c.relocalize_after_missed_scans <= self._missed_scans:
+            if 0 < c.consistency.relocalize_after_missed_scans <= self._missed_scans:
                 self._prior_mean = self._x.copy()  # the prior: where it was lost
                 self._set_unknown()  # relocalize from the next scan on
         seen = visible.copy()  # every map landmark is established; matched ones count in
@@ -353,7 +353,7 @@ class Localizer:
         """``initial_*`` (at start) or the pose where the filter was lost, moved by the
         odometry since, with ``relocalization_prior_sigma_*`` (0: that part unknown)."""
         c = self._cfg
-        sx, sy = c.relocalization_prior_sigma_xy_m, c.relocalization_prior_sigma_yaw_rad
+        sx, sy = c.map.relocalization_prior_sigma_xy_m, c.map.relocalization_prior_sigma_yaw_rad
         if sx <= 0.0 and sy <= 0.0:
             return None
         big = 1e12
@@ -384,7 +384,7 @@ class Localizer:
         self._x = pose.copy()
         self._P = best.covariance.copy()
         self._confirmed = 1
-        if self._confirmed >= self._cfg.relocalization_confirmations:
+        if self._confirmed >= self._cfg.map.relocalization_confirmations:
             self._take_candidate()
 
     def _take_candidate(self) -> None:

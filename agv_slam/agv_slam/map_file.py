@@ -326,6 +326,6 @@ def map_parameters(config: Any) -> dict[str, Any]:
 
     out: dict[str, Any] = {f"robot.{f.name}": getattr(config.robot, f.name)
                            for f in fields(config.robot)}
-    out.update(range_sigma_m=config.range_sigma_m, bearing_sigma_rad=config.bearing_sigma_rad,
+    out.update(range_sigma_m=config.noise.range_sigma_m, bearing_sigma_rad=config.noise.bearing_sigma_rad,
                rod_diameter_m=ROD_DIAMETER_M)
     return out

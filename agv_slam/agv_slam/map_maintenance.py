@@ -72,8 +72,8 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     ekf.begin_scan(round(stamp_s * 1e9))
     n0 = ekf.n_landmarks
     assoc, zhat, system = ekf.associate_with_predictions(zz)
-    visible = (predicted_visible(zhat, c.visibility_max_range_m, c.visibility_half_fov_rad,
-                                 c.occlusion_radius_m, c.visibility_min_range_m)
+    visible = (predicted_visible(zhat, c.landmarks.max_range_m, c.landmarks.half_fov_rad,
+                                 c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
                if n0 else np.zeros(0, dtype=bool))
     rejected = len(assoc.rejected)
     updated: list[int] = []
@@ -81,13 +81,13 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     if assoc.matches and c.batch_update and system is not None:
         rows = assoc.pairs if assoc.method.startswith("jcbb") else None
         kept, nis_kept = ekf.update_pairs(system, rows,
-                                           gate_probability(c.association_gate_chi2))
+                                           gate_probability(c.association.gate_chi2))
         updated = [int(system.pairs[q, 1]) for q in kept]
         nis = list(nis_kept)
         rejected += len(assoc.matches) - len(kept)
     else:
         for i, j in assoc.matches:
-            v, applied = ekf.update_gated(j, zz[i], c.association_gate_chi2)
+            v, applied = ekf.update_gated(j, zz[i], c.association.gate_chi2)
             if applied:
                 updated.append(j)
                 nis.append(v)
@@ -120,7 +120,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
         lms = ekf.landmarks()
         for k in range(cand.shape[0]):
             near = lms.shape[0] and float(np.min(np.hypot(*(lms - pts[k]).T)))
-            if lms.shape[0] and near < c.min_landmark_separation_m:
+            if lms.shape[0] and near < c.landmarks.min_separation_m:
                 ambiguous += 1
                 continue
             prior, prior_c = life.place_log_odds(pts[k])
@@ -132,12 +132,12 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     if allow_new:
         sx, sy, _dsx, _dsy, yaw = laser_in_map(ekf.x[:3], c.robot.laser_mount_pose)
         life.look_at_tentatives(np.array((sx, sy, yaw)), set(sighted), stamp_s,
-                                c.visibility_half_fov_rad)
+                                c.landmarks.half_fov_rad)
         added: set[int] = set()
         for t_idx in sorted(sighted):
             if not life.confirmed(t_idx):
                 continue
-            if ekf.n_landmarks >= c.max_landmarks:
+            if ekf.n_landmarks >= c.landmarks.max_count:
                 refused += 1
                 continue
             j = ekf.add_landmark(cand[sighted[t_idx]], life.tentatives.log_odds[t_idx])
@@ -160,7 +160,7 @@ def merge_converged(ekf: EkfSlam, candidates: Iterable[int]) -> int:
     ``new_landmark_chi2`` the two are distinct points closer than the sensor can tell
     apart: the other one is deleted without fusing. Returns the landmarks removed.
     """
-    sep = ekf.config.min_landmark_separation_m
+    sep = ekf.config.landmarks.min_separation_m
     if sep <= 0.0 or ekf.n_landmarks < 2:
         return 0
     cand = sorted({int(j) for j in candidates})
@@ -194,7 +194,7 @@ def merge_converged(ekf: EkfSlam, candidates: Iterable[int]) -> int:
             nis = float(nu @ np.linalg.solve(Pd, nu))
         except np.linalg.LinAlgError:
             nis = 0.0
-        if nis <= ekf.config.new_landmark_chi2:
+        if nis <= ekf.config.association.new_landmark_chi2:
             ekf.fuse_landmarks(keep, drop)
         else:
             ekf.marginalize_landmarks([drop])

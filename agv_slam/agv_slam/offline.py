@@ -259,7 +259,7 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
             landmarks == "scan" and not _has_messages(path, TOPIC_SCAN)):
         raise McapError(f"{path}: no {source_topic} messages to take landmarks from")
     pipe = SlamPipeline(slam_cfg)
-    gate = MapPublishGate(1.0 / slam_cfg.publish_rate_hz)
+    gate = MapPublishGate(1.0 / slam_cfg.outputs.publish_rate_hz)
     n_in = n_out = skipped = 0
     first_ns = last_ns = -1
     left, right = slam_cfg.robot.left_wheel_joint, slam_cfg.robot.right_wheel_joint
@@ -272,8 +272,8 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
         for topic in (TOPIC_SLAM_ODOM, TOPIC_SLAM_LANDMARKS, TOPIC_LANDMARKS):
             out.add_topic(topic, "nav_msgs/msg/Odometry" if topic == TOPIC_SLAM_ODOM
                           else "geometry_msgs/msg/PoseArray")
-        tf_topics = ([TOPIC_TF] if slam_cfg.publish_tf else []) + (
-            [TOPIC_TF_STATIC] if slam_cfg.publish_laser_tf else [])
+        tf_topics = ([TOPIC_TF] if slam_cfg.outputs.publish_tf else []) + (
+            [TOPIC_TF_STATIC] if slam_cfg.outputs.publish_laser_tf else [])
         for topic in tf_topics:
             out.add_topic(topic, TF_TYPE)
         write = out.write_serialized
@@ -282,7 +282,7 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
             """/slam/odom and, as the node, /tf with it; returns the messages written."""
             write(TOPIC_SLAM_ODOM, odometry_cdr(est, slam_cfg.robot.map_frame,
                                                 slam_cfg.robot.base_frame), log_ns, est.stamp_ns)
-            if not slam_cfg.publish_tf:
+            if not slam_cfg.outputs.publish_tf:
                 return 1
             write(TOPIC_TF, encode_tf_message(estimate_transforms(est, slam_cfg)), log_ns,
                   est.stamp_ns)
@@ -295,7 +295,7 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
             n_in += 1
             if first_ns < 0:
                 first_ns = log_ns
-                if slam_cfg.publish_laser_tf:  # /tf_static first, as a latched publisher's
+                if slam_cfg.outputs.publish_laser_tf:  # /tf_static first, as a latched publisher's
                     write(TOPIC_TF_STATIC, encode_tf_message(
                         [laser_mount_transform(slam_cfg, log_ns)]), log_ns, log_ns)
                     n_out += 1
@@ -338,8 +338,8 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
                     pipe.map_stamp_ns, slam_cfg.robot.map_frame, pipe.ekf.landmarks()), log_ns,
                     pipe.map_stamp_ns)
                 n_out += 1
-    if slam_cfg.save_map_file:  # as ekf_slam's save on shutdown
-        save_map(pipe.current_map(), slam_cfg.save_map_file)
+    if slam_cfg.map.save_file:  # as ekf_slam's save on shutdown
+        save_map(pipe.current_map(), slam_cfg.map.save_file)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     duration_s = (last_ns - first_ns) * 1e-9 if first_ns >= 0 else 0.0
     return OfflineResult(pipe.stats, landmarks, n_in, n_out, duration_s, wall, skipped,
@@ -371,7 +371,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         slam_cfg, det_cfg = load_configs(args.params_file)
         if args.save_map:
-            slam_cfg = dataclasses.replace(slam_cfg, save_map_file=args.save_map)
+            slam_cfg = dataclasses.replace(
+                slam_cfg, map=dataclasses.replace(slam_cfg.map, save_file=args.save_map))
     except (ConfigError, OSError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_PARAMETER

@@ -80,7 +80,7 @@ def estimate_transforms(est: PoseEstimate, config: SlamConfig) -> list[StampedTr
     ``odom → base_link`` (:func:`agv_msgs_py.tf.odometry_transforms`)."""
     robot = config.robot
     return odometry_transforms(est.stamp_ns, est.pose, est.odom_pose,
-                               round(config.transform_tolerance_s * 1e9), robot.map_frame,
+                               round(config.timing.transform_tolerance_s * 1e9), robot.map_frame,
                                robot.odom_frame, robot.base_frame)
 
 
@@ -167,12 +167,12 @@ class SlamPipeline:
 
     config: SlamConfig
     stats: PipelineStats = field(default_factory=PipelineStats)
-    #: The map to start from (default: ``config.map_file`` if set); fixed in localization mode.
+    #: The map to start from (default: ``config.map.file`` if set); fixed in localization mode.
     start_map: LandmarkMap | None = None
 
     def __post_init__(self) -> None:
-        if self.start_map is None and self.config.map_file:
-            self.start_map = load_map(self.config.map_file)
+        if self.start_map is None and self.config.map.file:
+            self.start_map = load_map(self.config.map.file)
         self.ekf: Estimator = make_estimator(self.config, self.start_map)
         self.monitor = self._make_monitor(self.config)
         self.warnings: list[tuple[str, str]] = []
@@ -207,9 +207,9 @@ class SlamPipeline:
     # --- configuration -----------------------------------------------------------------
     @staticmethod
     def _make_monitor(c: SlamConfig) -> ConsistencyMonitor:
-        return ConsistencyMonitor(c.nis_window, c.nis_min_updates, c.nis_probability,
-                                  c.lost_covariance_trace_m2, c.late_share_warn,
-                                  c.match_window, c.match_min_visible, c.min_match_share)
+        return ConsistencyMonitor(c.consistency.nis_window, c.consistency.nis_min_updates, c.consistency.nis_probability,
+                                  c.consistency.lost_covariance_trace_m2, c.consistency.late_share_warn,
+                                  c.consistency.match_window, c.consistency.match_min_visible, c.consistency.min_match_share)
 
     def set_config(self, config: SlamConfig) -> None:
         """Apply changed live parameters (noise, gates, geometry); the state is kept."""
@@ -366,7 +366,7 @@ class SlamPipeline:
                 self.stats.duplicate_stamps += 1
                 return None
             if back_ns > 0:
-                if back_ns > c.time_jump_reset_s * 1e9:
+                if back_ns > c.timing.time_jump_reset_s * 1e9:
                     self.reset(f"time jumped back by {back_ns * 1e-9:.3f} s (bag loop or "
                                "restarted source)")
                 else:
@@ -398,7 +398,7 @@ class SlamPipeline:
         self._wheel_dt_ns = stamp_ns - self._newest.stamp_ns
         dt = self._wheel_dt_ns * 1e-9
         d_r, d_l = raw[0] - self._raw_newest[0], raw[1] - self._raw_newest[1]
-        bound = c.max_plausible_wheel_speed_rad_s * dt + _ENCODER_SLACK_RAD
+        bound = c.timing.max_plausible_wheel_speed_rad_s * dt + _ENCODER_SLACK_RAD
         if max(abs(d_r), abs(d_l)) > bound:
             self.stats.encoder_resyncs += 1
             self._warn("encoder_jump",
@@ -422,7 +422,7 @@ class SlamPipeline:
             applied = True
         if applied:
             self._refresh_head()
-        horizon = stamp_ns - round(c.detection_latency_s * 1e9)
+        horizon = stamp_ns - round(c.timing.detection_latency_s * 1e9)
         while self._pending_wheels and self._pending_wheels[0].stamp_ns <= horizon:
             self._commit(self._pending_wheels.popleft())  # the head is unchanged by this
         return self._estimate_or_hold()
@@ -446,7 +446,7 @@ class SlamPipeline:
             return False
         late_ns = 0
         if self._committed is not None:
-            horizon = self._newest.stamp_ns - round(self.config.detection_latency_s * 1e9) \
+            horizon = self._newest.stamp_ns - round(self.config.timing.detection_latency_s * 1e9) \
                 if self._newest is not None else stamp_ns
             late_ns = max(self._committed.stamp_ns - stamp_ns, horizon - stamp_ns)
         if late_ns > 0:
@@ -502,7 +502,7 @@ class SlamPipeline:
             del self._pending_dets[:k]
 
     def _substeps(self, dt_s: float) -> int:
-        n = max(1, math.ceil(dt_s / self.config.max_predict_step_s - 1e-9))
+        n = max(1, math.ceil(dt_s / self.config.timing.max_predict_step_s - 1e-9))
         return min(n, _MAX_SUBSTEPS)
 
     def _advance(self, stamp_ns: int, phi_r: float, phi_l: float) -> None:
@@ -528,7 +528,7 @@ class SlamPipeline:
     def _apply_detection(self, det: _Detection) -> None:
         """Update the committed filter (which is at ``det.stamp_ns``) with a detection."""
         self._last_detection_ns = det.stamp_ns
-        allow_new = not (self.config.freeze_map_on_error
+        allow_new = not (self.config.consistency.freeze_map_on_error
                          and self.monitor.health().level >= DiagnosticLevel.ERROR)
         relocalized = self.ekf.relocalizations
         if self._recover(det):
@@ -562,14 +562,14 @@ class SlamPipeline:
         the same wheel increments; once it has confirmed a pose, the robot is re-seated there
         (uncorrelated with the map) and the monitor cleared. True while recovering."""
         ekf = self.ekf
-        if not (ekf.estimates_map and self.config.recover_when_lost):
+        if not (ekf.estimates_map and self.config.map.recover_when_lost):
             return False
         if self._recovery is None:
-            if not self.monitor.starved or ekf.n_landmarks < self.config.relocalization_min_matches:
+            if not self.monitor.starved or ekf.n_landmarks < self.config.map.relocalization_min_matches:
                 return False
-            cfg = replace(self.config, initial_pose_known=False,
-                          relocalization_prior_sigma_xy_m=0.0,
-                          relocalization_prior_sigma_yaw_rad=0.0)
+            cfg = replace(self.config, map=replace(
+                self.config.map, initial_pose_known=False, relocalization_prior_sigma_xy_m=0.0,
+                relocalization_prior_sigma_yaw_rad=0.0))
             # the map as it would be saved; the filter's landmark block is not updated
             # while recovering, so the covariance may stay a view of it
             self._recovery = Localizer(cfg, self.current_map())

@@ -20,8 +20,8 @@ def _scene(seed: int, n: int = 8, sigma_xy: float = 0.05, sigma_yaw: float = 0.0
     """A filter with n landmarks at 1.5-6 m and correlated P (initializations + predictions)."""
     rng = np.random.default_rng(seed)
     mount = RobotDescription(laser_mount_y_m=0.05, laser_mount_yaw_rad=0.1)
-    ekf = EkfSlam(SlamConfig(initial_sigma_xy_m=sigma_xy, initial_sigma_yaw_rad=sigma_yaw,
-                             robot=mount, **cfg))  # type: ignore[arg-type]
+    ekf = EkfSlam(ev.slam_config(initial_sigma_xy_m=sigma_xy, initial_sigma_yaw_rad=sigma_yaw,
+                                 robot=mount, **cfg))
     for _ in range(n):
         ekf.add_landmark([rng.uniform(1.5, 6.0), rng.uniform(-1.4, 1.4)])
         ekf.predict(*rng.uniform(0.1, 0.4, 2))
@@ -48,7 +48,7 @@ def _truth_and_scan(ekf: EkfSlam, rng: np.random.Generator, k: int
     js = np.sort(rng.choice(ekf.n_landmarks, k, replace=False))
     c = ekf.config
     z = np.array([_h(ekf, x_true, int(j)) for j in js])
-    return js, z + rng.normal(0.0, [c.range_sigma_m, c.bearing_sigma_rad], (k, 2))
+    return js, z + rng.normal(0.0, [c.noise.range_sigma_m, c.noise.bearing_sigma_rad], (k, 2))
 
 
 def _dense_stacked(ekf: EkfSlam, js: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +66,7 @@ def _dense_stacked(ekf: EkfSlam, js: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def test_batched_update_equals_the_dense_stacked_textbook_update(joseph: bool, calibrate: bool
                                                                  ) -> None:
     """Also with the odometry scale factors in the state (landmarks from column 6)."""
-    ekf, rng = _scene(1, joseph_update=joseph, calibrate_odometry=calibrate)
+    ekf, rng = _scene(1, joseph_update=joseph, noise__calibrate_odometry=calibrate)
     assert ekf.landmark_offset == (6 if calibrate else 3)
     js, z = _truth_and_scan(ekf, rng, 5)
     x0, P0 = ekf.x.copy(), ekf.P.copy()
@@ -140,10 +140,10 @@ def _robot_dominated_scene() -> EkfSlam:
 
     cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
                      landmarks=ev.FIRST_SIGHTING)
-    ekf = EkfSlam(replace(cfg, range_sigma_m=1e-4, bearing_sigma_rad=1e-5))
+    ekf = EkfSlam(replace(cfg, noise=replace(cfg.noise, range_sigma_m=1e-4, bearing_sigma_rad=1e-5)))
     for r, b in ((3.0, 0.6), (4.0, 0.1), (3.5, -0.4), (5.0, -0.9)):
         ekf.add_landmark([r, b])
-    ekf.set_config(replace(cfg, wheel_noise_floor_rad=0.06))
+    ekf.set_config(replace(cfg, noise=replace(cfg.noise, wheel_floor_rad=0.06)))
     for _ in range(10):
         ekf.predict(0.0, 0.0)
     ekf.set_config(cfg)

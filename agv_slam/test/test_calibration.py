@@ -21,8 +21,8 @@ TRUE_SCALES = (1.004, 0.997, 1.012)
 
 def _filled(n: int = 5, **cfg: object) -> EkfSlam:
     """A calibrating filter with n landmarks and P correlated across pose, scales, map."""
-    ekf = EkfSlam(SlamConfig(initial_sigma_xy_m=0.05, initial_sigma_yaw_rad=0.02,
-                             calibrate_odometry=True, calibration_initial_sigma=0.02,
+    ekf = EkfSlam(ev.slam_config(initial_sigma_xy_m=0.05, initial_sigma_yaw_rad=0.02,
+                             noise__calibrate_odometry=True, noise__calibration_initial_sigma=0.02,
                              robot=RobotDescription(laser_mount_y_m=0.05), **cfg))  # type: ignore[arg-type]
     for k in range(n):
         ekf.add_landmark([2.0 + 0.7 * k, -0.8 + 0.4 * k])
@@ -64,7 +64,7 @@ def test_calibrated_arc_is_the_arc_of_the_scaled_wheels_and_its_jacobians_match_
 
 def test_calibrated_prediction_is_the_dense_linearized_propagation() -> None:
     """P ← F P Fᵀ + G Q Gᵀ + Q_k over the whole state (pose, scales, landmarks)."""
-    ekf = _filled(4, calibration_random_walk_sigma=1e-3)
+    ekf = _filled(4, noise__calibration_random_walk_sigma=1e-3)
     c = ekf.config
     x0, P0 = ekf.x.copy(), ekf.P.copy()
     d_r, d_l = 0.42, 0.17
@@ -154,7 +154,7 @@ def _lap_with_blind_end(calibrate: bool, seed: int, blind_s: float = 15.0
                         ) -> tuple[ev.LapData, ev.RunResult, int]:
     """Two laps of a body with TRUE_SCALES, 0.16 %/sqrt(m) slip (the filter's wheel model),
     no detection in the last ``blind_s``; returns the lap, the run, the first blind index."""
-    cfg = ev.lap_config(wheel_noise_var_per_rad=2.5e-5, calibrate_odometry=calibrate)
+    cfg = ev.lap_config(noise__wheel_var_per_rad=2.5e-5, noise__calibrate_odometry=calibrate)
     lap = ev.synthetic_lap(cfg, np.random.default_rng(seed), true_scales=TRUE_SCALES,
                            laps=2, slip=True)
     cut = int(lap.wheel_stamps_ns[-1] - round(blind_s * 1e9))
@@ -191,7 +191,7 @@ def test_calibration_converges_to_the_true_geometry_and_keeps_dead_reckoning_on_
 def test_pipeline_publishes_with_the_calibrated_geometry() -> None:
     """Dead reckoning (odom) and the twist use the estimated scales; the published pose
     is the committed filter's, bit for bit."""
-    cfg = ev.lap_config(calibrate_odometry=True)
+    cfg = ev.lap_config(noise__calibrate_odometry=True)
     pipe = SlamPipeline(cfg)
     pipe.ekf._x[3:6] = TRUE_SCALES  # as if calibrated
     step_ns = 20_000_000
@@ -210,14 +210,14 @@ def test_pipeline_publishes_with_the_calibrated_geometry() -> None:
     assert est.odom_pose == pytest.approx((chord * math.cos(th / 2), chord * math.sin(th / 2),
                                            th), abs=1e-12)
     pose_head = est.pose.copy()
-    pipe.on_wheel_state(30 * step_ns + round(cfg.detection_latency_s * 1e9), 0.1 * 29, 0.12 * 29)
+    pipe.on_wheel_state(30 * step_ns + round(cfg.timing.detection_latency_s * 1e9), 0.1 * 29, 0.12 * 29)
     # the commit went through EkfSlam.predict with the same increments: same bits
     assert pipe.committed_stamp_ns == 29 * step_ns
     assert np.array_equal(pipe.ekf.pose(), pose_head)
 
 
 def test_a_loaded_map_sits_after_the_scale_states_and_a_reseat_keeps_them() -> None:
-    ekf = EkfSlam(SlamConfig(calibrate_odometry=True))
+    ekf = EkfSlam(ev.slam_config(noise__calibrate_odometry=True))
     o = ekf.landmark_offset
     assert o == 6
     lm = np.array([[1.0, 2.0], [3.0, -1.0]])

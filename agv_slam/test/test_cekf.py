@@ -28,8 +28,8 @@ def _corridor(n_steps: int, seed: int, ghost: bool = True) -> tuple[SlamConfig, 
     count, misses do not) and ±85° with noise; a ghost rod seen for 20 scans near the start
     (mapped, then retired by its misses)."""
     rng = np.random.default_rng(seed)
-    cfg = SlamConfig(landmarks=ev.FULL_LOOKS, tentative_min_span_s=0.0,
-                     tentative_max_speed_m_s=0.0)
+    cfg = ev.slam_config(landmarks=ev.FULL_LOOKS, landmarks__tentative_min_span_s=0.0,
+                     landmarks__tentative_max_speed_m_s=0.0)
     xs = np.arange(0.0, 30.01, 2.5)
     rods = np.concatenate([np.column_stack([xs + 0.3 * rng.uniform(-1, 1, xs.size),
                                             np.full(xs.size, y)]) for y in (-4.5, 4.5)])
@@ -57,7 +57,7 @@ def _corridor(n_steps: int, seed: int, ghost: bool = True) -> tuple[SlamConfig, 
         b = np.arctan2(np.sin(b), np.cos(b))
         seen = (rng_m < 8.0) & (np.abs(b) < 1.48)
         z = np.column_stack([rng_m[seen], b[seen]])
-        z = z + rng.normal(0.0, [cfg.range_sigma_m, cfg.bearing_sigma_rad], size=z.shape)
+        z = z + rng.normal(0.0, [cfg.noise.range_sigma_m, cfg.noise.bearing_sigma_rad], size=z.shape)
         noise = rng.normal(0.0, 0.002, size=2)
         steps.append(_Step(d_r + noise[0], d_l + noise[1], z))
     return cfg, steps
@@ -121,12 +121,12 @@ def test_cekf_equals_ekf_over_switches_with_new_and_deleted_landmarks() -> None:
     assert c.active.n_landmarks < e.n_landmarks
 
 
-@pytest.mark.parametrize("overrides", [{"calibrate_odometry": True},
-                                       {"batch_update": False, "association_method": "nn"},
+@pytest.mark.parametrize("overrides", [{"noise.calibrate_odometry": True},
+                                       {"batch_update": False, "association.method": "nn"},
                                        {"joseph_update": True}])
 def test_cekf_equals_ekf_variants(overrides: dict[str, object]) -> None:
     cfg, steps = _corridor(500, seed=5)
-    cfg = SlamConfig(**{**cfg.__dict__, **overrides})  # type: ignore[arg-type]
+    cfg = ev.slam_config(overrides, base=cfg)
     _, _, switches, _ = _run_pair(cfg, steps, AreaConfig(9.0, 2.0, 11.0))
     assert switches >= 5
 
@@ -264,9 +264,9 @@ def test_reset_set_map_and_config() -> None:
     e = EkfSlam(cfg)
     e.set_map(lms, cov)
     _assert_same(c, e, tol=1e-12)
-    c.set_config(SlamConfig(**{**cfg.__dict__, "range_sigma_m": 0.05}))  # type: ignore[arg-type]
-    assert c.active.config.range_sigma_m == 0.05
-    assert c.active.config.max_landmarks == cfg.max_landmarks - (c.n_landmarks
+    c.set_config(ev.slam_config({"noise.range_sigma_m": 0.05}, base=cfg))
+    assert c.active.config.noise.range_sigma_m == 0.05
+    assert c.active.config.landmarks.max_count == cfg.landmarks.max_count - (c.n_landmarks
                                                                 - c.active.n_landmarks)
 
 
@@ -275,11 +275,11 @@ def test_pipeline_opt_in_equals_plain_on_a_lap() -> None:
     synthetic lap of the demo hall (area smaller than the hall, so B is not empty)."""
     from tests.support import evaluation as ev
 
-    area = {"compressed_reach_m": 8.5, "compressed_switch_distance_m": 1.0,
-            "compressed_active_radius_m": 9.5}
+    # active radius 9.5 m: reach 7.5 + 1.5 = 9.0 m, switch at 0.5 m from the area's centre
+    area = {"compressed.active_radius_m": 9.5}
     lap = ev.synthetic_lap(ev.lap_config(), np.random.default_rng(4), duration_s=40.0)
-    plain = ev.run_pipeline(lap, ev.lap_config(**area))
-    comp = ev.run_pipeline(lap, ev.lap_config(compressed_ekf=True, **area))
+    plain = ev.run_pipeline(lap, ev.lap_config(area))
+    comp = ev.run_pipeline(lap, ev.lap_config(area, estimator="compressed_ekf"))
     c = comp.pipeline.ekf
     assert isinstance(c, CompressedEkf)
     assert c.switches >= 5

@@ -156,7 +156,7 @@ def test_a_kidnapped_filter_reports_lost_at_once_and_keeps_its_map(
     stops matching; within 0.4 s (4 detection sets at 10 Hz) the status is ERROR 'lost',
     before a ghost landmark enters or a real one is deleted, and (recovery off) it stays
     lost."""
-    cfg = ev.lap_config(recover_when_lost=False)
+    cfg = ev.lap_config(map__recover_when_lost=False)
     causes, sizes = _health_over(ev.synthetic_lap(cfg, np.random.default_rng(3), duration_s=30.0,
                                                   kidnap=kidnap), cfg)
     t_lost = next(t for t, cause in causes if cause == "lost")

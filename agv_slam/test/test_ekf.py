@@ -58,7 +58,7 @@ def test_prediction_touches_only_robot_rows_and_columns() -> None:
 
 
 def test_wheel_noise_grows_with_the_angle_turned_plus_floor() -> None:
-    cfg = SlamConfig(wheel_noise_var_per_rad=1e-4, wheel_noise_floor_rad=1e-3)
+    cfg = ev.slam_config(noise__wheel_var_per_rad=1e-4, noise__wheel_floor_rad=1e-3)
     ekf = EkfSlam(cfg)
     assert np.allclose(ekf.wheel_noise(0.0, -2.0), [1e-6, 2e-4 + 1e-6])
 
@@ -150,7 +150,7 @@ def test_landmark_initialization_covariance_and_cross_terms() -> None:
 
 
 def test_capacity_grows_amortized_and_keeps_the_state() -> None:
-    ekf = EkfSlam(SlamConfig(initial_landmark_capacity=2, max_landmarks=40))
+    ekf = EkfSlam(ev.slam_config(landmarks__initial_capacity=2, landmarks__max_count=40))
     caps = []
     for k in range(40):
         ekf.add_landmark([1.0 + 0.1 * k, 0.02 * k])
@@ -175,7 +175,7 @@ def test_errors_carry_context() -> None:
     with pytest.raises(SlamError, match="invalid observation"):
         ekf.add_landmark([0.0, 0.1])
     with pytest.raises(ConfigError, match="new_landmark_chi2"):
-        SlamConfig(association_gate_chi2=9.0, new_landmark_chi2=5.0)
+        ev.slam_config(association__gate_chi2=9.0, association__new_landmark_chi2=5.0)
 
 
 def test_chi2_two_dof_quantile_closed_form() -> None:
@@ -312,8 +312,8 @@ def test_scan_of_10_observations_against_100_landmarks_updates_each_once() -> No
 
     The time of this scan is a benchmark figure (bench/bench_ekf.py), not a test. The 90
     rods never re-observed would be retired by their existence evidence: none here."""
-    ekf = EkfSlam(SlamConfig(landmarks=ev.NO_EVIDENCE, max_landmarks=200,
-                             initial_landmark_capacity=128))
+    ekf = EkfSlam(ev.slam_config(landmarks=ev.NO_EVIDENCE, landmarks__max_count=200,
+                             landmarks__initial_capacity=128))
     pts = np.array([[1.0 + 0.9 * (i % 10), -4.5 + 0.9 * (i // 10)] for i in range(100)])
     for p in pts:
         ekf.add_landmark(_obs_of(ekf, p))
@@ -331,7 +331,7 @@ def test_scan_of_10_observations_against_100_landmarks_updates_each_once() -> No
 def test_a_tentative_needs_sightings_spanning_tentative_min_span_s() -> None:
     """A leg that stands still for 0.4 s (a walking person's stance) is sighted 10 times but
     never mapped with a 1.5 s span; a rod seen at 25 Hz enters after 1.5 s of sightings."""
-    ekf = EkfSlam(SlamConfig(tentative_min_span_s=1.5))
+    ekf = EkfSlam(ev.slam_config(landmarks__tentative_min_span_s=1.5))
     rod, leg = np.array([3.0, 0.5]), np.array([2.0, -0.8])
     entered_s = None
     for k in range(60):

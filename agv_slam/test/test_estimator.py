@@ -65,11 +65,11 @@ def test_every_back_end_has_each_member_of_the_interface_with_its_parameters(nam
 
 def test_the_configuration_picks_the_back_end() -> None:
     assert type(make_estimator(SlamConfig(), None)) is EkfSlam
-    assert type(make_estimator(SlamConfig(compressed_ekf=True), None)) is CompressedEkf
-    loc = make_estimator(SlamConfig(mode="localization", map_file="m.yaml"), _map())
+    assert type(make_estimator(SlamConfig(estimator="compressed_ekf"), None)) is CompressedEkf
+    loc = make_estimator(ev.slam_config(mode="localization", map__file="m.yaml"), _map())
     assert type(loc) is Localizer and not loc.estimates_map
     with pytest.raises(SlamError, match="without a map"):
-        make_estimator(SlamConfig(mode="localization", map_file="m.yaml"), None)
+        make_estimator(ev.slam_config(mode="localization", map__file="m.yaml"), None)
 
 
 def test_the_pipeline_node_and_replay_never_test_an_estimator_type() -> None:
@@ -109,7 +109,7 @@ def test_the_ekf_and_the_localizer_make_the_same_update_from_the_same_associatio
     marginalized to the robot, is the localizer's update with the landmark covariance in
     the innovation covariance (linear-Gaussian marginalization): same pairs, same pose,
     same covariance."""
-    cfg = SlamConfig(association_method=method, localization_landmark_covariance=True,
+    cfg = ev.slam_config(association__method=method, map__landmark_covariance=True,
                      landmarks=ev.NEVER_MAPPED)  # no new landmark in the EKF either
     pose0 = np.array([0.2, -0.1, 0.05])
     P0 = np.diag([0.03 ** 2, 0.03 ** 2, 0.01 ** 2])

@@ -89,7 +89,7 @@ def _scene(landmarks: list[tuple[float, float]], sigma_xy: float, method: str,
            **cfg: object) -> EkfSlam:
     """Robot estimated at the origin with σ_xy (σ_θ 2 mrad), precise landmarks (σ 5 mm),
     no cross-covariance: the shared robot error dominates every innovation."""
-    ekf = EkfSlam(SlamConfig(association_method=method, **cfg))  # type: ignore[arg-type]
+    ekf = EkfSlam(ev.slam_config(association__method=method, **cfg))  # type: ignore[arg-type]
     for p in landmarks:
         ekf.add_landmark(_z_of(ekf, [p])[0])
     d = ekf.dim
@@ -165,7 +165,7 @@ def test_shifted_constellation_nn_fails_jcbb_succeeds() -> None:
 def test_jcbb_falls_back_to_nearest_neighbour_on_large_scenes() -> None:
     rods = [(5.0, 0.0), (5.0, 0.6), (5.0, 1.5), (5.0, 2.1)]
     seen = [(5.0, 0.35), (5.0, 0.95), (5.0, 1.85), (5.0, 2.45)]
-    jc = _scene(rods, 0.3, "jcbb", jcbb_max_pairs=4)
+    jc = _scene(rods, 0.3, "jcbb", association__jcbb_max_pairs=4)
     a = jc.associate(_z_of(jc, seen))
     assert a.method == "nn_fallback" and len(a.matches) <= 1
 
@@ -285,11 +285,12 @@ def test_moving_object_never_enters_the_state_a_static_rod_does() -> None:
             mapped += len(ekf.observe(z, t).initialized)
         return ekf, mapped
 
-    plain = SlamConfig(landmarks=ev.FULL_LOOKS, tentative_radius_m=0.3,
-                       tentative_timeout_s=5.0)
+    plain = ev.slam_config(landmarks=ev.FULL_LOOKS, landmarks__tentative_radius_m=0.3,
+                       landmarks__tentative_timeout_s=5.0)
     # without the checks the walker is mapped, again each time it walks out of its gate
     assert run(plain)[1] > 2
-    cfg = replace(plain, tentative_min_span_s=3.0, tentative_max_speed_m_s=0.03)
+    cfg = replace(plain, landmarks=replace(plain.landmarks, tentative_min_span_s=3.0,
+                                           tentative_max_speed_m_s=0.03))
     ekf, mapped = run(cfg)
     assert ekf.n_landmarks == 1 and mapped == 1  # the rod, 3 m ahead of the laser (mounted 0.45 m forward)
     assert np.allclose(ekf.landmarks()[0], [3.0 + cfg.robot.laser_mount_x_m, 1.0], atol=1e-9)

@@ -10,9 +10,10 @@ import pytest
 
 from agv_msgs_py.config import ConfigError
 from agv_slam.association import predicted_visible
-from agv_slam.landmark_evidence import EvidenceConfig, EvidenceModel
+from agv_slam.landmark_evidence import EvidenceModel, LandmarksConfig
 from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.slam_config import SlamConfig
+from tests.support.evaluation import slam_config
 
 #: a laser's profile: near rods always seen, far ones often between two beams
 PROFILE = dict(range_edges_m=(0.2, 2.0, 4.0, 8.0), detection_probability=(0.99, 0.9, 0.3),
@@ -20,8 +21,8 @@ PROFILE = dict(range_edges_m=(0.2, 2.0, 4.0, 8.0), detection_probability=(0.99, 
 
 
 def _life(n: int, look_interval_s: float = 0.0, **cfg: object) -> LandmarkLife:
-    ev = EvidenceConfig(**PROFILE, look_interval_s=look_interval_s)  # type: ignore[arg-type]
-    life = LandmarkLife(SlamConfig(landmarks=ev, **cfg), 8)  # type: ignore[arg-type]
+    ev = LandmarksConfig(**PROFILE, look_interval_s=look_interval_s)  # type: ignore[arg-type]
+    life = LandmarkLife(slam_config(landmarks=ev, **cfg), 8)
     for i in range(n):
         life.added(i, ev.confirm_log_odds, 0.0)
     return life
@@ -137,7 +138,7 @@ def test_a_candidate_is_confirmed_by_looks_and_dropped_when_missed() -> None:
 
 
 def test_confirmation_also_needs_the_span_and_a_static_fit() -> None:
-    life = _life(0, tentative_min_span_s=1.0, tentative_max_speed_m_s=0.05)
+    life = _life(0, landmarks__tentative_min_span_s=1.0, landmarks__tentative_max_speed_m_s=0.05)
     t, _ = life.tentatives.sight(np.array([2.0, 0.0]), 0.0)
     for k in range(1, 6):  # moving at 0.2 m/s
         life.tentatives.sight(np.array([2.0, 0.2 * 0.3 * k]), 0.3 * k)
@@ -187,11 +188,11 @@ def test_growing_keeps_the_records_and_clearing_forgets_everything() -> None:
 ])
 def test_a_bad_profile_names_the_parameter(kw: dict[str, object], name: str) -> None:
     with pytest.raises(ConfigError, match=name):
-        EvidenceConfig(**kw)  # type: ignore[arg-type]
+        LandmarksConfig(**kw)  # type: ignore[arg-type]
 
 
 def test_the_profile_bins_and_detection_probability() -> None:
-    m = EvidenceModel(EvidenceConfig(**PROFILE))  # type: ignore[arg-type]
+    m = EvidenceModel(LandmarksConfig(**PROFILE))  # type: ignore[arg-type]
     assert m.bins([0.1, 0.2, 1.99, 2.0, 8.0, 8.01]).tolist() == [-1, 0, 0, 1, 2, -1]
     assert m.detection_probability([1.0, 3.0, 9.0]).tolist() == [0.99, 0.9, 0.0]
 
@@ -203,7 +204,7 @@ CLUTTER = dict(range_edges_m=(0.2, 2.5, 8.0), detection_probability=(0.98, 0.5),
 
 
 def _clutter_life(n: int) -> LandmarkLife:
-    ev = EvidenceConfig(**CLUTTER, look_interval_s=0.0)  # type: ignore[arg-type]
+    ev = LandmarksConfig(**CLUTTER, look_interval_s=0.0)  # type: ignore[arg-type]
     life = LandmarkLife(SlamConfig(landmarks=ev), 8)
     for i in range(n):
         life.added(i, ev.confirm_log_odds, 0.0)
@@ -246,9 +247,9 @@ def test_a_place_retired_as_clutter_is_not_mapped_again_from_afar() -> None:
 
 
 def test_no_clutter_profile_means_no_clutter_channel() -> None:
-    ev = EvidenceConfig(range_edges_m=(0.2, 4.0), detection_probability=(0.9,),
+    ev = LandmarksConfig(range_edges_m=(0.2, 4.0), detection_probability=(0.9,),
                         false_probability=(0.01,), clutter_probability=(0.0, 0.0, 0.0, 0.0))
     assert ev.clutter_probability == (0.0,)  # the all-zero default fits any bins
     with pytest.raises(ConfigError, match="clutter_probability"):
-        EvidenceConfig(range_edges_m=(0.2, 4.0), detection_probability=(0.9,),
+        LandmarksConfig(range_edges_m=(0.2, 4.0), detection_probability=(0.9,),
                        false_probability=(0.01,), clutter_probability=(0.5, 0.5))

@@ -32,7 +32,7 @@ def test_one_update_is_the_three_state_ekf_with_the_landmark_covariance_in_s() -
     # hand-derived: K = P Hᵀ (H P Hᵀ + H_L Σ H_Lᵀ + R)⁻¹ at the prior
     zhat, HR, HL = predict_range_bearing(x0, np.array([[3.0, 1.0]]), cfg.robot.laser_mount_pose)
     H = HR[0]
-    R = np.diag([cfg.range_sigma_m ** 2, cfg.bearing_sigma_rad ** 2]) + HL[0] @ Sigma @ HL[0].T
+    R = np.diag([cfg.noise.range_sigma_m ** 2, cfg.noise.bearing_sigma_rad ** 2]) + HL[0] @ Sigma @ HL[0].T
     S = H @ P0 @ H.T + R
     K = P0 @ H.T @ np.linalg.inv(S)
     nu = z[0] - zhat[0]
@@ -65,7 +65,7 @@ def test_localization_on_a_saved_map_tracks_the_simulated_lap_within_1_cm(
     mapping = ev.run_pipeline(ev.simulated_lap(seed=4), ev.lap_config()).pipeline
     path = save_map(mapping.current_map(), tmp_path / "hall.yaml")
     n_map = mapping.ekf.n_landmarks
-    cfg = ev.lap_config(mode="localization", map_file=str(path))
+    cfg = ev.lap_config(mode="localization", map__file=str(path))
     res = ev.run_pipeline(lap, cfg)
     pipe = res.pipeline
     assert isinstance(pipe.ekf, Localizer)
@@ -84,9 +84,9 @@ def test_localization_on_a_saved_map_tracks_the_simulated_lap_within_1_cm(
 def test_without_a_start_pose_it_relocalizes_and_when_kidnapped_it_relocalizes_again(
         lap: ev.LapData) -> None:
     # the first 2 s: relocalization; the yaw prior resolves the hall's point symmetry
-    cfg = ev.lap_config(mode="localization", map_file="unused", initial_pose_known=False,
-                        initial_x_m=0.0, initial_y_m=0.0, relocalization_prior_sigma_yaw_rad=0.5,
-                        relocalize_after_missed_scans=10)
+    cfg = ev.lap_config(mode="localization", map__file="unused", map__initial_pose_known=False,
+                        initial_x_m=0.0, initial_y_m=0.0, map__relocalization_prior_sigma_yaw_rad=0.5,
+                        consistency__relocalize_after_missed_scans=10)
     from agv_slam.slam_pipeline import SlamPipeline
 
     pipe = SlamPipeline(cfg, start_map=_true_map())

@@ -112,7 +112,7 @@ def test_parameter_differences() -> None:
     cfg = SlamConfig()
     m = LandmarkMap(np.zeros((0, 2)), np.zeros((0, 0)), parameters=map_parameters(cfg))
     assert parameter_differences(m, map_parameters(cfg)) == []
-    other = map_parameters(SlamConfig(range_sigma_m=0.02))
+    other = map_parameters(ev.slam_config(noise__range_sigma_m=0.02))
     assert parameter_differences(m, other) == ["range_sigma_m: map 0.015 != current 0.02"]
 
 
@@ -125,7 +125,7 @@ def test_a_mapped_lap_saved_and_loaded_restarts_mapping_with_the_same_filter_blo
     assert n >= 8
     saved = pipe.current_map()
     path = save_map(saved, tmp_path / "lap.yaml")
-    restarted = SlamPipeline(ev.lap_config(map_file=str(path)))
+    restarted = SlamPipeline(ev.lap_config(map__file=str(path)))
     assert restarted.ekf.n_landmarks == n
     assert np.array_equal(restarted.ekf.landmarks(), pipe.ekf.landmarks())
     assert np.array_equal(restarted.ekf.P[3:, 3:], pipe.ekf.P[3:, 3:])

@@ -10,14 +10,14 @@ import pytest
 
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.ekf import EkfSlam, SlamError
-from agv_slam.landmark_evidence import EvidenceConfig
+from agv_slam.landmark_evidence import LandmarksConfig
 from agv_slam.slam_config import SlamConfig
 from tests.support import evaluation as ev
 
 
 def _filled(n: int = 5, **cfg: object) -> EkfSlam:
-    ekf = EkfSlam(SlamConfig(initial_sigma_xy_m=0.05, initial_sigma_yaw_rad=0.02,
-                             robot=RobotDescription(laser_mount_y_m=0.05), **cfg))  # type: ignore[arg-type]
+    ekf = EkfSlam(ev.slam_config(initial_sigma_xy_m=0.05, initial_sigma_yaw_rad=0.02,
+                                 robot=RobotDescription(laser_mount_y_m=0.05), **cfg))
     for k in range(n):
         ekf.add_landmark([2.0 + 0.7 * k, -0.8 + 0.4 * k])
         ekf.predict(0.3, 0.2 + 0.05 * k)
@@ -89,7 +89,7 @@ def test_fusing_two_landmarks_is_the_exact_same_point_update_then_the_marginal()
 
 
 def test_converged_duplicates_are_merged_when_one_is_updated() -> None:
-    ekf = _filled(3, min_landmark_separation_m=0.1)
+    ekf = _filled(3, landmarks__min_separation_m=0.1)
     lm = ekf.landmarks()[1]
     dup = ekf.add_landmark(_z(ekf, (lm + (0.06, 0.0))[None])[0])
     assert ekf.n_landmarks == 4
@@ -167,7 +167,7 @@ def test_moving_object_is_retired_and_static_rods_survive() -> None:
 
 #: A laser that resolves a rod from a 12 cm leg within 2.2 m and not beyond: from afar a leg
 #: is reported as often as a rod is (Pf = Pd: no evidence), up close only a rod.
-LEG_PROFILE = EvidenceConfig(range_edges_m=(0.2, 2.2, 8.0), detection_probability=(0.99, 0.6),
+LEG_PROFILE = LandmarksConfig(range_edges_m=(0.2, 2.2, 8.0), detection_probability=(0.99, 0.6),
                              false_probability=(0.01, 0.55))
 
 
@@ -180,8 +180,8 @@ def test_clutter_seen_from_afar_is_retired_up_close_and_its_place_remembered(
     scan without it is: it is not mapped (or late), retired once near, and its place
     keeps the evidence, so that sightings from afar afterwards map nothing. The rods,
     passed as close, stay."""
-    cfg = SlamConfig(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
-                     landmarks=LEG_PROFILE, calibrate_odometry=calibrate)
+    cfg = ev.slam_config(initial_sigma_xy_m=1e-3, initial_sigma_yaw_rad=1e-3,
+                     landmarks=LEG_PROFILE, noise__calibrate_odometry=calibrate)
     ekf = EkfSlam(cfg)
     rods = np.array([[6.0, -1.2], [9.0, 1.2]])
     leg = np.array([7.5, 1.2])

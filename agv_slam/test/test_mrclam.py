@@ -22,7 +22,7 @@ from agv_slam.mrclam_convert import (
     main,
     slam_config,
 )
-from agv_slam.slam_config import SlamConfig
+from agv_slam.slam_config import SlamConfig, TimingConfig
 from agv_slam.slam_pipeline import SlamPipeline
 
 S = 1_000_000_000
@@ -183,7 +183,7 @@ def test_other_barcodes_give_the_same_bag(tmp_path: Path) -> None:
 def test_pipeline_on_the_bag_is_the_dead_reckoning(tmp_path: Path) -> None:
     """Without landmarks the EKF's exact-arc prediction of the wheel angles reproduces the
     exact integral of (v, ω): the virtual drive loses nothing."""
-    cfg = replace(slam_config(None), detection_latency_s=0.0)
+    cfg = replace(slam_config(None), timing=TimingConfig(detection_latency_s=0.0))
     rec, _ = convert(_dataset(tmp_path), 1, tmp_path / "r.mcap", cfg)
     pipe = SlamPipeline(cfg)
     poses = []
@@ -203,12 +203,12 @@ def test_calibrated_slam_geometry_scales_the_virtual_drive(tmp_path: Path) -> No
     params.write_text(
         "mrclam_to_mcap:\n  ros__parameters:\n    robot:\n      wheel_radius_m: 0.05\n"
         "      wheel_separation_m: 1.0\n"
-        "ekf_slam:\n  ros__parameters:\n    detection_latency_s: 0.0\n    robot:\n"
+        "ekf_slam:\n  ros__parameters:\n    timing:\n      detection_latency_s: 0.0\n    robot:\n"
         "      wheel_radius_m: 0.045\n      wheel_separation_m: 1.2\n", encoding="utf-8")
     bag_cfg, cfg = bag_config(params), slam_config(params)
     assert (bag_cfg.robot.wheel_radius_m, bag_cfg.robot.wheel_separation_m) == (0.05, 1.0)
     assert (cfg.robot.wheel_radius_m, cfg.robot.wheel_separation_m) == (0.045, 1.2)
-    assert bag_cfg.detection_latency_s == cfg.detection_latency_s == 0.0  # the rest shared
+    assert bag_cfg.timing.detection_latency_s == cfg.timing.detection_latency_s == 0.0  # the rest shared
     rec, _ = convert(_dataset(tmp_path), 1, tmp_path / "r.mcap", bag_cfg)
     pipe = SlamPipeline(cfg)
     poses = []

@@ -178,9 +178,9 @@ def test_bag_without_joint_states_is_refused(tmp_path: Path,
 def test_bad_parameter_file_exits_2(bag: Path, tmp_path: Path,
                                     capsys: pytest.CaptureFixture[str]) -> None:
     params = tmp_path / "p.yaml"
-    params.write_text("ekf_slam:\n  ros__parameters:\n    range_sigma_m: -1.0\n")
+    params.write_text("ekf_slam:\n  ros__parameters:\n    noise:\n      range_sigma_m: -1.0\n")
     assert main([str(bag), str(tmp_path / "o.mcap"), "--params-file", str(params)]) == 2
-    assert "range_sigma_m" in capsys.readouterr().err
+    assert "noise.range_sigma_m" in capsys.readouterr().err
     params.write_text("ekf_slam:\n  ros__parameters:\n    range_sigma: 0.01\n")  # typo
     assert main([str(bag), str(tmp_path / "o.mcap"), "--params-file", str(params)]) == 2
 
@@ -201,7 +201,7 @@ def test_output_holds_the_tf_tree_read_with_rosbags(lap: ev.LapData, bag: Path,
                                                     tmp_path: Path) -> None:
     """/tf: map → odom ∘ odom → base_link is /slam/odom at the joint-state stamps (the first
     estimate of a stamp, as the node publishes /tf with it); /tf_static: the laser mount."""
-    cfg = ev.lap_config(laser_mount_y_m=0.02, transform_tolerance_s=0.05)
+    cfg = ev.lap_config(laser_mount_y_m=0.02, timing__transform_tolerance_s=0.05)
     out = tmp_path / "out.mcap"
     replay(str(bag), str(out), cfg, DetectorConfig())
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -252,7 +252,7 @@ def test_output_holds_the_tf_tree_read_with_rosbags(lap: ev.LapData, bag: Path,
 
 def test_publish_tf_false_leaves_tf_out(bag: Path, tmp_path: Path) -> None:
     out = tmp_path / "out.mcap"
-    replay(str(bag), str(out), ev.lap_config(publish_tf=False, publish_laser_tf=False),
+    replay(str(bag), str(out), ev.lap_config(outputs__publish_tf=False, outputs__publish_laser_tf=False),
            DetectorConfig())
     topics = {m.topic for m in read_messages(out)}
     assert topics == {"/slam/odom", "/slam/landmarks", "/landmarks"}
@@ -273,7 +273,7 @@ def test_save_map_writes_the_final_map_and_localization_replays_on_it(
     # the same bag in localization mode on that map: no map change, every landmark kept
     params = tmp_path / "loc.yaml"
     params.write_text(f"ekf_slam:\n  ros__parameters:\n    mode: localization\n"
-                      f"    map_file: {map_path}\n")
+                      f"    map:\n      file: {map_path}\n")
     assert main([str(bag), str(tmp_path / "l.mcap"), "--params-file", str(params)]) == 0
     maps = [landmark_array_to_points(deserialize(bm))
             for bm in read_messages(tmp_path / "l.mcap", topics=["/slam/landmarks"])]

@@ -24,12 +24,7 @@ ROBOT_FIELDS = frozenset(f.name for f in dataclasses.fields(RobotDescription))
 
 
 def _cfg(**kw: object) -> SlamConfig:
-    base: dict[str, object] = {"landmarks": ev.FIRST_SIGHTING}
-    base.update(kw)
-    robot_kw = {k: base.pop(k) for k in list(base) if k in ROBOT_FIELDS}
-    if robot_kw:
-        base["robot"] = RobotDescription(**robot_kw)  # type: ignore[arg-type]
-    return SlamConfig(**base)  # type: ignore[arg-type]
+    return ev.slam_config({"landmarks": ev.FIRST_SIGHTING}, **kw)
 
 
 def _wheels(n: int, dt_ms: int = 20, rate: tuple[float, float] = (5.0, 4.0)
@@ -40,7 +35,7 @@ def _wheels(n: int, dt_ms: int = 20, rate: tuple[float, float] = (5.0, 4.0)
 
 
 def test_detection_between_joint_states_is_applied_at_its_own_stamp() -> None:
-    cfg = _cfg(detection_latency_s=0.0)
+    cfg = _cfg(timing__detection_latency_s=0.0)
     pipe = SlamPipeline(cfg)
     ws = _wheels(3)
     pipe.on_wheel_state(ws[0][0], ws[0][1], ws[0][2])
@@ -141,7 +136,7 @@ def test_estimates_depend_on_stamps_not_on_arrival_order_within_the_latency() ->
     """Same events, different interleavings (detections before or after the wheel states
     that follow them, up to ~90 ms late with a 100 ms bound): identical filter and
     identical estimates at every stamp by which all earlier detections had arrived."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     ws = _wheels(70)
     idx = list(range(2, 64, 3))  # detection i lies between ws[idx[i]] and ws[idx[i] + 1]
     noise = np.random.default_rng(7).normal(0.0, 0.01, size=(len(idx), 3, 2))
@@ -188,7 +183,7 @@ def test_estimates_depend_on_stamps_not_on_arrival_order_within_the_latency() ->
 def test_detection_after_newer_wheel_states_is_applied_at_its_stamp() -> None:
     """55 ms late, before any detection cadence is known: nothing was held for it, so it
     shows in the next wheel state's estimate, identical to an on-time delivery."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     ws = _wheels(9)
     t_det = ws[3][0] + 5 * MS
     on_time, _ = _run([("w", t, (left, right)) for t, left, right in ws[:4]]
@@ -241,7 +236,7 @@ def test_one_estimate_per_wheel_state_and_the_scan_stamps_come_corrected() -> No
     live stack): once the cadence is known (two detections), each scan stamp's estimate
     is held and released by its detection — the estimate a delivery before the wheel state
     gives, bit for bit; the stamps in between are published by their wheel state."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     live, first = _sim_events(40, det_every=2)
     got, pipe, released = _replay(live, cfg)
     ref, _, _ = _replay(first, cfg)
@@ -261,7 +256,7 @@ def test_a_lost_scan_drops_one_held_estimate_then_holding_resumes() -> None:
     """The scan at wheel state 10 is lost: its estimate, held, is dropped when wheel state
     11 arrives (the newest wheel state is what matters), nothing is held until the
     cadence is known again, and the estimates stay those of the filter without that scan."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     live, first = _sim_events(30, det_every=2, skip=frozenset({10}))
     got, pipe, released = _replay(live, cfg)
     ref, _, _ = _replay(first, cfg)
@@ -285,7 +280,7 @@ def test_a_detection_later_than_the_next_wheel_state_is_still_applied() -> None:
     13 published at once without them, the detection applied at its stamp; a late
     detection stops the holding until one comes in time: 14 is published by its wheel
     state, 16 on are held again. From 15 on the estimates are those of an on-time delivery."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     live, first = _sim_events(30, det_every=2, delay={12: 1})
     got, pipe, released = _replay(live, cfg)
     ref, _, _ = _replay(first, cfg)
@@ -305,7 +300,7 @@ def test_a_detection_later_than_the_next_wheel_state_is_still_applied() -> None:
 
 
 def test_detections_beyond_the_latency_bound_or_out_of_order_are_dropped() -> None:
-    cfg = _cfg(detection_latency_s=0.05)
+    cfg = _cfg(timing__detection_latency_s=0.05)
     pipe = SlamPipeline(cfg)
     ws = _wheels(10)
     for t, left, right in ws:
@@ -325,15 +320,15 @@ def test_detections_beyond_the_latency_bound_or_out_of_order_are_dropped() -> No
 def test_published_estimate_is_the_committed_filter_propagated() -> None:
     """With latency, the estimate at t equals a zero-latency filter (no detections)."""
     ws = _wheels(30, rate=(6.0, 3.0))
-    lag, _ = _run([("w", t, (l_, r)) for t, l_, r in ws], _cfg(detection_latency_s=0.1))
-    now, _ = _run([("w", t, (l_, r)) for t, l_, r in ws], _cfg(detection_latency_s=0.0))
+    lag, _ = _run([("w", t, (l_, r)) for t, l_, r in ws], _cfg(timing__detection_latency_s=0.1))
+    now, _ = _run([("w", t, (l_, r)) for t, l_, r in ws], _cfg(timing__detection_latency_s=0.0))
     for a, b in zip(lag, now, strict=True):
         assert np.allclose(a.pose, b.pose, atol=1e-14)
         assert np.allclose(a.covariance, b.covariance, atol=1e-15)
 
 
 def test_late_and_duplicate_messages_follow_the_policy() -> None:
-    pipe = SlamPipeline(_cfg(detection_latency_s=0.0))
+    pipe = SlamPipeline(_cfg(timing__detection_latency_s=0.0))
     ws = _wheels(4)
     for t, left, right in ws[:3]:
         pipe.on_wheel_state(t, left, right)
@@ -353,7 +348,7 @@ def test_late_and_duplicate_messages_follow_the_policy() -> None:
 
 
 def test_detection_at_the_committed_stamp_is_applied_immediately() -> None:
-    pipe = SlamPipeline(_cfg(detection_latency_s=0.0))
+    pipe = SlamPipeline(_cfg(timing__detection_latency_s=0.0))
     ws = _wheels(2)
     for t, left, right in ws:
         pipe.on_wheel_state(t, left, right)
@@ -382,7 +377,7 @@ def test_encoder_jump_resyncs_without_moving_the_estimate() -> None:
 
 
 def test_long_gap_is_predicted_in_bounded_steps() -> None:
-    cfg = _cfg(max_predict_step_s=0.1, detection_latency_s=0.0)
+    cfg = _cfg(timing__max_predict_step_s=0.1, timing__detection_latency_s=0.0)
     pipe = SlamPipeline(cfg)
     pipe.on_wheel_state(0, 0.0, 0.0)
     est = pipe.on_wheel_state(1000 * MS, 3.0, 6.0)  # 1 s gap, turning
@@ -396,7 +391,7 @@ def test_long_gap_is_predicted_in_bounded_steps() -> None:
 
 
 def test_backwards_time_jump_resets_the_filter() -> None:
-    cfg = _cfg(time_jump_reset_s=1.0, initial_x_m=1.0, initial_y_m=2.0, initial_yaw_rad=0.5)
+    cfg = _cfg(timing__time_jump_reset_s=1.0, initial_x_m=1.0, initial_y_m=2.0, initial_yaw_rad=0.5)
     pipe = SlamPipeline(cfg)
     for t, left, right in _wheels(20):
         pipe.on_wheel_state(t, left, right)
@@ -412,7 +407,7 @@ def test_backwards_time_jump_resets_the_filter() -> None:
 
 
 def test_non_finite_inputs_are_ignored_and_counted() -> None:
-    pipe = SlamPipeline(_cfg(detection_latency_s=0.0))
+    pipe = SlamPipeline(_cfg(timing__detection_latency_s=0.0))
     assert pipe.on_wheel_state(0, math.nan, 0.0) is None
     pipe.on_wheel_state(10 * MS, 0.0, 0.0)
     pipe.on_landmarks(15 * MS, np.array([[3.0, 0.5], [math.inf, 1.0], [math.nan, 0.0]]))
@@ -438,7 +433,7 @@ def test_live_parameter_change_keeps_the_state() -> None:
     for t, left, right in _wheels(5):
         pipe.on_wheel_state(t, left, right)
     pose = pipe.ekf.pose()
-    pipe.set_config(_cfg(range_sigma_m=0.05))
+    pipe.set_config(_cfg(noise__range_sigma_m=0.05))
     assert np.array_equal(pipe.ekf.pose(), pose)
     assert pipe.ekf.measurement_covariance()[0, 0] == pytest.approx(0.0025)
 
@@ -448,7 +443,7 @@ def test_scans_between_wheel_states_hold_only_the_wheel_states_they_precede_unse
     delivered before the wheel state after it is applied inside that wheel state's call
     (nothing held); only the wheel states sharing a stamp with a scan (every 40 ms) wait
     for it. Every estimate is the one of the stamp-ordered delivery."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     ws = _wheels(40)
     t0 = ws[0][0]
     dets = [t0 + round(k * 40 * MS / 3) for k in range(59)]  # the last (773 ms) before ws[-1]
@@ -472,7 +467,7 @@ def test_joint_states_at_the_scan_rate_release_every_scan_in_its_own_callback() 
     from the second scan on (the cadence is learnt from two), every joint state is held
     and handed out by its own detection's callback — no scan waits for a later joint
     state, none is superseded — and the estimates equal the stamp-ordered delivery."""
-    cfg = _cfg(detection_latency_s=0.1)
+    cfg = _cfg(timing__detection_latency_s=0.1)
     period_ms = 40 / 3
     ws = [(1000 * MS + round(k * period_ms * MS), 4.0 * k * period_ms * 1e-3,
            5.0 * k * period_ms * 1e-3) for k in range(60)]
@@ -506,12 +501,12 @@ def test_odom_pose_is_dead_reckoning_from_the_first_wheel_state() -> None:
         assert np.allclose(est.odom_pose, arc, atol=1e-12)
         mo, ob = estimate_transforms(est, cfg)
         assert np.allclose(mo.pose, (2.0, -1.0, 0.7), atol=1e-12)
-        assert mo.stamp_ns == est.stamp_ns + round(cfg.transform_tolerance_s * 1e9)
+        assert mo.stamp_ns == est.stamp_ns + round(cfg.timing.transform_tolerance_s * 1e9)
         assert ob.stamp_ns == est.stamp_ns and ob.pose == tuple(est.odom_pose)
 
 
 def test_detections_move_map_to_odom_not_the_dead_reckoning() -> None:
-    cfg = _cfg(detection_latency_s=0.0)
+    cfg = _cfg(timing__detection_latency_s=0.0)
     events: list[tuple[str, int, object]] = []
     for t, left, right in _wheels(40):
         events.append(("w", t, (left, right)))
@@ -535,7 +530,7 @@ def test_detections_move_map_to_odom_not_the_dead_reckoning() -> None:
 
 
 def test_reset_restarts_the_odom_frame() -> None:
-    pipe = SlamPipeline(_cfg(time_jump_reset_s=1.0))
+    pipe = SlamPipeline(_cfg(timing__time_jump_reset_s=1.0))
     for t, left, right in _wheels(20):
         pipe.on_wheel_state(t, left, right)
     est = pipe.on_wheel_state(5 * MS, 7.0, 9.0)  # bag looped back

@@ -11,16 +11,16 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from agv_slam.landmark_evidence import EvidenceConfig
-from agv_slam.slam_config import SlamConfig
+from agv_slam.landmark_evidence import LandmarksConfig
 from agv_slam.slam_pipeline import SlamPipeline
+from tests.support.evaluation import slam_config
 
 MS = 1_000_000
 _weird = st.sampled_from([math.nan, math.inf, -math.inf])
 _points = st.sampled_from([(2.0, 0.5), (3.0, -1.0), (1.0, 1.5), (4.0, 0.0), (0.5, -0.3)])
 
 #: every look a full one, a candidate mapped at its second sighting (log 99 = 4.595)
-SECOND_SIGHTING = EvidenceConfig(look_interval_s=0.0, confirm_log_odds=4.5)
+SECOND_SIGHTING = LandmarksConfig(look_interval_s=0.0, confirm_log_odds=4.5)
 
 
 @st.composite
@@ -64,8 +64,8 @@ def _assert_psd(P: np.ndarray) -> None:
                        min_size=30, max_size=150),
        joseph=st.booleans(), max_landmarks=st.sampled_from([2, 1000]))
 def test_random_streams_keep_the_filter_finite_symmetric_and_psd(events, joseph, max_landmarks):
-    cfg = SlamConfig(joseph_update=joseph, max_landmarks=max_landmarks,
-                     initial_landmark_capacity=1,
+    cfg = slam_config(joseph_update=joseph, landmarks__max_count=max_landmarks,
+                     landmarks__initial_capacity=1,
                      landmarks=SECOND_SIGHTING)
     pipe = SlamPipeline(cfg)
     t_ns, phi = 1_000 * MS, np.zeros(2)  # stamps [ns], (left, right) angles [rad]
@@ -104,7 +104,7 @@ def test_random_streams_keep_the_filter_finite_symmetric_and_psd(events, joseph,
             continue
         if newest is None or t_sim > newest:
             newest = t_sim
-        elif newest - t_sim > cfg.time_jump_reset_s * 1e9:
+        elif newest - t_sim > cfg.timing.time_jump_reset_s * 1e9:
             newest, big_backs = t_sim, big_backs + 1
     assert s.resets == big_backs
     event(f"{min(pipe.ekf.n_landmarks, 3)}+ landmarks" if pipe.ekf.n_landmarks >= 3

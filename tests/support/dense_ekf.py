@@ -34,8 +34,8 @@ class DenseEkfSlam:
         N = self.x.size
         f, A_x, W = arc_jacobians(float(self.x[2]), d_phi_r, d_phi_l,
                                   c.robot.wheel_radius_m, c.robot.half_separation_m)  # type: ignore[attr-defined]
-        var = c.wheel_noise_var_per_rad  # type: ignore[attr-defined]
-        floor2 = c.wheel_noise_floor_rad ** 2  # type: ignore[attr-defined]
+        var = c.noise.wheel_var_per_rad  # type: ignore[attr-defined]
+        floor2 = c.noise.wheel_floor_rad ** 2  # type: ignore[attr-defined]
         Q = np.diag([var * abs(d_phi_r) + floor2, var * abs(d_phi_l) + floor2])
         Fx = np.hstack([np.eye(3), np.zeros((3, N - 3))])
         self.x = self.x + Fx.T @ f
@@ -64,7 +64,7 @@ class DenseEkfSlam:
         H[1, 2] = (dy * dsx - dx * dsy) / q - 1.0
         H[0, a], H[0, a + 1] = dx / rng, dy / rng
         H[1, a], H[1, a + 1] = -dy / q, dx / q
-        R = np.diag([c.range_sigma_m ** 2, c.bearing_sigma_rad ** 2])  # type: ignore[attr-defined]
+        R = np.diag([c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2])  # type: ignore[attr-defined]
         S = H @ self.P @ H.T + R
         K = self.P @ H.T @ np.linalg.inv(S)
         zz = np.asarray(z, dtype=float).reshape(2)

@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from agv_msgs_py.config import sub_configs
 from agv_msgs_py.diff_drive import integrate_pose
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.landmark_evidence import EvidenceConfig
+from agv_slam.landmark_evidence import LandmarksConfig
 from agv_slam.motion_model import wheel_increment_variance
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
@@ -67,29 +68,53 @@ def default_rods() -> FloatArray:
 #: otherwise): a candidate mapped at its first sighting; every look a full one (scans as
 #: independent looks: a candidate mapped at its third sighting); and no evidence either way
 #: (Pf = Pd: mapped at the first sighting, never retired).
-FIRST_SIGHTING = EvidenceConfig(confirm_log_odds=0.0)
+FIRST_SIGHTING = LandmarksConfig(confirm_log_odds=0.0)
 #: A flat profile for hand-derived sequences: Pd 0.99, Pf 0.01 in every bin (a match adds
 #: log 99 = 4.595, a miss −4.595: a candidate is confirmed at its second look after the one
 #: that created it, a landmark at the bound retired after 4 full misses).
-FLAT_PROFILE = EvidenceConfig(detection_probability=(0.99,) * 4, false_probability=(0.01,) * 4)
+FLAT_PROFILE = LandmarksConfig(detection_probability=(0.99,) * 4, false_probability=(0.01,) * 4)
 #: ... every scan a full look.
-FULL_LOOKS = EvidenceConfig(look_interval_s=0.0, detection_probability=(0.99,) * 4,
+FULL_LOOKS = LandmarksConfig(look_interval_s=0.0, detection_probability=(0.99,) * 4,
                             false_probability=(0.01,) * 4)
-NO_EVIDENCE = EvidenceConfig(confirm_log_odds=0.0,
-                             false_probability=EvidenceConfig().detection_probability)
+NO_EVIDENCE = LandmarksConfig(confirm_log_odds=0.0,
+                             false_probability=LandmarksConfig().detection_probability)
 #: ... and no evidence with the shipped threshold: no candidate is ever mapped.
-NEVER_MAPPED = EvidenceConfig(false_probability=EvidenceConfig().detection_probability)
+NEVER_MAPPED = LandmarksConfig(false_probability=LandmarksConfig().detection_probability)
 
 
-def lap_config(**overrides: object) -> SlamConfig:
-    """A :class:`SlamConfig` anchored at the lap's start pose (map frame = world frame)."""
+def slam_config(values: dict[str, object] | None = None, *, base: SlamConfig | None = None,
+                **overrides: object) -> SlamConfig:
+    """``base`` (default: the shipped defaults) with fields replaced by name: ``section__field`` (or
+    ``"section.field"`` in ``values``) for a section's field, a robot description field by
+    its own name, anything else at the top. Unlike a parameter file, the code may set the
+    constants too (``joseph_update``, ``landmarks__confirm_log_odds``)."""
+    flat: dict[str, object] = {**(values or {}),
+                               **{k.replace("__", "."): v for k, v in overrides.items()}}
+    subs = sub_configs(SlamConfig)
+    start = base if base is not None else SlamConfig()
+    top: dict[str, object] = {}
+    nested: dict[str, dict[str, object]] = {}
+    for key, value in flat.items():
+        head, dot, tail = key.partition(".")
+        if dot:
+            nested.setdefault(head, {})[tail] = value
+        elif key in ROBOT_FIELDS:
+            nested.setdefault("robot", {})[key] = value
+        else:
+            top[key] = value
+    for head, fields_ in nested.items():
+        section = top.get(head, getattr(start, head) if head in subs else None)
+        if section is None:
+            raise KeyError(f"{head}: not a section of SlamConfig")
+        top[head] = dataclasses.replace(section, **fields_)  # type: ignore[call-overload]
+    return dataclasses.replace(start, **top)  # type: ignore[arg-type]
+
+
+def lap_config(values: dict[str, object] | None = None, **overrides: object) -> SlamConfig:
+    """:func:`slam_config` anchored at the lap's start pose (map frame = world frame)."""
     base: dict[str, object] = {"initial_x_m": LAP_START[0], "initial_y_m": LAP_START[1],
                                "initial_yaw_rad": LAP_START[2]}
-    base.update(overrides)
-    robot_kw = {k: base.pop(k) for k in list(base) if k in ROBOT_FIELDS}
-    if robot_kw:
-        base["robot"] = RobotDescription(**robot_kw)  # type: ignore[arg-type]
-    return SlamConfig(**base)  # type: ignore[arg-type]
+    return slam_config({**base, **(values or {})}, **overrides)
 
 
 def synthetic_lap(cfg: SlamConfig, rng: np.random.Generator, *, wheel_rate_hz: float = 50.0,
@@ -119,10 +144,10 @@ def synthetic_lap(cfg: SlamConfig, rng: np.random.Generator, *, wheel_rate_hz: f
     roll_r, roll_l = d_s + ks * hs * d_th, d_s - ks * hs * d_th  # rolled distances [m]
     true_dr = roll_r / (kr * r)
     true_dl = roll_l / (kl * r)
-    var_r = np.array([wheel_increment_variance(d, cfg.wheel_noise_var_per_rad,
-                                               cfg.wheel_noise_floor_rad) for d in true_dr])
-    var_l = np.array([wheel_increment_variance(d, cfg.wheel_noise_var_per_rad,
-                                               cfg.wheel_noise_floor_rad) for d in true_dl])
+    var_r = np.array([wheel_increment_variance(d, cfg.noise.wheel_var_per_rad,
+                                               cfg.noise.wheel_floor_rad) for d in true_dr])
+    var_l = np.array([wheel_increment_variance(d, cfg.noise.wheel_var_per_rad,
+                                               cfg.noise.wheel_floor_rad) for d in true_dl])
     noise_r = rng.normal(0.0, 1.0, true_dr.size) * np.sqrt(var_r)
     noise_l = rng.normal(0.0, 1.0, true_dl.size) * np.sqrt(var_l)
     if slip:
@@ -160,8 +185,8 @@ def synthetic_lap(cfg: SlamConfig, rng: np.random.Generator, *, wheel_rate_hz: f
         rng_true = np.hypot(d[:, 0], d[:, 1])
         brg_true = wrap_angles(np.arctan2(d[:, 1], d[:, 0]) - th - myaw)
         vis = (rng_true <= max_range_m) & (np.abs(brg_true) <= 0.5 * fov_rad)
-        zr = rng_true[vis] + rng.normal(0.0, cfg.range_sigma_m, int(vis.sum()))
-        zb = brg_true[vis] + rng.normal(0.0, cfg.bearing_sigma_rad, int(vis.sum()))
+        zr = rng_true[vis] + rng.normal(0.0, cfg.noise.range_sigma_m, int(vis.sum()))
+        zb = brg_true[vis] + rng.normal(0.0, cfg.noise.bearing_sigma_rad, int(vis.sum()))
         dets.append(np.column_stack([zr * np.cos(zb), zr * np.sin(zb)]))
         det_stamps.append(int(stamps[k0] + round(f * (stamps[k] - stamps[k0]))))
     left = np.concatenate([[0.0], np.cumsum(meas_dl)])
