@@ -8,7 +8,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 PKGS   := agv_msgs_py agv_hw_sim agv_slam agv_control
-SOURCES := $(shell find $(PKGS) -name '*.py' -o -name 'setup.cfg' -o -name 'package.xml' -o -name '*.yaml' | grep -v __pycache__)
+SOURCES := $(shell find $(PKGS) -name '*.py' -o -name '*.c' -o -name 'setup.cfg' -o -name 'package.xml' -o -name '*.yaml' | grep -v __pycache__)
 # tf2_msgs (TFMessage on /tf, /tf_static): a ROS install's when importable from outside this
 # workspace; else generated from third_party/tf2_msgs with the rosidl wheels (~30 s, once).
 TF2_MSGS := $(shell $(PY) -c "import os, sys, tf2_msgs; \

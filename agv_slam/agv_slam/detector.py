@@ -1,4 +1,5 @@
-"""Pole-landmark detection in one 2D laser scan: pure numpy, no rclpy.
+"""Pole-landmark detection in one 2D laser scan: numpy (the reference) and a C extension
+(``_detector_c.c``) that gives identical results; no rclpy.
 
 Design notes: ``docs/design.md`` (detector.py).
 """
@@ -6,6 +7,7 @@ Design notes: ``docs/design.md`` (detector.py).
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -26,6 +28,18 @@ RealArray = npt.NDArray[np.floating[Any]]
 
 #: Largest scan span accepted [rad] (a full turn plus rounding).
 MAX_SCAN_SPAN_RAD = 2.0 * math.pi + 1e-6
+
+#: The implementations of spike_rods, cluster_rods, fit_circles and rod_diameters:
+#: "compiled" runs the C extension _detector_c (built by make build), "pure" the numpy code
+#: here; both give identical results (agv_slam/test/test_detector_compiled.py).
+IMPLEMENTATIONS = ("compiled", "pure")
+#: Environment variable that picks the implementation when this module is imported.
+IMPLEMENTATION_ENV = "AGV_DETECTOR_IMPL"
+#: The implementation in use (read at each call: tests set it to compare the two).
+IMPLEMENTATION = os.environ.get(IMPLEMENTATION_ENV, "compiled")
+if IMPLEMENTATION not in IMPLEMENTATIONS:
+    raise ValueError(f"{IMPLEMENTATION_ENV}={IMPLEMENTATION!r}: must be one of "
+                     f"{', '.join(IMPLEMENTATIONS)}")
 
 
 class ScanError(AgvSlamError, ValueError):
@@ -150,13 +164,10 @@ class _Scan(NamedTuple):
     report_max_m: float  # rods with their surface beyond this are not reported
 
 
-def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
-             cfg: DetectorConfig, scan_range_min: float | None, scan_range_max: float | None
-             ) -> _Scan:
-    """float64 ranges, hit and far masks and the range limits (see docs/design.md).
-
-    Without ``scan_range_max`` every finite range is a return and only ``+inf`` is far.
-    """
+def _limits(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+            cfg: DetectorConfig, scan_range_min: float | None, scan_range_max: float | None
+            ) -> tuple[FloatArray, float, float]:
+    """float64 ranges and the range limits (lo, hi) of a hit, input checked (_prepare)."""
     r = np.asarray(ranges, dtype=np.float64)
     if r.ndim != 1:
         raise ScanError("bad_ranges", f"ranges must be one-dimensional, got shape {r.shape}")
@@ -168,6 +179,18 @@ def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
         lo = max(lo, scan_range_min)
     if scan_range_max is not None and math.isfinite(scan_range_max) and scan_range_max > lo:
         hi = float(scan_range_max)
+    return r, lo, hi
+
+
+def _prepare(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+             cfg: DetectorConfig, scan_range_min: float | None, scan_range_max: float | None
+             ) -> _Scan:
+    """float64 ranges, hit and far masks and the range limits (see docs/design.md).
+
+    Without ``scan_range_max`` every finite range is a return and only ``+inf`` is far.
+    """
+    r, lo, hi = _limits(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                        scan_range_max)
     far = r > min(hi, _MAX_FLOAT)  # +inf included, NaN excluded
     hit = r >= lo
     hit &= ~far
@@ -203,8 +226,8 @@ class Rods:
 
     @cached_property
     def _estimate(self) -> tuple[FloatArray, FloatArray]:
-        r, b = self.hits()
-        return rod_diameters(r * np.cos(b), r * np.sin(b), self.beams, self.r_mean_m,
+        x, y = _hit_points(self)
+        return rod_diameters(x, y, self.beams, self.r_mean_m,
                              self.diameter_min_m, self.diameter_max_m, self.middle_extent_rad,
                              self.range_sigma_m)
 
@@ -284,6 +307,10 @@ def fit_circles(x: FloatArray, y: FloatArray, counts: IntArray
     Invalid (mask False): fewer than ``MIN_FIT_BEAMS`` points, (nearly) collinear points
     (radius over 1000 times their spread), a non-finite result.
     """
+    if IMPLEMENTATION == "compiled":
+        compiled = _compiled_fit_circles(x, y, counts)
+        if compiled is not None:
+            return compiled
     starts = np.cumsum(counts) - counts
     n = counts.astype(float)
 
@@ -350,6 +377,11 @@ def rod_diameters(x: FloatArray, y: FloatArray, counts: IntArray, r_mean: FloatA
     is comparable to the sagitta (a 5 cm rod: the extent alone is about twice as
     accurate at σ = 1 cm). The result stays within the bounds.
     """
+    if IMPLEMENTATION == "compiled":
+        compiled = _compiled_rod_diameters(x, y, counts, r_mean, d_lo, d_hi,
+                                           middle_extent_rad, range_sigma_m)
+        if compiled is not None:
+            return compiled
     est = diameter_from_extent(r_mean, middle_extent_rad)
     var = np.square(d_hi - d_lo) / 12.0  # inf when a side is open
     fit = counts >= MIN_FIT_BEAMS
@@ -381,6 +413,23 @@ def _indices_of(first: IntArray, last: IntArray) -> IntArray:
     length = last - first + 1
     starts = np.cumsum(length) - length
     return np.arange(int(length.sum())) - np.repeat(starts - first, length)
+
+
+def _run_hits(a: IntArray, b: IntArray, rr: FloatArray, hit: npt.NDArray[np.bool_] | None,
+              angle_min: float, angle_increment: float) -> tuple[FloatArray, FloatArray]:
+    """spike: (ranges [m], bearings [rad]) of the beams a[j]..b[j], rod after rod; with
+    ``hit``, only the hits among them."""
+    pidx = _indices_of(a, b)
+    if hit is not None:
+        pidx = pidx[hit[pidx]]
+    return rr[pidx], (angle_min + angle_increment * pidx).astype(np.float64)
+
+
+def _segment_hits(s: IntArray, e: IntArray, rp: FloatArray, kp: IntArray, angle_min: float,
+                  angle_increment: float) -> tuple[FloatArray, FloatArray]:
+    """cluster: (ranges [m], bearings [rad]) of the padded beams s[j]..e[j], rod after rod."""
+    pidx = _indices_of(s, e)
+    return rp[pidx], (angle_min + angle_increment * kp[pidx]).astype(np.float64)
 
 
 def _rod_centres(r_mean: FloatArray, n_beams: IntArray, bearing: RealArray,
@@ -467,6 +516,9 @@ def spike_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
     row of one-beam objects; the nearest of them, at a wall end or a box corner, stands
     in front of both neighbours, spikes and is a landmark.
     """
+    if IMPLEMENTATION == "compiled":
+        return _compiled_spike_rods(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                                    scan_range_max)
     r, hit, far, far_range, report_max = _prepare(ranges, angle_min, angle_increment, cfg,
                                                   scan_range_min, scan_range_max)
     n = r.size
@@ -541,10 +593,7 @@ def spike_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
     spacing = np.full(a.size, angle_increment)
 
     def hits() -> tuple[FloatArray, FloatArray]:
-        pidx = _indices_of(a, b)
-        if some_unknown:
-            pidx = pidx[hit[pidx]]
-        return rr[pidx], (angle_min + angle_increment * pidx).astype(np.float64)
+        return _run_hits(a, b, rr, hit if some_unknown else None, angle_min, angle_increment)
 
     return Rods(_rod_centres(r_mean, count, bearing, spacing, cfg.rod_radius_m), d_lo, d_hi,
                 count.astype(np.intp), r_mean, middle, hits, cfg.range_sigma_m)
@@ -603,6 +652,9 @@ def cluster_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     one beam can be up to about 2·r·Δφ wide (21 cm at 6 m at 1°): only from two beams on
     (D_min ≈ r·Δφ) can a bigger object be told from a rod.
     """
+    if IMPLEMENTATION == "compiled":
+        return _compiled_cluster_rods(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                                      scan_range_max)
     r, hit, far, far_range, report_max = _prepare(ranges, angle_min, angle_increment, cfg,
                                                   scan_range_min, scan_range_max)
     ratio = breakpoint_ratio(angle_increment, cfg.cluster_breakpoint_angle_rad)
@@ -674,8 +726,7 @@ def cluster_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
                           (0.5 * angle_increment) * outer, cfg.rod_radius_m)
 
     def hits() -> tuple[FloatArray, FloatArray]:
-        pidx = _indices_of(s, e)
-        return rp[pidx], (angle_min + angle_increment * kp[pidx]).astype(np.float64)
+        return _segment_hits(s, e, rp, kp, angle_min, angle_increment)
 
     return Rods(points, d_lo, d_hi, count.astype(np.intp), r_mean,
                 (0.5 * angle_increment) * (ke - ks + outer), hits, cfg.range_sigma_m)
@@ -702,6 +753,102 @@ def _on_line(rp: FloatArray, hp: npt.NDArray[np.bool_], kp: IntArray, angle_incr
                     / np.sin((dl + dr) * angle_increment))
     resid = np.abs(inv_line - 1.0 / r1) * (r1 * r1)
     return (resid <= tol_m) & hp[jl] & hp[j] & hp[jr]
+
+
+# --- the compiled path (_detector_c.c) -------------------------------------------------
+_C: Any = None  # the extension module, imported at the first compiled call
+
+
+def _c() -> Any:
+    """``agv_slam._detector_c``, built by ``make build`` (setup.py's ext_modules)."""
+    global _C
+    if _C is None:
+        try:
+            from agv_slam import _detector_c
+        except ImportError as exc:
+            raise ImportError(f"agv_slam._detector_c is not built (make build compiles it; "
+                              f"{IMPLEMENTATION_ENV}=pure runs the numpy code)") from exc
+        _C = _detector_c
+    return _C
+
+
+def _c_f64(a: npt.ArrayLike) -> FloatArray:
+    """``a`` as the 1-D float64 C-contiguous array the compiled code reads."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _c_intp(a: npt.ArrayLike) -> IntArray:
+    """``a`` as the 1-D intp C-contiguous array the compiled code reads."""
+    return np.ascontiguousarray(a, dtype=np.intp)
+
+
+def _compiled_spike_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+                         cfg: DetectorConfig, scan_range_min: float | None,
+                         scan_range_max: float | None) -> Rods:
+    """:func:`spike_rods` by ``_detector_c.spike``."""
+    r, lo, hi = _limits(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                        scan_range_max)
+    a_min, a_inc, tol = float(angle_min), float(angle_increment), cfg.diameter_tolerance_m
+    points, d_lo, d_hi, count, r_mean, middle, a, b, rr, hit = _c().spike(
+        _c_f64(r), lo, min(hi, _MAX_FLOAT), min(hi, _FAR_M), min(cfg.max_range_m, hi),
+        cfg.spike_one_side_threshold_m, cfg.spike_threshold_m, cfg.spike_merge_gap_m,
+        cfg.max_skipped_beams, a_min, a_inc, cfg.rod_diameter_m + tol,
+        cfg.rod_diameter_m - tol, cfg.rod_radius_m)
+    if points.shape[0] == 0:
+        return _no_rods()
+
+    def hits() -> tuple[FloatArray, FloatArray]:
+        # only the runs' hits: every beam of a run is one when no beam is unknown
+        return _run_hits(a, b, rr, hit, a_min, a_inc)
+
+    return Rods(points, d_lo, d_hi, count, r_mean, middle, hits, cfg.range_sigma_m)
+
+
+def _compiled_cluster_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
+                           cfg: DetectorConfig, scan_range_min: float | None,
+                           scan_range_max: float | None) -> Rods:
+    """:func:`cluster_rods` by ``_detector_c.cluster``."""
+    r, lo, hi = _limits(ranges, angle_min, angle_increment, cfg, scan_range_min,
+                        scan_range_max)
+    ratio = breakpoint_ratio(angle_increment, cfg.cluster_breakpoint_angle_rad)
+    a_min, a_inc, tol = float(angle_min), float(angle_increment), cfg.diameter_tolerance_m
+    points, d_lo, d_hi, count, r_mean, middle, s, e, rp, kp = _c().cluster(
+        _c_f64(r), lo, min(hi, _MAX_FLOAT), min(hi, _FAR_M), min(cfg.max_range_m, hi),
+        ratio, cfg.cluster_gap_m, cfg.max_skipped_beams, cfg.cluster_line_tolerance_m,
+        a_min, a_inc, cfg.rod_diameter_m + tol, cfg.rod_diameter_m - tol, cfg.rod_radius_m)
+    if points.shape[0] == 0:
+        return _no_rods()
+
+    def hits() -> tuple[FloatArray, FloatArray]:
+        return _segment_hits(s, e, rp, kp, a_min, a_inc)
+
+    return Rods(points, d_lo, d_hi, count, r_mean, middle, hits, cfg.range_sigma_m)
+
+
+def _compiled_fit_circles(x: FloatArray, y: FloatArray, counts: IntArray
+                          ) -> tuple[FloatArray, FloatArray, FloatArray,
+                                     npt.NDArray[np.bool_]] | None:
+    """:func:`fit_circles` by ``_detector_c.fit_circles`` (None: a count below 1, which
+    only the numpy code takes)."""
+    out = _c().fit_circles(_c_f64(x), _c_f64(y), _c_intp(counts))
+    return out
+
+
+def _compiled_rod_diameters(x: FloatArray, y: FloatArray, counts: IntArray,
+                            r_mean: FloatArray, d_lo: FloatArray, d_hi: FloatArray,
+                            middle_extent_rad: RealArray, range_sigma_m: float
+                            ) -> tuple[FloatArray, FloatArray] | None:
+    """:func:`rod_diameters` by ``_detector_c.rod_diameters`` (None: a count below 1)."""
+    out = _c().rod_diameters(_c_f64(x), _c_f64(y), _c_intp(counts), _c_f64(r_mean),
+                             _c_f64(d_lo), _c_f64(d_hi), _c_f64(middle_extent_rad),
+                             4.0 * range_sigma_m ** 2)
+    return out
+
+
+def _hit_points(rods: Rods) -> tuple[FloatArray, FloatArray]:
+    """The scan-frame (x, y) [m] of the beams that hit the rods."""
+    r, b = rods.hits()
+    return r * np.cos(b), r * np.sin(b)
 
 
 Detector = Callable[..., Rods]
