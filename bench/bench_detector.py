@@ -1,4 +1,5 @@
-"""Detector benchmark: time per 361-beam scan of ``detect_spike`` and ``detect_cluster``.
+"""Detector benchmark: time per 361-beam scan of ``detect_spike`` and ``detect_cluster``,
+the numpy code and the compiled path side by side.
 
 Design notes: ``docs/design.md`` (bench/bench_detector.py).
 """
@@ -12,7 +13,8 @@ import numpy as np
 
 from bench.bench_common import Row, SectionResult, fmt_us, percentile_us
 
-TARGET_US = 100.0
+#: Issue 25's target for the compiled path: median per 361-beam scan [us].
+TARGET_US = 60.0
 
 
 def simulated_scans(n_poses: int, seed: int = 6) -> tuple[list[np.ndarray], float, float,
@@ -34,6 +36,7 @@ def simulated_scans(n_poses: int, seed: int = 6) -> tuple[list[np.ndarray], floa
 
 
 def run(quick: bool = False) -> SectionResult:
+    from agv_slam import detector
     from agv_slam.detector import DetectorConfig, detect_landmarks
 
     t_start = time.perf_counter()
@@ -41,39 +44,56 @@ def run(quick: bool = False) -> SectionResult:
     passes = 2 if quick else 6
     scans, a_min, a_inc, _ = simulated_scans(n_poses)
     base = DetectorConfig()
+    # (method, implementation): the numpy reference and the compiled path, same scans
+    variants = [(m, impl) for m in ("spike", "cluster") for impl in ("pure", "compiled")]
     cfgs = {m: dataclasses.replace(base, method=m) for m in ("spike", "cluster")}
-    samples: dict[str, list[int]] = {m: [] for m in cfgs}
-    cpu: dict[str, list[int]] = {m: [] for m in cfgs}
-    found: dict[str, list[int]] = {m: [] for m in cfgs}
+    samples: dict[tuple[str, str], list[int]] = {v: [] for v in variants}
+    cpu: dict[tuple[str, str], list[int]] = {v: [] for v in variants}
+    found: dict[tuple[str, str], list[int]] = {v: [] for v in variants}
     clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
-    for c in cfgs.values():  # warm-up (imports, numpy caches)
-        for r in scans[:20]:
-            detect_landmarks(r, a_min, a_inc, c, scan_range_min=0.05, scan_range_max=8.0)
-    for p in range(passes):
-        for r in scans:
-            for m, c in cfgs.items():
-                c0, t0 = cpu_clock(), clock()
-                pts = detect_landmarks(r, a_min, a_inc, c, scan_range_min=0.05,
-                                       scan_range_max=8.0)
-                samples[m].append(clock() - t0)
-                cpu[m].append(cpu_clock() - c0)
-                if p == 0:
-                    found[m].append(len(pts))
+    saved = detector.IMPLEMENTATION
+    try:
+        for m, impl in variants:  # warm-up (imports, numpy caches)
+            detector.IMPLEMENTATION = impl
+            for r in scans[:20]:
+                detect_landmarks(r, a_min, a_inc, cfgs[m], scan_range_min=0.05,
+                                 scan_range_max=8.0)
+        for p in range(passes):
+            for r in scans:
+                for v in variants:
+                    m, detector.IMPLEMENTATION = v
+                    c0, t0 = cpu_clock(), clock()
+                    pts = detect_landmarks(r, a_min, a_inc, cfgs[m], scan_range_min=0.05,
+                                           scan_range_max=8.0)
+                    samples[v].append(clock() - t0)
+                    cpu[v].append(cpu_clock() - c0)
+                    if p == 0:
+                        found[v].append(len(pts))
+    finally:
+        detector.IMPLEMENTATION = saved
     res = SectionResult("detector")
     beams = scans[0].size
-    for m in ("spike", "cluster"):
-        med = percentile_us(samples[m], 50)
-        p99 = percentile_us(samples[m], 99)
-        res.rows.append(Row("detector", f"{m}: median / p99 per {beams}-beam scan",
-                            f"{fmt_us(med)} / {fmt_us(p99)}", f"<= {TARGET_US:.0f} us median",
-                            med <= TARGET_US,
-                            f"CPU-time median {fmt_us(percentile_us(cpu[m], 50))}; "
-                            f"{len(samples[m])} calls, {np.mean(found[m]):.1f} landmarks/scan"))
-        res.details[m] = {"median_us": med, "p99_us": p99, "calls": len(samples[m]),
-                          "cpu_median_us": percentile_us(cpu[m], 50),
-                          "cpu_p99_us": percentile_us(cpu[m], 99),
-                          "mean_landmarks_per_scan": float(np.mean(found[m])),
-                          "min_us": percentile_us(samples[m], 0)}
+    for m, impl in variants:
+        v = (m, impl)
+        med = percentile_us(samples[v], 50)
+        p99 = percentile_us(samples[v], 99)
+        compiled = impl == "compiled"
+        pure_med = percentile_us(samples[(m, "pure")], 50)
+        note = (f"CPU-time median {fmt_us(percentile_us(cpu[v], 50))}; {len(samples[v])} calls, "
+                f"{np.mean(found[v]):.1f} landmarks/scan")
+        if compiled:
+            note += f"; {pure_med / med:.1f}x the numpy code"
+        res.rows.append(Row("detector", f"{m} ({impl}): median / p99 per {beams}-beam scan",
+                            f"{fmt_us(med)} / {fmt_us(p99)}",
+                            f"<= {TARGET_US:.0f} us median" if compiled else "",
+                            med <= TARGET_US if compiled else None, note))
+        # the default implementation's figures keep their old keys
+        key = m if compiled else f"{m}_pure"
+        res.details[key] = {"median_us": med, "p99_us": p99, "calls": len(samples[v]),
+                            "cpu_median_us": percentile_us(cpu[v], 50),
+                            "cpu_p99_us": percentile_us(cpu[v], 99),
+                            "mean_landmarks_per_scan": float(np.mean(found[v])),
+                            "min_us": percentile_us(samples[v], 0), "implementation": impl}
     res.details["scans"] = {"poses": n_poses, "passes": passes, "beams": beams,
                             "source": "simulate_scan(default_world) along the demo loop"}
     res.wall_s = time.perf_counter() - t_start
