@@ -131,7 +131,8 @@ def test_the_constants_of_the_slam_config_are_not_parameters() -> None:
 
     declared = {name for name, _, _ in parameter_fields(SlamConfig)}
     assert "joseph_update" not in declared and "landmarks.confirm_log_odds" not in declared
-    for key in ("joseph_update", "landmarks.confirm_log_odds", "consistency.nis_window"):
+    for key in ("joseph_update", "landmarks.confirm_log_odds", "consistency.nis_window",
+                "compressed.switch_distance_m", "association.new_landmark_chi2"):
         with pytest.raises(ConfigError, match=key.split(".")[-1]):
             config_from_mapping(SlamConfig, {key: 1})
 
@@ -144,6 +145,6 @@ def test_ekf_slam_has_at_most_its_budget_of_parameters() -> None:
     own = [n for n, _, _ in parameter_fields(SlamConfig)
            if not n.startswith(("robot.", "diagnostics."))]
     sections = {n.split(".")[0] for n in own if "." in n}
-    assert sections == {"noise", "association", "landmarks", "map", "compressed", "timing",
-                        "consistency", "outputs"}
-    assert len(own) <= 46, own
+    assert sections == {"noise", "association", "landmarks", "map", "timing", "consistency",
+                        "outputs"}
+    assert len(own) <= 42, own

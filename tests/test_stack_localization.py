@@ -79,7 +79,7 @@ def test_localization_on_a_saved_map_relocalizes_and_tracks(case: str, demo_map:
     stack = sv.load_stack(sv.DEFAULT_PARAMS_FILE)
     plan = demo.make_plan(args, stack)
     ekf = {"mode": "localization", "map.file": str(demo_map), "map.save_file": str(saved),
-           "map.save_on_shutdown": True, **CASES[case]}
+           **CASES[case]}
     traj = trajectory_from_parameters({**stack["backstepping_tracker"], **FIRST_STRAIGHT})
     assert np.allclose(traj.start_pose(), plan.start_pose)  # the initial poses stand
     extra = {"ekf_slam": ekf, "backstepping_tracker": FIRST_STRAIGHT}

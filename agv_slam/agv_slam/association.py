@@ -399,6 +399,10 @@ def associate_joint(d2: FloatArray, pairs: IntArray, nu: FloatArray, S_pairs: Fl
 #: JCBB_MAX_NODES branch-and-bound nodes.
 JCBB_MAX_PAIRS = 60
 JCBB_MAX_NODES = 2000
+#: A detection farther than this (chi^2, 2 dof) from every landmark is a new candidate;
+#: between the gate and this it is ambiguous and discarded. A detection of a mapped landmark
+#: lies beyond it with probability exp(-30/2) = 3e-7 (chi^2 with 2 dof).
+NEW_LANDMARK_CHI2 = 30.0
 
 
 @dataclass(frozen=True)
@@ -413,22 +417,22 @@ class AssociationConfig:
         chi2_quantile_even_dof(0.99, 2),
         "Mahalanobis gate (chi^2, 2 dof) to associate a detection with a landmark",
         min=0.1, max=1e4)
-    new_landmark_chi2: float = param(
-        30.0, "A detection farther than this (chi^2, 2 dof) from every landmark is a new "
-        "candidate; between the gate and this it is ambiguous and discarded", min=0.1, max=1e6)
     unique: bool = param(
         False, "JCBB leaves out a pairing the scan does not decide: another compatible "
         "landmark could take the detection's place with the hypothesis still jointly "
         "compatible (one detection, two landmarks in its gate); counted ambiguous")
-    #: not parameters: the cost bounds above (tests and benchmarks set others)
+    #: not parameters: the new-landmark threshold and the cost bounds above (tests and
+    #: benchmarks set others)
+    new_landmark_chi2: float = NEW_LANDMARK_CHI2
     jcbb_max_pairs: int = JCBB_MAX_PAIRS
     jcbb_max_nodes: int = JCBB_MAX_NODES
 
     def __post_init__(self) -> None:
         validate_fields(self)
         if self.new_landmark_chi2 <= self.gate_chi2:
-            raise ConfigError("new_landmark_chi2",
-                              f"{self.new_landmark_chi2} must exceed gate_chi2 {self.gate_chi2}")
+            raise ConfigError("gate_chi2", f"{self.gate_chi2} must be below new_landmark_chi2 "
+                              f"{self.new_landmark_chi2} (a detection beyond it is a new "
+                              "landmark)")
 
 
 class PairModel(Protocol):

@@ -216,7 +216,7 @@ class EkfSlamNode(Node):
                               "mode anchors the map at the start pose (use mode localization)")
 
     def destroy_node(self) -> None:
-        if self._binding.config.map.save_on_shutdown:
+        if self._binding.config.map.save_file:
             try:
                 path = self.save_map_now()
                 self.get_logger().info(f"map saved on shutdown to {path}")

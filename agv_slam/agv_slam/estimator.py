@@ -143,8 +143,8 @@ def make_estimator(config: SlamConfig, start_map: LandmarkMap | None) -> Estimat
         return Localizer(config, start_map)
     if config.estimator == "compressed_ekf":
         area, far = config.compressed, config.landmarks.max_range_m
-        return CompressedEkf(config, AreaConfig(area.reach_m(far), area.switch_distance_m(far),
-                                                area.active_radius_m))
+        return CompressedEkf(config, AreaConfig(area.reach_m(far), area.switch_distance_m,
+                                                area.active_radius_m(far)))
     return EkfSlam(config)
 
 

@@ -4,10 +4,10 @@ Pure Python (no rclpy): the node declares every field as a ROS parameter through
 ``agv_msgs_py.parameters.ConfigBinding``; ``slam_offline`` and the tests build it
 from the ``ekf_slam`` section of a ROS params YAML with ``config_from_mapping``.
 Shipped defaults: ``agv_slam/config/ekf_slam.yaml``. The parameters come in sections (``noise.*``,
-``association.*``, ``landmarks.*``, ``map.*``, ``compressed.*``, ``timing.*``,
+``association.*``, ``landmarks.*``, ``map.*``, ``timing.*``,
 ``consistency.*``, ``outputs.*``, and the shared ``robot.*`` and ``diagnostics.*``); what is
 not a parameter is a named constant in the module that uses it, with its measurement in
-``docs/design.md``, or derived (``CompressedConfig.reach_m``).
+``docs/design.md``, or derived (``CompressedConfig``: the compressed EKF's area).
 """
 
 from __future__ import annotations
@@ -28,8 +28,9 @@ CALIBRATION_RANDOM_WALK_SIGMA = 1e-4  # [1/sqrt(m)]
 RELOCALIZATION_MIN_MATCHES = 3
 RELOCALIZATION_AMBIGUITY_MARGIN = 1
 RELOCALIZATION_CONFIRMATIONS = 5
+WHEEL_FLOOR_RAD = 5e-4  # [rad]
 COMPRESSED_REACH_MARGIN_M = 1.5  # [m] beyond the farthest predicted-visible range
-COMPRESSED_MIN_SWITCH_M = 0.01  # [m]
+COMPRESSED_SWITCH_M = 3.0  # [m] (with a 7.5 m profile: a 12 m area, reach 9 m)
 MAX_PREDICT_STEP_S = 0.1  # [s]
 TIME_JUMP_RESET_S = 1.0  # [s]
 NIS_WINDOW = 50
@@ -49,8 +50,6 @@ class NoiseConfig:
     wheel_var_per_rad: float = param(
         2.5e-4, "Variance of a wheel-angle increment per radian turned [rad^2/rad] "
         "(random walk: independent of the joint-state rate)", min=0.0, max=1.0)
-    wheel_floor_rad: float = param(
-        5e-4, "Standard deviation floor of every wheel-angle increment [rad]", min=0.0, max=1.0)
     range_sigma_m: float = param(0.015, "Landmark range standard deviation [m]",
                                  min=1e-5, max=10.0)
     bearing_sigma_rad: float = param(0.005, "Landmark bearing standard deviation [rad]",
@@ -62,8 +61,12 @@ class NoiseConfig:
     calibration_initial_sigma: float = param(
         0.01, "Initial standard deviation of each odometry scale factor (0.01 = 1 %)",
         min=1e-6, max=0.5, read_only=True)
-    #: not a parameter: random walk of each scale factor per square root of the metres
-    #: rolled [1/sqrt(m)] (wear, load, tyre pressure; docs/design.md, odometry calibration)
+    # --- not parameters (docs/design.md, "the ekf_slam configuration") ---------------------
+    #: standard deviation floor of every wheel-angle increment [rad]: about the quantization
+    #: of the difference of two encoder readings (2 pi / 4096 ticks / sqrt(6) = 6.3e-4 rad)
+    wheel_floor_rad: float = WHEEL_FLOOR_RAD
+    #: random walk of each scale factor per square root of the metres rolled [1/sqrt(m)]
+    #: (wear, load, tyre pressure)
     calibration_random_walk_sigma: float = CALIBRATION_RANDOM_WALK_SIGMA
 
     def __post_init__(self) -> None:
@@ -76,9 +79,9 @@ class MapConfig:
 
     file: str = param("", "Landmark map (YAML, docs/maps.md) loaded at start ('': none; "
                       "required in localization mode)", read_only=True)
-    save_file: str = param("", "Where ~/save_map and the save on shutdown write ('': "
-                           "map.file)")
-    save_on_shutdown: bool = param(False, "Save the map when the node shuts down")
+    save_file: str = param("", "Where the map is saved when the node shuts down and by "
+                           "~/save_map (slam_offline: at the end of the bag); '': not saved "
+                           "on shutdown, ~/save_map writes map.file")
     initial_pose_known: bool = param(
         True, "Localization: start at initial_* (true) or relocalize globally from the first "
         "scans (false; also after /initialpose is lost)", read_only=True)
@@ -110,22 +113,23 @@ class MapConfig:
 
 @dataclass(frozen=True)
 class CompressedConfig:
-    """The ``compressed.*`` parameters of ``estimator: compressed_ekf`` (Guivant & Nebot)."""
+    """The active area of ``estimator: compressed_ekf`` (Guivant & Nebot), derived from the
+    sensor's range: no parameters (docs/design.md, "the ekf_slam configuration")."""
 
-    active_radius_m: float = param(
-        12.0, "Active area: landmarks within this distance of the robot at a switch [m] (a "
-        "switch, the global update, comes once a landmark outside the area is within "
-        "landmarks' farthest range + 1.5 m of the robot)", min=0.1, max=1e4, read_only=True)
+    #: a switch (the global update, a new area) once a landmark outside the area is within
+    #: the sensor's farthest range plus this of the robot [m]
+    reach_margin_m: float = COMPRESSED_REACH_MARGIN_M
+    #: ... or once the robot is this far from the area's centre [m]
+    switch_distance_m: float = COMPRESSED_SWITCH_M
 
     def reach_m(self, max_range_m: float) -> float:
-        """A switch once a landmark outside the area is this close to the robot [m]: the
-        sensor's farthest range plus :data:`COMPRESSED_REACH_MARGIN_M`, at most the radius."""
-        return min(self.active_radius_m, max_range_m + COMPRESSED_REACH_MARGIN_M)
+        """The reach [m]: the sensor's farthest predicted-visible range plus the margin."""
+        return max_range_m + self.reach_margin_m
 
-    def switch_distance_m(self, max_range_m: float) -> float:
-        """... or once the robot is this far from the area's centre [m]: the radius less the
-        reach (a landmark within reach of the robot is then still inside the area)."""
-        return max(self.active_radius_m - self.reach_m(max_range_m), COMPRESSED_MIN_SWITCH_M)
+    def active_radius_m(self, max_range_m: float) -> float:
+        """The active area's radius [m]: the reach plus the switch distance, so that a
+        landmark within reach of the robot is inside the area until the next switch."""
+        return self.reach_m(max_range_m) + self.switch_distance_m
 
 
 @dataclass(frozen=True)
@@ -225,7 +229,7 @@ class SlamConfig:
     estimator: str = param(
         "ekf", "'ekf': the paper's EKF-SLAM (every landmark updated at every scan); "
         "'compressed_ekf': the compressed EKF (exact, Guivant & Nebot): every step on the "
-        "robot and the landmarks within compressed.active_radius_m, the rest of the map "
+        "robot and the landmarks within the sensor's range + 4.5 m, the rest of the map "
         "brought up to date when the robot leaves that area; association over the active "
         "area only", choices=("ekf", "compressed_ekf"), read_only=True)
     mode: str = param(

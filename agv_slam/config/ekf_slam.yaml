@@ -14,7 +14,8 @@
       laser_mount_yaw_rad: 0.0
       frame_prefix: ''              # 'agv1/' -> agv1/odom, agv1/base_link, agv1/laser
       map_frame: map               # never prefixed (shared by the robots of one hall)
-    estimator: ekf                          # ekf (the paper's) | compressed_ekf (large maps)
+    estimator: ekf                          # ekf (the paper's) | compressed_ekf (large maps; its
+                                            # area: the sensor's range + 4.5 m)
     mode: mapping                           # mapping | localization (map.file fixed, robot only)
     initial_x_m: 0.0                        # Initial x in map [m]
     initial_y_m: 0.0                        # Initial y in map [m]
@@ -23,7 +24,6 @@
     initial_sigma_yaw_rad: 0.001            # Initial yaw standard deviation [rad]
     noise:                  # motion (paper Eq. 7) and observation (Eq. 8) noise
       wheel_var_per_rad: 0.00025            # [rad^2/rad] wheel-increment variance per rad turned
-      wheel_floor_rad: 0.0005               # [rad] std floor of every wheel increment
       range_sigma_m: 0.015                  # [m]
       bearing_sigma_rad: 0.005              # [rad]
       calibrate_odometry: false             # (k_L, k_R, k_s) after the pose, before the landmarks
@@ -31,7 +31,6 @@
     association:
       method: jcbb                          # jcbb (joint compatibility) | nn (nearest neighbour)
       gate_chi2: 9.21034037197618           # chi^2(2 dof) 99 % association gate
-      new_landmark_chi2: 30.0               # chi^2 beyond which a detection is new
       unique: false                         # true: a pairing the scan does not decide is ambiguous
     landmarks:              # visibility, the detection profile, candidates (agv_slam.landmark_evidence)
       range_edges_m: [0.2, 2.0, 4.0, 6.0, 7.5]      # [m] bins; below the detector's max_range_m
@@ -47,14 +46,12 @@
       max_count: 1000                       # landmarks the state may hold
     map:                    # maps and localization (docs/maps.md)
       file: ''                              # landmark map YAML loaded at start ('' = none)
-      save_file: ''                         # where ~/save_map writes ('' = map.file)
-      save_on_shutdown: false               # save the map when the node stops
+      save_file: ''                         # saved here on shutdown and by ~/save_map ('': not on
+                                            # shutdown; ~/save_map writes map.file)
       initial_pose_known: true              # localization: start at initial_* (false: relocalize)
       recover_when_lost: true               # mapping: relocalize on the own map when lost
       relocalization_prior_sigma_xy_m: 0.0  # [m] prior around initial_x/y_m (0: unknown)
       relocalization_prior_sigma_yaw_rad: 0.0   # [rad] prior around initial_yaw_rad (0: unknown)
-    compressed:             # estimator: compressed_ekf
-      active_radius_m: 12.0                 # [m] the active area around the robot at a switch
     timing:                 # see agv_slam.slam_pipeline (timing policy)
       detection_latency_s: 0.1              # [s] detections this late are applied at their stamp
       transform_tolerance_s: 0.1            # [s] map -> odom future-dated by this

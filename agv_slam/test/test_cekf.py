@@ -275,8 +275,8 @@ def test_pipeline_opt_in_equals_plain_on_a_lap() -> None:
     synthetic lap of the demo hall (area smaller than the hall, so B is not empty)."""
     from tests.support import evaluation as ev
 
-    # active radius 9.5 m: reach 7.5 + 1.5 = 9.0 m, switch at 0.5 m from the area's centre
-    area = {"compressed.active_radius_m": 9.5}
+    # reach 7.5 + 1.5 = 9.0 m, switch at 0.5 m from the area's centre: a 9.5 m area
+    area = {"compressed.switch_distance_m": 0.5}
     lap = ev.synthetic_lap(ev.lap_config(), np.random.default_rng(4), duration_s=40.0)
     plain = ev.run_pipeline(lap, ev.lap_config(area))
     comp = ev.run_pipeline(lap, ev.lap_config(area, estimator="compressed_ekf"))
