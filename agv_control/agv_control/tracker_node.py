@@ -29,6 +29,14 @@ from agv_control.tracker_core import (
 )
 from agv_control.trajectories import PathTrajectory
 from agv_interfaces.action import FollowPath
+from agv_msgs_py.cdr import (
+    CdrPlanarOdometry,
+    decode_planar_odometry,
+    encode_pose_stamped,
+    encode_twist,
+    encode_twist_stamped,
+    encode_vector3_stamped,
+)
 from agv_msgs_py.conventions import (
     ACTION_FOLLOW_PATH,
     SERVICE_RESET,
@@ -42,16 +50,12 @@ from agv_msgs_py.conventions import (
     node_topic,
 )
 from agv_msgs_py.conversions import (
+    cdr_planar_odometry,
     diagnostic_level,
     make_diagnostic_status,
     make_follow_path_feedback,
     make_follow_path_result,
     make_path,
-    make_pose_stamped,
-    make_twist,
-    make_twist_stamped,
-    make_vector3_stamped,
-    odometry_to_planar,
     path_to_array,
 )
 from agv_msgs_py.diagnostics import TaskStatus, status_name, summary_status
@@ -59,6 +63,7 @@ from agv_msgs_py.node_diagnostics import NodeDiagnostics
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
 from agv_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, qos_for_topic
+from agv_msgs_py.raw_topics import RawReader
 
 NODE_NAME = "backstepping_tracker"
 _OK, _WARN, _ERROR = DiagnosticLevel.OK, DiagnosticLevel.WARN, DiagnosticLevel.ERROR
@@ -100,7 +105,13 @@ class BacksteppingTrackerNode(Node):
         self._ref_pub = self.create_publisher(PoseStamped, node_topic(TOPIC_REFERENCE_POSE), RELIABLE_QOS)
         self._err_pub = self.create_publisher(Vector3Stamped, node_topic(TOPIC_TRACKING_ERROR), RELIABLE_QOS)
         self._path_pub = self.create_publisher(Path, node_topic(TOPIC_REFERENCE_PATH), LATCHED_QOS)
-        pose_sub = self.create_subscription(Odometry, cfg.pose_topic, self._on_pose, SENSOR_QOS)
+        # the pose raw, read by agv_msgs_py.cdr (rclpy for bytes it does not handle); the
+        # per-pose outputs are published as their CDR bytes (docs/design.md, tracker_node.py)
+        pose_sub = self.create_subscription(Odometry, cfg.pose_topic, self._on_pose, SENSOR_QOS,
+                                            raw=True)
+        self._read_pose = RawReader[CdrPlanarOdometry](self._warn, pose_sub.topic_name, Odometry,
+                                                       decode_planar_odometry,
+                                                       cdr_planar_odometry)
         self._diag = NodeDiagnostics(self, cfg.diagnostics, self._tracking_diagnostics)
         self._diag_pose = self._diag.monitor(pose_sub.topic_name)
         self._diag_est = None
@@ -249,11 +260,15 @@ class BacksteppingTrackerNode(Node):
                 p.distance_remaining_m, p.distance_to_goal_m, p.tracking_error, p.state,
                 p.cause))
 
-    def _on_pose(self, msg: Odometry) -> None:
-        if self._diag.received(self._diag_pose, msg.header.stamp) > \
+    def _on_pose(self, data: bytes) -> None:
+        odom = self._read_pose(data)
+        if odom is None:  # neither decoder could read it (warned)
+            self._diag.received(self._diag_pose)
+            self._diag_pose.dropped += 1
+            return
+        if self._diag.received(self._diag_pose, odom.header) > \
                 self._binding.config.latency_budget_s:
             self._diag_pose.late += 1  # later than the budget: the loop is slowed
-        odom = odometry_to_planar(msg)
         now_ns = self._now_ns()  # first: a clock jump resets the core, not this pose
         self._pose_since_tick = True
         self._core.on_pose(PoseSample(odom.stamp_ns * 1e-9, odom.pose, odom.covariance,
@@ -304,19 +319,19 @@ class BacksteppingTrackerNode(Node):
 
     def _publish_cmd(self, now_ns: int, v: float, w: float) -> None:
         if self._binding.config.cmd_vel_stamped:
-            self._cmd_pub.publish(make_twist_stamped(now_ns, self._binding.config.robot.base_frame,
-                                                     v, w))
+            self._cmd_pub.publish(encode_twist_stamped(
+                now_ns, self._binding.config.robot.base_frame, v, w))
         else:
-            self._cmd_pub.publish(make_twist(v, w))
+            self._cmd_pub.publish(encode_twist(v, w))
 
     def _publish(self, now_ns: int, out: TrackerOutput) -> None:
         self._publish_cmd(now_ns, out.v, out.w)
         ref = out.reference
         robot = self._binding.config.robot
-        self._ref_pub.publish(make_pose_stamped(now_ns, robot.map_frame,
-                                                (ref.x, ref.y, ref.theta)))
+        self._ref_pub.publish(encode_pose_stamped(now_ns, robot.map_frame,
+                                                  (ref.x, ref.y, ref.theta)))
         if out.error is not None:
-            self._err_pub.publish(make_vector3_stamped(now_ns, robot.base_frame, out.error))
+            self._err_pub.publish(encode_vector3_stamped(now_ns, robot.base_frame, out.error))
         self._report(out)
 
     def _tracking_diagnostics(self, now_s: float) -> list[TaskStatus]:

@@ -28,7 +28,7 @@ _STAMP = struct.Struct("<iI")
 _F32x7 = struct.Struct("<7f")
 _F64x7 = struct.Struct("<7d")
 #: 6×6 row-major slots of the planar (x, y, yaw) covariance (agv_msgs_py.conversions).
-_COV6_SLOTS = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
+_COV6_SLOTS = (0, 1, 5, 6, 7, 11, 30, 31, 35)
 
 
 class CdrError(AgvMsgsError, ValueError):
@@ -259,6 +259,105 @@ def encode_path(stamp_ns: int, frame_id: str, stamps_ns: npt.ArrayLike,
     return b"".join(out)
 
 
+@functools.cache
+def _stamped_doubles_struct(frame_id: str, count: int) -> struct.Struct:
+    """A std_msgs/Header with ``frame_id``, the alignment to 8, ``count`` float64."""
+    lay = _Layout()
+    lay.values("i", 1)
+    lay.values("I", 1)
+    lay.string(frame_id)
+    lay.align(8)
+    lay.values("d", count)
+    return lay.build()
+
+
+def _stamped_doubles(stamp_ns: int, frame_id: str, values: Sequence[float]) -> bytes:
+    """Bytes of a message that is a header and float64 fields (PoseStamped, TwistStamped,
+    Vector3Stamped): one ``pack`` call."""
+    sec, nsec = _split_ns(stamp_ns)
+    return _ENCAPSULATION + _stamped_doubles_struct(frame_id, len(values)).pack(
+        sec, nsec, _cdr_string(frame_id), *values)
+
+
+def encode_pose_stamped(stamp_ns: int, frame_id: str, pose2d: Sequence[float] | FloatArray) -> bytes:
+    """geometry_msgs/PoseStamped bytes of ``make_pose_stamped(stamp_ns, frame_id, pose2d)``:
+    position (x, y, 0) and the yaw quaternion of a planar pose (x [m], y [m], yaw [rad])."""
+    x, y, yaw = (float(v) for v in pose2d)
+    return _stamped_doubles(stamp_ns, frame_id, (x, y, 0.0, *yaw_to_quaternion(yaw)))
+
+
+_TWIST = struct.Struct("<6d")
+
+
+def encode_twist(linear_velocity: float, angular_velocity: float) -> bytes:
+    """geometry_msgs/Twist bytes of ``make_twist(v, ω)``: linear.x = v [m/s], angular.z =
+    ω [rad/s], the rest zero."""
+    return _ENCAPSULATION + _TWIST.pack(float(linear_velocity), 0.0, 0.0, 0.0, 0.0,
+                                        float(angular_velocity))
+
+
+def encode_twist_stamped(stamp_ns: int, frame_id: str, linear_velocity: float,
+                         angular_velocity: float) -> bytes:
+    """geometry_msgs/TwistStamped bytes of ``make_twist_stamped(stamp_ns, frame_id, v, ω)``."""
+    return _stamped_doubles(stamp_ns, frame_id, (float(linear_velocity), 0.0, 0.0, 0.0, 0.0,
+                                                 float(angular_velocity)))
+
+
+def encode_vector3_stamped(stamp_ns: int, frame_id: str, xyz: Sequence[float] | FloatArray) -> bytes:
+    """geometry_msgs/Vector3Stamped bytes of ``make_vector3_stamped(stamp_ns, frame_id, xyz)``."""
+    x, y, z = (float(v) for v in xyz)
+    return _stamped_doubles(stamp_ns, frame_id, (x, y, z))
+
+
+#: sensor_msgs/PointField datatype of each little-endian numpy field type.
+_POINT_FIELD_DATATYPES = {"|i1": 1, "|u1": 2, "<i2": 3, "<u2": 4, "<i4": 5, "<u4": 6,
+                          "<f4": 7, "<f8": 8}
+
+
+@functools.cache
+def _point_fields(dtype: np.dtype) -> bytes:
+    """The ``fields`` sequence of a PointCloud2 of ``dtype`` records (each PointField: name,
+    offset, datatype, count 1), from a 4-aligned position; it ends 4-aligned."""
+    w = _Buf()
+    names = dtype.names or ()
+    w.u32(len(names))
+    for name in names:
+        ftype, offset = dtype.fields[name][:2]  # type: ignore[index]
+        datatype = _POINT_FIELD_DATATYPES.get(ftype.str)
+        if datatype is None:
+            raise CdrError(f"point field '{name}' of type {ftype.str} has no PointField "
+                           "datatype (little-endian scalars only)")
+        w.string(name)
+        w.u32(offset)
+        w.b.append(datatype)
+        w.u32(1)
+    return bytes(w.b)
+
+
+def encode_point_cloud(stamp_ns: int | tuple[int, int], frame_id: str,
+                       points: np.ndarray, is_dense: bool = True) -> bytes:
+    """sensor_msgs/PointCloud2 bytes of an unordered cloud (height 1, little-endian): one
+    point per record of the structured array ``points``, a PointField per dtype field (its
+    name, offset and type), ``point_step`` the record size — the layout of
+    ``agv_msgs_py.conversions.make_landmark_shape_cloud``. ``stamp_ns`` as
+    :func:`encode_point_array`.
+    """
+    sec, nsec = _split_ns(stamp_ns) if isinstance(stamp_ns, int) else stamp_ns
+    recs = np.ascontiguousarray(points).reshape(-1)
+    step, n = recs.dtype.itemsize, recs.shape[0]
+    w = _Buf()
+    w.stamp(sec, nsec)
+    w.string(frame_id)
+    w.u32(1)  # height
+    w.u32(n)  # width
+    w.b += _point_fields(recs.dtype)
+    w.b.append(0)  # is_bigendian
+    w.u32(step)
+    w.u32(step * n)  # row_step
+    w.u32(step * n)
+    return b"".join((_ENCAPSULATION, bytes(w.b), recs.tobytes(), b"\x01" if is_dense else b"\x00"))
+
+
 # --- decoding -------------------------------------------------------------------------
 class CdrHeader(NamedTuple):
     """std_msgs/Header as read from CDR."""
@@ -306,6 +405,22 @@ class CdrPoseArray(NamedTuple):
     def points_xy(self) -> FloatArray:
         """(N, 2) positions (a copy, like ``landmark_array_to_points``)."""
         return np.array(self.poses[:, :2], dtype=float)
+
+
+class CdrPlanarOdometry(NamedTuple):
+    """nav_msgs/Odometry read as a planar estimate (the fields of
+    ``agv_msgs_py.conversions.PlanarOdometry``, with the header and the child frame)."""
+
+    header: CdrHeader
+    child_frame_id: str
+    pose: FloatArray  # (x [m], y [m], yaw [rad])
+    covariance: FloatArray  # 3×3 over (x, y, yaw)
+    linear_velocity: float  # twist.linear.x [m/s]
+    angular_velocity: float  # twist.angular.z [rad/s]
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.header.stamp_ns
 
 
 def _check_encapsulation(data: bytes) -> None:
@@ -399,6 +514,27 @@ def decode_pose_array(data: bytes) -> CdrPoseArray:
         raise CdrError(f"bad PoseArray: {exc}") from None
     return CdrPoseArray(header, poses)
 
+
+
+_ODOMETRY_DOUBLES = struct.Struct("<85d")  # pose 7, its covariance 36, twist 6, its covariance 36
+
+
+def decode_planar_odometry(data: bytes) -> CdrPlanarOdometry:
+    """nav_msgs/Odometry from CDR bytes → planar pose, its (x, y, yaw) covariance block and
+    (v, ω), as ``agv_msgs_py.conversions.odometry_to_planar`` reads the message (z, roll,
+    pitch and the twist covariance are dropped)."""
+    _check_encapsulation(data)
+    header, pos = _header(data)
+    try:
+        child, pos = _string(data, pos)
+        pos += -(pos - _BODY) % 8
+        d = _ODOMETRY_DOUBLES.unpack_from(data, pos)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise CdrError(f"bad Odometry: {exc}") from None
+    cov = np.array([d[7 + i] for i in _COV6_SLOTS]).reshape(3, 3)
+    return CdrPlanarOdometry(header, child,
+                             np.array([d[0], d[1], quaternion_to_yaw(d[3], d[4], d[5], d[6])]),
+                             cov, d[43], d[48])
 
 
 def decode_header(data: bytes) -> CdrHeader:

@@ -32,6 +32,13 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from agv_interfaces.action import FollowPath
+from agv_msgs_py.cdr import (
+    CdrHeader,
+    CdrJointState,
+    CdrLaserScan,
+    CdrPlanarOdometry,
+    CdrPoseArray,
+)
 from agv_msgs_py.diagnostics import TaskStatus
 from agv_msgs_py.errors import AgvMsgsError
 from agv_msgs_py.geometry import covariance_ellipse, quaternion_to_yaw, yaw_to_quaternion
@@ -54,8 +61,8 @@ class ConversionError(AgvMsgsError, ValueError):
 
 
 # --- time --------------------------------------------------------------------------
-def stamp_to_ns(stamp: Time) -> int:
-    """``builtin_interfaces/Time`` → int nanoseconds."""
+def stamp_to_ns(stamp: Time | CdrHeader) -> int:
+    """``builtin_interfaces/Time`` (or a header read from CDR) → int nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
@@ -80,6 +87,11 @@ def make_header(stamp: Time | int, frame_id: str) -> Header:
     if isinstance(stamp, int):
         stamp = ns_to_stamp(stamp)
     return Header(stamp=stamp, frame_id=frame_id)
+
+
+def cdr_header(header: Header) -> CdrHeader:
+    """std_msgs/Header → :class:`~agv_msgs_py.cdr.CdrHeader` (stamp verbatim)."""
+    return CdrHeader(int(header.stamp.sec), int(header.stamp.nanosec), header.frame_id)
 
 
 # --- poses ---------------------------------------------------------------------------
@@ -171,6 +183,14 @@ def odometry_to_planar(msg: Odometry) -> PlanarOdometry:
         linear_velocity=float(msg.twist.twist.linear.x),
         angular_velocity=float(msg.twist.twist.angular.z),
     )
+
+
+def cdr_planar_odometry(msg: Odometry) -> CdrPlanarOdometry:
+    """Odometry → what ``agv_msgs_py.cdr.decode_planar_odometry`` reads from its bytes (the
+    rclpy fallback of a raw /slam/odom subscription)."""
+    planar = odometry_to_planar(msg)
+    return CdrPlanarOdometry(cdr_header(msg.header), msg.child_frame_id, planar.pose,
+                             planar.covariance, planar.linear_velocity, planar.angular_velocity)
 
 
 def make_path(stamp: Time | int, frame_id: str, poses2d: npt.ArrayLike,
@@ -328,6 +348,15 @@ def scan_ranges(msg: LaserScan) -> npt.NDArray[np.float32]:
     return np.asarray(r, dtype=np.float32)
 
 
+def cdr_laser_scan(msg: LaserScan) -> CdrLaserScan:
+    """LaserScan → what ``agv_msgs_py.cdr.decode_laser_scan`` reads from its bytes (the
+    rclpy fallback of a raw /scan subscription; ranges stay a view of the message's)."""
+    return CdrLaserScan(cdr_header(msg.header), float(msg.angle_min), float(msg.angle_max),
+                        float(msg.angle_increment), float(msg.time_increment),
+                        float(msg.scan_time), float(msg.range_min), float(msg.range_max),
+                        scan_ranges(msg), np.asarray(msg.intensities, dtype=np.float32))
+
+
 def scan_angles(msg: LaserScan) -> FloatArray:
     """Beam angles [rad] in the scan frame: angle_min + i · angle_increment."""
     n = len(msg.ranges)
@@ -392,9 +421,10 @@ class WheelState:
     right_velocity: float
 
 
-def wheel_state_from(stamp_ns: int, names: Sequence[str], positions: Sequence[float],
-                     velocities: Sequence[float], left_joint: str, right_joint: str
-                     ) -> WheelState:
+def wheel_state_from(stamp_ns: int, names: Sequence[str],
+                     positions: Sequence[float] | FloatArray,
+                     velocities: Sequence[float] | FloatArray, left_joint: str,
+                     right_joint: str) -> WheelState:
     """Pick the two wheel joints out of a JointState's arrays by name.
 
     Raises :class:`ConversionError` when a joint is missing or the position array
@@ -423,6 +453,15 @@ def wheel_state(msg: JointState, left_joint: str, right_joint: str) -> WheelStat
     """:func:`wheel_state_from` on a JointState message (``ekf_slam`` and ``slam_offline``)."""
     return wheel_state_from(stamp_to_ns(msg.header.stamp), msg.name, msg.position,
                             msg.velocity, left_joint, right_joint)
+
+
+def cdr_joint_state(msg: JointState) -> CdrJointState:
+    """JointState → what ``agv_msgs_py.cdr.decode_joint_state`` reads from its bytes (the
+    rclpy fallback of a raw /joint_states subscription)."""
+    return CdrJointState(cdr_header(msg.header), list(msg.name),
+                         np.asarray(msg.position, dtype=float),
+                         np.asarray(msg.velocity, dtype=float),
+                         np.asarray(msg.effort, dtype=float))
 
 
 def make_joint_state(stamp: Time | int, names: Sequence[str], positions: npt.ArrayLike,
@@ -462,6 +501,15 @@ def landmark_array_to_points(msg: PoseArray) -> FloatArray:
     return np.array([[p.position.x, p.position.y] for p in msg.poses], dtype=float)
 
 
+def cdr_pose_array(msg: PoseArray) -> CdrPoseArray:
+    """PoseArray → what ``agv_msgs_py.cdr.decode_pose_array`` reads from its bytes (the
+    rclpy fallback of a raw /landmarks subscription): (N, 7) x y z qx qy qz qw."""
+    poses = np.array([[p.position.x, p.position.y, p.position.z, p.orientation.x,
+                       p.orientation.y, p.orientation.z, p.orientation.w] for p in msg.poses],
+                     dtype=float).reshape(-1, 7)
+    return CdrPoseArray(cdr_header(msg.header), poses)
+
+
 #: Point fields of a landmark shape cloud (/landmarks/shape), one point per /landmarks
 #: pose, in its order: the rod centre in the scan frame (x, y; z = 0), the diameter
 #: estimate, its standard deviation and the hard bounds from the beams [m] (float32;
@@ -485,8 +533,10 @@ class LandmarkShapes:
     beams: npt.NDArray[np.int64]  # (N,)
 
 
-def make_landmark_shape_cloud(header: Header, shapes: LandmarkShapes) -> PointCloud2:
-    """PointCloud2 (height 1, little-endian, fields :data:`LANDMARK_SHAPE_FIELDS`)."""
+def landmark_shape_records(shapes: LandmarkShapes) -> np.ndarray:
+    """The points of a landmark shape cloud: one record of :data:`LANDMARK_SHAPE_FIELDS` per
+    rod (z = 0). ``agv_msgs_py.cdr.encode_point_cloud`` of them is the bytes of
+    :func:`make_landmark_shape_cloud`."""
     pts = np.asarray(shapes.points, dtype=float).reshape(-1, 2)
     data = np.zeros(pts.shape[0], dtype=_SHAPE_DTYPE)
     data["x"], data["y"] = pts[:, 0], pts[:, 1]
@@ -495,7 +545,13 @@ def make_landmark_shape_cloud(header: Header, shapes: LandmarkShapes) -> PointCl
     data["diameter_min"] = shapes.diameter_min_m
     data["diameter_max"] = shapes.diameter_max_m
     data["beams"] = shapes.beams
-    msg = PointCloud2(header=header, height=1, width=int(pts.shape[0]), is_bigendian=False,
+    return data
+
+
+def make_landmark_shape_cloud(header: Header, shapes: LandmarkShapes) -> PointCloud2:
+    """PointCloud2 (height 1, little-endian, fields :data:`LANDMARK_SHAPE_FIELDS`)."""
+    data = landmark_shape_records(shapes)
+    msg = PointCloud2(header=header, height=1, width=int(data.shape[0]), is_bigendian=False,
                       point_step=_SHAPE_DTYPE.itemsize, is_dense=True)
     msg.row_step = msg.point_step * msg.width
     msg.fields = [PointField(name=name, offset=_SHAPE_DTYPE.fields[name][1],

@@ -16,6 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from agv_msgs_py.cdr import CdrHeader
 from agv_msgs_py.conventions import TOPIC_DIAGNOSTICS, node_topic
 from agv_msgs_py.conversions import make_diagnostic_array, stamp_to_ns
 from agv_msgs_py.diagnostics import (
@@ -54,9 +55,9 @@ class NodeDiagnostics:
         self.monitors.append(m)
         return m
 
-    def received(self, monitor: InputMonitor, stamp: Time | None = None) -> float:
-        """Count a message; returns its latency, the node's clock minus ``stamp`` [s]
-        (nan without a stamp)."""
+    def received(self, monitor: InputMonitor, stamp: Time | CdrHeader | None = None) -> float:
+        """Count a message; returns its latency, the node's clock minus ``stamp`` [s] (a
+        header stamp, or a header read from CDR; nan without a stamp)."""
         latency = math.nan
         if stamp is not None:
             stamp_ns = stamp_to_ns(stamp)

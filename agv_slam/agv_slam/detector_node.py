@@ -4,7 +4,9 @@ A thin node around :func:`agv_slam.detector.landmarks_in_scan` (the scan rule it
 with ``slam_offline``): rod centres are published with the scan's header (laser frame,
 scan stamp). Scans it cannot use are skipped — nothing is published for them — with one
 throttled warning per cause, and so are suspicious beams (NaN, negative, over range_max);
-the node keeps running.
+the node keeps running. /scan is taken raw and read by ``agv_msgs_py.cdr`` (rclpy for
+bytes it does not handle, :class:`agv_msgs_py.raw_topics.RawReader`); the outputs are
+published as their CDR bytes (``docs/design.md``, I/O of the robot nodes).
 """
 
 from __future__ import annotations
@@ -13,6 +15,14 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan, PointCloud2
 
+from agv_msgs_py.cdr import (
+    CdrError,
+    CdrHeader,
+    CdrLaserScan,
+    decode_laser_scan,
+    encode_point_array,
+    encode_point_cloud,
+)
 from agv_msgs_py.conventions import (
     TOPIC_LANDMARK_SHAPES,
     TOPIC_LANDMARKS,
@@ -23,6 +33,8 @@ from agv_msgs_py.conventions import (
 from agv_msgs_py.conversions import (
     ConversionError,
     LandmarkShapes,
+    cdr_laser_scan,
+    landmark_shape_records,
     make_landmark_array,
     make_landmark_shape_cloud,
 )
@@ -31,6 +43,7 @@ from agv_msgs_py.node_diagnostics import NodeDiagnostics
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
 from agv_msgs_py.qos import SENSOR_QOS, qos_for_topic
+from agv_msgs_py.raw_topics import RawReader
 from agv_slam.detector import (
     BEAM_PROBLEMS,
     DetectorConfig,
@@ -47,12 +60,25 @@ def landmarks_from_scan(msg: LaserScan, cfg: DetectorConfig) -> PoseArray:
     return make_landmark_array(msg.header, landmarks_in_scan(msg, cfg).points)
 
 
+def rod_shapes(rods: Rods) -> LandmarkShapes:
+    """The rods' centres and diameter estimates as the arrays of a landmark shape cloud."""
+    return LandmarkShapes(rods.points, rods.diameter_m, rods.diameter_sigma_m,
+                          rods.diameter_min_m, rods.diameter_max_m, rods.beams.astype("int64"))
+
+
 def shape_cloud(msg: LaserScan, rods: Rods) -> PointCloud2:
     """The rods' diameters as a landmark shape cloud with the scan's header (one point per
     /landmarks pose, same order)."""
-    return make_landmark_shape_cloud(msg.header, LandmarkShapes(
-        rods.points, rods.diameter_m, rods.diameter_sigma_m, rods.diameter_min_m,
-        rods.diameter_max_m, rods.beams.astype("int64")))
+    return make_landmark_shape_cloud(msg.header, rod_shapes(rods))
+
+
+def detection_bytes(header: CdrHeader, rods: Rods) -> tuple[bytes, bytes]:
+    """What the node publishes for a scan with ``header``: the CDR bytes of
+    ``landmarks_from_scan`` (/landmarks) and of ``shape_cloud`` (/landmarks/shape), the
+    scan's stamp and frame verbatim."""
+    stamp = (header.sec, header.nanosec)
+    return (encode_point_array(stamp, header.frame_id, rods.points),
+            encode_point_cloud(stamp, header.frame_id, landmark_shape_records(rod_shapes(rods))))
 
 
 class LandmarkDetectorNode(Node):
@@ -67,7 +93,10 @@ class LandmarkDetectorNode(Node):
                                           qos_for_topic(TOPIC_LANDMARKS))
         self._pub_shape = self.create_publisher(PointCloud2, node_topic(TOPIC_LANDMARK_SHAPES),
                                                 qos_for_topic(TOPIC_LANDMARK_SHAPES))
-        self._sub = self.create_subscription(LaserScan, node_topic(TOPIC_SCAN), self._on_scan, SENSOR_QOS)
+        self._sub = self.create_subscription(LaserScan, node_topic(TOPIC_SCAN), self._on_scan,
+                                             SENSOR_QOS, raw=True)
+        self._read_scan = RawReader[CdrLaserScan](self._warner, self._sub.topic_name, LaserScan,
+                                                  decode_laser_scan, cdr_laser_scan)
         self.scans_used = 0
         self.scans_skipped = 0
         self._detections = 0
@@ -92,13 +121,18 @@ class LandmarkDetectorNode(Node):
                 "scans_skipped": skipped,
                 "rods_per_scan": self._detections / used if used else float("nan")})]
 
-    def _on_scan(self, msg: LaserScan) -> None:
-        self._diag.received(self._diag_scan, msg.header.stamp)
+    def _on_scan(self, data: bytes) -> None:
+        scan = self._read_scan(data)
+        if scan is None:  # neither decoder could read it (warned)
+            self._diag.received(self._diag_scan)
+            self.scans_skipped += 1
+            self._diag_scan.dropped += 1
+            return
+        self._diag.received(self._diag_scan, scan.header)
         try:
-            det = landmarks_in_scan(msg, self._binding.config)
-            out = make_landmark_array(msg.header, det.points)
-            shapes = shape_cloud(msg, det.rods)
-        except (ScanError, ConversionError) as exc:
+            det = landmarks_in_scan(scan, self._binding.config)
+            out, shapes = detection_bytes(scan.header, det.rods)
+        except (ScanError, ConversionError, CdrError) as exc:
             self.scans_skipped += 1
             self._diag_scan.dropped += 1
             cause = getattr(exc, "cause", "bad_scan")

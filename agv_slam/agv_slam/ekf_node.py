@@ -18,7 +18,16 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from agv_msgs_py import robot
-from agv_msgs_py.cdr import encode_path
+from agv_msgs_py.cdr import (
+    CdrJointState,
+    CdrPoseArray,
+    decode_joint_state,
+    decode_pose_array,
+    encode_path,
+    encode_planar_odometry,
+    encode_point_array,
+    encode_tf_message,
+)
 from agv_msgs_py.config import ConfigError
 from agv_msgs_py.conventions import (
     FRAME_BASE_LINK,
@@ -40,7 +49,8 @@ from agv_msgs_py.conventions import (
 )
 from agv_msgs_py.conversions import (
     ConversionError,
-    landmark_array_to_points,
+    cdr_joint_state,
+    cdr_pose_array,
     make_diagnostic_status,
     make_footprint_marker,
     make_header,
@@ -49,15 +59,15 @@ from agv_msgs_py.conversions import (
     make_odometry,
     make_tf_message,
     pose_to_pose2d,
-    stamp_to_ns,
     tf_message_available,
-    wheel_state,
+    wheel_state_from,
 )
 from agv_msgs_py.diagnostics import TaskStatus, status_name, summary_status
 from agv_msgs_py.node_diagnostics import NodeDiagnostics
 from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
 from agv_msgs_py.qos import qos_for_topic
+from agv_msgs_py.raw_topics import RawReader
 from agv_slam.consistency import Health
 from agv_slam.map_file import (
     LandmarkMap,
@@ -89,10 +99,23 @@ def odometry_from_estimate(est: PoseEstimate, map_frame: str = FRAME_MAP,
                          est.linear_velocity, est.angular_velocity)
 
 
+def odometry_bytes(est: PoseEstimate, map_frame: str = FRAME_MAP,
+                   base_frame: str = FRAME_BASE_LINK) -> bytes:
+    """What the node publishes on /slam/odom: the CDR bytes of ``odometry_from_estimate``."""
+    return encode_planar_odometry(est.stamp_ns, map_frame, base_frame, est.pose, est.covariance,
+                                  est.linear_velocity, est.angular_velocity)
+
+
 def landmarks_message(pipe: SlamPipeline) -> PoseArray:
     """/slam/landmarks: the confirmed landmarks in map, stamped with the last map change."""
     pts, _ = pipe.landmark_map()
     return make_landmark_array(make_header(pipe.map_stamp_ns, pipe.config.robot.map_frame), pts)
+
+
+def landmarks_bytes(pipe: SlamPipeline) -> bytes:
+    """What the node publishes on /slam/landmarks: the CDR bytes of ``landmarks_message``."""
+    pts, _ = pipe.landmark_map()
+    return encode_point_array(pipe.map_stamp_ns, pipe.config.robot.map_frame, pts)
 
 
 class EkfSlamNode(Node):
@@ -128,11 +151,17 @@ class EkfSlamNode(Node):
             Marker, node_topic(TOPIC_ROBOT_FOOTPRINT), qos_for_topic(TOPIC_ROBOT_FOOTPRINT))
         self._pub_footprint.publish(make_footprint_marker(
             0, cfg.robot.base_frame, robot.LENGTH_M, robot.WIDTH_M, robot.HEIGHT_M))
+        # both inputs raw, read by agv_msgs_py.cdr (rclpy for bytes it does not handle)
         js_sub = self.create_subscription(JointState, node_topic(TOPIC_JOINT_STATES),
                                           self._on_joint_states,
-                                          qos_for_topic(TOPIC_JOINT_STATES))
+                                          qos_for_topic(TOPIC_JOINT_STATES), raw=True)
         lm_sub = self.create_subscription(PoseArray, node_topic(TOPIC_LANDMARKS),
-                                          self._on_landmarks, qos_for_topic(TOPIC_LANDMARKS))
+                                          self._on_landmarks, qos_for_topic(TOPIC_LANDMARKS),
+                                          raw=True)
+        self._read_js = RawReader[CdrJointState](self._warner, js_sub.topic_name, JointState,
+                                                 decode_joint_state, cdr_joint_state)
+        self._read_lm = RawReader[CdrPoseArray](self._warner, lm_sub.topic_name, PoseArray,
+                                                decode_pose_array, cdr_pose_array)
         self._diag = NodeDiagnostics(self, cfg.diagnostics, self._estimator_diagnostics)
         self._diag_js = self._diag.monitor(js_sub.topic_name)
         self._diag_lm = self._diag.monitor(lm_sub.topic_name)
@@ -271,13 +300,19 @@ class EkfSlamNode(Node):
 
     def _publish_map_if_changed(self) -> None:
         if self._map_gate.due(self._pipe):
-            self._pub_lms.publish(landmarks_message(self._pipe))
+            self._pub_lms.publish(landmarks_bytes(self._pipe))
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, data: bytes) -> None:
         cfg = self._binding.config
-        self._diag.received(self._diag_js, msg.header.stamp)
+        js = self._read_js(data)
+        if js is None:  # neither decoder could read it (warned)
+            self._diag.received(self._diag_js)
+            self._diag_js.dropped += 1
+            return
+        self._diag.received(self._diag_js, js.header)
         try:
-            ws = wheel_state(msg, cfg.robot.left_wheel_joint, cfg.robot.right_wheel_joint)
+            ws = wheel_state_from(js.header.stamp_ns, js.name, js.position, js.velocity,
+                                  cfg.robot.left_wheel_joint, cfg.robot.right_wheel_joint)
         except ConversionError as exc:
             self._diag_js.dropped += 1
             self._warner.warn("bad_joint_states", f"skipping joint_states: {exc}")
@@ -289,16 +324,21 @@ class EkfSlamNode(Node):
             self._publish_estimate(est)
         self._publish_map_if_changed()
 
-    def _on_landmarks(self, msg: PoseArray) -> None:
-        self._diag.received(self._diag_lm, msg.header.stamp)
+    def _on_landmarks(self, data: bytes) -> None:
+        lms = self._read_lm(data)
+        if lms is None:  # neither decoder could read it (warned)
+            self._diag.received(self._diag_lm)
+            self._diag_lm.dropped += 1
+            return
+        self._diag.received(self._diag_lm, lms.header)
         try:
-            pts = detections_in_laser_frame(landmark_array_to_points(msg), msg.header.frame_id,
+            pts = detections_in_laser_frame(lms.points_xy(), lms.header.frame_id,
                                             self._binding.config)
         except FrameError as exc:
             self._diag_lm.dropped += 1
             self._warner.warn("wrong_frame", f"skipping landmarks: {exc}")
             return
-        self._pipe.on_landmarks(stamp_to_ns(msg.header.stamp), pts)
+        self._pipe.on_landmarks(lms.header.stamp_ns, pts)
         est = self._pipe.released_estimate()  # the joint state's pose held for this detection
         if est is not None:
             self._publish_estimate(est)
@@ -318,9 +358,9 @@ class EkfSlamNode(Node):
                                    f"{est.pose[2]:.3f}) from the rods in view, {scans} scans "
                                    f"and {dt:.2f} s after the first one without a pose")
         rd = self._binding.config.robot
-        self._pub_odom.publish(odometry_from_estimate(est, rd.map_frame, rd.base_frame))
+        self._pub_odom.publish(odometry_bytes(est, rd.map_frame, rd.base_frame))
         if self._pub_tf is not None:
-            self._pub_tf.publish(make_tf_message(estimate_transforms(est, self._binding.config)))
+            self._pub_tf.publish(encode_tf_message(estimate_transforms(est, self._binding.config)))
         self._remember(est)
 
     def _remember(self, est: PoseEstimate) -> None:

@@ -15,7 +15,7 @@ from agv_msgs_py.conversions import (
 )
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.detector import DetectorConfig, ScanError, beam_problems, landmarks_in_scan
-from agv_slam.detector_node import landmarks_from_scan, shape_cloud
+from agv_slam.detector_node import detection_bytes, landmarks_from_scan, shape_cloud
 
 # 7 beams 0.1 rad apart, beam 3 on a rod at 2 m, the others on a wall at 5 m
 RANGES = np.array([5.0, 5.0, 5.0, 2.0, 5.0, 5.0, 5.0])
@@ -97,3 +97,28 @@ def test_beam_problems_count_only_suspicious_values():
         "nan_beams": 2, "negative_beams": 1, "over_range_beams": 1}
     assert beam_problems(r, 20.0) == landmarks_in_scan(scan(r), CFG).problems
     assert beam_problems(r, float("inf")) == {"nan_beams": 2, "negative_beams": 1}
+
+
+def _same_serialization(data: bytes, msg) -> None:
+    """rclpy's serialization of ``msg`` but for its (uninitialized) padding, zero in ``data``."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    ref = serialize_message(msg)
+    assert len(data) == len(ref)
+    assert all(data[i] == 0 for i in range(len(ref)) if data[i] != ref[i])
+    assert deserialize_message(data, type(msg)) == msg
+
+
+@pytest.mark.parametrize("frame", ["laser", "odd", "agv7/a_long_laser_frame_name_x"])
+@pytest.mark.parametrize("ranges", [RANGES, np.full(7, 5.0), np.array([5.0, 2.0, 5.0, 5.0, 2.0,
+                                                                       5.0, 5.0])])
+def test_detection_bytes_are_the_old_messages(frame, ranges):
+    """What the node publishes (bytes) is the serialization of what it published as messages."""
+    from agv_msgs_py.conversions import cdr_header
+
+    cfg = DetectorConfig(cluster_breakpoint_angle_rad=0.5, robot=RobotDescription(laser_frame=""))
+    msg = scan(ranges=ranges, frame=frame)
+    rods = landmarks_in_scan(msg, cfg).rods
+    lm, shapes = detection_bytes(cdr_header(msg.header), rods)
+    _same_serialization(lm, landmarks_from_scan(msg, cfg))
+    _same_serialization(shapes, shape_cloud(msg, rods))

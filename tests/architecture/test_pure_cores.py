@@ -24,6 +24,7 @@ ROS_ADAPTERS = {
     "agv_msgs_py.qos": "rclpy QoS profiles per topic",
     "agv_msgs_py.node_runtime": "rclpy init/spin/shutdown of every node",
     "agv_msgs_py.node_diagnostics": "the /diagnostics publisher of a node",
+    "agv_msgs_py.raw_topics": "raw subscriptions: rclpy's deserialize_message as the fallback",
     "agv_msgs_py.parameters": "ParameterDescriptor declarations and updates",
     "agv_msgs_py.mcap_io": "deserialize() of recorded messages with rclpy",
     "agv_slam.offline": "slam_offline writes messages",
