@@ -12,10 +12,6 @@ from dataclasses import dataclass
 from agv_msgs_py.conventions import DiagnosticLevel
 from agv_slam.chi2 import chi2_quantile
 
-#: The lost test's threshold: the log-likelihood ratio, lost against on the map, accumulated
-#: over the recent looks (a CUSUM), at which the filter is lost (log 99: 99 % against 1 %).
-LOST_LOG_ODDS = 4.6
-
 
 @dataclass(frozen=True)
 class Health:
@@ -33,17 +29,19 @@ class ConsistencyMonitor:
     """Windowed NIS test, lost test and late-detection share (see docs/design.md)."""
 
     def __init__(self, window: int = 50, min_updates: int = 20, probability: float = 0.999,
-                 lost_trace_m2: float = 1.0, late_share: float = 0.2,
-                 lost_log_odds: float = LOST_LOG_ODDS) -> None:
+                 lost_trace_m2: float = 1.0, late_share: float = 0.2, match_window: int = 3,
+                 match_min_visible: int = 6, min_match_share: float = 0.1) -> None:
         self.window = window
         self.min_updates = min_updates
         self.probability = probability
         self.lost_trace_m2 = lost_trace_m2
         self.late_share_limit = late_share
-        self.lost_log_odds = lost_log_odds
+        self.match_min_visible = match_min_visible
+        self.min_match_share = min_match_share
         self._nis: deque[float] = deque(maxlen=window)
         self._late: deque[bool] = deque(maxlen=window)
-        self._lost_cusum = 0.0  # the lost test's accumulated log-likelihood ratio (>= 0)
+        # per applied detection set: (landmarks predicted visible, matched)
+        self._matches: deque[tuple[int, int]] = deque(maxlen=match_window)
         self._starved: str | None = None  # latched match starvation (lost)
         self._trace = 0.0
         self._bounds: dict[int, float] = {}
@@ -56,36 +54,31 @@ class ConsistencyMonitor:
     def clear(self) -> None:
         self._nis.clear()
         self._late.clear()
-        self._lost_cusum = 0.0
+        self._matches.clear()
         self._starved = None
         self._trace = 0.0
 
-    @property
-    def lost_cusum(self) -> float:
-        """The lost test's accumulated log-likelihood ratio (0: every recent look fits)."""
-        return self._lost_cusum
+    def on_matches(self, predicted_visible: int, matched: int, detections: int = 1) -> None:
+        """One applied detection set: established landmarks predicted visible, and matched.
 
-    def on_lost_evidence(self, log_likelihood_ratio: float, visible: int = 0,
-                         matched: int = 0, detections: int = 1) -> None:
-        """One applied detection set: the log-likelihood ratio, lost against on the map, of
-        its looks at the established landmarks (``LandmarkLife.lost_evidence``; ``visible``
-        and ``matched`` of them go into the message).
-
-        A CUSUM (Page's test) of it, ``S = max(0, S + llr)``, latches ``lost`` at
-        ``lost_log_odds`` until :meth:`clear` (a relocalization or a reset): the landmarks
-        a lost filter maps meanwhile would match and make it look healthy again. A set of
-        no ``detections`` at all is no evidence either way and is not counted: a lost filter
-        sees rods where its map has none, a laser that a person or an unmapped box blinds
-        sees nothing."""
-        if detections <= 0 or self._starved is not None:
+        Too few of them matched over the window latches ``lost`` until :meth:`clear` (a
+        relocalization or a reset): the landmarks a lost filter maps meanwhile would match
+        and make it look healthy again. A set of no ``detections`` at all is no evidence
+        either way and is not counted: a lost filter sees rods where its map has none, a
+        laser that a person or an unmapped box blinds sees nothing (two empty sets in a row
+        latched ``lost`` on a correct pose, 4.6 cm off, in the hard profile's walker run)."""
+        if detections <= 0:
             return
-        self._lost_cusum = max(0.0, self._lost_cusum + float(log_likelihood_ratio))
-        if self._lost_cusum >= self.lost_log_odds:
-            self._starved = (
-                f"the established landmarks in view matched less than their own detection "
-                f"rates predict (log-likelihood ratio {self._lost_cusum:.1f} >= "
-                f"{self.lost_log_odds:g}; {matched} of {visible} in the last set): the map "
-                "is not where the filter thinks it is")
+        self._matches.append((predicted_visible, matched))
+        visible = sum(v for v, _ in self._matches)
+        if (self._starved is None and self.min_match_share > 0.0
+                and visible >= self.match_min_visible):
+            hit = sum(m for _, m in self._matches)
+            if hit < self.min_match_share * visible:
+                self._starved = (
+                    f"{hit} of the {visible} established landmarks predicted visible in the "
+                    f"last {len(self._matches)} detection sets matched (below "
+                    f"{self.min_match_share:g}): the map is not where the filter thinks it is")
 
     def on_updates(self, nis: tuple[float, ...] | list[float]) -> None:
         """NIS values of the updates of one applied detection set."""

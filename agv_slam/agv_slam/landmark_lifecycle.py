@@ -11,8 +11,7 @@ retirements (:meth:`LandmarkLife.failing`) and whether a candidate enters the ma
 Existence is one evidence model (:mod:`agv_slam.landmark_evidence`): a log-odds per landmark
 and per candidate, raised by each look that matched it and lowered by each look that
 missed it, as much as the sensor's detection profile says a match or a miss means at that
-range. The same looks, weighed by each landmark's own detection rate, are the evidence of the
-lost test (:meth:`LandmarkLife.lost_evidence`). A candidate also needs sightings spanning ``tentative_min_span_s`` that fit one
+range. A candidate also needs sightings spanning ``tentative_min_span_s`` that fit one
 point (their least-squares line slower than ``tentative_max_speed_m_s``): a moving object's
 sightings drift. Design notes: ``docs/design.md`` (## Association and map).
 """
@@ -29,50 +28,6 @@ from agv_slam.landmark_evidence import EvidenceModel
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
-#: The lost test (docs/design.md, "Consistency"): the probability that a landmark predicted
-#: visible is matched when the pose is wrong (a detection falls in its gate by chance) ...
-P_CHANCE_MATCH = 0.1
-#: ... the probability that a scan's association fails as a whole on a good pose (its
-#: matches no better than chance: JCBB refuses the scan's pairings): 40 times the rate of
-#: scans with fewer than half the established landmarks in view matched on 20 synthetic laps
-#: (3 in 6,737; agv_slam/test/test_consistency.py) — it bounds what one scan can say ...
-SCAN_ASSOCIATION_FAILURE = 0.02
-#: ... the looks at the profile's Pd a landmark's own detection rate starts from ...
-PRIOR_LOOKS = 2.0
-#: ... and the bound of that rate (a landmark matched in every look so far may still be
-#: missed: one miss is not proof of a wrong pose).
-MAX_DETECTION_RATE = 0.99
-
-
-def look_weights(last_look_s: FloatArray, stamp_s: float, interval_s: float) -> FloatArray:
-    """The weight of a look now at landmarks last looked at ``last_look_s`` [s] (NaN: never):
-    a fraction of one within ``interval_s`` of the previous look, as the evidence model
-    (``landmarks.look_interval_s``) weighs it."""
-    if interval_s <= 0.0:
-        return np.ones(np.shape(last_look_s))
-    dt = stamp_s - np.asarray(last_look_s, dtype=float)
-    return np.where(np.isfinite(dt), np.clip(dt / interval_s, 0.0, 1.0), 1.0)
-
-
-def scan_lost_evidence(rate: FloatArray, matched: npt.NDArray[np.bool_]) -> float:
-    """One scan's log-likelihood ratio, lost against on the map, of its looks at landmarks
-    matched at ``rate`` on the map (bounded to [``P_CHANCE_MATCH``, ``MAX_DETECTION_RATE``])
-    and with ``P_CHANCE_MATCH`` when lost.
-
-    The scan's association is one decision: on the map the scan is associated (each landmark
-    at its rate) or, with ``SCAN_ASSOCIATION_FAILURE`` = q, not (chance matches, as when
-    lost): ``-log((1 - q) exp(r) + q)`` with ``r`` the log-likelihood ratio of map against
-    chance of its matches and misses; at most ``-log q``.
-    """
-    p = np.clip(rate, P_CHANCE_MATCH, MAX_DETECTION_RATE)
-    r = float(np.sum(np.where(matched, np.log(p / P_CHANCE_MATCH),
-                              np.log((1.0 - p) / (1.0 - P_CHANCE_MATCH)))))
-    q = SCAN_ASSOCIATION_FAILURE
-    if r > 0.0:  # -log((1 - q) e^r + q) without overflow for a well-matched scan
-        return -(r + math.log1p(-q) + math.log1p(q / (1.0 - q) * math.exp(-r)))
-    return -math.log((1.0 - q) * math.exp(r) + q)
-
-
 #: One landmark's records, in :attr:`LandmarkLife.COUNTERS` order.
 Counters = tuple[npt.NDArray[np.generic], ...]
 
@@ -81,11 +36,9 @@ class LandmarkLife:
     """Existence records (one slot per landmark of the state), retired places, candidates."""
 
     #: Per landmark: scans it was matched in, its existence log-odds, the time of its last
-    #: look [s] (NaN: none), and its looks and matched looks, each weighed as the evidence
-    #: weighs it (a fraction of one within ``look_interval_s`` of the previous).
-    COUNTERS = ("matched", "log_odds", "clutter_log_odds", "last_look_s", "looks", "hits")
-    _FILL = {"matched": 0, "log_odds": 0.0, "clutter_log_odds": 0.0, "last_look_s": math.nan,
-             "looks": 0.0, "hits": 0.0}
+    #: look [s] (NaN: none).
+    COUNTERS = ("matched", "log_odds", "clutter_log_odds", "last_look_s")
+    _FILL = {"matched": 0, "log_odds": 0.0, "clutter_log_odds": 0.0, "last_look_s": math.nan}
 
     def __init__(self, config: SlamConfig, capacity: int) -> None:
         self.config = config
@@ -95,8 +48,6 @@ class LandmarkLife:
         #: landmark versus clutter (``landmarks.clutter_probability``; 0 where none is known)
         self.clutter_log_odds = np.zeros(capacity)
         self.last_look_s = np.full(capacity, math.nan)
-        self.looks = np.zeros(capacity)
-        self.hits = np.zeros(capacity)
         self.tentatives = TentativeLandmarks(config.landmarks.tentative_radius_m)
         #: (k, 4) places of retired landmarks and candidates: x, y [m] and the existence and
         #: landmark-versus-clutter log-odds a new candidate within ``tentative_radius_m``
@@ -147,7 +98,6 @@ class LandmarkLife:
         self.log_odds[index] = log_odds
         self.clutter_log_odds[index] = clutter_log_odds
         self.last_look_s[index] = stamp_s
-        self.looks[index] = self.hits[index] = 1.0
 
     def kept(self, keep: npt.NDArray[np.intp], n: int) -> None:
         """Of the first ``n`` slots only ``keep`` (sorted) stay, moved to the front."""
@@ -159,8 +109,6 @@ class LandmarkLife:
     def absorb(self, keep: int, drop: int) -> None:
         """Landmark ``drop`` is fused into ``keep``: ``keep`` takes the stronger evidence."""
         self.matched[keep] += self.matched[drop]
-        self.looks[keep] += self.looks[drop]
-        self.hits[keep] += self.hits[drop]
         self.log_odds[keep] = max(self.log_odds[keep], self.log_odds[drop])
         self.clutter_log_odds[keep] = max(self.clutter_log_odds[keep],
                                           self.clutter_log_odds[drop])
@@ -168,37 +116,6 @@ class LandmarkLife:
         self.last_look_s[keep] = max(looks) if looks else math.nan
 
     # --- one scan --------------------------------------------------------------------------
-    def lost_evidence(self, visible: npt.NDArray[np.bool_], matched: list[int],
-                      ranges_m: FloatArray, stamp_s: float,
-                      established: npt.NDArray[np.bool_]) -> float:
-        """The log-likelihood ratio, lost against on the map, of this scan's looks at the
-        ``established`` landmarks predicted visible (call before :meth:`record_scan`).
-
-        Each look weighs as in the evidence model; a landmark's detection rate is its own
-        (matched looks over looks, from ``PRIOR_LOOKS`` looks at the profile's Pd, at most
-        ``MAX_DETECTION_RATE``): a far rod the laser often misses says little by a miss, a
-        near one that was always matched says much. On a wrong pose a landmark is matched
-        with ``P_CHANCE_MATCH``. Where its rate is no higher the look says nothing.
-
-        The landmarks of one scan are not independent evidence: the scan's association is
-        one decision. On the map, a scan is associated (each landmark matched at its rate)
-        or, with ``SCAN_ASSOCIATION_FAILURE`` = q, not (matched at chance, as when lost):
-        ``llr = -log((1 - q) exp(L_map - L_lost) + q)``, at most ``-log q`` per scan, with
-        ``L`` the log-likelihoods of the scan's matches and misses under each rate. The scan
-        weighs as its looks do on average (a fast laser's scans are not independent either).
-        """
-        vis = visible & established
-        vis[matched] = established[matched]
-        idx = np.flatnonzero(vis)
-        if not idx.size:
-            return 0.0
-        hit = np.zeros(visible.size, dtype=bool)
-        hit[matched] = True
-        pd = self.evidence.detection_probability(ranges_m[idx])
-        rate = (self.hits[idx] + PRIOR_LOOKS * pd) / (self.looks[idx] + PRIOR_LOOKS)
-        w = look_weights(self.last_look_s[idx], stamp_s, self.config.landmarks.look_interval_s)
-        return float(np.mean(w)) * scan_lost_evidence(rate, hit[idx])
-
     def record_scan(self, visible: npt.NDArray[np.bool_], matched: list[int],
                     ranges_m: FloatArray, stamp_s: float) -> bool:
         """One look at each of the ``visible.size`` landmarks predicted visible (in the field
@@ -211,9 +128,6 @@ class LandmarkLife:
         idx = np.flatnonzero(vis)
         hit = np.zeros(n, dtype=bool)
         hit[matched] = True
-        w = look_weights(self.last_look_s[idx], stamp_s, self.config.landmarks.look_interval_s)
-        self.looks[idx] += w
-        self.hits[idx] += w * hit[idx]
         self.evidence.look(self.log_odds, self.last_look_s, idx, ranges_m[idx], hit[idx],
                            stamp_s, self.clutter_log_odds)
         return int(idx.size) > len(matched)

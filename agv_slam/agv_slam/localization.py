@@ -23,8 +23,6 @@ from agv_slam.association import (
 )
 from agv_slam.ekf import SlamError
 from agv_slam.gaussian_update import Whitened, apply_whitened, jointly_gated
-from agv_slam.landmark_evidence import EvidenceModel
-from agv_slam.landmark_lifecycle import look_weights, scan_lost_evidence
 from agv_slam.map_file import LandmarkMap
 from agv_slam.map_maintenance import ObservationReport
 from agv_slam.motion_model import Block, CalibratedBlock, RobotBlock, predict_robot_block
@@ -117,10 +115,6 @@ class Localizer:
         self._search_odom = np.zeros(3)  # the (dead-reckoned) pose at that scan
         self._confirmed = 0
         self._missed_scans = 0
-        #: the lost test's looks (agv_slam.landmark_lifecycle.scan_lost_evidence): a map
-        #: landmark is matched at the profile's Pd; the time of its last look [s]
-        self._evidence = EvidenceModel(config.landmarks)
-        self._last_look_s = np.full(self._L.shape[0], math.nan)
         self._prior_mean = np.array([config.initial_x_m, config.initial_y_m,
                                      config.initial_yaw_rad])
         self.reset()
@@ -133,7 +127,6 @@ class Localizer:
     def set_config(self, config: SlamConfig) -> None:
         self._cfg = config
         self._matcher.params = relocalization_params(config)
-        self._evidence = EvidenceModel(config.landmarks)
 
     @property
     def n_landmarks(self) -> int:
@@ -157,7 +150,6 @@ class Localizer:
         self._L = np.array(landmark_map.landmarks)
         self._Sigma = landmark_map.marginals()
         self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(self._cfg))
-        self._last_look_s = np.full(self._L.shape[0], math.nan)
 
     def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """:meth:`set_pose` (the map is fixed: nothing else to decorrelate)."""
@@ -352,18 +344,9 @@ class Localizer:
                 self._set_unknown()  # relocalize from the next scan on
         seen = visible.copy()  # every map landmark is established; matched ones count in
         seen[updated] = True
-        idx = np.flatnonzero(seen)
-        lost = 0.0
-        if idx.size:
-            hit = np.zeros(seen.size, dtype=bool)
-            hit[updated] = True
-            w = look_weights(self._last_look_s[idx], stamp_s, c.landmarks.look_interval_s)
-            lost = float(np.mean(w)) * scan_lost_evidence(
-                self._evidence.detection_probability(zhat[idx, 0]), hit[idx])
-            self._last_look_s[idx] = stamp_s
         return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
                                  refused + len(assoc.new), tuple(nis), rejected, 0, 0, method,
-                                 int(np.count_nonzero(seen)), len(updated), lost)
+                                 int(np.count_nonzero(seen)), len(updated))
 
     # --- global relocalization ------------------------------------------------------------------
     def relocalization_prior(self) -> tuple[FloatArray, FloatArray] | None:

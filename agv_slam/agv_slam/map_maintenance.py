@@ -46,9 +46,6 @@ class ObservationReport:
     #: starvation test (ghosts mapped after a kidnap are matched, the old map is not)
     established_visible: int = 0
     established_matched: int = 0
-    #: the log-likelihood ratio, lost against on the map, of this scan's looks at the
-    #: established landmarks (:meth:`agv_slam.landmark_lifecycle.LandmarkLife.lost_evidence`)
-    lost_evidence: float = 0.0
 
 
 
@@ -101,8 +98,6 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     est_seen[updated] = True
     est_seen &= established
     est_matched = int(np.count_nonzero(established[updated])) if updated else 0
-    lost_llr = (life.lost_evidence(visible, updated, zhat[:, 0], stamp_s, established)
-                if n0 else 0.0)
     missed = bool(n0) and life.record_scan(visible, updated, zhat[:, 0] if n0 else
                                            np.zeros(0), stamp_s)
     merged = deleted = 0
@@ -155,7 +150,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
                              ambiguous, refused, tuple(nis), rejected, deleted, merged,
                              assoc.method,
                              established_visible=int(np.count_nonzero(est_seen)),
-                             established_matched=est_matched, lost_evidence=lost_llr)
+                             established_matched=est_matched)
 
 
 def merge_converged(ekf: EkfSlam, candidates: Iterable[int]) -> int:

@@ -20,7 +20,6 @@ from agv_msgs_py.diagnostics import DiagnosticsConfig
 from agv_msgs_py.robot import MAX_WHEEL_SPEED_RAD_S
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.association import AssociationConfig
-from agv_slam.consistency import LOST_LOG_ODDS
 from agv_slam.landmark_evidence import LandmarksConfig
 
 #: Constants that are not parameters; each is described where it is used and measured in
@@ -165,6 +164,16 @@ class ConsistencyConfig:
     lost_covariance_trace_m2: float = param(
         1.0, "Robot position covariance trace above which the filter is lost (status ERROR) "
         "[m^2]", min=0.0)
+    match_window: int = param(3, "Detection sets in the match-starvation test", min=1,
+                              max=100000)
+    match_min_visible: int = param(
+        6, "Established landmarks predicted visible over the match window (summed) before "
+        "it is judged", min=1, max=10_000_000)
+    min_match_share: float = param(
+        0.1, "Below this share of the established landmarks predicted visible matched over "
+        "the window the filter is lost (status ERROR, latched until a reset or relocalization: "
+        "the map is not where the filter thinks it is, e.g. after a kidnap; 0: never)",
+        min=0.0, max=1.0)
     relocalize_after_missed_scans: int = param(
         50, "Localization: scans in a row with >= 2 landmarks predicted visible and none "
         "matched after which the pose is lost and relocalized globally (0: never)",
@@ -182,8 +191,6 @@ class ConsistencyConfig:
     match_established_min: int = MATCH_ESTABLISHED_MIN
     #: no new landmarks enter the map while the status is ERROR
     freeze_map_on_error: bool = True
-    #: the lost test's threshold (agv_slam.consistency.LOST_LOG_ODDS)
-    lost_log_odds: float = LOST_LOG_ODDS
 
     def __post_init__(self) -> None:
         validate_fields(self)

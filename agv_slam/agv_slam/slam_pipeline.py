@@ -207,10 +207,9 @@ class SlamPipeline:
     # --- configuration -----------------------------------------------------------------
     @staticmethod
     def _make_monitor(c: SlamConfig) -> ConsistencyMonitor:
-        k = c.consistency
-        return ConsistencyMonitor(k.nis_window, k.nis_min_updates, k.nis_probability,
-                                  k.lost_covariance_trace_m2, k.late_share_warn,
-                                  k.lost_log_odds)
+        return ConsistencyMonitor(c.consistency.nis_window, c.consistency.nis_min_updates, c.consistency.nis_probability,
+                                  c.consistency.lost_covariance_trace_m2, c.consistency.late_share_warn,
+                                  c.consistency.match_window, c.consistency.match_min_visible, c.consistency.min_match_share)
 
     def set_config(self, config: SlamConfig) -> None:
         """Apply changed live parameters (noise, gates, geometry); the state is kept."""
@@ -543,8 +542,8 @@ class SlamPipeline:
         if self.ekf.relocalizations != relocalized:
             self.monitor.clear()  # a new pose: the old one's verdict (lost) no longer holds
         self.monitor.on_updates(rep.nis)
-        self.monitor.on_lost_evidence(rep.lost_evidence, rep.established_visible,
-                                      rep.established_matched, detections=rep.n_detections)
+        self.monitor.on_matches(rep.established_visible, rep.established_matched,
+                                detections=rep.n_detections)
         self.stats.detections_applied += 1
         self.stats.observations_updated += len(rep.updated)
         self.stats.landmarks_initialized += len(rep.initialized)

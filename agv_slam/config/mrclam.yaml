@@ -49,3 +49,8 @@
       tentative_min_span_s: 6.0
       tentative_max_speed_m_s: 0.03
       min_separation_m: 0.25
+    # The match-starvation test needs the visibility model (landmarks.*) to be the sensor's:
+    # off until it is the camera's (with the LMS's 85 deg it predicted landmarks the camera
+    # cannot see and froze the map on robot 1: 2 landmarks instead of 7).
+    consistency:
+      min_match_share: 0.0

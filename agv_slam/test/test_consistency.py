@@ -12,7 +12,6 @@ from agv_msgs_py.geometry import wrap_angle
 from agv_slam.chi2 import chi2_quantile
 from agv_slam.consistency import ConsistencyMonitor
 from agv_slam.ekf import EkfSlam
-from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 from tests.support import evaluation as ev
@@ -82,99 +81,43 @@ def test_the_pipeline_freezes_the_map_while_its_status_is_error() -> None:
 
 def test_an_empty_detection_set_is_no_evidence_of_being_lost() -> None:
     """A blinded laser (a person in front of it) sees nothing: sets of no detection are not
-    counted; a set of detections that match nothing is (what a lost filter sees)."""
-    mon = ConsistencyMonitor(lost_log_odds=4.6)
-    mon.on_lost_evidence(3.0, 4, 0)
+    counted, so the window is the last 3 sets that saw something; a set of detections that
+    match nothing is counted (what a lost filter sees)."""
+    mon = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
+    mon.on_matches(5, 4)
+    mon.on_matches(4, 1)
     for _ in range(10):
-        mon.on_lost_evidence(3.0, 4, 0, detections=0)
-    assert mon.health().level is DiagnosticLevel.OK and mon.lost_cusum == 3.0
-    mon.on_lost_evidence(1.7, 4, 0, detections=2)
+        mon.on_matches(4, 0, detections=0)
+    assert mon.health().level is DiagnosticLevel.OK  # window 5 + 4 visible, 5 matched
+    mon.on_matches(4, 0, detections=2)
+    assert mon.health().level is DiagnosticLevel.OK  # 5 of 13 matched
+    mon.on_matches(4, 0, detections=1)  # detections that match nothing: 1 of 12 matched
     h = mon.health()
-    assert h.cause == "lost" and "0 of 4 in the last set" in h.message
+    assert h.cause == "lost" and "1 of the 12 established landmarks" in h.message
 
 
-def test_the_lost_cusum_forgets_good_looks_and_latches_until_cleared() -> None:
-    """Page's CUSUM: S = max(0, S + llr); matches (negative evidence) bring it back to 0, not
-    below, so a good past does not hide a kidnap; lost at 4.6, latched until clear()."""
-    mon = ConsistencyMonitor(lost_log_odds=4.6)
-    for _ in range(50):
-        mon.on_lost_evidence(-2.0, 5, 5)
-    assert mon.lost_cusum == 0.0
-    mon.on_lost_evidence(2.5, 4, 0)
-    mon.on_lost_evidence(-1.0, 4, 3)
-    mon.on_lost_evidence(2.0, 4, 0)
-    assert mon.lost_cusum == pytest.approx(3.5) and mon.health().level is DiagnosticLevel.OK
-    mon.on_lost_evidence(1.1, 4, 0)
+def test_match_starvation_latches_lost_until_cleared() -> None:
+    mon = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
+    for _ in range(3):
+        mon.on_matches(5, 5)
+    mon.on_matches(4, 0)
+    mon.on_matches(4, 0)
+    assert mon.health().level is DiagnosticLevel.OK  # 5 of 13 matched: 0.38
+    mon.on_matches(1, 0)  # the window is the last 3 sets: 4 + 4 + 1 = 9 visible, 0 matched
     assert mon.health().cause == "lost"
+    mon2 = ConsistencyMonitor(match_window=3, match_min_visible=10, min_match_share=0.1)
+    for v in (4, 4, 1):
+        mon2.on_matches(v, 0)
+    assert mon2.health().level is DiagnosticLevel.OK  # 9 < 10: too few to judge
+    mon2.on_matches(6, 0)  # window 4 + 1 + 6 = 11
+    h = mon2.health()
+    assert h.level is DiagnosticLevel.ERROR and h.cause == "lost"
+    assert "0 of the 11 established landmarks" in h.message
     for _ in range(5):  # landmarks mapped since then match: still lost (latched)
-        mon.on_lost_evidence(-5.0, 5, 5)
-    assert mon.health().cause == "lost"
-    mon.clear()
-    assert mon.health().level is DiagnosticLevel.OK and mon.lost_cusum == 0.0
-
-
-def _life_with(rates: list[float], looks: float = 100.0) -> LandmarkLife:
-    """Established landmarks (one per rate) looked at ``looks`` times, matched at ``rate``,
-    last looked at t = 0 (full looks from t = 0.2 s on)."""
-    life = LandmarkLife(SlamConfig(), len(rates))
-    life.looks[:] = looks
-    life.hits[:] = looks * np.asarray(rates)
-    life.matched[:] = 100
-    life.last_look_s[:] = 0.0
-    return life
-
-
-def test_lost_evidence_is_the_log_likelihood_ratio_of_each_landmarks_own_rate() -> None:
-    """Hand-derived: a near rod always matched has the rate (99 + 2 * 0.999) / 102, bounded
-    at 0.99; a far one matched half the time (50 + 2 * 0.848) / 102 = 0.5068 at 7 m (Pd 0.848
-    there). A scan's log-likelihood ratio of map against chance (0.1) is r = sum of
-    log(rate / 0.1) over the matched and log((1 - rate) / 0.9) over the missed; what the scan
-    says for lost is -log(0.98 exp(r) + 0.02) (one scan in 50 may fail to associate as a
-    whole), at most log 50 = 3.9; a look 0.04 s after the last (25 Hz) weighs 0.2."""
-    life = _life_with([0.99, 0.5])
-    vis = np.array([True, True])
-    est = np.array([True, True])
-    ranges = np.array([1.5, 7.0])
-    far = (50.0 + 2 * 0.848) / 102.0
-
-    def says(r: float) -> float:
-        return -math.log(0.98 * math.exp(r) + 0.02)
-
-    near_missed = math.log(0.01 / 0.9) + math.log(far / 0.1)
-    assert life.lost_evidence(vis, [1], ranges, 1.0, est) == pytest.approx(says(near_missed))
-    both = math.log(0.99 / 0.1) + math.log(far / 0.1)
-    assert life.lost_evidence(vis, [0, 1], ranges, 1.0, est) == pytest.approx(says(both))
-    assert says(both) < -3.0 < 0.0 < says(near_missed) < math.log(50.0)
-    life.last_look_s[:] = 0.96
-    none = math.log(0.01 / 0.9) + math.log((1.0 - far) / 0.9)
-    assert life.lost_evidence(vis, [], ranges, 1.0, est) == pytest.approx(0.2 * says(none))
-    assert 0.2 * says(none) < 0.2 * math.log(50.0)  # one scan never latches alone
-    # not established: no evidence
-    assert life.lost_evidence(vis, [], ranges, 1.0, np.array([False, False])) == 0.0
-
-
-def test_far_rods_between_beams_do_not_latch_lost_and_a_kidnap_does() -> None:
-    """The (visible, matched) pattern of a hard-profile run on a good pose (4 far rods at
-    1 deg, often between two beams: matched in about half their looks) at 25 Hz: no lost;
-    then a kidnap (none matched) latches within 1 s."""
-    life = _life_with([0.45, 0.5, 0.55, 0.4])
-    mon = ConsistencyMonitor()
-    vis, est, ranges = np.ones(4, dtype=bool), np.ones(4, dtype=bool), np.full(4, 6.5)
-    pattern = [3, 2, 4, 2, 1, 2, 2, 3, 1, 1, 0, 0, 2, 1, 1] * 20  # matched per set (12 s)
-    t = 0.0
-    for m in pattern:
-        t += 0.04
-        matched = list(range(m))
-        mon.on_lost_evidence(life.lost_evidence(vis, matched, ranges, t, est), 4, m)
-        life.record_scan(vis, matched, ranges, t)
-    assert mon.health().level is DiagnosticLevel.OK
-    sets = 0
-    while mon.health().cause != "lost":
-        t += 0.04
-        mon.on_lost_evidence(life.lost_evidence(vis, [], ranges, t, est), 4, 0)
-        life.record_scan(vis, [], ranges, t)
-        sets += 1
-    assert sets <= 25
+        mon2.on_matches(5, 5)
+    assert mon2.health().cause == "lost"
+    mon2.clear()
+    assert mon2.health().level is DiagnosticLevel.OK
 
 
 def _run(lap: ev.LapData, cfg: SlamConfig
@@ -217,7 +160,7 @@ def test_a_kidnapped_filter_reports_lost_at_once_and_keeps_its_map(
     causes, sizes = _health_over(ev.synthetic_lap(cfg, np.random.default_rng(3), duration_s=30.0,
                                                   kidnap=kidnap), cfg)
     t_lost = next(t for t, cause in causes if cause == "lost")
-    assert kidnap[0] <= t_lost <= kidnap[0] + 0.4
+    assert kidnap[0] < t_lost <= kidnap[0] + 0.4
     before = sizes[next(k for k, (t, _) in enumerate(causes) if t >= kidnap[0]) - 1]
     assert set(sizes[next(k for k, (t, _) in enumerate(causes) if t >= kidnap[0]):]) == {before}
     assert all(cause == "lost" for t, cause in causes if t >= t_lost)
@@ -249,12 +192,12 @@ def test_a_kidnapped_filter_relocalizes_on_its_own_map_and_resumes(
     print(f"\nkidnap {kidnap[1:]}: lost after {t_lost - kidnap[0]:.2f} s, re-seated "
           f"{t_back - t_lost:.2f} s later; then error max "
           f"{1e3 * np.nanmax(errors[t >= t_back, 0]):.1f} mm")
-    assert kidnap[0] <= t_lost <= kidnap[0] + 0.4
+    assert kidnap[0] < t_lost <= kidnap[0] + 0.4
     assert t_lost < t_back <= t_lost + 2.0
     assert pipe.stats.recoveries == 1 and not lost[t > t_back].any()
     assert np.nanmax(errors[t >= t_back, 0]) < 0.05
     assert np.nanmax(errors[t >= t_back, 1]) < math.radians(1.0)
-    kidnapped = errors[(t >= kidnap[0]) & (t <= t_lost)]
+    kidnapped = errors[(t >= kidnap[0]) & (t < t_lost)]
     assert np.nanmin(np.maximum(kidnapped[:, 0] / 0.4, kidnapped[:, 1] / 0.4)) > 1.0  # real
     at = np.argmax(t >= kidnap[0])
     sizes_a = np.array(sizes)
@@ -265,3 +208,28 @@ def test_a_kidnapped_filter_relocalizes_on_its_own_map_and_resumes(
     assert np.max(np.min(d, axis=1)) < 0.05 and len(set(nearest)) == len(nearest)
     assert sizes[-1] >= sizes[at - 1]
     assert np.allclose(pipe.ekf.P, pipe.ekf.P.T) and np.linalg.eigvalsh(pipe.ekf.P).min() > -1e-12
+
+
+def test_the_hard_profile_window_rides_out_far_rods_between_beams() -> None:
+    """The (predicted visible, matched) sets of a hard-profile run on a correct pose (2.5 cm
+    off, 4 far rods, at 1 deg resolution often between two beams for many scans): 3 sets
+    latch ``lost`` (the CI failure), the hard profile's 25 sets judged from 20 predicted
+    visible do not; a kidnap afterwards (no match at all) still latches, 18 sets (0.72 s at 25 Hz)
+    after it."""
+    run = [(4, 3), (4, 2), (4, 4), (4, 2), (4, 1), (4, 2), (4, 2), (4, 3), (4, 1), (4, 1),
+           (4, 0), (4, 0)]
+    short = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
+    hard = ConsistencyMonitor(match_window=25, match_min_visible=20, min_match_share=0.1)
+    for v, m in run:
+        short.on_matches(v, m)
+        hard.on_matches(v, m)
+    assert short.health().cause == "lost"  # 1 of 12 over the last 3 sets
+    assert hard.health().level is DiagnosticLevel.OK  # 21 of 48
+    for v, m in [(4, 2), (4, 1), (4, 1)] * 5:  # the pose stays good
+        hard.on_matches(v, m)
+    assert hard.health().level is DiagnosticLevel.OK
+    kidnapped = 0
+    while hard.health().cause != "lost":
+        hard.on_matches(4, 0)
+        kidnapped += 1
+    assert kidnapped == 18  # 7 good sets left in the window: 9 of 100 matched < 0.1
