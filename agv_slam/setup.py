@@ -13,12 +13,19 @@ detector_c = Extension(
     include_dirs=[numpy.get_include()],
     extra_compile_args=["-ffp-contract=off", "-fno-fast-math"],
 )
+# The EKF's per-scan kernels (agv_slam/_ekf_c.c): the same floats as the numpy code.
+ekf_c = Extension(
+    "agv_slam._ekf_c",
+    sources=["agv_slam/_ekf_c.c"],
+    include_dirs=[numpy.get_include()],
+    extra_compile_args=["-ffp-contract=off", "-fno-fast-math"],
+)
 
 setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    ext_modules=[detector_c],
+    ext_modules=[detector_c, ekf_c],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_slam import kernels
 from agv_slam.chi2 import chi2_quantile_even_dof
 
 FloatArray = npt.NDArray[np.float64]
@@ -40,6 +41,11 @@ def mahalanobis_table(z: FloatArray, zhat: FloatArray, S: FloatArray) -> FloatAr
     ``z`` (m, 2) and ``zhat`` (n, 2) are (range, bearing); ``S`` (n, 2, 2) the innovation
     covariances. The 2×2 inverses are closed-form.
     """
+    kc = kernels.compiled()
+    if kc is not None:
+        return kc.mahalanobis(np.ascontiguousarray(z, dtype=float),  # type: ignore[no-any-return]
+                              np.ascontiguousarray(zhat, dtype=float),
+                              np.ascontiguousarray(S, dtype=float))
     nu = z[:, None, :] - zhat[None, :, :]
     # wrapped to [−π, π) (one remainder instead of sin, cos and atan2; same square)
     nu[..., 1] = np.remainder(nu[..., 1] + math.pi, 2.0 * math.pi) - math.pi
@@ -190,6 +196,9 @@ def gate_probability(gate_chi2_2dof: float) -> float:
 
 def compatible_pairs(d2: FloatArray, gate: float) -> IntArray:
     """(M, 2) (detection, landmark) pairs with ``d²`` below the gate, by detection then d²."""
+    kc = kernels.compiled()
+    if kc is not None:
+        return kc.compatible(np.ascontiguousarray(d2, dtype=float), gate)  # type: ignore[no-any-return]
     pairs = np.argwhere(d2 < gate).astype(np.intp, copy=False)  # by detection, landmark
     det = pairs[:, 0].tolist()
     if len(set(det)) < len(det):  # some detection has several candidates: nearest first
@@ -374,18 +383,19 @@ def associate_joint(d2: FloatArray, pairs: IntArray, nu: FloatArray, S_pairs: Fl
     if chosen is None:
         chosen, _nis, nodes, capped = joint_compatibility_bb(
             pairs, nu, S_pairs, gate_probability(gate), max_nodes)
-    chosen = sorted(chosen, key=lambda p: int(pairs[p, 0]))
+    det_of, lm_of = pairs[:, 0].tolist(), pairs[:, 1].tolist()  # Python ints, read once
+    chosen = sorted(chosen, key=det_of.__getitem__)
     undecided: set[int] = set()
     if unique:
         amb = ambiguous_pairings(pairs, nu, S_pairs, chosen, gate_probability(gate))
-        undecided = {int(pairs[p, 0]) for p in amb}
+        undecided = {det_of[p] for p in amb}
         chosen = [p for p in chosen if p not in set(amb)]
-    matches = tuple((int(pairs[p, 0]), int(pairs[p, 1])) for p in chosen)
+    matches = tuple((det_of[p], lm_of[p]) for p in chosen)
     paired = {i for i, _ in matches}
-    compatible = set(pairs[:, 0].tolist())
+    compatible = set(det_of)
     rejected = tuple(sorted(compatible - paired - undecided))
-    d_best = d2.min(axis=1) if n else np.full(m, np.inf)
     rest = [i for i in range(m) if i not in compatible]
+    d_best = d2.min(axis=1).tolist() if n and rest else [math.inf] * m
     new = tuple(i for i in rest if d_best[i] > new_threshold)
     ambiguous = tuple(sorted([i for i in rest if d_best[i] <= new_threshold] + list(undecided)))
     return Association(matches, new, ambiguous, rejected,
@@ -503,6 +513,10 @@ def predicted_visible(zhat: FloatArray, max_range_m: float, half_fov_rad: float,
     in bearing: ``|b_i − b_j| < asin(ρ/r_i) + asin(ρ/r_j)`` with ``ρ =
     occlusion_radius_m`` (discs of radius ρ around both, seen from the sensor).
     """
+    kc = kernels.compiled()
+    if kc is not None:
+        return kc.visible(np.ascontiguousarray(zhat, dtype=float),  # type: ignore[no-any-return]
+                          max_range_m, half_fov_rad, occlusion_radius_m, min_range_m)
     r, b = zhat[:, 0], zhat[:, 1]
     vis = (r <= max_range_m) & (np.abs(b) <= half_fov_rad)
     cand = np.flatnonzero(vis)

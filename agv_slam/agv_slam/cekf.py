@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from agv_slam import kernels
 from agv_slam.ekf import EkfSlam, SlamError
 from agv_slam.gaussian_update import PairSystem
 from agv_slam.landmark_lifecycle import Counters
@@ -58,6 +59,7 @@ class ActiveFilter(EkfSlam):
 
     def __init__(self, config: SlamConfig) -> None:
         super().__init__(config)
+        self._keep_applied = True  # update_pairs reads the update's whitened terms
         self.ids: list[int] = []
         self.tracking = True
         self.phi = np.eye(self.dim)
@@ -98,13 +100,14 @@ class ActiveFilter(EkfSlam):
         return self.life.counters(np.arange(self._n))
 
     def _accumulate(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
-                    w: FloatArray) -> None:
+                    w: FloatArray, Ft: FloatArray | None = None) -> None:
         """Record one update with Jacobian ``H`` on the state columns ``cols`` (``HP`` =
-        H P over all columns, ``Linv`` = L⁻¹, ``w`` = L⁻¹ ν, all at the prior)."""
+        H P over all columns, ``Linv`` = L⁻¹, ``w`` = L⁻¹ ν, all at the prior; ``Ft`` =
+        L⁻¹ H P if the update computed it already)."""
         if not self.tracking:
             return
         G = Linv @ (H @ self.phi[cols])
-        self.phi -= (Linv @ HP).T @ G
+        self.phi -= (Linv @ HP if Ft is None else Ft).T @ G
         self.psi += np.dot(G.T, G)
         self.theta += G.T @ w
 
@@ -114,8 +117,9 @@ class ActiveFilter(EkfSlam):
             super().predict(d_phi_r, d_phi_l)
             return
         if self._o == 3:
-            _, a02, a12 = self._predict_plain(self.robot_block(), d_phi_r, d_phi_l)  # type: ignore[arg-type]
-            super().predict(d_phi_r, d_phi_l)
+            if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
+                super().predict(d_phi_r, d_phi_l)  # raises
+            a02, a12 = self._predict_pose(d_phi_r, d_phi_l)  # EkfSlam.predict's, once
             self.phi[0] += a02 * self.phi[2]
             self.phi[1] += a12 * self.phi[2]
             return
@@ -127,11 +131,14 @@ class ActiveFilter(EkfSlam):
     def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
                      joint_probability: float | None = None
                      ) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        self._applied = None
         kept, nis = super().update_pairs(system, rows, joint_probability)
-        if kept:
-            _, HP, _, Linv, w = system.whitened(list(kept))
-            r2 = (2 * np.asarray(kept, dtype=np.intp)[:, None] + _PAIR).reshape(-1)
-            self._accumulate(system.cols, system.H[r2], HP, Linv, w)
+        if kept and self._applied is not None:  # the whitened system of the pairs kept
+            HP, Linv, w, Ft = self._applied
+            H = system.H
+            if len(kept) != system.pairs.shape[0]:
+                H = H[(2 * np.asarray(kept, dtype=np.intp)[:, None] + _PAIR).reshape(-1)]
+            self._accumulate(system.cols, H, HP, Linv, w, Ft)
         return kept, nis
 
     def update_gated(self, j: int, z: npt.ArrayLike, gate: float) -> tuple[float, bool]:
@@ -553,6 +560,10 @@ class CompressedEkf:
             return True
         if not self._b_xy.shape[0]:
             return False
+        kc = kernels.compiled()
+        if kc is not None:  # the nearest of B in one loop, the same d²
+            return bool(kc.min_dist2(self._b_xy, float(xy[0]), float(xy[1]))
+                        <= a.reach_m * a.reach_m)
         dv = self._b_xy - xy
         return bool(np.min(np.einsum("nc,nc->n", dv, dv)) <= a.reach_m * a.reach_m)
 

@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from agv_msgs_py.diff_drive import arc_jacobians
 from agv_msgs_py.geometry import wrap_angle, wrap_angles
+from agv_slam import kernels
 from agv_slam.association import (
     Association,
     associate_scan,
@@ -73,6 +74,10 @@ class EkfSlam:
         self._scratch = np.empty((size, size))  # reused by update(): no per-update allocation
         self._stamp_ns = 0  # the stamp of the scan being observed [ns]
         self._n = 0
+        #: the last update's H P, L⁻¹, w = L⁻¹ ν and Fᵀ = L⁻¹ H P (:meth:`_apply_whitened`),
+        #: kept only if ``_keep_applied`` (the compressed EKF's active filter)
+        self._keep_applied = False
+        self._applied: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
         self._patterns: dict[tuple[int, float, float], tuple[
             npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray]] = {}
         #: the landmarks' visibility records, deleted places and tentatives
@@ -313,6 +318,10 @@ class EkfSlam:
         if self._o == CALIBRATED_STATES:
             self._predict_with_scales(d_phi_r, d_phi_l)
             return
+        self._predict_pose(d_phi_r, d_phi_l)
+
+    def _predict_pose(self, d_phi_r: float, d_phi_l: float) -> tuple[float, float]:
+        """:meth:`predict` of the plain layout; returns ``(A02, A12)`` of ``A_x``."""
         X, Y, th = self._x[:3].tolist()
         (p00, p01, p02), (_, p11, p12), (_, _, p22) = self._P[:3, :3].tolist()
         b, a02, a12 = self._predict_plain((X, Y, th, p00, p01, p02, p11, p12, p22),
@@ -322,13 +331,17 @@ class EkfSlam:
         P = self._P
         P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
         d = self.dim
-        if d > 3:
+        c = kernels.compiled()
+        if d > 3 and c is not None:
+            c.predict_rows(P, d, a02, a12)  # the loop below, in one pass
+        elif d > 3:
             # P_RL ← A_x P_RL: rows X and Y gain A02·P_θL and A12·P_θL; mirror to P_LR.
             row_th = P[2, 3:d]
             P[0, 3:d] += a02 * row_th
             P[1, 3:d] += a12 * row_th
             P[3:d, 0] = P[0, 3:d]
             P[3:d, 1] = P[1, 3:d]
+        return a02, a12
 
     def _predict_with_scales(self, d_phi_r: float, d_phi_l: float) -> None:
         """:meth:`predict` of the calibrated layout: the 6×6 block, then ``P_vL ← F P_vL``
@@ -368,9 +381,15 @@ class EkfSlam:
         Returns ``zhat`` (k, 2), ``H_R`` (k, 2, 3) and ``H_L`` (k, 2, 2); ``H_R`` is
         ``[−H_L | h_θ]`` with ``h_θ = −H_L ∂S/∂θ − (0, 1)``.
         """
-        idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
         o = self._o
         block = self._x[o: o + 2 * self._n].reshape(-1, 2)  # a view of the landmarks
+        c = kernels.compiled()
+        if c is not None and indices is None:  # the whole map: one loop, its range check
+            zhat, HR, HL, below = c.range_bearing(
+                block, *laser_in_map(self._x, self._cfg.robot.laser_mount_pose))
+            if not below:
+                return zhat, HR, HL
+        idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
         lm = block if indices is None else block[idx]
         zhat, HR, HL = predict_range_bearing(self._x, lm, self._cfg.robot.laser_mount_pose)
         if np.any(zhat[:, 0] < MIN_RANGE_M):
@@ -392,6 +411,15 @@ class EkfSlam:
         ``S_j = [H_R | H_L] P_jj [H_R | H_L]ᵀ + R`` with ``P_jj`` the 5×5 block of P on
         those columns — gathered for all j at once, then two stacked 2×5 products.
         """
+        c = kernels.compiled()
+        ix = (np.arange(self._n, dtype=np.intp) if indices is None
+              else np.asarray(indices, dtype=np.intp).reshape(-1))
+        if c is not None and (indices is None or not ix.size
+                              or (ix.min() >= 0 and ix.max() < self._n)):
+            return c.innovation_cov(self._P, np.ascontiguousarray(ix), self._o,  # type: ignore[no-any-return]
+                                    np.ascontiguousarray(HR), np.ascontiguousarray(HL),
+                                    self._cfg.noise.range_sigma_m ** 2,
+                                    self._cfg.noise.bearing_sigma_rad ** 2)
         idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
         k = idx.size
         cols = np.empty((k, 5), dtype=np.intp)
@@ -504,6 +532,18 @@ class EkfSlam:
         covariance of any subset of pairs with distinct detections (what JCBB and the
         batched update need).
         """
+        kc = kernels.compiled()
+        if kc is not None:  # the same H, ν and columns as below; S symmetrized in place
+            noise = self._cfg.noise
+            f64 = np.float64
+            cols, H, nu_flat = kc.pair_model(
+                np.ascontiguousarray(pairs, dtype=np.intp), np.ascontiguousarray(HR, dtype=f64),
+                np.ascontiguousarray(HL, dtype=f64), np.ascontiguousarray(z, dtype=f64),
+                np.ascontiguousarray(zhat, dtype=f64), self._o)
+            HP = H @ self._P[cols, : self.dim]
+            S = HP[:, cols] @ H.T
+            kc.symmetrize_r(S, noise.range_sigma_m ** 2, noise.bearing_sigma_rad ** 2)
+            return PairSystem(pairs, cols, H, HP, nu_flat, S)
         M = pairs.shape[0]
         det, lm = pairs[:, 0], pairs[:, 1]
         if len(set(lm.tolist())) == M:  # distinct landmarks (batched update, most JCBB scans)
@@ -542,9 +582,13 @@ class EkfSlam:
 
     def _apply_whitened(self, HP: FloatArray, S: FloatArray, Linv: FloatArray, w: FloatArray
                         ) -> None:
-        """:func:`apply_whitened` on this filter's state (``joseph_update``)."""
-        apply_whitened(self._x, self._P, self._scratch, self.dim, HP, S, Linv, w,
-                       self._cfg.joseph_update)
+        """:func:`apply_whitened` on this filter's state (``joseph_update``); with
+        ``_keep_applied`` the update's ``H P``, ``L⁻¹``, ``w`` and ``Fᵀ`` are kept in
+        ``_applied`` (the compressed EKF's accumulators reuse them)."""
+        Ft = apply_whitened(self._x, self._P, self._scratch, self.dim, HP, S, Linv, w,
+                            self._cfg.joseph_update)
+        if self._keep_applied:
+            self._applied = (HP, Linv, w, Ft)
 
     def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
                      joint_probability: float | None = None

@@ -99,10 +99,11 @@ def jointly_gated(system: Whitenable, rows: list[int], joint_probability: float 
 
 
 def apply_whitened(x: FloatArray, P: FloatArray, scratch: FloatArray, d: int, HP: FloatArray,
-                   S: FloatArray, Linv: FloatArray, w: FloatArray, joseph: bool) -> None:
+                   S: FloatArray, Linv: FloatArray, w: FloatArray, joseph: bool) -> FloatArray:
     """``x += K ν`` and ``P ← P − F Fᵀ`` (+ ``E Eᵀ`` with ``joseph``), ``Fᵀ = L⁻¹ H P``,
     in place on the first ``d`` entries of the buffers ``x``, ``P`` (``scratch``: a buffer
-    of at least d² floats); the heading (entry 2) is wrapped.
+    of at least d² floats); the heading (entry 2) is wrapped. Returns ``Fᵀ`` (the
+    compressed EKF's accumulators reuse it).
 
     ``H P`` is q × d, from the few rows of P the sparse H touches: one symmetric rank-q
     product over P (q = rows of H).
@@ -119,3 +120,4 @@ def apply_whitened(x: FloatArray, P: FloatArray, scratch: FloatArray, d: int, HP
         P[:d, :d] += buf
     np.dot(Ft.T, Ft, out=buf)
     P[:d, :d] -= buf
+    return Ft

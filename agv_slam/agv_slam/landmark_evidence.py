@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.config import ConfigError, param, validate_fields
+from agv_slam import kernels
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -213,6 +214,19 @@ class EvidenceModel:
             return
         r = np.asarray(ranges_m, dtype=float)
         hit = np.asarray(matched, dtype=bool)
+        kc = kernels.compiled()
+        if (kc is not None and r.shape == idx.shape == hit.shape and idx.ndim == 1
+                and all(a.dtype == np.float64 and a.flags.c_contiguous
+                        for a in (log_odds, last_look_s, *(() if clutter_log_odds is None
+                                                           else (clutter_log_odds,))))
+                and kc.evidence_look(
+                    log_odds, last_look_s, np.ascontiguousarray(idx),
+                    np.ascontiguousarray(r), np.ascontiguousarray(hit), float(stamp_s),
+                    self._edges, self._hit, self._miss, float(self.config.look_interval_s),
+                    float(self.config.max_log_odds),
+                    clutter_log_odds if self._clutter_known else None,
+                    self._hit_c, self._miss_c)):
+            return  # the code below in one loop (False: indices repeated, run it)
         e = self._edges
         # a match just outside the profile (its estimate a noise's width past an edge) is
         # a detection all the same: the nearest bin's evidence; a miss there is no look

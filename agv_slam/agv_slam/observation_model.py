@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.geometry import wrap_angles
+from agv_slam import kernels
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -35,6 +36,10 @@ def valid_detections(z: npt.ArrayLike) -> tuple[FloatArray, int]:
     """The observable (range, bearing) rows of ``z`` (finite, range ≥ :data:`MIN_RANGE_M`),
     bearings wrapped to (−π, π], as a new (m, 2) array; and how many rows were refused."""
     zz = np.asarray(z, dtype=float).reshape(-1, 2)
+    c = kernels.compiled()
+    if c is not None:
+        out_c, refused = c.valid_detections(np.ascontiguousarray(zz))
+        return out_c, int(refused)
     valid = np.all(np.isfinite(zz), axis=1) & (zz[:, 0] >= MIN_RANGE_M)
     out = zz[valid]  # boolean indexing: a copy
     out[:, 1] = wrap_angles(out[:, 1])
@@ -65,6 +70,11 @@ def predict_range_bearing(pose: FloatArray | tuple[float, float, float], landmar
     that range (callers that need an observable landmark check ``zhat[:, 0]``).
     """
     sx, sy, dsx, dsy, yaw = laser_in_map(pose, mount)
+    c = kernels.compiled()
+    if c is not None:
+        zc, HRc, HLc, _below = c.range_bearing(np.ascontiguousarray(landmarks, dtype=float),
+                                               sx, sy, dsx, dsy, yaw)
+        return zc, HRc, HLc
     dx, dy = landmarks[:, 0] - sx, landmarks[:, 1] - sy
     q = dx * dx + dy * dy
     rng = np.sqrt(q)

@@ -1,0 +1,46 @@
+"""Which implementation runs the EKF's per-scan kernels: the C extension ``_ekf_c``
+(``_ekf_c.c``, built by ``make build``) or the numpy code beside each caller; no rclpy.
+
+The kernels are the loops over landmarks and (detection, landmark) pairs of
+:func:`agv_slam.observation_model.predict_range_bearing`,
+:func:`agv_slam.observation_model.valid_detections`,
+:meth:`agv_slam.ekf.EkfSlam.innovation_covariances`,
+:meth:`agv_slam.ekf.EkfSlam.predict` (the robot-landmark rows),
+:func:`agv_slam.association.mahalanobis_table` and
+:func:`agv_slam.association.predicted_visible`. Both give identical floats, except the
+innovation covariances (summed in another order than numpy's BLAS call: the last bits),
+which only feed the association's d² table; agv_slam/test/test_ekf_kernels.py compares
+them. Design notes: ``docs/design.md`` (## Estimation).
+"""
+
+from __future__ import annotations
+
+import os
+from types import ModuleType
+
+#: "compiled" runs the C extension _ekf_c (built by make build), "pure" the numpy code.
+IMPLEMENTATIONS = ("compiled", "pure")
+#: Environment variable that selects the implementation at import.
+IMPLEMENTATION_ENV = "AGV_EKF_IMPL"
+IMPLEMENTATION = os.environ.get(IMPLEMENTATION_ENV, "compiled")
+if IMPLEMENTATION not in IMPLEMENTATIONS:
+    raise ValueError(f"{IMPLEMENTATION_ENV}={IMPLEMENTATION!r}: must be one of "
+                     f"{', '.join(IMPLEMENTATIONS)}")
+
+_C: ModuleType | None = None
+
+
+def compiled() -> ModuleType | None:
+    """``agv_slam._ekf_c`` if :data:`IMPLEMENTATION` is "compiled", else None (raises
+    ImportError if it is selected but not built)."""
+    global _C
+    if IMPLEMENTATION != "compiled":
+        return None
+    if _C is None:
+        try:
+            from agv_slam import _ekf_c
+        except ImportError as exc:
+            raise ImportError(f"agv_slam._ekf_c is not built (make build compiles it; "
+                              f"{IMPLEMENTATION_ENV}=pure runs the numpy code)") from exc
+        _C = _ekf_c
+    return _C
