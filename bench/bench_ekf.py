@@ -13,6 +13,8 @@ import subprocess
 import sys
 import time
 import tracemalloc
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -234,6 +236,42 @@ def bench_cekf(ekf0: object, scans: list[Scan], n_core: int, obs: object, long: 
     return out
 
 
+def bench_paths(ekf0: object, scans: list[Scan], n_core: int) -> dict[str, float]:
+    """Per scan CPU medians of predict + observe, plain and compressed (area as in
+    :func:`bench_cekf`), on the scans of :func:`bench_size`'s observe rows from the same
+    start state, three ways interleaved scan by scan (the machine's load shifts within a
+    run; the three filters' buffers share the caches, so the figures run above the
+    dedicated rows'): the compiled kernels (the default), the numpy kernels (``AGV_EKF_IMPL=pure``) and
+    the code before the compiled kernels (issue 25: tests/support/ekf_reference.py)."""
+    from agv_slam.cekf import AreaConfig, CompressedEkf
+    from tests.support.ekf_reference import implementation, reference
+
+    area = AreaConfig(CEKF_REACH_M, CEKF_SWITCH_M, CEKF_RADIUS_M)
+    makers = {"observe": lambda: copy.deepcopy(ekf0),
+              "cekf_scan": lambda: CompressedEkf.from_filter(ekf0, area)}  # type: ignore[arg-type]
+    contexts = {"compiled": lambda: implementation("compiled"),
+                "pure": lambda: implementation("pure"), "reference": reference}
+    cpu = time.thread_time_ns
+    out: dict[str, float] = {}
+    for what, make in makers.items():  # the plain filters, then the compressed ones
+        runs: list[tuple[str, Callable[[], AbstractContextManager[None]], object,
+                         list[int]]] = []
+        for label, context in contexts.items():
+            with context():
+                est = make()
+                apply_observe(est, scans[0], 0.0)
+            runs.append((f"{what}_{label}", context, est, []))
+        for k in range(1, 1 + n_core):
+            for _name, context, est, times in runs:
+                with context():
+                    c0 = cpu()
+                    apply_observe(est, scans[k], 0.04 * k)
+                    times.append(cpu() - c0)
+        out.update({f"{name}_cpu_median_us": float(np.median(times)) * 1e-3
+                    for name, _c, _e, times in runs})
+    return out
+
+
 def _cekf_diff(c: object, plain: object) -> tuple[float, float]:
     """Largest |x − x_plain| (heading wrapped) and |P − P_plain| (inf: maps differ in size);
     reading ``c.x`` makes a global update."""
@@ -324,6 +362,7 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
                        range(1, 1 + n_core))
     obs_dev = batch_vs_sequential(obs, obs_seq)
     cekf = bench_cekf(ekf0, scans, n_core, obs, long)
+    paths = bench_paths(ekf0, scans, n_core)
     # memory: state proper, the core's allocated buffers, temporaries of one scan update
     state_bytes = 8 * (dim + dim * dim)
     alloc = sum(a.nbytes for a in (core._x, core._P, core._scratch))  # type: ignore[attr-defined]
@@ -356,7 +395,7 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
         "state_bytes": state_bytes, "P_bytes": 8 * dim * dim, "core_allocated_bytes": alloc,
         "core_capacity": int(core.capacity),  # type: ignore[attr-defined]
         "core_temporaries_bytes": tmp_core, "dense_temporaries_bytes": tmp_dense,
-        **cekf, **check,
+        **cekf, **check, **paths,
     }
 
 
@@ -430,6 +469,18 @@ def run(quick: bool = False) -> SectionResult:
             f"update {fmt_us(d['cekf_global_update_cpu_median_us'])} CPU; vs plain observe "  # type: ignore[arg-type]
             f"on the same scans: max |dx| {d['cekf_long_vs_plain_max_abs_dx']:.1e}, "
             f"max |dP| {d['cekf_long_vs_plain_max_abs_dP']:.1e}"))
+    for d in per_n:
+        res.rows.append(Row(
+            "ekf", f"n={d['n']}: per scan CPU, compiled kernels | numpy kernels | before "
+            "(issue 25); plain EKF, then compressed",
+            " | ".join(fmt_us(d[f"observe_{p}_cpu_median_us"])  # type: ignore[arg-type]
+                       for p in ("compiled", "pure", "reference")) + "; "
+            + " | ".join(fmt_us(d[f"cekf_scan_{p}_cpu_median_us"])  # type: ignore[arg-type]
+                         for p in ("compiled", "pure", "reference")),
+            note=f"medians of {d['core_scans']} scans, the three interleaved scan by scan from "
+            "the same start state; compiled: agv_slam/_ekf_c.c (the default), numpy: "
+            "AGV_EKF_IMPL=pure, before: the code before the compiled kernels "
+            "(tests/support/ekf_reference.py)"))
     for d in per_n:
         n = int(d["n"])  # type: ignore[call-overload]
         dense_txt = (fmt_us(d["dense_median_us"]) if d["dense_scans"]  # type: ignore[arg-type]
