@@ -1,5 +1,6 @@
 """Compressed EKF-SLAM (Guivant & Nebot 2001): exact, with per-scan cost bounded by the
-landmarks of the active area. Pure numpy, no rclpy.
+landmarks of the active area. Numpy (its per-scan loops compiled, :mod:`agv_slam.kernels`),
+no rclpy.
 
 The robot and the landmarks near it (A) run in an :class:`EkfSlam` of their own, which
 also accumulates Φ, Ψ, θ; the rest of the map (B) is brought up to date by one global

@@ -1,4 +1,5 @@
-"""EKF-SLAM with point (pole) landmarks, paper Sec. 2.3, Eq. (7)-(8): pure numpy, no rclpy.
+"""EKF-SLAM with point (pole) landmarks, paper Sec. 2.3, Eq. (7)-(8): numpy, its per-scan
+loops in compiled kernels (:mod:`agv_slam.kernels`, identical results); no rclpy.
 
 Design notes: ``docs/design.md`` (agv_slam/agv_slam/ekf.py).
 """

@@ -27,7 +27,8 @@ a leg, a miss counts against. A landmark is retired when either log-odds falls t
 ``retire_log_odds``, and a candidate whose place says clutter is not mapped until near looks
 say otherwise. Design notes: ``docs/design.md`` (## Association and map).
 
-Pure numpy.
+Numpy; :meth:`EvidenceModel.look` runs a compiled kernel (:mod:`agv_slam.kernels`,
+identical results).
 """
 
 from __future__ import annotations

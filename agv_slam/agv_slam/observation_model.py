@@ -3,7 +3,8 @@ seen by the laser, and its Jacobians.
 
 The laser sits at ``mount = (x, y, yaw)`` in base_link; a landmark ``L`` at ``(l_x, l_y)``
 in the map is seen from the laser's position ``S(X, Y, θ)`` at
-``r = |L − S|``, ``b = atan2(L_y − S_y, L_x − S_x) − θ − yaw``. Pure numpy, one
+``r = |L − S|``, ``b = atan2(L_y − S_y, L_x − S_x) − θ − yaw``. Numpy (the loops over
+landmarks and detections also compiled, :mod:`agv_slam.kernels`: identical results), one
 implementation for every estimator (the EKF, the compressed EKF, the localizer) and the
 global relocalization. Derivation: ``docs/design.md`` (## Estimation).
 """
