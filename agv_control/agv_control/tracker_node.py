@@ -263,8 +263,7 @@ class BacksteppingTrackerNode(Node):
     def _on_pose(self, data: bytes) -> None:
         odom = self._read_pose(data)
         if odom is None:  # neither decoder could read it (warned)
-            self._diag.received(self._diag_pose)
-            self._diag_pose.dropped += 1
+            self._diag.unreadable(self._diag_pose)
             return
         if self._diag.received(self._diag_pose, odom.header) > \
                 self._binding.config.latency_budget_s:

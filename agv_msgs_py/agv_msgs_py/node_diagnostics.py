@@ -66,6 +66,11 @@ class NodeDiagnostics:
         monitor.on_message(time.monotonic(), latency)
         return latency
 
+    def unreadable(self, monitor: InputMonitor) -> None:
+        """Count a message of ``monitor``'s input that could not be read: received, dropped."""
+        self.received(monitor)
+        monitor.dropped += 1
+
     def statuses(self, now_s: float | None = None) -> list[TaskStatus]:
         now_s = time.monotonic() if now_s is None else now_s
         out = [m.status(self._name, now_s) for m in self.monitors]

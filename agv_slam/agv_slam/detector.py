@@ -7,7 +7,6 @@ Design notes: ``docs/design.md`` (detector.py).
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -21,6 +20,7 @@ from agv_msgs_py.diagnostics import DiagnosticsConfig
 from agv_msgs_py.robot import LASER_MIN_RANGE_M, LASER_RANGE_SIGMA_M, ROD_DIAMETER_M
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.errors import AgvSlamError
+from agv_slam.kernels import implementation_from_env
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -29,17 +29,13 @@ RealArray = npt.NDArray[np.floating[Any]]
 #: Largest scan span accepted [rad] (a full turn plus rounding).
 MAX_SCAN_SPAN_RAD = 2.0 * math.pi + 1e-6
 
-#: The implementations of spike_rods, cluster_rods, fit_circles and rod_diameters:
-#: "compiled" runs the C extension _detector_c (built by make build), "pure" the numpy code
-#: here; both give identical results (agv_slam/test/test_detector_compiled.py).
-IMPLEMENTATIONS = ("compiled", "pure")
-#: Environment variable that picks the implementation when this module is imported.
+#: Environment variable that picks the implementation of spike_rods, cluster_rods,
+#: fit_circles and rod_diameters when this module is imported: "compiled" runs the C
+#: extension _detector_c (built by make build), "pure" the numpy code here; both give
+#: identical results (agv_slam/test/test_detector_compiled.py).
 IMPLEMENTATION_ENV = "AGV_DETECTOR_IMPL"
 #: The implementation in use (read at each call: tests set it to compare the two).
-IMPLEMENTATION = os.environ.get(IMPLEMENTATION_ENV, "compiled")
-if IMPLEMENTATION not in IMPLEMENTATIONS:
-    raise ValueError(f"{IMPLEMENTATION_ENV}={IMPLEMENTATION!r}: must be one of "
-                     f"{', '.join(IMPLEMENTATIONS)}")
+IMPLEMENTATION = implementation_from_env(IMPLEMENTATION_ENV)
 
 
 class ScanError(AgvSlamError, ValueError):

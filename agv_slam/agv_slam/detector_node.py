@@ -124,9 +124,8 @@ class LandmarkDetectorNode(Node):
     def _on_scan(self, data: bytes) -> None:
         scan = self._read_scan(data)
         if scan is None:  # neither decoder could read it (warned)
-            self._diag.received(self._diag_scan)
+            self._diag.unreadable(self._diag_scan)
             self.scans_skipped += 1
-            self._diag_scan.dropped += 1
             return
         self._diag.received(self._diag_scan, scan.header)
         try:

@@ -306,8 +306,7 @@ class EkfSlamNode(Node):
         cfg = self._binding.config
         js = self._read_js(data)
         if js is None:  # neither decoder could read it (warned)
-            self._diag.received(self._diag_js)
-            self._diag_js.dropped += 1
+            self._diag.unreadable(self._diag_js)
             return
         self._diag.received(self._diag_js, js.header)
         try:
@@ -327,8 +326,7 @@ class EkfSlamNode(Node):
     def _on_landmarks(self, data: bytes) -> None:
         lms = self._read_lm(data)
         if lms is None:  # neither decoder could read it (warned)
-            self._diag.received(self._diag_lm)
-            self._diag_lm.dropped += 1
+            self._diag.unreadable(self._diag_lm)
             return
         self._diag.received(self._diag_lm, lms.header)
         try:

@@ -18,14 +18,22 @@ from __future__ import annotations
 import os
 from types import ModuleType
 
-#: "compiled" runs the C extension _ekf_c (built by make build), "pure" the numpy code.
+#: "compiled" runs a C extension (built by make build), "pure" the numpy code.
 IMPLEMENTATIONS = ("compiled", "pure")
-#: Environment variable that selects the implementation at import.
+
+
+def implementation_from_env(variable: str) -> str:
+    """The implementation environment ``variable`` selects ("compiled" if unset); a value
+    that is neither refuses the import."""
+    chosen = os.environ.get(variable, "compiled")
+    if chosen not in IMPLEMENTATIONS:
+        raise ValueError(f"{variable}={chosen!r}: must be one of {', '.join(IMPLEMENTATIONS)}")
+    return chosen
+
+
+#: Environment variable that selects the EKF kernels' implementation at import.
 IMPLEMENTATION_ENV = "AGV_EKF_IMPL"
-IMPLEMENTATION = os.environ.get(IMPLEMENTATION_ENV, "compiled")
-if IMPLEMENTATION not in IMPLEMENTATIONS:
-    raise ValueError(f"{IMPLEMENTATION_ENV}={IMPLEMENTATION!r}: must be one of "
-                     f"{', '.join(IMPLEMENTATIONS)}")
+IMPLEMENTATION = implementation_from_env(IMPLEMENTATION_ENV)
 
 _C: ModuleType | None = None
 
