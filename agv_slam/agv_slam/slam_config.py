@@ -1,13 +1,14 @@
 """Parameters of the ``ekf_slam`` node, shared by the EKF core, the pipeline and ``slam_offline``.
 
-Pure Python (no rclpy): the node declares every field as a ROS parameter through
-``agv_msgs_py.parameters.ConfigBinding``; ``slam_offline`` and the tests build it
-from the ``ekf_slam`` section of a ROS params YAML with ``config_from_mapping``.
-Shipped defaults: ``agv_slam/config/ekf_slam.yaml``. The parameters come in sections (``noise.*``,
-``association.*``, ``landmarks.*``, ``map.*``, ``timing.*``,
-``consistency.*``, ``outputs.*``, and the shared ``robot.*`` and ``diagnostics.*``); what is
-not a parameter is a named constant in the module that uses it, with its measurement in
-``docs/design.md``, or derived (``CompressedConfig``: the compressed EKF's area).
+Pure Python (no rclpy): the node declares every ``param()`` field as a ROS parameter
+through ``agv_msgs_py.parameters.ConfigBinding``; ``slam_offline`` and the tests build it
+from the ``ekf_slam`` section of a ROS params YAML with ``config_from_mapping``. Shipped
+defaults: ``agv_slam/config/ekf_slam.yaml``. The parameters come in sections (``noise.*``,
+``association.*``, ``landmarks.*``, ``map.*``, ``timing.*``, ``consistency.*``,
+``outputs.*``, and the shared ``robot.*`` and ``diagnostics.*``); a field without ``param()``
+is a constant of the code (a params file may not set it; its value and origin:
+``docs/design.md``, "the ekf_slam configuration"), and the compressed EKF's area is derived
+(``CompressedConfig``).
 """
 
 from __future__ import annotations
