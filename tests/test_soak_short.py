@@ -1,4 +1,4 @@
-"""The soak in CI form: the whole stack over capacity (5x) stays on its path or stops.
+"""The soak in CI form: the whole stack over capacity (15x) stays on its path or stops.
 
 At a rate the machine keeps up with (1x), the whole stack's lap, its targets and its warnings
 are tests/test_stack_closed_loop.py; the latency drift over minutes is ``make soak``
@@ -20,6 +20,11 @@ import pytest
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[1]
+#: Sim seconds per wall second beyond what the stack sustains on a 2-core machine: at 5x
+#: (no recorder) it took 64 % of a core (agv_sim 20, ekf_slam 22, backstepping_tracker 10,
+#: landmark_detector 8, robot_state 6; this test's log, after the compiled detector and EKF
+#: kernels and the raw CDR I/O) and kept up; 15x asks for about two cores for the stack alone.
+OVER_CAPACITY_RATE = 15
 
 
 def run_soak(tmp_path: Path, ros_domain: int, *args: str, window_s: float = 20.0) -> dict:
@@ -37,7 +42,7 @@ def run_soak(tmp_path: Path, ros_domain: int, *args: str, window_s: float = 20.0
 
 def test_over_capacity_the_agv_stays_on_its_path_or_stops(tmp_path: Path, ros_domain: int
                                                           ) -> None:
-    report = run_soak(tmp_path, ros_domain, "--duration", "20", "--rate", "5",
+    report = run_soak(tmp_path, ros_domain, "--duration", "20", "--rate", str(OVER_CAPACITY_RATE),
                       "--expect", "safe", "--no-record", window_s=10.0)
     s = report["summary"]
     assert s["true_error_moving_max_m"] <= 0.3
