@@ -5,6 +5,7 @@ Design notes: ``docs/design.md`` (tests/test_reliability_parameters.py).
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -121,13 +122,28 @@ def _value(v: Any) -> ParameterValue:
     return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(v))
 
 
+#: A parameter request unanswered this long is sent again [s, wall]: a service can be
+#: ready (its request reader matched) before the client's response reader is matched on
+#: the server's side, and FastDDS then drops the response ("failed to send response
+#: (timeout)", seen once in CI on a namespaced agv_sim); get and set are idempotent here.
+CALL_RETRY_S = 2.0
+
+
 def _call(probe: Any, node: str, srv: Any, req: Any) -> Any:
     client = probe.node.create_client(srv, f"/{node}/{'set' if srv is SetParameters else 'get'}"
                                            "_parameters")
     assert client.wait_for_service(timeout_sec=START_TIMEOUT_S), node
-    fut = client.call_async(req)
-    probe.wait_for(fut.done, 10.0, f"{node} parameter service")
-    return fut.result()
+    deadline = time.monotonic() + 10.0
+    while True:
+        fut = client.call_async(req)
+        try:
+            probe.wait_for(fut.done, max(0.1, min(CALL_RETRY_S, deadline - time.monotonic())),
+                           f"{node} parameter service")
+            return fut.result()
+        except AssertionError:
+            client.remove_pending_request(fut)
+            if time.monotonic() >= deadline:
+                raise
 
 
 def set_param(probe: Any, node: str, name: str, value: Any) -> Any:
