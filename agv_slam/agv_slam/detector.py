@@ -20,7 +20,7 @@ from agv_msgs_py.diagnostics import DiagnosticsConfig
 from agv_msgs_py.robot import LASER_MIN_RANGE_M, LASER_RANGE_SIGMA_M, ROD_DIAMETER_M
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.errors import AgvSlamError
-from agv_slam.kernels import implementation_from_env
+from agv_slam.kernels import implementation_from_env, load_extension
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -393,8 +393,10 @@ def rod_diameters(x: FloatArray, y: FloatArray, counts: IntArray, r_mean: FloatA
         if both.any():
             w_fit[both] = var_ext[both] / (var_ext[both] + var_fit[both])
         est[fit] = w_fit * d_fit + (1.0 - w_fit) * est[fit]
-        var[fit] = np.where(both, var_ext * var_fit / np.where(both, var_ext + var_fit, 1.0),
-                            np.minimum(var_fit, var_ext))
+        # the product where both are finite and positive (elsewhere inf x 0 is not taken)
+        fused = (np.where(both, var_ext, 1.0) * np.where(both, var_fit, 1.0)
+                 / np.where(both, var_ext + var_fit, 1.0))
+        var[fit] = np.where(both, fused, np.minimum(var_fit, var_ext))
     return np.asarray(np.clip(est, d_lo, d_hi)), np.sqrt(var)
 
 
@@ -752,20 +754,9 @@ def _on_line(rp: FloatArray, hp: npt.NDArray[np.bool_], kp: IntArray, angle_incr
 
 
 # --- the compiled path (_detector_c.c) -------------------------------------------------
-_C: Any = None  # the extension module, imported at the first compiled call
-
-
 def _c() -> Any:
     """``agv_slam._detector_c``, built by ``make build`` (setup.py's ext_modules)."""
-    global _C
-    if _C is None:
-        try:
-            from agv_slam import _detector_c
-        except ImportError as exc:
-            raise ImportError(f"agv_slam._detector_c is not built (make build compiles it; "
-                              f"{IMPLEMENTATION_ENV}=pure runs the numpy code)") from exc
-        _C = _detector_c
-    return _C
+    return load_extension("_detector_c", IMPLEMENTATION_ENV)
 
 
 def _c_f64(a: npt.ArrayLike) -> FloatArray:

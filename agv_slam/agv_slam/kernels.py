@@ -15,6 +15,7 @@ them. Design notes: ``docs/design.md`` (## Estimation).
 
 from __future__ import annotations
 
+import importlib
 import os
 from types import ModuleType
 
@@ -35,20 +36,27 @@ def implementation_from_env(variable: str) -> str:
 IMPLEMENTATION_ENV = "AGV_EKF_IMPL"
 IMPLEMENTATION = implementation_from_env(IMPLEMENTATION_ENV)
 
-_C: ModuleType | None = None
+_LOADED: dict[str, ModuleType] = {}
+
+
+def load_extension(name: str, env_variable: str) -> ModuleType:
+    """The compiled extension ``agv_slam.<name>`` (built by make build from ``<name>.c``),
+    imported once; ImportError naming ``env_variable`` (whose value "pure" runs the numpy
+    code) if it is not built."""
+    module = _LOADED.get(name)
+    if module is None:
+        try:
+            module = importlib.import_module(f"agv_slam.{name}")
+        except ImportError as exc:
+            raise ImportError(f"agv_slam.{name} is not built (make build compiles it; "
+                              f"{env_variable}=pure runs the numpy code)") from exc
+        _LOADED[name] = module
+    return module
 
 
 def compiled() -> ModuleType | None:
     """``agv_slam._ekf_c`` if :data:`IMPLEMENTATION` is "compiled", else None (raises
     ImportError if it is selected but not built)."""
-    global _C
     if IMPLEMENTATION != "compiled":
         return None
-    if _C is None:
-        try:
-            from agv_slam import _ekf_c
-        except ImportError as exc:
-            raise ImportError(f"agv_slam._ekf_c is not built (make build compiles it; "
-                              f"{IMPLEMENTATION_ENV}=pure runs the numpy code)") from exc
-        _C = _ekf_c
-    return _C
+    return load_extension("_ekf_c", IMPLEMENTATION_ENV)
