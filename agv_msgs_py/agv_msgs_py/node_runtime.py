@@ -29,6 +29,7 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from agv_msgs_py.blas import limit_blas_threads
 from agv_msgs_py.config import ConfigError, parameter_fields
 from agv_msgs_py.param_overrides import register_process_arguments
 
@@ -107,6 +108,7 @@ def run_node(make_node: Callable[[], Node], *, executable: str, description: str
             print(parameter_help(configs))
         return 0
     register_process_arguments(argv)
+    limit_blas_threads()  # one executor thread, small matrices (agv_msgs_py/blas.py)
     _GUARD.install()
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node: Node | None = None

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.bag_metadata import CLOCK_KEY, LOG_TIME_INPUT, LOG_TIME_KEY, SOURCE_BAG_KEY
+from agv_msgs_py.blas import limit_blas_threads
 from agv_msgs_py.cdr import (
     CdrError,
     CdrJointState,
@@ -368,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``slam_offline``."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    limit_blas_threads()  # as the nodes do (agv_msgs_py/blas.py)
     try:
         slam_cfg, det_cfg = load_configs(args.params_file)
         if args.save_map:
