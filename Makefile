@@ -53,13 +53,15 @@ build: install/.stamp
 
 # Every test runs once: a flaky test is a bug to fix, not to retry (PYTEST_RERUNS=N retries
 # failures N times, for diagnosis only). The 25 slowest tests are listed in every run.
+# PYTHONDONTWRITEBYTECODE is cleared for pytest: it keeps the assertion-rewritten test modules
+# in __pycache__, which each worker otherwise rewrites at every run (7 s of CPU per worker).
 # PYTEST_WORKERS pytest-xdist workers (0: one process): the tests that run a whole stack in
 # real time go one after the other to one worker, first; every other module beside them
 # (tests/conftest.py, docs/testing.md).
 PYTEST_RERUNS ?= 0
 PYTEST_WORKERS ?= 2
 test: build
-	$(ENV) python -m pytest -rfER --durations=25 -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder \
+	$(ENV) PYTHONDONTWRITEBYTECODE= python -m pytest -rfER --durations=25 -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder \
 	  --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; fi; exit $$rc; }
 
