@@ -2,9 +2,12 @@
 landmarks of the active area. Numpy (its per-scan loops compiled, :mod:`agv_slam.kernels`),
 no rclpy.
 
-The robot and the landmarks near it (A) run in an :class:`EkfSlam` of their own, which
-also accumulates Φ, Ψ, θ; the rest of the map (B) is brought up to date by one global
-update when the area changes. Design notes: ``docs/design.md`` (agv_slam/agv_slam/cekf.py).
+Composition of two plain :class:`EkfSlam` filters: the robot and the landmarks near it (A)
+run in an active filter of their own, whose steps a :class:`CekfAccumulators` (its
+:class:`~agv_slam.step_listener.StepListener`) turns into Φ, Ψ, θ; the full map, a second
+filter, is brought up to date from them by one global update (:func:`global_update`, through
+the filters' public state seam: ``load_state``, ``append_landmarks``, ``state_arrays``,
+``downdate_covariance``) when the area changes. Design notes: ``docs/design.md`` (agv_slam/agv_slam/cekf.py).
 """
 
 from __future__ import annotations
@@ -19,11 +22,10 @@ import numpy.typing as npt
 
 from agv_slam import kernels
 from agv_slam.ekf import EkfSlam, SlamError
-from agv_slam.gaussian_update import PairSystem
 from agv_slam.landmark_lifecycle import Counters
 from agv_slam.map_file import LandmarkMap
 from agv_slam.map_maintenance import ObservationReport
-from agv_slam.motion_model import Block, CalibratedBlock
+from agv_slam.motion_model import Block
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -38,11 +40,11 @@ def _columns(offset: int, landmarks: IntArray) -> IntArray:
                            (offset + 2 * lm[:, None] + _PAIR).reshape(-1)))
 
 
-
-
-class ActiveFilter(EkfSlam):
-    """An :class:`EkfSlam` over the robot and the active landmarks that records the CEKF
-    accumulators of every step since the last global update (dim_A0: A's dimension then).
+class CekfAccumulators:
+    """The compressed EKF's accumulators of every step of the active filter (an
+    :class:`EkfSlam` over the robot and the active landmarks, whose
+    :class:`~agv_slam.step_listener.StepListener` this is) since the last global update
+    (dim_A0: A's dimension then).
 
     - ``phi`` (dim_A × dim_A0): ``P_AB = Φ P_A0B0``; predict ``Φ ← F Φ``, update
       ``Φ ← (I − K H) Φ``; a new landmark adds the rows ``G_R Φ_R``, a deleted one drops its.
@@ -58,34 +60,24 @@ class ActiveFilter(EkfSlam):
     only keeps its shape.
     """
 
-    def __init__(self, config: SlamConfig) -> None:
-        super().__init__(config)
-        self._keep_applied = True  # update_pairs reads the update's whitened terms
+    def __init__(self, landmark_offset: int) -> None:
+        #: the active filter's first landmark column (its robot block's size)
+        self.offset = landmark_offset
         self.ids: list[int] = []
         self.tracking = True
-        self.phi = np.eye(self.dim)
-        self.psi = np.zeros((self.dim, self.dim))
-        self.theta = np.zeros(self.dim)
+        self.phi = np.eye(landmark_offset)
+        self.psi = np.zeros((landmark_offset, landmark_offset))
+        self.theta = np.zeros(landmark_offset)
 
-    # --- loading and the accumulators ---------------------------------------------------
-    def load(self, x: FloatArray, P: FloatArray, ids: Iterable[int], counters: Counters,
-             tracking: bool = True) -> None:
-        """Make the state (robot + landmarks ``ids`` of the full map) ``x``, ``P``; restart
-        the accumulators (kept only with ``tracking``: the full map has landmarks in B)."""
-        ids = [int(i) for i in ids]
-        n = len(ids)
-        while self._cap < n:
-            self._grow()
-        d = self._o + 2 * n
-        self._x[:] = 0.0
-        self._P[:] = 0.0
-        self._x[:d] = x
-        self._P[:d, :d] = P
-        life = self.life
-        life.kept(np.zeros(0, dtype=np.intp), life.matched.size)  # all slots cleared
-        life.set_counters(np.arange(n), counters)
-        self._n = n
-        self.ids = ids
+    @property
+    def dim(self) -> int:
+        """dim_A: the active filter's state dimension."""
+        return self.offset + 2 * len(self.ids)
+
+    def load(self, ids: Iterable[int], tracking: bool) -> None:
+        """The active filter now holds the robot and the landmarks ``ids`` of the full map;
+        restart (kept only with ``tracking``: the full map has landmarks in B)."""
+        self.ids = [int(i) for i in ids]
         self.tracking = tracking
         self.restart()
 
@@ -96,216 +88,120 @@ class ActiveFilter(EkfSlam):
         self.psi = np.zeros((d, d))
         self.theta = np.zeros(d)
 
-    def counters(self) -> Counters:
-        """Copies of the existence records of the active landmarks."""
-        return self.life.counters(np.arange(self._n))
+    # --- the StepListener -----------------------------------------------------------------
+    def predicted_pose(self, a02: float, a12: float) -> None:
+        if not self.tracking:
+            return
+        self.phi[0] += a02 * self.phi[2]
+        self.phi[1] += a12 * self.phi[2]
 
-    def _accumulate(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
-                    w: FloatArray, Ft: FloatArray | None = None) -> None:
-        """Record one update with Jacobian ``H`` on the state columns ``cols`` (``HP`` =
-        H P over all columns, ``Linv`` = L⁻¹, ``w`` = L⁻¹ ν, all at the prior; ``Ft`` =
-        L⁻¹ H P if the update computed it already)."""
+    def predicted_calibrated(self, F: FloatArray) -> None:
+        if not self.tracking:
+            return
+        self.phi[:3] = F @ self.phi[:6]
+
+    def updated(self, cols: IntArray, H: FloatArray, HP: FloatArray, Linv: FloatArray,
+                w: FloatArray, Ft: FloatArray) -> None:
         if not self.tracking:
             return
         G = Linv @ (H @ self.phi[cols])
-        self.phi -= (Linv @ HP if Ft is None else Ft).T @ G
+        self.phi -= Ft.T @ G
         self.psi += np.dot(G.T, G)
         self.theta += G.T @ w
 
-    # --- the EkfSlam steps, recorded ----------------------------------------------------
-    def predict(self, d_phi_r: float, d_phi_l: float) -> None:
-        if not self.tracking:
-            super().predict(d_phi_r, d_phi_l)
-            return
-        if self._o == 3:
-            if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
-                super().predict(d_phi_r, d_phi_l)  # raises
-            a02, a12 = self._predict_pose(d_phi_r, d_phi_l)  # EkfSlam.predict's, once
-            self.phi[0] += a02 * self.phi[2]
-            self.phi[1] += a12 * self.phi[2]
-            return
-        F = self._predict_calibrated(CalibratedBlock(self._x[:6].copy(), self._P[:6, :6].copy()),
-                                     d_phi_r, d_phi_l)[1]
-        super().predict(d_phi_r, d_phi_l)
-        self.phi[:3] = F @ self.phi[:6]
-
-    def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
-                     joint_probability: float | None = None
-                     ) -> tuple[tuple[int, ...], tuple[float, ...]]:
-        self._applied = None
-        kept, nis = super().update_pairs(system, rows, joint_probability)
-        if kept and self._applied is not None:  # the whitened system of the pairs kept
-            HP, Linv, w, Ft = self._applied
-            H = system.H
-            if len(kept) != system.pairs.shape[0]:
-                H = H[(2 * np.asarray(kept, dtype=np.intp)[:, None] + _PAIR).reshape(-1)]
-            self._accumulate(system.cols, H, HP, Linv, w, Ft)
-        return kept, nis
-
-    def update_gated(self, j: int, z: npt.ArrayLike, gate: float) -> tuple[float, bool]:
-        if not (self.tracking and 0 <= j < self._n):
-            return super().update_gated(j, z, gate)  # (raises for a bad j)
-        zz = np.asarray(z, dtype=float).reshape(2)
-        pairs = np.array([[0, j]], dtype=np.intp)
-        zhat, HR, HL = self.predicted_observations([j])
-        full_hat = np.zeros((self._n, 2))
-        full_hat[j] = zhat[0]
-        HRf = np.zeros((self._n, 2, 3))
-        HLf = np.zeros((self._n, 2, 2))
-        HRf[j], HLf[j] = HR[0], HL[0]
-        system = self.pair_system(zz.reshape(1, 2), pairs, full_hat, HRf, HLf)
-        nis, applied = super().update_gated(j, z, gate)
-        if applied:
-            _, HP, _, Linv, w = system.whitened([0])
-            self._accumulate(system.cols, system.H, HP, Linv, w)
-        return nis, applied
-
-    def fuse_landmarks(self, keep: int, drop: int) -> float:
-        if keep == drop or not (0 <= keep < self._n and 0 <= drop < self._n):
-            return super().fuse_landmarks(keep, drop)  # raises
-        a, b = self._o + 2 * keep, self._o + 2 * drop
-        cols = np.array((a, a + 1, b, b + 1), dtype=np.intp)
-        H = np.array(((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0)))
-        nu = self._x[b:b + 2] - self._x[a:a + 2]
-        HP = H @ self._P[cols, : self.dim]
-        S = HP[:, cols] @ H.T
-        try:
-            Linv = np.linalg.inv(np.linalg.cholesky(0.5 * (S + S.T)))
-        except np.linalg.LinAlgError:
-            Linv = None  # the filter drops without an update
-        if Linv is not None:
-            self._accumulate(cols, H, HP, Linv, Linv @ nu)
-        return super().fuse_landmarks(keep, drop)
-
-    def add_landmark(self, z: npt.ArrayLike, log_odds: float | None = None) -> int:
-        zz = np.asarray(z, dtype=float).reshape(2)
-        sx, sy, dsx, dsy, yaw = self._sensor()
-        j = super().add_landmark(zz, log_odds)
-        rng, brg = float(zz[0]), float(zz[1])
-        phi_b = yaw + brg
-        G_R = np.array([[1.0, 0.0, dsx - rng * math.sin(phi_b)],
-                        [0.0, 1.0, dsy + rng * math.cos(phi_b)]])  # ∂(new landmark)/∂(X, Y, θ)
+    def landmark_added(self, G_R: FloatArray) -> None:
         self.phi = np.vstack((self.phi, G_R @ self.phi[:3]))
         self.ids.append(-1)
-        return j
 
-    def marginalize_landmarks(self, indices: Iterable[int]) -> None:
-        drop = sorted({int(j) for j in indices})
-        super().marginalize_landmarks(drop)
-        if drop:
-            gone = (self._o + 2 * np.asarray(drop, dtype=np.intp)[:, None] + _PAIR).reshape(-1)
-            self.phi = np.delete(self.phi, gone, axis=0)
-            dropped = set(drop)
-            self.ids = [i for k, i in enumerate(self.ids) if k not in dropped]
-
-    def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
-        raise SlamError("the active filter's map is set by its CompressedEkf")
-
-    def take_memory(self, ekf: EkfSlam) -> None:
-        """Take copies of ``ekf``'s tentative landmarks and clutter places (the active
-        filter keeps them for the whole map: they are where the robot is)."""
-        self.life.tentatives = copy.deepcopy(ekf.life.tentatives)
-        self.life.places = ekf.place_memory()
+    def landmarks_removed(self, drop: list[int]) -> None:
+        gone = (self.offset + 2 * np.asarray(drop, dtype=np.intp)[:, None] + _PAIR).reshape(-1)
+        self.phi = np.delete(self.phi, gone, axis=0)
+        dropped = set(drop)
+        self.ids = [i for k, i in enumerate(self.ids) if k not in dropped]
 
 
-class MapFilter(EkfSlam):
-    """The full state of a :class:`CompressedEkf`: current at the last global update."""
+def _counters(ekf: EkfSlam) -> Counters:
+    """Copies of the existence records of all of ``ekf``'s landmarks."""
+    return ekf.life.counters(np.arange(ekf.n_landmarks))
 
-    def counters(self, ids: IntArray) -> Counters:
-        return self.life.counters(ids)
 
-    def global_update(self, active: ActiveFilter, a0_ids: IntArray, P_A0B: FloatArray
-                      ) -> None:
-        """Bring the full state up to date from the active filter, whose accumulators run
-        since the robot and the landmarks ``a0_ids`` were A; apply its deletions and append
-        its new landmarks (in their order); ``active.ids`` become full-map indices.
-        ``P_A0B``: the rows A0, columns B (all landmarks not in ``a0_ids``) of P.
+def _take_memory(dst: EkfSlam, src: EkfSlam) -> None:
+    """``dst`` takes copies of ``src``'s tentative landmarks and clutter places."""
+    dst.life.tentatives = copy.deepcopy(src.life.tentatives)
+    dst.life.places = src.place_memory()
 
-        ``X_B += P_A0Bᵀ θ``, ``P_BB −= (Cᵀ P_A0B)ᵀ (Cᵀ P_A0B)`` with ``Ψ = C Cᵀ`` (one
-        symmetric product over P), ``P_AB = Φ P_A0B``, ``P_AA`` and ``X_A`` copied:
-        O(dim_A0 · dim²), independent of the number of steps accumulated.
-        """
-        o, d, n = self._o, self.dim, self._n
-        P, x = self._P, self._x
-        ids = np.asarray(active.ids, dtype=np.intp)
-        old = np.flatnonzero(ids >= 0)  # active landmarks already in the full map
-        new = np.flatnonzero(ids < 0)
-        gone = np.setdiff1d(a0_ids, ids[old])  # deleted by the active filter
-        if n - gone.size + new.size > self._cfg.landmarks.max_count:  # before anything changes
-            raise SlamError("landmark state is full", max_landmarks=self._cfg.landmarks.max_count,
-                            new_landmarks=int(new.size))
-        in_b = np.ones(n, dtype=bool)
-        in_b[a0_ids] = False
-        b_ids = np.flatnonzero(in_b)
+
+def global_update(full: EkfSlam, active: EkfSlam, acc: CekfAccumulators, a0_ids: IntArray,
+                  P_A0B: FloatArray) -> None:
+    """Bring the full map ``full`` up to date from the ``active`` filter, whose accumulators
+    ``acc`` run since the robot and the landmarks ``a0_ids`` were A; apply its deletions
+    and append its new landmarks (in their order); ``acc.ids`` become full-map indices.
+    ``P_A0B``: the rows A0, columns B (all landmarks not in ``a0_ids``) of P.
+
+    ``X_B += P_A0Bᵀ θ``, ``P_BB −= (Cᵀ P_A0B)ᵀ (Cᵀ P_A0B)`` with ``Ψ = C Cᵀ`` (one
+    symmetric product over P), ``P_AB = Φ P_A0B``, ``P_AA`` and ``X_A`` copied:
+    O(dim_A0 · dim²), independent of the number of steps accumulated. Through
+    :meth:`EkfSlam.state_arrays` (P kept exactly symmetric, the heading A's),
+    :meth:`EkfSlam.downdate_covariance`, :meth:`EkfSlam.marginalize_landmarks` and
+    :meth:`EkfSlam.append_landmarks`.
+    """
+    o, d, n = full.landmark_offset, full.dim, full.n_landmarks
+    x, P = full.state_arrays()
+    ids = np.asarray(acc.ids, dtype=np.intp)
+    old = np.flatnonzero(ids >= 0)  # active landmarks already in the full map
+    new = np.flatnonzero(ids < 0)
+    gone = np.setdiff1d(a0_ids, ids[old])  # deleted by the active filter
+    max_count = full.config.landmarks.max_count
+    if n - gone.size + new.size > max_count:  # before anything changes
+        raise SlamError("landmark state is full", max_landmarks=max_count,
+                        new_landmarks=int(new.size))
+    in_b = np.ones(n, dtype=bool)
+    in_b[a0_ids] = False
+    b_ids = np.flatnonzero(in_b)
+    b_cols = (o + 2 * b_ids[:, None] + _PAIR).reshape(-1)
+    P_AB = acc.phi @ P_A0B  # (dim_A, dim_B): the current A rows
+    x[b_cols] += acc.theta @ P_A0B
+    evals, evecs = np.linalg.eigh(0.5 * (acc.psi + acc.psi.T))
+    pos = evals > 0.0
+    if np.any(pos) and b_cols.size:
+        Ct = (evecs[:, pos] * np.sqrt(evals[pos])).T  # Ψ = C Cᵀ, Ct = Cᵀ
+        Y = np.zeros((Ct.shape[0], d))
+        Y[:, b_cols] = Ct @ P_A0B  # zero on the A columns: only P_BB changes
+        full.downdate_covariance(Y)  # syrk: exactly symmetric
+    xa, Pa = active.x, active.P
+    cnt = _counters(active)
+    a_rows = _columns(o, old)
+    a_cols = _columns(o, ids[old])
+    x[a_cols] = xa[a_rows]
+    P[np.ix_(a_cols, a_cols)] = Pa[np.ix_(a_rows, a_rows)]
+    P[np.ix_(a_cols, b_cols)] = P_AB[a_rows]
+    P[np.ix_(b_cols, a_cols)] = P_AB[a_rows].T
+    full.life.set_counters(ids[old], tuple(c[old] for c in cnt))
+    if gone.size:
+        remap = np.full(n, -1, dtype=np.intp)
+        keep_lm = np.setdiff1d(np.arange(n), gone)
+        remap[keep_lm] = np.arange(keep_lm.size)
+        full.marginalize_landmarks(gone.tolist())
+        ids = ids.copy()
+        ids[old] = remap[ids[old]]
+        b_ids = remap[b_ids]
         b_cols = (o + 2 * b_ids[:, None] + _PAIR).reshape(-1)
-        P_AB = active.phi @ P_A0B  # (dim_A, dim_B): the current A rows
-        x[b_cols] += active.theta @ P_A0B
-        evals, evecs = np.linalg.eigh(0.5 * (active.psi + active.psi.T))
-        pos = evals > 0.0
-        if np.any(pos) and b_cols.size:
-            Ct = (evecs[:, pos] * np.sqrt(evals[pos])).T  # Ψ = C Cᵀ, Ct = Cᵀ
-            Y = np.zeros((Ct.shape[0], d))
-            Y[:, b_cols] = Ct @ P_A0B  # zero on the A columns: only P_BB changes
-            buf = self._scratch.reshape(-1)[: d * d].reshape(d, d)
-            np.dot(Y.T, Y, out=buf)  # syrk: exactly symmetric
-            P[:d, :d] -= buf
-        xa, Pa = active.x, active.P
-        cnt = active.counters()
-        a_rows = _columns(o, old)
         a_cols = _columns(o, ids[old])
-        x[a_cols] = xa[a_rows]
-        P[np.ix_(a_cols, a_cols)] = Pa[np.ix_(a_rows, a_rows)]
-        P[np.ix_(a_cols, b_cols)] = P_AB[a_rows]
-        P[np.ix_(b_cols, a_cols)] = P_AB[a_rows].T
-        self.life.set_counters(ids[old], tuple(c[old] for c in cnt))
-        if gone.size:
-            remap = np.full(n, -1, dtype=np.intp)
-            keep_lm = np.setdiff1d(np.arange(n), gone)
-            remap[keep_lm] = np.arange(keep_lm.size)
-            self.marginalize_landmarks(gone.tolist())
-            ids = ids.copy()
-            ids[old] = remap[ids[old]]
-            b_ids = remap[b_ids]
-            b_cols = (o + 2 * b_ids[:, None] + _PAIR).reshape(-1)
-            a_cols = _columns(o, ids[old])
-        if new.size:
-            first = self._n
-            while self._cap < first + new.size:
-                self._grow()
-            self._n = first + new.size
-            ids[new] = first + np.arange(new.size)
-            P, x = self._P, self._x
-            n_rows = (o + 2 * new[:, None] + _PAIR).reshape(-1)
-            n_cols = (o + 2 * ids[new][:, None] + _PAIR).reshape(-1)
-            x[n_cols] = xa[n_rows]
-            P[np.ix_(n_cols, a_cols)] = Pa[np.ix_(n_rows, a_rows)]
-            P[np.ix_(a_cols, n_cols)] = Pa[np.ix_(a_rows, n_rows)]
-            P[np.ix_(n_cols, n_cols)] = Pa[np.ix_(n_rows, n_rows)]
-            P[np.ix_(n_cols, b_cols)] = P_AB[n_rows]
-            P[np.ix_(b_cols, n_cols)] = P_AB[n_rows].T
-            self.life.set_counters(ids[new], tuple(c[new] for c in cnt))
-        active.ids = ids.tolist()
-        self.life.tentatives = active.life.tentatives
-        self.life.places = active.place_memory()
-
-    def copy_from(self, ekf: EkfSlam) -> None:
-        """Take the state, visibility records, tentatives and clutter places of ``ekf``
-        (same layout)."""
-        n = ekf.n_landmarks
-        while self._cap < n:
-            self._grow()
-        d = ekf.dim
-        self._x[:] = 0.0
-        self._P[:] = 0.0
-        self._x[:d] = ekf.x
-        self._P[:d, :d] = ekf.P
-        self._n = n
-        life = self.life
-        life.kept(np.zeros(0, dtype=np.intp), life.matched.size)  # all slots cleared
-        life.set_counters(np.arange(n), ekf.life.counters(np.arange(n)))
-        life.tentatives = copy.deepcopy(ekf.life.tentatives)
-        life.places = ekf.place_memory()
-
+    if new.size:
+        ids[new] = full.append_landmarks(int(new.size))
+        x, P = full.state_arrays()
+        n_rows = (o + 2 * new[:, None] + _PAIR).reshape(-1)
+        n_cols = (o + 2 * ids[new][:, None] + _PAIR).reshape(-1)
+        x[n_cols] = xa[n_rows]
+        P[np.ix_(n_cols, a_cols)] = Pa[np.ix_(n_rows, a_rows)]
+        P[np.ix_(a_cols, n_cols)] = Pa[np.ix_(a_rows, n_rows)]
+        P[np.ix_(n_cols, n_cols)] = Pa[np.ix_(n_rows, n_rows)]
+        P[np.ix_(n_cols, b_cols)] = P_AB[n_rows]
+        P[np.ix_(b_cols, n_cols)] = P_AB[n_rows].T
+        full.life.set_counters(ids[new], tuple(c[new] for c in cnt))
+    acc.ids = ids.tolist()
+    full.life.tentatives = active.life.tentatives
+    full.life.places = active.place_memory()
 
 
 @dataclass(frozen=True)
@@ -334,8 +230,9 @@ class AreaConfig:
 
 
 class CompressedEkf:
-    """EKF-SLAM as a compressed filter: every step on the active filter (robot + A), the
-    full map (:class:`MapFilter`) brought up to date by :meth:`global_update` — on a
+    """EKF-SLAM as a compressed filter: every step on the active filter (an
+    :class:`EkfSlam` over robot + A, its steps followed by :class:`CekfAccumulators`), the
+    full map (a plain :class:`EkfSlam`) brought up to date by :meth:`global_update` — on a
     switch of the active area and before every full-state read (:meth:`full`).
 
     :meth:`observe` associates against A only; its report's landmark indices are the
@@ -344,8 +241,9 @@ class CompressedEkf:
 
     def __init__(self, config: SlamConfig, area: AreaConfig | None = None) -> None:
         self.area = area or AreaConfig()
-        self._map = MapFilter(config)
-        self._active = ActiveFilter(config)
+        self._map = EkfSlam(config)
+        self._acc = CekfAccumulators(self._map.landmark_offset)
+        self._active = EkfSlam(config, self._acc)
         self._a0 = np.zeros(0, dtype=np.intp)  # full-map landmarks of A0
         self._centre = np.zeros(2)
         self._b_ids = np.zeros(0, dtype=np.intp)  # B, its columns, P_A0B, positions:
@@ -361,8 +259,9 @@ class CompressedEkf:
     def from_filter(cls, ekf: EkfSlam, area: AreaConfig | None = None) -> CompressedEkf:
         """A compressed filter with the state of ``ekf`` (copied)."""
         c = cls(ekf.config, area)
-        c._map.copy_from(ekf)
-        c._active.take_memory(ekf)
+        c._map.load_state(ekf.x, ekf.P, _counters(ekf))
+        _take_memory(c._map, ekf)
+        _take_memory(c._active, ekf)  # the active filter keeps them: they are where the robot is
         c._partition()
         return c
 
@@ -372,14 +271,20 @@ class CompressedEkf:
         return self._map.config
 
     @property
-    def active(self) -> ActiveFilter:
-        """The filter of the robot and A (steps go through :meth:`predict`, :meth:`observe`)."""
+    def active(self) -> EkfSlam:
+        """The filter of the robot and A (steps go through :meth:`predict`, :meth:`observe`;
+        a step made on it directly is recorded too)."""
         return self._active
+
+    @property
+    def accumulators(self) -> CekfAccumulators:
+        """Φ, Ψ, θ and the full-map ids of the active filter since the last global update."""
+        return self._acc
 
     @property
     def active_ids(self) -> list[int]:
         """Full-map index of each active landmark (−1: new since the last global update)."""
-        return list(self._active.ids)
+        return list(self._acc.ids)
 
     @property
     def n_landmarks(self) -> int:
@@ -419,7 +324,7 @@ class CompressedEkf:
     def pose_covariance(self) -> FloatArray:
         return self._active.pose_covariance()
 
-    def full(self) -> MapFilter:
+    def full(self) -> EkfSlam:
         """The full filter, brought up to date (a global update if anything changed since
         the last one). Read it; change it only through this object."""
         if self._dirty:
@@ -439,12 +344,12 @@ class CompressedEkf:
         A from the active filter, B as ``X_B0 + P_A0Bᵀ θ`` (O(dim_A0 · dim_B))."""
         if not self._dirty:
             return self._map.landmarks()
-        a = self._active
-        x_b = (self._map.x[self._b_cols] + a.theta @ self._P_A0B).reshape(-1, 2)
-        ids = np.asarray(a.ids, dtype=np.intp)
+        acc = self._acc
+        x_b = (self._map.x[self._b_cols] + acc.theta @ self._P_A0B).reshape(-1, 2)
+        ids = np.asarray(acc.ids, dtype=np.intp)
         old = ids >= 0
         surv = np.union1d(self._b_ids, ids[old])  # full-map landmarks still there, in order
-        lms_a = a.landmarks()
+        lms_a = self._active.landmarks()
         out = np.empty((surv.size + int(np.count_nonzero(~old)), 2))
         out[np.searchsorted(surv, self._b_ids)] = x_b
         out[np.searchsorted(surv, ids[old])] = lms_a[old]
@@ -502,10 +407,10 @@ class CompressedEkf:
     # --- the area --------------------------------------------------------------------------
     def global_update(self) -> None:
         """Apply Φ, Ψ, θ (and the active filter's new and deleted landmarks) to the full
-        map; the accumulators restart with A unchanged."""
-        self._map.global_update(self._active, self._a0, self._P_A0B)
-        self._a0 = np.asarray(self._active.ids, dtype=np.intp)
-        self._active.restart()
+        map (:func:`global_update`); the accumulators restart with A unchanged."""
+        global_update(self._map, self._active, self._acc, self._a0, self._P_A0B)
+        self._a0 = np.asarray(self._acc.ids, dtype=np.intp)
+        self._acc.restart()
         self._refresh_b()
         self._dirty = False
         self.global_updates += 1
@@ -520,8 +425,8 @@ class CompressedEkf:
         sel = np.flatnonzero(d2 <= r * r).astype(np.intp)
         cols = _columns(m.landmark_offset, sel)
         self._active.set_config(self._active_config(m.config, m.n_landmarks - sel.size))
-        self._active.load(m.x[cols], m.P[np.ix_(cols, cols)], sel.tolist(), m.counters(sel),
-                          tracking=sel.size < m.n_landmarks)
+        self._active.load_state(m.x[cols], m.P[np.ix_(cols, cols)], m.life.counters(sel))
+        self._acc.load(sel.tolist(), tracking=sel.size < m.n_landmarks)
         self._a0 = sel
         self._centre = centre
         self._refresh_b()
@@ -600,7 +505,7 @@ class CompressedEkf:
         return self._active.update_batch(local, z, joint_probability)
 
     def _local(self, js: IntArray) -> IntArray | None:
-        pos = {j: k for k, j in enumerate(self._active.ids) if j >= 0}
+        pos = {j: k for k, j in enumerate(self._acc.ids) if j >= 0}
         if not all(int(j) in pos for j in js):
             return None
         return np.array([pos[int(j)] for j in js], dtype=np.intp)

@@ -22,7 +22,7 @@ from agv_slam.association import (
 )
 from agv_slam.errors import AgvSlamError
 from agv_slam.gaussian_update import PairSystem, apply_whitened, jointly_gated
-from agv_slam.landmark_lifecycle import LandmarkLife
+from agv_slam.landmark_lifecycle import Counters, LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
 from agv_slam.map_maintenance import ObservationReport, merge_converged, observe_scan
 from agv_slam.motion_model import (
@@ -44,6 +44,7 @@ from agv_slam.observation_model import (
     predict_range_bearing,
 )
 from agv_slam.slam_config import SlamConfig
+from agv_slam.step_listener import StepListener
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -62,10 +63,16 @@ class SlamError(AgvSlamError):
 
 
 class EkfSlam:
-    """EKF-SLAM state, prediction (Eq. 7-8), range-bearing update and association."""
+    """EKF-SLAM state, prediction (Eq. 7-8), range-bearing update and association.
 
-    def __init__(self, config: SlamConfig) -> None:
+    ``listener`` (:class:`~agv_slam.step_listener.StepListener`) is told the terms of each
+    prediction, applied update, added and removed landmark (the compressed EKF's
+    accumulators follow the state this way); without one nothing is computed for it.
+    """
+
+    def __init__(self, config: SlamConfig, listener: StepListener | None = None) -> None:
         self._cfg = config
+        self._listener = listener
         self._cap = min(config.landmarks.initial_capacity, config.landmarks.max_count)
         #: first landmark column: after the pose (and the odometry scale factors)
         self._o = CALIBRATED_STATES if config.noise.calibrate_odometry else ROBOT_STATES
@@ -75,10 +82,6 @@ class EkfSlam:
         self._scratch = np.empty((size, size))  # reused by update(): no per-update allocation
         self._stamp_ns = 0  # the stamp of the scan being observed [ns]
         self._n = 0
-        #: the last update's H P, L⁻¹, w = L⁻¹ ν and Fᵀ = L⁻¹ H P (:meth:`_apply_whitened`),
-        #: kept only if ``_keep_applied`` (the compressed EKF's active filter)
-        self._keep_applied = False
-        self._applied: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
         self._patterns: dict[tuple[int, float, float], tuple[
             npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray]] = {}
         #: the landmarks' visibility records, deleted places and tentatives
@@ -227,7 +230,10 @@ class EkfSlam:
 
     def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """Replace the map: (n, 2) landmarks with their (2n, 2n) joint covariance,
-        uncorrelated with the robot; visibility records start from zero."""
+        uncorrelated with the robot; visibility records start from zero. Refused with a
+        step listener (not a step it can follow: its owner sets the state)."""
+        if self._listener is not None:
+            raise SlamError("this filter's state is set by the owner of its step listener")
         lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
         n = lm.shape[0]
         cov = np.asarray(covariance, dtype=float).reshape(2 * n, 2 * n)
@@ -252,6 +258,69 @@ class EkfSlam:
         """Put the robot at ``pose`` with 3×3 ``covariance``, uncorrelated with the map and
         the odometry scales (a relocalization after a kidnap); the map is kept as it is."""
         self._place_robot(pose, covariance, "re-seated")
+
+    # --- the state as a whole (the compressed EKF's seam) -----------------------------------
+    def load_state(self, x: npt.ArrayLike, P: npt.ArrayLike, counters: Counters) -> None:
+        """Replace robot and landmarks: the state := ``x`` (``landmark_offset`` + 2n
+        entries, this filter's layout), the covariance := ``P``, the landmarks' existence
+        records := ``counters`` (:meth:`LandmarkLife.counters` of n landmarks). The
+        tentatives and retired places are kept; the step listener is not told. The caller
+        gives a symmetric positive semi-definite ``P`` and a wrapped heading."""
+        xx = np.asarray(x, dtype=float).reshape(-1)
+        o = self._o
+        n = (xx.size - o) // 2
+        if xx.size != o + 2 * n or n < 0:
+            raise SlamError("state size does not fit the layout", size=xx.size, offset=o)
+        if n > self._cfg.landmarks.max_count:
+            raise SlamError("state larger than max_landmarks", n_landmarks=n,
+                            max_landmarks=self._cfg.landmarks.max_count)
+        while self._cap < n:
+            self._grow()
+        d = o + 2 * n
+        self._x[:] = 0.0
+        self._P[:] = 0.0
+        self._x[:d] = xx
+        self._P[:d, :d] = P
+        life = self.life
+        life.kept(np.zeros(0, dtype=np.intp), life.matched.size)  # all slots cleared
+        life.set_counters(np.arange(n), counters)
+        self._n = n
+
+    def append_landmarks(self, k: int) -> npt.NDArray[np.intp]:
+        """Append ``k`` landmarks with zero state, zero covariance (rows and columns) and
+        cleared existence records; their indices. The caller fills them through
+        :meth:`state_arrays` and :attr:`life` (the step listener is not told)."""
+        n = self._n
+        if k < 0 or n + k > self._cfg.landmarks.max_count:
+            raise SlamError("landmark state is full", max_landmarks=self._cfg.landmarks.max_count,
+                            new_landmarks=k)
+        while self._cap < n + k:
+            self._grow()
+        d, e = self.dim, self._o + 2 * (n + k)
+        self._x[d:e] = 0.0
+        self._P[d:e, :e] = 0.0
+        self._P[:e, d:e] = 0.0
+        self.life.kept(np.arange(n, dtype=np.intp), n + k)  # slots n … n + k − 1 cleared
+        self._n = n + k
+        return np.arange(n, n + k, dtype=np.intp)
+
+    def state_arrays(self) -> tuple[FloatArray, FloatArray]:
+        """Writable views of the state ``x[:dim]`` and the covariance ``P[:dim, :dim]``, for
+        an exact composite update computed elsewhere (the compressed EKF's global update).
+        Valid until the state changes size. The caller keeps ``P`` symmetric positive
+        semi-definite and the heading wrapped; the step listener is not told."""
+        d = self.dim
+        return self._x[:d], self._P[:d, :d]
+
+    def downdate_covariance(self, Y: FloatArray) -> None:
+        """``P ← P − Yᵀ Y`` for an (r × dim) ``Y``: one symmetric product (BLAS syrk, so P
+        stays exactly symmetric) in this filter's scratch buffer, without allocating a
+        dim × dim temporary. The caller makes it an exact downdate (P stays positive
+        semi-definite); the step listener is not told."""
+        d = self.dim
+        buf = self._scratch.reshape(-1)[: d * d].reshape(d, d)  # contiguous d × d
+        np.dot(Y.T, Y, out=buf)
+        self._P[:d, :d] -= buf
 
     def _place_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike, what: str) -> None:
         """Robot state := ``pose`` (yaw wrapped), its block := ``covariance`` (symmetrized),
@@ -317,9 +386,13 @@ class EkfSlam:
         if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
             raise SlamError("non-finite wheel increment", d_phi_r=d_phi_r, d_phi_l=d_phi_l)
         if self._o == CALIBRATED_STATES:
-            self._predict_with_scales(d_phi_r, d_phi_l)
+            F = self._predict_with_scales(d_phi_r, d_phi_l)
+            if self._listener is not None:
+                self._listener.predicted_calibrated(F)
             return
-        self._predict_pose(d_phi_r, d_phi_l)
+        a02, a12 = self._predict_pose(d_phi_r, d_phi_l)
+        if self._listener is not None:
+            self._listener.predicted_pose(a02, a12)
 
     def _predict_pose(self, d_phi_r: float, d_phi_l: float) -> tuple[float, float]:
         """:meth:`predict` of the plain layout; returns ``(A02, A12)`` of ``A_x``."""
@@ -344,9 +417,10 @@ class EkfSlam:
             P[3:d, 1] = P[1, 3:d]
         return a02, a12
 
-    def _predict_with_scales(self, d_phi_r: float, d_phi_l: float) -> None:
+    def _predict_with_scales(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
         """:meth:`predict` of the calibrated layout: the 6×6 block, then ``P_vL ← F P_vL``
-        (rows X, Y, θ gain ``A_x`` and ``B`` terms; the scale rows are unchanged)."""
+        (rows X, Y, θ gain ``A_x`` and ``B`` terms; the scale rows are unchanged); returns
+        ``F`` (3 × 6)."""
         b, F = self._predict_calibrated(CalibratedBlock(self._x[:6], self._P[:6, :6]),
                                         d_phi_r, d_phi_l)
         P = self._P
@@ -357,6 +431,7 @@ class EkfSlam:
             P[6:d, :3] = rows.T
         self._x[:6] = b.x
         P[:6, :6] = b.P
+        return F
 
     def propagate_robot(self, increments: Iterable[tuple[float, float]]
                         ) -> tuple[FloatArray, FloatArray]:
@@ -518,6 +593,9 @@ class EkfSlam:
             rows += scratch
         np.matmul(np.ascontiguousarray(Ft[:, :d].T), Ft, out=scratch)
         rows -= scratch
+        if self._listener is not None:
+            self._listener.updated(np.array(cols, dtype=np.intp), H, HP[:, :d], li,
+                                   np.array((w0, w1)), Ft[:, :d])
         return nis, True
 
     # --- batched update -------------------------------------------------------------------
@@ -582,14 +660,11 @@ class EkfSlam:
         return pat
 
     def _apply_whitened(self, HP: FloatArray, S: FloatArray, Linv: FloatArray, w: FloatArray
-                        ) -> None:
-        """:func:`apply_whitened` on this filter's state (``joseph_update``); with
-        ``_keep_applied`` the update's ``H P``, ``L⁻¹``, ``w`` and ``Fᵀ`` are kept in
-        ``_applied`` (the compressed EKF's accumulators reuse them)."""
-        Ft = apply_whitened(self._x, self._P, self._scratch, self.dim, HP, S, Linv, w,
-                            self._cfg.joseph_update)
-        if self._keep_applied:
-            self._applied = (HP, Linv, w, Ft)
+                        ) -> FloatArray:
+        """:func:`apply_whitened` on this filter's state (``joseph_update``); returns
+        ``Fᵀ = L⁻¹ H P`` (for the step listener)."""
+        return apply_whitened(self._x, self._P, self._scratch, self.dim, HP, S, Linv, w,
+                              self._cfg.joseph_update)
 
     def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
                      joint_probability: float | None = None
@@ -614,7 +689,12 @@ class EkfSlam:
         if chosen is None:
             return (), ()
         keep, (S, HP, _nu, Linv, w) = chosen
-        self._apply_whitened(HP, S, Linv, w)
+        Ft = self._apply_whitened(HP, S, Linv, w)
+        if self._listener is not None:  # H: the rows of the pairs kept, as HP's
+            H = system.H
+            if keep != list(range(system.pairs.shape[0])):
+                H = H[(2 * np.asarray(keep, dtype=np.intp)[:, None] + _PAIR).reshape(-1)]
+            self._listener.updated(system.cols, H, HP, Linv, w, Ft)
         nis = (w.reshape(-1, 2) ** 2).sum(axis=1)
         return tuple(keep), tuple(nis.tolist())
 
@@ -689,6 +769,8 @@ class EkfSlam:
         self.life.added(self._n, self._cfg.landmarks.confirm_log_odds if log_odds is None
                         else log_odds, self._stamp_ns * 1e-9)
         self._n += 1
+        if self._listener is not None:
+            self._listener.landmark_added(G_R)
         return self._n - 1
 
     # --- map management ------------------------------------------------------------------
@@ -715,6 +797,8 @@ class EkfSlam:
         P[:e, e:d] = 0.0
         self.life.kept(keep_lm, self._n)
         self._n = int(keep_lm.size)
+        if self._listener is not None:
+            self._listener.landmarks_removed(drop)
 
     def fuse_landmarks(self, keep: int, drop: int) -> float:
         """Merge landmark ``drop`` into ``keep``: the exact update ``L_keep − L_drop = 0``
@@ -739,7 +823,9 @@ class EkfSlam:
         else:
             w = Linv @ nu
             nis = float(w @ w)
-            self._apply_whitened(HP, S, Linv, w)
+            Ft = self._apply_whitened(HP, S, Linv, w)
+            if self._listener is not None:
+                self._listener.updated(cols, H, HP, Linv, w, Ft)
         self.life.absorb(keep, drop)
         self.marginalize_landmarks([drop])
         return nis

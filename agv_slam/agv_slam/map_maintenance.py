@@ -2,9 +2,9 @@
 landmarks' records, merges and deletions, and new landmarks through the tentative list.
 
 Pure numpy; :meth:`agv_slam.ekf.EkfSlam.observe` is :func:`observe_scan` on the filter (the
-compressed EKF's active filter inherits it, its steps recorded). The rules that decide a
-landmark's life are :mod:`agv_slam.landmark_lifecycle`. Design notes: ``docs/design.md``
-(## Association and map).
+compressed EKF's active filter is an EkfSlam too, its steps recorded by its step listener).
+The rules that decide a landmark's life are :mod:`agv_slam.landmark_lifecycle`. Design
+notes: ``docs/design.md`` (## Association and map).
 """
 
 from __future__ import annotations

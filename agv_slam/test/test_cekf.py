@@ -137,8 +137,8 @@ def test_whole_map_active_skips_the_accumulators() -> None:
     cfg, steps = _corridor(300, seed=9)
     c, e, switches, _ = _run_pair(cfg, steps, AreaConfig(9.0, 3.0, 1000.0))
     assert switches >= 3 and e.n_landmarks > 10
-    assert not c.active.tracking
-    np.testing.assert_array_equal(c.active.psi, 0.0)
+    assert not c.accumulators.tracking
+    np.testing.assert_array_equal(c.accumulators.psi, 0.0)
 
 
 def test_merge_inside_the_area_is_recorded() -> None:
@@ -146,7 +146,7 @@ def test_merge_inside_the_area_is_recorded() -> None:
     cfg, e = _mapped(200, seed=7)
     c = CompressedEkf.from_filter(e, AreaConfig(5.0, 1.0, 6.0))
     assert 0 < c.active.n_landmarks < e.n_landmarks
-    a, b = c.active.ids[0], c.active.ids[1]
+    a, b = c.accumulators.ids[0], c.accumulators.ids[1]
     c.predict(0.1, 0.1)
     e.predict(0.1, 0.1)
     c.active.fuse_landmarks(0, 1)
@@ -164,7 +164,7 @@ def test_accumulator_identities_by_hand() -> None:
     e.add_landmark([30.0, -0.1])  # far: B
     e.predict(0.4, 0.3)
     c = CompressedEkf.from_filter(e, AreaConfig(5.0, 1.0, 6.0))
-    assert c.active.ids == [0]
+    assert c.accumulators.ids == [0]
     A = np.arange(5)
     B = np.array([5, 6])
     P0, x0 = e.P.copy(), e.x.copy()
@@ -175,7 +175,7 @@ def test_accumulator_identities_by_hand() -> None:
     F[:3, :3] = F_R
     e.predict(d_r, d_l)
     c.predict(d_r, d_l)
-    np.testing.assert_allclose(c.active.phi, F, atol=1e-12)
+    np.testing.assert_allclose(c.accumulators.phi, F, atol=1e-12)
     # update with landmark 0: H_A, S, K, ν by hand at the predicted estimate
     zhat, HR, HL = e.predicted_observations([0])
     H = np.hstack((HR[0], HL[0]))
@@ -190,9 +190,9 @@ def test_accumulator_identities_by_hand() -> None:
     phi = (np.eye(5) - K @ H) @ F
     psi = F.T @ H.T @ Si @ H @ F
     theta = F.T @ H.T @ Si @ nu
-    np.testing.assert_allclose(c.active.phi, phi, atol=1e-12)
-    np.testing.assert_allclose(c.active.psi, psi, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(c.active.theta, theta, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(c.accumulators.phi, phi, atol=1e-12)
+    np.testing.assert_allclose(c.accumulators.psi, psi, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(c.accumulators.theta, theta, rtol=1e-9, atol=1e-12)
     # the identities against the plain EKF
     P_AB0, P_BB0 = P0[np.ix_(A, B)], P0[np.ix_(B, B)]
     np.testing.assert_allclose(e.P[np.ix_(A, B)], phi @ P_AB0, atol=1e-14)

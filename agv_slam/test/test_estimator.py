@@ -73,7 +73,7 @@ def test_the_configuration_picks_the_back_end() -> None:
 
 
 def test_the_pipeline_node_and_replay_never_test_an_estimator_type() -> None:
-    names = {"EkfSlam", "CompressedEkf", "Localizer", "ActiveFilter", "MapFilter"}
+    names = {"EkfSlam", "CompressedEkf", "Localizer", "CekfAccumulators"}
     for module in ("slam_pipeline.py", "ekf_node.py", "offline.py"):
         tree = ast.parse((PKG / module).read_text(encoding="utf-8"))
         for node in ast.walk(tree):

@@ -1,10 +1,11 @@
 """The estimator's per-scan code as it was before the compiled kernels (issue 25): the
 numpy kernels (``agv_slam.kernels.IMPLEMENTATION = "pure"``) plus the former versions of
 the few functions whose pure-Python code changed with them (association.associate_joint,
-the compressed EKF's ActiveFilter.predict / update_pairs / _accumulate, which recomputed
-the whitened terms and the robot block). :func:`reference` patches them in; the
-equivalence test (agv_slam/test/test_ekf_kernels.py) runs the same inputs through it and
-through the current code.
+and the compressed EKF's active-filter predict / update_pairs, which recomputed the robot
+block and the whitened terms for the accumulators: here wrappers of EkfSlam.predict /
+update_pairs that do so while a step listener is on, EkfSlam's own code otherwise).
+:func:`reference` patches them in; the equivalence test (agv_slam/test/test_ekf_kernels.py)
+runs the same inputs through it and through the current code.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from agv_slam import association, cekf, kernels
 from agv_slam.association import Association, IntArray, ambiguous_pairings, gate_probability
+from agv_slam.ekf import EkfSlam
 from agv_slam.gaussian_update import PairSystem
 from agv_slam.motion_model import CalibratedBlock
 
@@ -50,43 +52,50 @@ def associate_joint(d2: FloatArray, pairs: IntArray, nu: FloatArray, S_pairs: Fl
                        "jcbb_capped" if capped else "jcbb", nodes, tuple(chosen))
 
 
-def _accumulate(self: cekf.ActiveFilter, cols: IntArray, H: FloatArray, HP: FloatArray,
-                Linv: FloatArray, w: FloatArray, Ft: FloatArray | None = None) -> None:
-    """ActiveFilter._accumulate before issue 25 (``L⁻¹ H P`` recomputed)."""
-    if not self.tracking:
-        return
-    G = Linv @ (H @ self.phi[cols])
-    self.phi -= (Linv @ HP).T @ G
-    self.psi += np.dot(G.T, G)
-    self.theta += G.T @ w
+#: EkfSlam's own predict and update_pairs (the reference's wrap them while a listener is on).
+_PREDICT = EkfSlam.predict
+_UPDATE_PAIRS = EkfSlam.update_pairs
 
 
-def _predict(self: cekf.ActiveFilter, d_phi_r: float, d_phi_l: float) -> None:
-    """ActiveFilter.predict before issue 25 (the robot block predicted twice)."""
-    if not self.tracking:
-        cekf.EkfSlam.predict(self, d_phi_r, d_phi_l)
+def _unheard(ekf: EkfSlam) -> AbstractContextManager[None]:
+    """``ekf`` without its step listener for the block (the reference tells it itself)."""
+    return _patched((ekf, "_listener", None))
+
+
+def _predict(self: EkfSlam, d_phi_r: float, d_phi_l: float) -> None:
+    """The compressed EKF's active-filter prediction before issue 25 (the robot block
+    predicted twice: once for the accumulators, once by EkfSlam.predict)."""
+    listener = self._listener
+    if listener is None:
+        _PREDICT(self, d_phi_r, d_phi_l)
         return
     if self._o == 3:
         _, a02, a12 = self._predict_plain(self.robot_block(), d_phi_r, d_phi_l)  # type: ignore[arg-type]
-        cekf.EkfSlam.predict(self, d_phi_r, d_phi_l)
-        self.phi[0] += a02 * self.phi[2]
-        self.phi[1] += a12 * self.phi[2]
+        with _unheard(self):
+            _PREDICT(self, d_phi_r, d_phi_l)
+        listener.predicted_pose(a02, a12)
         return
     F = self._predict_calibrated(CalibratedBlock(self._x[:6].copy(), self._P[:6, :6].copy()),
                                  d_phi_r, d_phi_l)[1]
-    cekf.EkfSlam.predict(self, d_phi_r, d_phi_l)
-    self.phi[:3] = F @ self.phi[:6]
+    with _unheard(self):
+        _PREDICT(self, d_phi_r, d_phi_l)
+    listener.predicted_calibrated(F)
 
 
-def _update_pairs(self: cekf.ActiveFilter, system: PairSystem, rows: Iterable[int] | None = None,
+def _update_pairs(self: EkfSlam, system: PairSystem, rows: Iterable[int] | None = None,
                   joint_probability: float | None = None
                   ) -> tuple[tuple[int, ...], tuple[float, ...]]:
-    """ActiveFilter.update_pairs before issue 25 (the whitened system recomputed)."""
-    kept, nis = cekf.EkfSlam.update_pairs(self, system, rows, joint_probability)
+    """The active filter's update_pairs before issue 25 (the whitened system and
+    ``Fᵀ = L⁻¹ H P`` recomputed for the accumulators)."""
+    listener = self._listener
+    if listener is None:
+        return _UPDATE_PAIRS(self, system, rows, joint_probability)
+    with _unheard(self):
+        kept, nis = _UPDATE_PAIRS(self, system, rows, joint_probability)
     if kept:
         _, HP, _, Linv, w = system.whitened(list(kept))
         r2 = (2 * np.asarray(kept, dtype=np.intp)[:, None] + cekf._PAIR).reshape(-1)
-        self._accumulate(system.cols, system.H[r2], HP, Linv, w)
+        listener.updated(system.cols, system.H[r2], HP, Linv, w, Linv @ HP)
     return kept, nis
 
 
@@ -107,9 +116,8 @@ def reference() -> AbstractContextManager[None]:
     """The code before issue 25, for the duration of the block."""
     return _patched((kernels, "IMPLEMENTATION", "pure"),
                     (association, "associate_joint", associate_joint),
-                    (cekf.ActiveFilter, "_accumulate", _accumulate),
-                    (cekf.ActiveFilter, "predict", _predict),
-                    (cekf.ActiveFilter, "update_pairs", _update_pairs))
+                    (EkfSlam, "predict", _predict),
+                    (EkfSlam, "update_pairs", _update_pairs))
 
 
 def implementation(name: str) -> AbstractContextManager[None]:
