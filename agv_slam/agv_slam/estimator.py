@@ -3,7 +3,8 @@ and ``slam_offline`` use of a SLAM or localization back end, and the one place t
 the back end from the configuration.
 
 Implemented by :class:`agv_slam.ekf.EkfSlam` (the paper's EKF-SLAM), the compressed EKF
-(:class:`agv_slam.cekf.CompressedEkf`) and :class:`agv_slam.localization.Localizer` (the
+(:class:`agv_slam.cekf.CompressedEkf`), the fixed-lag smoother
+(:class:`agv_slam.smoother.SmootherSlam`) and :class:`agv_slam.localization.Localizer` (the
 map fixed). The pipeline sees only this Protocol: what differs between back ends is a
 property of it (``estimates_map``, ``localized``), never a type test.
 """
@@ -24,6 +25,7 @@ if TYPE_CHECKING:
     from agv_slam.ekf import EkfSlam
     from agv_slam.localization import Localizer
     from agv_slam.map_maintenance import ObservationReport
+    from agv_slam.smoother import SmootherSlam
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -132,7 +134,8 @@ class Estimator(Protocol):
 
 def make_estimator(config: SlamConfig, start_map: LandmarkMap | None) -> Estimator:
     """The back end ``config`` asks for: a localizer on ``start_map`` (``mode:
-    localization``), the compressed EKF (``estimator: compressed_ekf``) or the paper's EKF-SLAM."""
+    localization``), the compressed EKF (``estimator: compressed_ekf``), the GTSAM smoother
+    (``estimator: smoother``) or the paper's EKF-SLAM."""
     from agv_slam.cekf import AreaConfig, CompressedEkf
     from agv_slam.ekf import EkfSlam, SlamError
     from agv_slam.localization import Localizer
@@ -145,10 +148,14 @@ def make_estimator(config: SlamConfig, start_map: LandmarkMap | None) -> Estimat
         area, far = config.compressed, config.landmarks.max_range_m
         return CompressedEkf(config, AreaConfig(area.reach_m(far), area.switch_distance_m,
                                                 area.active_radius_m(far)))
+    if config.estimator == "smoother":
+        from agv_slam.smoother import SmootherSlam  # gtsam is imported only when asked for
+
+        return SmootherSlam(config)
     return EkfSlam(config)
 
 
 if TYPE_CHECKING:  # static conformance (mypy in make lint): each back end is an Estimator
-    def _conformance(e: EkfSlam, c: CompressedEkf, loc: Localizer
-                     ) -> tuple[Estimator, Estimator, Estimator]:
-        return e, c, loc
+    def _conformance(e: EkfSlam, c: CompressedEkf, loc: Localizer, s: SmootherSlam
+                     ) -> tuple[Estimator, Estimator, Estimator, Estimator]:
+        return e, c, loc, s

@@ -46,6 +46,11 @@ class ObservationReport:
     #: starvation test (ghosts mapped after a kidnap are matched, the old map is not)
     established_visible: int = 0
     established_matched: int = 0
+    #: pairings taken back after the update (``estimator: smoother``: measurements in the
+    #: window whose post-fit residual left the gate, re-paired or dropped)
+    revised: int = 0
+    #: optimizer failures in this scan (the smoother fell back to its last good estimate)
+    solver_failures: int = 0
 
 
 

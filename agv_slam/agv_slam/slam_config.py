@@ -134,6 +134,19 @@ class CompressedConfig:
 
 
 @dataclass(frozen=True)
+class SmootherConfig:
+    """The ``smoother.*`` parameters of ``estimator: smoother`` (:mod:`agv_slam.smoother`)."""
+
+    lag_s: float = param(
+        5.0, "estimator smoother: robot poses younger than this stay in the factor graph "
+        "(their pairings can be taken back and re-associated); older ones are marginalized "
+        "(landmarks are kept) [s]", min=0.05, max=600.0, read_only=True)
+
+    def __post_init__(self) -> None:
+        validate_fields(self)
+
+
+@dataclass(frozen=True)
 class TimingConfig:
     """The ``timing.*`` parameters (the policy: ``agv_slam.slam_pipeline``)."""
 
@@ -232,7 +245,9 @@ class SlamConfig:
         "'compressed_ekf': the compressed EKF (exact, Guivant & Nebot): every step on the "
         "robot and the landmarks within the sensor's range + 4.5 m, the rest of the map "
         "brought up to date when the robot leaves that area; association over the active "
-        "area only", choices=("ekf", "compressed_ekf"), read_only=True)
+        "area only; 'smoother': a GTSAM fixed-lag smoother (iSAM2) whose pairings are re-checked "
+        "over smoother.lag_s and taken back when the smoothed estimate rejects them (no "
+        "calibrate_odometry)", choices=("ekf", "compressed_ekf", "smoother"), read_only=True)
     mode: str = param(
         "mapping", "'mapping': landmarks and robot estimated (EKF-SLAM, from map.file if set); "
         "'localization': map.file fixed, only the robot estimated (no new landmarks)",
@@ -250,6 +265,7 @@ class SlamConfig:
     landmarks: LandmarksConfig = field(default_factory=LandmarksConfig)
     map: MapConfig = field(default_factory=MapConfig)
     compressed: CompressedConfig = field(default_factory=CompressedConfig)
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)
     outputs: OutputsConfig = field(default_factory=OutputsConfig)
@@ -262,3 +278,6 @@ class SlamConfig:
         validate_fields(self)
         if self.mode == "localization" and not self.map.file:
             raise ConfigError("map.file", "localization mode needs a map file")
+        if self.estimator == "smoother" and self.noise.calibrate_odometry:
+            raise ConfigError("noise.calibrate_odometry", "estimator smoother has no odometry "
+                              "calibration states: use estimator ekf or compressed_ekf with it")

@@ -1,0 +1,610 @@
+"""``estimator: smoother``: landmark SLAM as a factor graph on GTSAM's fixed-lag smoother
+(iSAM2 inside), whose pairings are re-checked against the smoothed estimate over the lag and
+taken back when it rejects them.
+
+One Pose2 key per detection set (a keyframe per scan), one Point2 key per landmark. Between
+consecutive pose keys: the wheel increments integrated with the EKF's own motion model and
+noise (Eq. 7, :func:`agv_slam.motion_model.predict_robot_block`) as a ``BetweenFactorPose2``;
+each paired detection a ``BearingRangeFactor2D`` (Eq. 8, the laser mount composed into the
+measurement) with a Huber kernel on the range/bearing sigmas. Association is the one path of
+every estimator (:func:`agv_slam.association.associate_scan`: JCBB) at the smoothed estimate
+and its joint marginal (iSAM2's ``jointMarginalCovariance`` of the last pose and the
+landmarks within reach). After each update every measurement still in the window is
+re-checked (:func:`agv_slam.smoother_association.residual_d2`); one beyond the gate is
+removed from the graph and re-paired with the landmark it now fits, or dropped. A landmark
+whose sightings keep being rejected (a standing robot that drives off) is removed with its
+factors; landmarks are created and retired by the existence evidence of
+:mod:`agv_slam.landmark_lifecycle`. Poses older than ``smoother.lag_s`` are marginalized;
+landmarks stay. Pure Python on gtsam and numpy (no rclpy). Design notes: ``docs/design.md``
+(## The smoothing back end).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import cast
+
+import gtsam
+import numpy as np
+import numpy.typing as npt
+
+from agv_msgs_py.geometry import wrap_angle
+from agv_slam.association import associate_scan, predicted_visible
+from agv_slam.ekf import SlamError
+from agv_slam.landmark_lifecycle import LandmarkLife
+from agv_slam.map_file import LandmarkMap, map_parameters
+from agv_slam.map_maintenance import ObservationReport
+from agv_slam.motion_model import Block, RobotBlock, block_covariance, block_pose, predict_robot_block
+from agv_slam.observation_model import (
+    MIN_RANGE_M,
+    detections_to_map,
+    laser_in_map,
+    predict_range_bearing,
+    valid_detections,
+)
+from agv_slam.slam_config import SlamConfig
+from agv_slam.smoother_association import (
+    between_covariance,
+    block_cov,
+    block_of,
+    composed_cross,
+    innovation_covariances,
+    laser_to_body,
+    pair_system,
+    residual_d2,
+    tangent_to_map,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Huber threshold of the range-bearing factors in whitened units: 95 % efficiency on
+#: Gaussian inliers (the textbook value), linear beyond (a wrong pairing pulls with a
+#: bounded force until the re-check takes it back).
+HUBER_K = 1.345
+#: Landmarks farther than the sensor's last range edge plus this from the robot are left
+#: out of a scan's association and its joint marginal [m] (bounds the per-scan cost by the
+#: landmarks within reach, not the map).
+REACH_MARGIN_M = 2.0
+#: A landmark whose sightings were rejected this many times within the lag, and at least as
+#: often as they were kept, does not fit one static point: removed with its factors.
+MOVING_MIN_REJECTS = 3
+#: Standard deviation of the prior that keeps a removed landmark's variable determined
+#: until the lag marginalizes it (it is no longer reported nor associated) [m].
+RETIRED_PRIOR_SIGMA_M = 1.0
+#: iSAM2 relinearizes every update (skip 1) where a variable's step exceeds this.
+RELINEARIZE_THRESHOLD = 0.01
+
+
+class SmootherError(SlamError):
+    """The smoothing back end refused an operation; ``context`` holds the values involved."""
+
+
+def _x(k: int) -> int:
+    return int(gtsam.symbol("x", k))
+
+
+def _l(i: int) -> int:
+    return int(gtsam.symbol("l", i))
+
+
+@dataclass
+class _Measurement:
+    """A range-bearing factor in the window: its pose key, landmark id and laser (r, b)."""
+
+    pose: int
+    landmark: int
+    z: FloatArray
+    stamp_s: float
+
+
+class SmootherSlam:
+    """Fixed-lag smoothing SLAM behind the :class:`agv_slam.estimator.Estimator` interface."""
+
+    def __init__(self, config: SlamConfig) -> None:
+        if config.noise.calibrate_odometry:
+            raise SmootherError("estimator smoother has no odometry calibration states",
+                                parameter="noise.calibrate_odometry")
+        self._cfg = config
+        #: counters: pairings taken back, optimizer failures, refused detections (all time)
+        self.revised_total = 0
+        self.solver_failures = 0
+        self.refused_total = 0
+        self.reset()
+
+    # --- configuration --------------------------------------------------------------------
+    @property
+    def config(self) -> SlamConfig:
+        return self._cfg
+
+    def set_config(self, config: SlamConfig) -> None:
+        """Noise, gates and geometry for the factors to come (the graph's are kept)."""
+        if config.noise.calibrate_odometry:
+            raise SmootherError("estimator smoother has no odometry calibration states",
+                                parameter="noise.calibrate_odometry")
+        self._cfg = config
+        self.life.set_config(config)
+
+    def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
+        p.relinearizeSkip = 1
+        return gtsam.IncrementalFixedLagSmoother(self._cfg.smoother.lag_s, p)
+
+    def _R(self) -> FloatArray:
+        n = self._cfg.noise
+        return np.diag((n.range_sigma_m ** 2, n.bearing_sigma_rad ** 2))
+
+    # --- the Estimator interface: kind --------------------------------------------------------
+    @property
+    def estimates_map(self) -> bool:
+        return True
+
+    @property
+    def localized(self) -> bool:
+        return True
+
+    @property
+    def relocalizations(self) -> int:
+        return 0
+
+    @property
+    def relocalization_time(self) -> tuple[int, float] | None:
+        return None
+
+    # --- state ----------------------------------------------------------------------------
+    def reset(self, pose: npt.ArrayLike | None = None,
+              covariance: npt.ArrayLike | None = None) -> None:
+        """Empty graph and map, robot at ``pose`` (default: the initial-pose parameters)."""
+        c = self._cfg
+        self._smoother = self._new_smoother()
+        self.life = LandmarkLife(c, c.landmarks.initial_capacity)
+        self._ids: list[int] = []  # landmark id per slot (slot = index in landmarks())
+        self._xy = np.zeros((0, 2))  # their smoothed positions
+        self._cov_cache: FloatArray | None = None
+        self._next_landmark = 0
+        self._next_pose = 0
+        self._key: int | None = None  # newest pose key (None: next one gets a prior)
+        self._key_stamp_s = -math.inf
+        self._meas: dict[int, _Measurement] = {}  # factor index → measurement in the window
+        self._rejects: dict[int, deque[float]] = {}  # landmark id → stamps of rejections
+        if pose is None:
+            pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
+        if covariance is None:
+            covariance = np.diag([c.initial_sigma_xy_m ** 2, c.initial_sigma_xy_m ** 2,
+                                  c.initial_sigma_yaw_rad ** 2])
+        self._place(pose, covariance)
+
+    def _place(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        p = np.asarray(pose, dtype=float).reshape(3)
+        cov = np.asarray(covariance, dtype=float).reshape(3, 3)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
+            raise SmootherError("pose or covariance is not finite", pose=p.tolist())
+        p[2] = wrap_angle(float(p[2]))
+        self._head: RobotBlock = block_of(p, cov)
+        self._rel: RobotBlock = (0.0,) * 9
+        self._key = None  # the next pose key is anchored by a prior, not a between factor
+
+    def load_map(self, landmark_map: LandmarkMap) -> None:
+        """Start from ``landmark_map``: each landmark a variable with a prior of its marginal
+        covariance (the map's cross-covariances are not kept), trusted as just confirmed."""
+        lm = np.asarray(landmark_map.landmarks, dtype=float).reshape(-1, 2)
+        n = lm.shape[0]
+        cov = np.asarray(landmark_map.covariance, dtype=float).reshape(2 * n, 2 * n)
+        if n > self._cfg.landmarks.max_count:
+            raise SmootherError("map larger than max_landmarks", n_landmarks=n)
+        head, rel = self._head, self._rel
+        self.reset(block_pose(head), block_covariance(head))
+        self._rel = rel
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for j in range(n):
+            self._add_landmark_slot(lm[j], self._cfg.landmarks.confirm_log_odds, 0.0)
+            c2 = cov[2 * j:2 * j + 2, 2 * j:2 * j + 2]
+            key = _l(self._ids[-1])
+            values.insert(key, gtsam.Point2(*lm[j]))
+            graph.add(gtsam.PriorFactorPoint2(key, gtsam.Point2(*lm[j]),
+                                              gtsam.noiseModel.Gaussian.Covariance(c2)))
+        if n:
+            self._smoother.update(graph, values, {_l(i): 0.0 for i in self._ids})
+            self._cov_cache = None
+
+    def _add_landmark_slot(self, xy: FloatArray, log_odds: float, stamp_s: float) -> int:
+        n = len(self._ids)
+        if n >= self.life.matched.size:
+            self.life.grow(2 * self.life.matched.size, n)
+        self._ids.append(self._next_landmark)
+        self._next_landmark += 1
+        self._xy = np.vstack((self._xy, np.asarray(xy, dtype=float).reshape(1, 2)))
+        self.life.added(n, log_odds, stamp_s)
+        return n
+
+    def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:
+        """Refused (False): the map is anchored to the robot's estimate."""
+        return False
+
+    def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        """The robot at ``pose``, uncorrelated with the map (kept): the next pose key gets a
+        prior instead of a between factor."""
+        self._place(pose, covariance)
+
+    # --- prediction (Eq. 7) ---------------------------------------------------------------
+    def predict_block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
+        """The EKF's :func:`predict_robot_block` with this configuration (no calibration)."""
+        c = self._cfg
+        return predict_robot_block(cast(RobotBlock, b), d_phi_r, d_phi_l, c.robot.wheel_radius_m,
+                                   c.robot.half_separation_m, c.noise.wheel_var_per_rad,
+                                   c.noise.wheel_floor_rad)[0]
+
+    def predict(self, d_phi_r: float, d_phi_l: float) -> None:
+        """Eq. (7): the published pose and the motion since the last key, both from the same
+        increments (the latter from (0, 0, 0): the between factor's mean and covariance)."""
+        if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
+            raise SmootherError("non-finite wheel increment", d_phi_r=d_phi_r, d_phi_l=d_phi_l)
+        self._head = self.predict_block(self._head, d_phi_r, d_phi_l)  # type: ignore[assignment]
+        self._rel = self.predict_block(self._rel, d_phi_r, d_phi_l)  # type: ignore[assignment]
+
+    def robot_block(self) -> Block:
+        return self._head
+
+    # --- the estimate ---------------------------------------------------------------------------
+    @property
+    def n_landmarks(self) -> int:
+        return len(self._ids)
+
+    def pose(self) -> FloatArray:
+        return block_pose(self._head)
+
+    def pose_covariance(self) -> FloatArray:
+        return block_cov(self._head)
+
+    def landmarks(self) -> FloatArray:
+        return self._xy.copy()
+
+    def landmark_covariances(self) -> FloatArray:
+        """(n, 2, 2) marginals from iSAM2 (computed once per update)."""
+        if self._cov_cache is None:
+            n = len(self._ids)
+            out = np.zeros((n, 2, 2))
+            try:
+                isam = self._smoother.getISAM2()
+                for j, i in enumerate(self._ids):
+                    out[j] = isam.marginalCovariance(_l(i))
+            except RuntimeError:
+                out[:] = np.eye(2) * RETIRED_PRIOR_SIGMA_M ** 2
+            self._cov_cache = out
+        return self._cov_cache.copy()
+
+    def odometry_scales(self) -> FloatArray | None:
+        return None
+
+    def odometry_scale_sigmas(self) -> FloatArray | None:
+        return None
+
+    def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
+        """The landmarks and their joint marginal covariance (iSAM2), these parameters."""
+        n = len(self._ids)
+        cov = np.zeros((2 * n, 2 * n))
+        if n:
+            try:
+                cov = self._smoother.getISAM2().jointMarginalCovariance(
+                    [_l(i) for i in self._ids]).fullMatrix()
+            except RuntimeError:
+                cov = np.kron(np.eye(n), np.eye(2)) * RETIRED_PRIOR_SIGMA_M ** 2
+        return LandmarkMap(self.landmarks(), 0.5 * (cov + cov.T), self._cfg.robot.map_frame,
+                           stamp_ns, map_parameters(self._cfg), pose)
+
+    # --- one detection set --------------------------------------------------------------
+    def _joint(self, near: list[int]) -> FloatArray:
+        """Joint covariance of the current pose and the landmarks ``near`` (slots) in map
+        coordinates: the last key's joint marginal moved by the motion since (Eq. 7)."""
+        m = len(near)
+        P = np.zeros((3 + 2 * m, 3 + 2 * m))
+        keys = [_l(self._ids[j]) for j in near]
+        if self._key is not None:
+            keys = [self._key, *keys]
+        if keys:
+            C = self._smoother.getISAM2().jointMarginalCovariance(keys).fullMatrix()
+            if self._key is not None:
+                key_pose = self._estimate_pose(self._key)
+                T = np.eye(C.shape[0])
+                T[:3, :3] = composed_cross(key_pose, self.pose()) @ tangent_to_map(key_pose[2])
+                C = T @ C @ T.T
+                P[:3, 3:] = C[:3, 3:]
+                P[3:, :3] = C[3:, :3]
+                P[3:, 3:] = C[3:, 3:]
+            else:
+                P[3:, 3:] = C
+        P[:3, :3] = block_cov(self._head)
+        return 0.5 * (P + P.T)
+
+    def _estimate_pose(self, key: int) -> FloatArray:
+        p = self._smoother.calculateEstimatePose2(key)
+        return np.array((p.x(), p.y(), p.theta()))
+
+    def observe(self, z: npt.ArrayLike, stamp_s: float, allow_new: bool = True
+                ) -> ObservationReport:
+        """Associate (JCBB at the smoothed estimate), add the scan to the graph, update,
+        then revise the pairings in the window; never raises on bad input or an optimizer
+        failure (counted in the report; the last good estimate is kept)."""
+        c = self._cfg
+        zz, refused = valid_detections(z)
+        self.refused_total += refused
+        n_det = zz.shape[0] + refused
+        life = self.life
+        life.retire_tentatives(stamp_s)
+        n0 = len(self._ids)
+        pose = self.pose()
+        mount = c.robot.laser_mount_pose
+        R = self._R()
+        zhat_all = (predict_range_bearing(pose, self._xy, mount)[0] if n0
+                    else np.zeros((0, 2)))
+        reach = c.landmarks.max_range_m + REACH_MARGIN_M
+        near = [j for j in range(n0) if zhat_all[j, 0] <= reach and zhat_all[j, 0] >= MIN_RANGE_M]
+        try:
+            P = self._joint(near)
+        except RuntimeError:
+            return self._failed(n_det, refused, pose)
+        lms = self._xy[near]
+        zhat, HR, HL = predict_range_bearing(pose, lms, mount)
+        S = innovation_covariances(P, HR, HL, R) if near else np.zeros((0, 2, 2))
+        assoc, _model = associate_scan(
+            zz, zhat, S, lambda pairs: pair_system(zz, pairs, zhat, HR, HL, P, R),
+            c.association)
+        matches = [(i, near[j]) for i, j in assoc.matches]
+        nis = []
+        for i, j in assoc.matches:
+            nu = zz[i] - zhat[j]
+            nu[1] = wrap_angle(float(nu[1]))
+            nis.append(float(nu @ np.linalg.solve(S[j], nu)))
+        visible = (predicted_visible(zhat_all, c.landmarks.max_range_m, c.landmarks.half_fov_rad,
+                                     c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
+                   if n0 else np.zeros(0, dtype=bool))
+        updated = [j for _, j in matches]
+        established = life.established(n0)
+        est_seen = visible.copy()
+        est_seen[updated] = True
+        est_seen &= established
+        est_matched = int(np.count_nonzero(established[updated])) if updated else 0
+        missed = bool(n0) and life.record_scan(visible, updated, zhat_all[:, 0] if n0
+                                               else np.zeros(0), stamp_s)
+        new_pts, ambiguous, tentative, refused = self._candidates(
+            zz, assoc.new, pose, stamp_s, allow_new, len(assoc.ambiguous), refused)
+        initialized = [self._add_landmark_slot(p, lo, stamp_s) for _, p, lo in new_pts]
+        pairs = matches + [(i, j) for (i, _, _), j in zip(new_pts, initialized, strict=True)]
+        try:
+            self._add_scan(zz, pairs, initialized, stamp_s)
+            revised, deleted = self._revise(stamp_s, allow_new and missed, allow_new)
+        except RuntimeError:
+            for j in sorted(initialized, reverse=True):  # not in the graph: forget them
+                self._drop_slots([j])
+            return self._failed(n_det, refused, pose)
+        self.revised_total += revised
+        return ObservationReport(
+            n_det, tuple(updated), tuple(initialized), tentative, ambiguous, refused,
+            tuple(nis), len(assoc.rejected), deleted, 0, assoc.method,
+            established_visible=int(np.count_nonzero(est_seen)),
+            established_matched=est_matched, revised=revised)
+
+    def _failed(self, n_det: int, refused: int, pose: FloatArray) -> ObservationReport:
+        """An optimizer failure: the graph is rebuilt from the last good estimate (each
+        landmark a prior of its marginal, the robot re-seated at its predicted pose)."""
+        self.solver_failures += 1
+        xy, covs = self._xy.copy(), self.landmark_covariances()
+        head = self._head
+        self._smoother = self._new_smoother()
+        self._meas.clear()
+        self._rejects.clear()
+        self._key = None
+        self._head, self._rel = head, (0.0,) * 9
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for j, i in enumerate(self._ids):
+            values.insert(_l(i), gtsam.Point2(*xy[j]))
+            graph.add(gtsam.PriorFactorPoint2(_l(i), gtsam.Point2(*xy[j]),
+                                              gtsam.noiseModel.Gaussian.Covariance(covs[j])))
+        try:
+            if self._ids:
+                self._smoother.update(graph, values, {_l(i): max(self._key_stamp_s, 0.0)
+                                                      for i in self._ids})
+        except RuntimeError:
+            pass  # counted once; the next scan starts a graph again
+        self._cov_cache = None
+        return ObservationReport(n_det, (), (), 0, 0, refused, (), solver_failures=1)
+
+    def _candidates(self, zz: FloatArray, new: tuple[int, ...], pose: FloatArray,
+                    stamp_s: float, allow_new: bool, ambiguous: int, refused: int
+                    ) -> tuple[list[tuple[int, FloatArray, float]], int, int, int]:
+        """The tentative list of :mod:`agv_slam.landmark_lifecycle` for the unpaired
+        detections (as the EKF's ``observe_scan``): returns the confirmed ones (detection,
+        map point, log-odds), and the ambiguous, tentative and refused counts."""
+        c = self._cfg
+        life = self.life
+        out: list[tuple[int, FloatArray, float]] = []
+        if new and not allow_new:
+            return out, ambiguous, 0, refused + len(new)
+        sighted: dict[int, int] = {}
+        if new:
+            pts = detections_to_map(pose, zz[list(new)], c.robot.laser_mount_pose)
+            for k, i in enumerate(new):
+                if self._xy.shape[0] and float(np.min(np.hypot(*(self._xy - pts[k]).T))) \
+                        < c.landmarks.min_separation_m:
+                    ambiguous += 1
+                    continue
+                prior, prior_c = life.place_log_odds(pts[k])
+                t_idx, _ = life.tentatives.sight(pts[k], stamp_s, exclude=set(sighted),
+                                                 prior_log_odds=prior,
+                                                 prior_clutter_log_odds=prior_c)
+                sighted[t_idx] = i
+        if not allow_new:
+            return out, ambiguous, len(sighted), refused
+        sx, sy, _, _, yaw = laser_in_map(pose, c.robot.laser_mount_pose)
+        life.look_at_tentatives(np.array((sx, sy, yaw)), set(sighted), stamp_s,
+                                c.landmarks.half_fov_rad)
+        added = set()
+        for t_idx in sorted(sighted):
+            if not life.confirmed(t_idx):
+                continue
+            if len(self._ids) + len(out) >= c.landmarks.max_count:
+                refused += 1
+                continue
+            i = sighted[t_idx]
+            pt = detections_to_map(pose, zz[i:i + 1], c.robot.laser_mount_pose)[0]
+            out.append((i, pt, float(life.tentatives.log_odds[t_idx])))
+            added.add(t_idx)
+        if added:
+            life.tentatives.keep([t for t in range(len(life.tentatives)) if t not in added])
+        return out, ambiguous, len(sighted), refused
+
+    # --- the graph --------------------------------------------------------------------------
+    def _measurement_factor(self, pose_key: int, landmark: int, z: FloatArray
+                            ) -> gtsam.NonlinearFactor:
+        """Eq. (8) as a robust ``BearingRangeFactor2D`` on the robot pose (mount composed)."""
+        zb, cov = laser_to_body(z.reshape(1, 2), self._cfg.robot.laser_mount_pose, self._R())
+        # gtsam's BearingRange error is (bearing, range): the covariance in that order
+        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K),
+                                               gtsam.noiseModel.Gaussian.Covariance(
+                                                   cov[0][::-1, ::-1].copy()))
+        return gtsam.BearingRangeFactor2D(pose_key, _l(landmark), gtsam.Rot2(float(zb[0, 1])),
+                                          float(zb[0, 0]), noise)
+
+    def _add_scan(self, zz: FloatArray, pairs: list[tuple[int, int]], initialized: list[int],
+                  stamp_s: float) -> None:
+        """A pose key for this scan (a between factor from the last, or a prior), its paired
+        detections' factors, the new landmarks; one smoother update."""
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        key = _x(self._next_pose)
+        head = self.pose()
+        values.insert(key, gtsam.Pose2(*head))
+        if self._key is None:
+            G = tangent_to_map(float(head[2]))
+            cov = G.T @ block_cov(self._head) @ G
+            graph.add(gtsam.PriorFactorPose2(key, gtsam.Pose2(*head),
+                                             gtsam.noiseModel.Gaussian.Covariance(
+                                                 0.5 * (cov + cov.T) + 1e-12 * np.eye(3))))
+        else:
+            r = self._rel
+            graph.add(gtsam.BetweenFactorPose2(self._key, key, gtsam.Pose2(r[0], r[1], r[2]),
+                                               gtsam.noiseModel.Gaussian.Covariance(
+                                                   between_covariance(r))))
+        meta: list[_Measurement | None] = [None]
+        for j in initialized:
+            values.insert(_l(self._ids[j]), gtsam.Point2(*self._xy[j]))
+        for i, j in pairs:
+            lid = self._ids[j]
+            graph.add(self._measurement_factor(key, lid, zz[i]))
+            meta.append(_Measurement(key, lid, zz[i].copy(), stamp_s))
+        stamps = {key: stamp_s, **{_l(i): stamp_s for i in self._ids}}
+        self._smoother.update(graph, values, stamps)
+        self._remember(meta)
+        self._next_pose += 1
+        self._key, self._key_stamp_s = key, stamp_s
+        self._rel = (0.0,) * 9
+
+    def _remember(self, meta: list[_Measurement | None]) -> None:
+        idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())
+        for f, m in zip(idx, meta, strict=True):
+            if m is not None:
+                self._meas[int(f)] = m
+
+    def _revise(self, stamp_s: float, retire: bool, allow_new: bool) -> tuple[int, int]:
+        """Re-check every measurement in the window at the new estimate: one beyond the gate
+        is removed and re-paired with the landmark it fits now (or dropped); a landmark that
+        keeps being rejected, or whose existence evidence failed (``retire``), is removed
+        with its factors. Then the estimate and the map are refreshed."""
+        c = self._cfg
+        live = self._smoother.timestamps()
+        self._meas = {f: m for f, m in self._meas.items() if m.pose in live}
+        est = self._smoother.calculateEstimate()
+        self._xy = np.array([est.atPoint2(_l(i)) for i in self._ids]).reshape(-1, 2)
+        gate = c.association.gate_chi2
+        R = self._R()
+        mount = c.robot.laser_mount_pose
+        poses: dict[int, FloatArray] = {}
+        bad: list[int] = []
+        for f, m in self._meas.items():
+            p = poses.get(m.pose)
+            if p is None:
+                q = est.atPose2(m.pose)
+                p = poses[m.pose] = np.array((q.x(), q.y(), q.theta()))
+            zhat = predict_range_bearing(p, est.atPoint2(_l(m.landmark)).reshape(1, 2),
+                                         mount)[0]
+            if residual_d2(m.z.reshape(1, 2), zhat, R)[0] > gate:
+                bad.append(f)
+        slot = {i: j for j, i in enumerate(self._ids)}
+        graph = gtsam.NonlinearFactorGraph()
+        remove: list[int] = []
+        meta: list[_Measurement | None] = []
+        drop: set[int] = set()
+        paired = {(o.pose, o.landmark) for o in self._meas.values()}
+        for f in bad:
+            m = self._meas.pop(f)
+            remove.append(f)
+            q = self._rejects.setdefault(m.landmark, deque())
+            q.append(m.stamp_s)
+            zhat = predict_range_bearing(poses[m.pose], self._xy, mount)[0]
+            d2 = residual_d2(np.repeat(m.z.reshape(1, 2), len(self._ids), axis=0), zhat, R)
+            for j in np.argsort(d2, kind="stable").tolist():
+                lid = self._ids[j]
+                if d2[j] > gate:
+                    break
+                if lid != m.landmark and (m.pose, lid) not in paired:
+                    paired.add((m.pose, lid))
+                    graph.add(self._measurement_factor(m.pose, lid, m.z))
+                    meta.append(_Measurement(m.pose, lid, m.z, m.stamp_s))
+                    break
+        for lid, q in self._rejects.items():
+            while q and q[0] < stamp_s - c.smoother.lag_s:
+                q.popleft()
+            kept = sum(1 for o in self._meas.values() if o.landmark == lid)
+            if allow_new and lid in slot and len(q) >= MOVING_MIN_REJECTS and len(q) >= kept:
+                drop.add(slot[lid])
+        if retire:
+            drop.update(self.life.failing(len(self._ids)))
+        if drop:
+            self.life.remember(sorted(drop), self._xy[sorted(drop)])
+            for j in drop:
+                lid = self._ids[j]
+                for f in [f for f, o in self._meas.items() if o.landmark == lid]:
+                    del self._meas[f]
+                    remove.append(f)
+                pt = gtsam.Point2(*self._xy[j])
+                graph.add(gtsam.PriorFactorPoint2(
+                    _l(lid), pt, gtsam.noiseModel.Isotropic.Sigma(2, RETIRED_PRIOR_SIGMA_M)))
+                meta.append(None)
+                self._rejects.pop(lid, None)
+        if remove or graph.size():
+            keep_graph = gtsam.NonlinearFactorGraph()
+            kept_meta: list[_Measurement | None] = []
+            dropped_ids = {self._ids[j] for j in drop}
+            for k in range(graph.size()):
+                fac = graph.at(k)
+                mk = meta[k] if k < len(meta) else None
+                if mk is not None and mk.landmark in dropped_ids:
+                    continue
+                keep_graph.add(fac)
+                kept_meta.append(mk)
+            self._drop_slots(sorted(drop))
+            self._smoother.update(keep_graph, gtsam.Values(), {}, remove)
+            self._remember(kept_meta)
+            est = self._smoother.calculateEstimate()
+            self._xy = np.array([est.atPoint2(_l(i)) for i in self._ids]).reshape(-1, 2)
+        key = self._key
+        assert key is not None
+        q = est.atPose2(key)
+        G = tangent_to_map(q.theta())
+        Pk = G @ self._smoother.marginalCovariance(key) @ G.T
+        self._head = block_of(np.array((q.x(), q.y(), q.theta())), Pk)
+        self._cov_cache = None
+        return len(bad), len(drop)
+
+    def _drop_slots(self, slots: list[int]) -> None:
+        """Landmarks ``slots`` leave the map (their variables stay in the graph until the
+        lag marginalizes them: no longer reported, associated or time-stamped)."""
+        if not slots:
+            return
+        n = len(self._ids)
+        keep = np.setdiff1d(np.arange(n), slots).astype(np.intp)
+        self.life.kept(keep, n)
+        self._ids = [self._ids[j] for j in keep.tolist()]
+        self._xy = self._xy[keep]
+        self._cov_cache = None
