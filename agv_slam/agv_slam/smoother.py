@@ -36,7 +36,13 @@ from agv_slam.ekf import SlamError
 from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
 from agv_slam.map_maintenance import ObservationReport
-from agv_slam.motion_model import Block, RobotBlock, block_covariance, block_pose, predict_robot_block
+from agv_slam.motion_model import (
+    Block,
+    RobotBlock,
+    block_covariance,
+    block_pose,
+    predict_robot_block,
+)
 from agv_slam.observation_model import (
     MIN_RANGE_M,
     detections_to_map,
@@ -53,6 +59,7 @@ from agv_slam.smoother_association import (
     innovation_covariances,
     laser_to_body,
     pair_system,
+    predict_pairs,
     residual_d2,
     tangent_to_map,
 )
@@ -67,14 +74,22 @@ HUBER_K = 1.345
 #: out of a scan's association and its joint marginal [m] (bounds the per-scan cost by the
 #: landmarks within reach, not the map).
 REACH_MARGIN_M = 2.0
-#: A landmark whose sightings were rejected this many times within the lag, and at least as
-#: often as they were kept, does not fit one static point: removed with its factors.
+#: A landmark whose newest sightings were rejected this many times in a row (within the lag,
+#: none kept since) does not fit one static point: removed with its factors.
 MOVING_MIN_REJECTS = 3
 #: Standard deviation of the prior that keeps a removed landmark's variable determined
 #: until the lag marginalizes it (it is no longer reported nor associated) [m].
 RETIRED_PRIOR_SIGMA_M = 1.0
 #: iSAM2 relinearizes every update (skip 1) where a variable's step exceeds this.
 RELINEARIZE_THRESHOLD = 0.01
+#: iSAM2's elimination: QR, not Cholesky. Measured on MRCLAM robot 1 (lag 30 s): Cholesky
+#: declared the system indeterminate at pose 252 (150 s), right after a marginalization
+#: (marginal factor on 7 landmarks) beside a between factor of a standing robot (a 1e-4 m
+#: floor sigma); QR, which does not square the condition number, ran the whole recording.
+FACTORIZATION = "QR"
+#: What gtsam raises on an ill-posed or inconsistent update (IndeterminantLinearSystem is a
+#: RuntimeError; a key missing from the Bayes tree an IndexError; a bad key a ValueError).
+SOLVER_ERRORS = (RuntimeError, IndexError, ValueError)
 
 
 class SmootherError(SlamError):
@@ -111,6 +126,7 @@ class SmootherSlam:
         self.revised_total = 0
         self.solver_failures = 0
         self.refused_total = 0
+        self.moving_removed = 0  # landmarks removed by the moving-object test
         self.reset()
 
     # --- configuration --------------------------------------------------------------------
@@ -130,6 +146,7 @@ class SmootherSlam:
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(RELINEARIZE_THRESHOLD)
         p.relinearizeSkip = 1
+        p.setFactorization(FACTORIZATION)
         return gtsam.IncrementalFixedLagSmoother(self._cfg.smoother.lag_s, p)
 
     def _R(self) -> FloatArray:
@@ -161,7 +178,10 @@ class SmootherSlam:
         self._smoother = self._new_smoother()
         self.life = LandmarkLife(c, c.landmarks.initial_capacity)
         self._ids: list[int] = []  # landmark id per slot (slot = index in landmarks())
+        self._retired: list[int] = []  # removed landmarks' ids (their variables stay)
         self._xy = np.zeros((0, 2))  # their smoothed positions
+        #: their last marginals known from a good update (the fallback after a failure)
+        self._lm_cov = np.zeros((0, 2, 2))
         self._cov_cache: FloatArray | None = None
         self._next_landmark = 0
         self._next_pose = 0
@@ -201,6 +221,7 @@ class SmootherSlam:
         for j in range(n):
             self._add_landmark_slot(lm[j], self._cfg.landmarks.confirm_log_odds, 0.0)
             c2 = cov[2 * j:2 * j + 2, 2 * j:2 * j + 2]
+            self._lm_cov[-1] = c2
             key = _l(self._ids[-1])
             values.insert(key, gtsam.Point2(*lm[j]))
             graph.add(gtsam.PriorFactorPoint2(key, gtsam.Point2(*lm[j]),
@@ -216,6 +237,7 @@ class SmootherSlam:
         self._ids.append(self._next_landmark)
         self._next_landmark += 1
         self._xy = np.vstack((self._xy, np.asarray(xy, dtype=float).reshape(1, 2)))
+        self._lm_cov = np.concatenate((self._lm_cov, np.eye(2)[None] * RETIRED_PRIOR_SIGMA_M ** 2))
         self.life.added(n, log_odds, stamp_s)
         return n
 
@@ -270,7 +292,7 @@ class SmootherSlam:
                 isam = self._smoother.getISAM2()
                 for j, i in enumerate(self._ids):
                     out[j] = isam.marginalCovariance(_l(i))
-            except RuntimeError:
+            except SOLVER_ERRORS:
                 out[:] = np.eye(2) * RETIRED_PRIOR_SIGMA_M ** 2
             self._cov_cache = out
         return self._cov_cache.copy()
@@ -289,7 +311,7 @@ class SmootherSlam:
             try:
                 cov = self._smoother.getISAM2().jointMarginalCovariance(
                     [_l(i) for i in self._ids]).fullMatrix()
-            except RuntimeError:
+            except SOLVER_ERRORS:
                 cov = np.kron(np.eye(n), np.eye(2)) * RETIRED_PRIOR_SIGMA_M ** 2
         return LandmarkMap(self.landmarks(), 0.5 * (cov + cov.T), self._cfg.robot.map_frame,
                            stamp_ns, map_parameters(self._cfg), pose)
@@ -316,6 +338,8 @@ class SmootherSlam:
             else:
                 P[3:, 3:] = C
         P[:3, :3] = block_cov(self._head)
+        for t, j in enumerate(near):
+            self._lm_cov[j] = P[3 + 2 * t:5 + 2 * t, 3 + 2 * t:5 + 2 * t]
         return 0.5 * (P + P.T)
 
     def _estimate_pose(self, key: int) -> FloatArray:
@@ -343,7 +367,7 @@ class SmootherSlam:
         near = [j for j in range(n0) if zhat_all[j, 0] <= reach and zhat_all[j, 0] >= MIN_RANGE_M]
         try:
             P = self._joint(near)
-        except RuntimeError:
+        except SOLVER_ERRORS:
             return self._failed(n_det, refused, pose)
         lms = self._xy[near]
         zhat, HR, HL = predict_range_bearing(pose, lms, mount)
@@ -375,7 +399,7 @@ class SmootherSlam:
         try:
             self._add_scan(zz, pairs, initialized, stamp_s)
             revised, deleted = self._revise(stamp_s, allow_new and missed, allow_new)
-        except RuntimeError:
+        except SOLVER_ERRORS:
             for j in sorted(initialized, reverse=True):  # not in the graph: forget them
                 self._drop_slots([j])
             return self._failed(n_det, refused, pose)
@@ -390,7 +414,9 @@ class SmootherSlam:
         """An optimizer failure: the graph is rebuilt from the last good estimate (each
         landmark a prior of its marginal, the robot re-seated at its predicted pose)."""
         self.solver_failures += 1
-        xy, covs = self._xy.copy(), self.landmark_covariances()
+        xy = self._xy.copy()
+        # the marginals of the last good update (a failed graph is not asked again)
+        covs = self._lm_cov.copy()
         head = self._head
         self._smoother = self._new_smoother()
         self._meas.clear()
@@ -406,7 +432,7 @@ class SmootherSlam:
             if self._ids:
                 self._smoother.update(graph, values, {_l(i): max(self._key_stamp_s, 0.0)
                                                       for i in self._ids})
-        except RuntimeError:
+        except SOLVER_ERRORS:
             pass  # counted once; the next scan starts a graph again
         self._cov_cache = None
         return ObservationReport(n_det, (), (), 0, 0, refused, (), solver_failures=1)
@@ -520,22 +546,26 @@ class SmootherSlam:
         R = self._R()
         mount = c.robot.laser_mount_pose
         poses: dict[int, FloatArray] = {}
-        bad: list[int] = []
-        for f, m in self._meas.items():
-            p = poses.get(m.pose)
-            if p is None:
+        for m in self._meas.values():
+            if m.pose not in poses:
                 q = est.atPose2(m.pose)
-                p = poses[m.pose] = np.array((q.x(), q.y(), q.theta()))
-            zhat = predict_range_bearing(p, est.atPoint2(_l(m.landmark)).reshape(1, 2),
-                                         mount)[0]
-            if residual_d2(m.z.reshape(1, 2), zhat, R)[0] > gate:
-                bad.append(f)
+                poses[m.pose] = np.array((q.x(), q.y(), q.theta()))
+        bad: list[int] = []
+        if self._meas:
+            fs = list(self._meas)
+            ms = [self._meas[f] for f in fs]
+            lm_at = {i: est.atPoint2(_l(i)) for i in {m.landmark for m in ms}}
+            zhat_w = predict_pairs(np.array([poses[m.pose] for m in ms]),
+                                   np.array([lm_at[m.landmark] for m in ms]), mount)
+            d2_w = residual_d2(np.array([m.z for m in ms]), zhat_w, R)
+            bad = [f for f, d in zip(fs, d2_w.tolist(), strict=True) if d > gate]
         slot = {i: j for j, i in enumerate(self._ids)}
         graph = gtsam.NonlinearFactorGraph()
         remove: list[int] = []
         meta: list[_Measurement | None] = []
         drop: set[int] = set()
-        paired = {(o.pose, o.landmark) for o in self._meas.values()}
+        bad_set = set(bad)
+        paired = {(o.pose, o.landmark) for f, o in self._meas.items() if f not in bad_set}
         for f in bad:
             m = self._meas.pop(f)
             remove.append(f)
@@ -552,12 +582,17 @@ class SmootherSlam:
                     graph.add(self._measurement_factor(m.pose, lid, m.z))
                     meta.append(_Measurement(m.pose, lid, m.z, m.stamp_s))
                     break
+        newest_kept: dict[int, float] = {}
+        for o in self._meas.values():
+            newest_kept[o.landmark] = max(newest_kept.get(o.landmark, -math.inf), o.stamp_s)
         for lid, q in self._rejects.items():
             while q and q[0] < stamp_s - c.smoother.lag_s:
                 q.popleft()
-            kept = sum(1 for o in self._meas.values() if o.landmark == lid)
-            if allow_new and lid in slot and len(q) >= MOVING_MIN_REJECTS and len(q) >= kept:
+            # its newest sightings rejected in a row: the point they fit has moved
+            streak = sum(1 for t in q if t > newest_kept.get(lid, -math.inf))
+            if allow_new and lid in slot and streak >= MOVING_MIN_REJECTS:
                 drop.add(slot[lid])
+                self.moving_removed += 1
         if retire:
             drop.update(self.life.failing(len(self._ids)))
         if drop:
@@ -572,6 +607,7 @@ class SmootherSlam:
                     _l(lid), pt, gtsam.noiseModel.Isotropic.Sigma(2, RETIRED_PRIOR_SIGMA_M)))
                 meta.append(None)
                 self._rejects.pop(lid, None)
+                self._retired.append(lid)
         if remove or graph.size():
             keep_graph = gtsam.NonlinearFactorGraph()
             kept_meta: list[_Measurement | None] = []
@@ -607,4 +643,5 @@ class SmootherSlam:
         self.life.kept(keep, n)
         self._ids = [self._ids[j] for j in keep.tolist()]
         self._xy = self._xy[keep]
+        self._lm_cov = self._lm_cov[keep]
         self._cov_cache = None

@@ -153,3 +153,15 @@ def residual_d2(z: FloatArray, zhat: FloatArray, R: FloatArray) -> FloatArray:
     nu[:, 1] = wrap_angles(nu[:, 1])
     Ri = np.linalg.inv(R)
     return np.einsum("ki,ij,kj->k", nu, Ri, nu)
+
+
+def predict_pairs(poses: FloatArray, points: FloatArray, mount: tuple[float, float, float]
+                  ) -> FloatArray:
+    """Eq. (8) row by row: the (range, bearing) of ``points[k]`` (k, 2) seen by the laser
+    of the robot at ``poses[k]`` (k, 3) (vectorized over the window's measurements)."""
+    mx, my, myaw = mount
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    dx = points[:, 0] - (poses[:, 0] + c * mx - s * my)
+    dy = points[:, 1] - (poses[:, 1] + s * mx + c * my)
+    return np.column_stack((np.hypot(dx, dy),
+                            wrap_angles(np.arctan2(dy, dx) - poses[:, 2] - myaw)))
