@@ -45,6 +45,7 @@ class ConsistencyMonitor:
         self._starved: str | None = None  # latched match starvation (lost)
         self._trace = 0.0
         self._bounds: dict[int, float] = {}
+        self._solver: str | None = None  # the last detection set's optimizer failure
 
     @property
     def starved(self) -> bool:
@@ -57,6 +58,7 @@ class ConsistencyMonitor:
         self._matches.clear()
         self._starved = None
         self._trace = 0.0
+        self._solver = None
 
     def on_matches(self, predicted_visible: int, matched: int, detections: int = 1) -> None:
         """One applied detection set: established landmarks predicted visible, and matched.
@@ -85,6 +87,12 @@ class ConsistencyMonitor:
         self._nis.extend(float(v) for v in nis if math.isfinite(v))
         self._late.append(False)
 
+    def on_solver(self, failures: int) -> None:
+        """Optimizer failures of the last applied detection set (``estimator: smoother``:
+        the estimate fell back to the last good one): ERROR until a set is applied again."""
+        self._solver = (f"{failures} optimizer failure(s) in the last detection set: the "
+                        "estimate fell back to the last good one") if failures else None
+
     def on_late(self) -> None:
         """A detection set was dropped as late."""
         self._late.append(True)
@@ -108,6 +116,8 @@ class ConsistencyMonitor:
                           f"above {self.lost_trace_m2:g} m^2", mean, bound, late)
         if self._starved is not None:
             return Health(DiagnosticLevel.ERROR, "lost", self._starved, mean, bound, late)
+        if self._solver is not None:
+            return Health(DiagnosticLevel.ERROR, "solver", self._solver, mean, bound, late)
         if n >= self.min_updates and mean > bound:
             return Health(DiagnosticLevel.ERROR, "inconsistent",
                           f"mean NIS {mean:.2f} of the last {n} updates above its "

@@ -123,6 +123,7 @@ class PipelineStats:
     estimates_held: int = 0  # wheel-state estimates that waited for an expected detection
     held_superseded: int = 0  # ... of which the next wheel state came first (not published)
     recoveries: int = 0  # lost mapping filters re-seated by relocalizing on their own map
+    revised: int = 0  # pairings taken back (estimator smoother: post-fit residual off the gate)
 
 
 class MapPublishGate:
@@ -542,6 +543,12 @@ class SlamPipeline:
         if self.ekf.relocalizations != relocalized:
             self.monitor.clear()  # a new pose: the old one's verdict (lost) no longer holds
         self.monitor.on_updates(rep.nis)
+        self.monitor.on_solver(rep.solver_failures)
+        if rep.solver_failures:
+            self.stats.errors += rep.solver_failures
+            self._warn("solver_error", "the smoother's optimizer failed: the last good "
+                       "estimate is kept, the graph rebuilt from it")
+        self.stats.revised += rep.revised
         self.monitor.on_matches(rep.established_visible, rep.established_matched,
                                 detections=rep.n_detections)
         self.stats.detections_applied += 1

@@ -23,8 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
-from typing import cast
+from typing import SupportsFloat, SupportsIndex, SupportsInt, cast
 
 import gtsam
 import numpy as np
@@ -45,8 +44,6 @@ from agv_slam.motion_model import (
 )
 from agv_slam.observation_model import (
     MIN_RANGE_M,
-    detections_to_map,
-    laser_in_map,
     predict_range_bearing,
     valid_detections,
 )
@@ -56,13 +53,13 @@ from agv_slam.smoother_association import (
     block_cov,
     block_of,
     composed_cross,
+    confirm_candidates,
     innovation_covariances,
     laser_to_body,
     pair_system,
-    predict_pairs,
-    residual_d2,
     tangent_to_map,
 )
+from agv_slam.smoother_revision import Measurement, WindowTest, revise
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -74,9 +71,6 @@ HUBER_K = 1.345
 #: out of a scan's association and its joint marginal [m] (bounds the per-scan cost by the
 #: landmarks within reach, not the map).
 REACH_MARGIN_M = 2.0
-#: A landmark whose newest sightings were rejected this many times in a row (within the lag,
-#: none kept since) does not fit one static point: removed with its factors.
-MOVING_MIN_REJECTS = 3
 #: Standard deviation of the prior that keeps a removed landmark's variable determined
 #: until the lag marginalizes it (it is no longer reported nor associated) [m].
 RETIRED_PRIOR_SIGMA_M = 1.0
@@ -102,16 +96,6 @@ def _x(k: int) -> int:
 
 def _l(i: int) -> int:
     return int(gtsam.symbol("l", i))
-
-
-@dataclass
-class _Measurement:
-    """A range-bearing factor in the window: its pose key, landmark id and laser (r, b)."""
-
-    pose: int
-    landmark: int
-    z: FloatArray
-    stamp_s: float
 
 
 class SmootherSlam:
@@ -187,8 +171,8 @@ class SmootherSlam:
         self._next_pose = 0
         self._key: int | None = None  # newest pose key (None: next one gets a prior)
         self._key_stamp_s = -math.inf
-        self._meas: dict[int, _Measurement] = {}  # factor index → measurement in the window
-        self._rejects: dict[int, deque[float]] = {}  # landmark id → stamps of rejections
+        self._meas: dict[int, Measurement] = {}  # factor index → measurement in the window
+        self._rejects: dict[int, deque[tuple[float, float]]] = {}  # id → rejections
         if pose is None:
             pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
         if covariance is None:
@@ -306,13 +290,13 @@ class SmootherSlam:
     def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
         """The landmarks and their joint marginal covariance (iSAM2), these parameters."""
         n = len(self._ids)
-        cov = np.zeros((2 * n, 2 * n))
+        cov: FloatArray = np.zeros((2 * n, 2 * n))
         if n:
             try:
                 cov = self._smoother.getISAM2().jointMarginalCovariance(
                     [_l(i) for i in self._ids]).fullMatrix()
             except SOLVER_ERRORS:
-                cov = np.kron(np.eye(n), np.eye(2)) * RETIRED_PRIOR_SIGMA_M ** 2
+                cov = np.eye(2 * n) * RETIRED_PRIOR_SIGMA_M ** 2
         return LandmarkMap(self.landmarks(), 0.5 * (cov + cov.T), self._cfg.robot.map_frame,
                            stamp_ns, map_parameters(self._cfg), pose)
 
@@ -364,7 +348,10 @@ class SmootherSlam:
         zhat_all = (predict_range_bearing(pose, self._xy, mount)[0] if n0
                     else np.zeros((0, 2)))
         reach = c.landmarks.max_range_m + REACH_MARGIN_M
-        near = [j for j in range(n0) if zhat_all[j, 0] <= reach and zhat_all[j, 0] >= MIN_RANGE_M]
+        # the landmarks a detection could be paired with (none without detections: then
+        # the joint marginal is not needed)
+        near = ([j for j in range(n0) if MIN_RANGE_M <= zhat_all[j, 0] <= reach]
+                if zz.shape[0] else [])
         try:
             P = self._joint(near)
         except SOLVER_ERRORS:
@@ -392,13 +379,14 @@ class SmootherSlam:
         est_matched = int(np.count_nonzero(established[updated])) if updated else 0
         missed = bool(n0) and life.record_scan(visible, updated, zhat_all[:, 0] if n0
                                                else np.zeros(0), stamp_s)
-        new_pts, ambiguous, tentative, refused = self._candidates(
-            zz, assoc.new, pose, stamp_s, allow_new, len(assoc.ambiguous), refused)
+        new_pts, ambiguous, tentative, refused = confirm_candidates(
+            life, c, self._xy, zz, assoc.new, pose, stamp_s, allow_new, len(assoc.ambiguous),
+            refused)
         initialized = [self._add_landmark_slot(p, lo, stamp_s) for _, p, lo in new_pts]
         pairs = matches + [(i, j) for (i, _, _), j in zip(new_pts, initialized, strict=True)]
         try:
             self._add_scan(zz, pairs, initialized, stamp_s)
-            revised, deleted = self._revise(stamp_s, allow_new and missed, allow_new)
+            revised, deleted, merged = self._revise(stamp_s, allow_new and missed, allow_new)
         except SOLVER_ERRORS:
             for j in sorted(initialized, reverse=True):  # not in the graph: forget them
                 self._drop_slots([j])
@@ -406,7 +394,7 @@ class SmootherSlam:
         self.revised_total += revised
         return ObservationReport(
             n_det, tuple(updated), tuple(initialized), tentative, ambiguous, refused,
-            tuple(nis), len(assoc.rejected), deleted, 0, assoc.method,
+            tuple(nis), len(assoc.rejected), deleted, merged, assoc.method,
             established_visible=int(np.count_nonzero(est_seen)),
             established_matched=est_matched, revised=revised)
 
@@ -436,50 +424,6 @@ class SmootherSlam:
             pass  # counted once; the next scan starts a graph again
         self._cov_cache = None
         return ObservationReport(n_det, (), (), 0, 0, refused, (), solver_failures=1)
-
-    def _candidates(self, zz: FloatArray, new: tuple[int, ...], pose: FloatArray,
-                    stamp_s: float, allow_new: bool, ambiguous: int, refused: int
-                    ) -> tuple[list[tuple[int, FloatArray, float]], int, int, int]:
-        """The tentative list of :mod:`agv_slam.landmark_lifecycle` for the unpaired
-        detections (as the EKF's ``observe_scan``): returns the confirmed ones (detection,
-        map point, log-odds), and the ambiguous, tentative and refused counts."""
-        c = self._cfg
-        life = self.life
-        out: list[tuple[int, FloatArray, float]] = []
-        if new and not allow_new:
-            return out, ambiguous, 0, refused + len(new)
-        sighted: dict[int, int] = {}
-        if new:
-            pts = detections_to_map(pose, zz[list(new)], c.robot.laser_mount_pose)
-            for k, i in enumerate(new):
-                if self._xy.shape[0] and float(np.min(np.hypot(*(self._xy - pts[k]).T))) \
-                        < c.landmarks.min_separation_m:
-                    ambiguous += 1
-                    continue
-                prior, prior_c = life.place_log_odds(pts[k])
-                t_idx, _ = life.tentatives.sight(pts[k], stamp_s, exclude=set(sighted),
-                                                 prior_log_odds=prior,
-                                                 prior_clutter_log_odds=prior_c)
-                sighted[t_idx] = i
-        if not allow_new:
-            return out, ambiguous, len(sighted), refused
-        sx, sy, _, _, yaw = laser_in_map(pose, c.robot.laser_mount_pose)
-        life.look_at_tentatives(np.array((sx, sy, yaw)), set(sighted), stamp_s,
-                                c.landmarks.half_fov_rad)
-        added = set()
-        for t_idx in sorted(sighted):
-            if not life.confirmed(t_idx):
-                continue
-            if len(self._ids) + len(out) >= c.landmarks.max_count:
-                refused += 1
-                continue
-            i = sighted[t_idx]
-            pt = detections_to_map(pose, zz[i:i + 1], c.robot.laser_mount_pose)[0]
-            out.append((i, pt, float(life.tentatives.log_odds[t_idx])))
-            added.add(t_idx)
-        if added:
-            life.tentatives.keep([t for t in range(len(life.tentatives)) if t not in added])
-        return out, ambiguous, len(sighted), refused
 
     # --- the graph --------------------------------------------------------------------------
     def _measurement_factor(self, pose_key: int, landmark: int, z: FloatArray
@@ -512,116 +456,68 @@ class SmootherSlam:
             graph.add(gtsam.BetweenFactorPose2(self._key, key, gtsam.Pose2(r[0], r[1], r[2]),
                                                gtsam.noiseModel.Gaussian.Covariance(
                                                    between_covariance(r))))
-        meta: list[_Measurement | None] = [None]
+        meta: list[Measurement | None] = [None]
         for j in initialized:
             values.insert(_l(self._ids[j]), gtsam.Point2(*self._xy[j]))
         for i, j in pairs:
             lid = self._ids[j]
             graph.add(self._measurement_factor(key, lid, zz[i]))
-            meta.append(_Measurement(key, lid, zz[i].copy(), stamp_s))
-        stamps = {key: stamp_s, **{_l(i): stamp_s for i in self._ids}}
+            meta.append(Measurement(key, lid, zz[i].copy(), stamp_s))
+        stamps: dict[SupportsInt | SupportsIndex, SupportsFloat | SupportsIndex] = {
+            _l(i): stamp_s for i in self._ids}
+        stamps[key] = stamp_s
         self._smoother.update(graph, values, stamps)
         self._remember(meta)
         self._next_pose += 1
         self._key, self._key_stamp_s = key, stamp_s
         self._rel = (0.0,) * 9
 
-    def _remember(self, meta: list[_Measurement | None]) -> None:
+    def _remember(self, meta: list[Measurement | None]) -> None:
         idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())
         for f, m in zip(idx, meta, strict=True):
             if m is not None:
                 self._meas[int(f)] = m
 
-    def _revise(self, stamp_s: float, retire: bool, allow_new: bool) -> tuple[int, int]:
-        """Re-check every measurement in the window at the new estimate: one beyond the gate
-        is removed and re-paired with the landmark it fits now (or dropped); a landmark that
-        keeps being rejected, or whose existence evidence failed (``retire``), is removed
-        with its factors. Then the estimate and the map are refreshed."""
+    def _revise(self, stamp_s: float, retire: bool, allow_new: bool) -> tuple[int, int, int]:
+        """:func:`agv_slam.smoother_revision.revise` over the window at the new estimate,
+        applied in one more update (taken-back factors removed, re-pairings added, removed
+        landmarks held by a weak prior until the lag marginalizes them); then the estimate,
+        the map and the published pose are refreshed. Returns (taken back, removed, merged)."""
         c = self._cfg
         live = self._smoother.timestamps()
         self._meas = {f: m for f, m in self._meas.items() if m.pose in live}
         est = self._smoother.calculateEstimate()
         self._xy = np.array([est.atPoint2(_l(i)) for i in self._ids]).reshape(-1, 2)
-        gate = c.association.gate_chi2
-        R = self._R()
-        mount = c.robot.laser_mount_pose
         poses: dict[int, FloatArray] = {}
         for m in self._meas.values():
             if m.pose not in poses:
                 q = est.atPose2(m.pose)
                 poses[m.pose] = np.array((q.x(), q.y(), q.theta()))
-        bad: list[int] = []
-        if self._meas:
-            fs = list(self._meas)
-            ms = [self._meas[f] for f in fs]
-            lm_at = {i: est.atPoint2(_l(i)) for i in {m.landmark for m in ms}}
-            zhat_w = predict_pairs(np.array([poses[m.pose] for m in ms]),
-                                   np.array([lm_at[m.landmark] for m in ms]), mount)
-            d2_w = residual_d2(np.array([m.z for m in ms]), zhat_w, R)
-            bad = [f for f, d in zip(fs, d2_w.tolist(), strict=True) if d > gate]
-        slot = {i: j for j, i in enumerate(self._ids)}
-        graph = gtsam.NonlinearFactorGraph()
-        remove: list[int] = []
-        meta: list[_Measurement | None] = []
-        drop: set[int] = set()
-        bad_set = set(bad)
-        paired = {(o.pose, o.landmark) for f, o in self._meas.items() if f not in bad_set}
-        for f in bad:
-            m = self._meas.pop(f)
-            remove.append(f)
-            q = self._rejects.setdefault(m.landmark, deque())
-            q.append(m.stamp_s)
-            zhat = predict_range_bearing(poses[m.pose], self._xy, mount)[0]
-            d2 = residual_d2(np.repeat(m.z.reshape(1, 2), len(self._ids), axis=0), zhat, R)
-            for j in np.argsort(d2, kind="stable").tolist():
-                lid = self._ids[j]
-                if d2[j] > gate:
-                    break
-                if lid != m.landmark and (m.pose, lid) not in paired:
-                    paired.add((m.pose, lid))
-                    graph.add(self._measurement_factor(m.pose, lid, m.z))
-                    meta.append(_Measurement(m.pose, lid, m.z, m.stamp_s))
-                    break
-        newest_kept: dict[int, float] = {}
-        for o in self._meas.values():
-            newest_kept[o.landmark] = max(newest_kept.get(o.landmark, -math.inf), o.stamp_s)
-        for lid, q in self._rejects.items():
-            while q and q[0] < stamp_s - c.smoother.lag_s:
-                q.popleft()
-            # its newest sightings rejected in a row: the point they fit has moved
-            streak = sum(1 for t in q if t > newest_kept.get(lid, -math.inf))
-            if allow_new and lid in slot and streak >= MOVING_MIN_REJECTS:
-                drop.add(slot[lid])
-                self.moving_removed += 1
-        if retire:
-            drop.update(self.life.failing(len(self._ids)))
-        if drop:
-            self.life.remember(sorted(drop), self._xy[sorted(drop)])
-            for j in drop:
-                lid = self._ids[j]
-                for f in [f for f, o in self._meas.items() if o.landmark == lid]:
-                    del self._meas[f]
-                    remove.append(f)
-                pt = gtsam.Point2(*self._xy[j])
+        n = len(self._ids)
+        failing = {self._ids[j] for j in self.life.failing(n)} if retire else set()
+        rev = revise(self._meas, poses, dict(zip(self._ids, self._xy, strict=True)),
+                     dict(zip(self._ids, self.life.matched[:n].tolist(), strict=True)),
+                     self._rejects, failing, stamp_s,
+                     WindowTest(c.association.gate_chi2, self._R(), c.robot.laser_mount_pose,
+                                c.smoother.lag_s, c.landmarks.min_separation_m, allow_new))
+        self.moving_removed += rev.moving
+        if rev.remove or rev.add or rev.drop:
+            slot = {i: j for j, i in enumerate(self._ids)}
+            drop = sorted(slot[i] for i in rev.drop)
+            graph = gtsam.NonlinearFactorGraph()
+            meta: list[Measurement | None] = []
+            for m in rev.add:
+                graph.add(self._measurement_factor(m.pose, m.landmark, m.z))
+                meta.append(m)
+            for lid in rev.drop:
                 graph.add(gtsam.PriorFactorPoint2(
-                    _l(lid), pt, gtsam.noiseModel.Isotropic.Sigma(2, RETIRED_PRIOR_SIGMA_M)))
+                    _l(lid), gtsam.Point2(*self._xy[slot[lid]]),
+                    gtsam.noiseModel.Isotropic.Sigma(2, RETIRED_PRIOR_SIGMA_M)))
                 meta.append(None)
-                self._rejects.pop(lid, None)
-                self._retired.append(lid)
-        if remove or graph.size():
-            keep_graph = gtsam.NonlinearFactorGraph()
-            kept_meta: list[_Measurement | None] = []
-            dropped_ids = {self._ids[j] for j in drop}
-            for k in range(graph.size()):
-                fac = graph.at(k)
-                mk = meta[k] if k < len(meta) else None
-                if mk is not None and mk.landmark in dropped_ids:
-                    continue
-                keep_graph.add(fac)
-                kept_meta.append(mk)
-            self._drop_slots(sorted(drop))
-            self._smoother.update(keep_graph, gtsam.Values(), {}, remove)
-            self._remember(kept_meta)
+            self.life.remember(drop, self._xy[drop])
+            self._drop_slots(drop)
+            self._smoother.update(graph, gtsam.Values(), {}, rev.remove)
+            self._remember(meta)
             est = self._smoother.calculateEstimate()
             self._xy = np.array([est.atPoint2(_l(i)) for i in self._ids]).reshape(-1, 2)
         key = self._key
@@ -631,7 +527,7 @@ class SmootherSlam:
         Pk = G @ self._smoother.marginalCovariance(key) @ G.T
         self._head = block_of(np.array((q.x(), q.y(), q.theta())), Pk)
         self._cov_cache = None
-        return len(bad), len(drop)
+        return rev.rejected, len(rev.drop) - rev.merged, rev.merged
 
     def _drop_slots(self, slots: list[int]) -> None:
         """Landmarks ``slots`` leave the map (their variables stay in the graph until the

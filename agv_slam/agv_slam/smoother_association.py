@@ -18,7 +18,10 @@ import numpy.typing as npt
 
 from agv_msgs_py.geometry import wrap_angles
 from agv_slam.gaussian_update import PairSystem
+from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.motion_model import RobotBlock
+from agv_slam.observation_model import detections_to_map, laser_in_map
+from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -165,3 +168,48 @@ def predict_pairs(poses: FloatArray, points: FloatArray, mount: tuple[float, flo
     dy = points[:, 1] - (poses[:, 1] + s * mx + c * my)
     return np.column_stack((np.hypot(dx, dy),
                             wrap_angles(np.arctan2(dy, dx) - poses[:, 2] - myaw)))
+
+
+def confirm_candidates(life: LandmarkLife, c: SlamConfig, xy: FloatArray, zz: FloatArray,
+                       new: tuple[int, ...], pose: FloatArray, stamp_s: float,
+                       allow_new: bool, ambiguous: int, refused: int
+                       ) -> tuple[list[tuple[int, FloatArray, float]], int, int, int]:
+    """The tentative list of :mod:`agv_slam.landmark_lifecycle` for the unpaired detections
+    ``new`` of ``zz`` seen from ``pose`` (as the EKF's ``observe_scan``; ``xy`` the map):
+    returns the confirmed ones (detection, map point, log-odds) and the ambiguous,
+    tentative and refused counts."""
+    out: list[tuple[int, FloatArray, float]] = []
+    if new and not allow_new:
+        return out, ambiguous, 0, refused + len(new)
+    sighted: dict[int, int] = {}
+    if new:
+        pts = detections_to_map(pose, zz[list(new)], c.robot.laser_mount_pose)
+        for k, i in enumerate(new):
+            if xy.shape[0] and float(np.min(np.hypot(*(xy - pts[k]).T))) \
+                    < c.landmarks.min_separation_m:
+                ambiguous += 1
+                continue
+            prior, prior_c = life.place_log_odds(pts[k])
+            t_idx, _ = life.tentatives.sight(pts[k], stamp_s, exclude=set(sighted),
+                                             prior_log_odds=prior,
+                                             prior_clutter_log_odds=prior_c)
+            sighted[t_idx] = i
+    if not allow_new:
+        return out, ambiguous, len(sighted), refused
+    sx, sy, _, _, yaw = laser_in_map(pose, c.robot.laser_mount_pose)
+    life.look_at_tentatives(np.array((sx, sy, yaw)), set(sighted), stamp_s,
+                            c.landmarks.half_fov_rad)
+    added = set()
+    for t_idx in sorted(sighted):
+        if not life.confirmed(t_idx):
+            continue
+        if xy.shape[0] + len(out) >= c.landmarks.max_count:
+            refused += 1
+            continue
+        i = sighted[t_idx]
+        pt = detections_to_map(pose, zz[i:i + 1], c.robot.laser_mount_pose)[0]
+        out.append((i, pt, float(life.tentatives.log_odds[t_idx])))
+        added.add(t_idx)
+    if added:
+        life.tentatives.keep([t for t in range(len(life.tentatives)) if t not in added])
+    return out, ambiguous, len(sighted), refused
