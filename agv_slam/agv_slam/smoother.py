@@ -170,6 +170,9 @@ class SmootherSlam:
         self._next_landmark = 0
         self._next_pose = 0
         self._key: int | None = None  # newest pose key (None: next one gets a prior)
+        #: (key, landmark ids, their joint marginal in the key's tangent space, key pose)
+        self._joint_cache: tuple[int, list[int], FloatArray, FloatArray] = (
+            -1, [], np.zeros((3, 3)), np.zeros(3))
         self._key_stamp_s = -math.inf
         self._meas: dict[int, Measurement] = {}  # factor index → measurement in the window
         self._rejects: dict[int, deque[tuple[float, float]]] = {}  # id → rejections
@@ -303,24 +306,31 @@ class SmootherSlam:
     # --- one detection set --------------------------------------------------------------
     def _joint(self, near: list[int]) -> FloatArray:
         """Joint covariance of the current pose and the landmarks ``near`` (slots) in map
-        coordinates: the last key's joint marginal moved by the motion since (Eq. 7)."""
+        coordinates: the last key's joint marginal (cached by the update when it covers
+        them) moved by the motion since (Eq. 7)."""
         m = len(near)
         P = np.zeros((3 + 2 * m, 3 + 2 * m))
-        keys = [_l(self._ids[j]) for j in near]
+        ids = [self._ids[j] for j in near]
         if self._key is not None:
-            keys = [self._key, *keys]
-        if keys:
-            C = self._smoother.getISAM2().jointMarginalCovariance(keys).fullMatrix()
-            if self._key is not None:
-                key_pose = self._estimate_pose(self._key)
-                T = np.eye(C.shape[0])
-                T[:3, :3] = composed_cross(key_pose, self.pose()) @ tangent_to_map(key_pose[2])
-                C = T @ C @ T.T
-                P[:3, 3:] = C[:3, 3:]
-                P[3:, :3] = C[3:, :3]
-                P[3:, 3:] = C[3:, 3:]
+            key, cached_ids, C0, key_pose = self._joint_cache
+            pos = {lid: t for t, lid in enumerate(cached_ids)}
+            if key == self._key and all(lid in pos for lid in ids):
+                rows = np.concatenate((np.arange(3), (3 + 2 * np.array(
+                    [pos[lid] for lid in ids], dtype=np.intp)[:, None] + (0, 1)).reshape(-1)))
+                C = C0[np.ix_(rows, rows)]
             else:
-                P[3:, 3:] = C
+                C = self._smoother.getISAM2().jointMarginalCovariance(
+                    [self._key, *[_l(i) for i in ids]]).fullMatrix()
+                key_pose = self._estimate_pose(self._key)
+            T = np.eye(C.shape[0])
+            T[:3, :3] = composed_cross(key_pose, self.pose()) @ tangent_to_map(key_pose[2])
+            C = T @ C @ T.T
+            P[:3, 3:] = C[:3, 3:]
+            P[3:, :3] = C[3:, :3]
+            P[3:, 3:] = C[3:, 3:]
+        elif ids:
+            P[3:, 3:] = self._smoother.getISAM2().jointMarginalCovariance(
+                [_l(i) for i in ids]).fullMatrix()
         P[:3, :3] = block_cov(self._head)
         for t, j in enumerate(near):
             self._lm_cov[j] = P[3 + 2 * t:5 + 2 * t, 3 + 2 * t:5 + 2 * t]
@@ -523,9 +533,17 @@ class SmootherSlam:
         key = self._key
         assert key is not None
         q = est.atPose2(key)
+        key_pose = np.array((q.x(), q.y(), q.theta()))
+        # one joint marginal of the new key and the landmarks the next scan can reach: the
+        # published covariance now, the next association's covariance then
+        reach = c.landmarks.max_range_m + 2.0 * REACH_MARGIN_M
+        near = [lid for lid, p in zip(self._ids, self._xy, strict=True)
+                if math.hypot(p[0] - key_pose[0], p[1] - key_pose[1]) <= reach]
+        C = self._smoother.getISAM2().jointMarginalCovariance(
+            [key, *[_l(i) for i in near]]).fullMatrix()
+        self._joint_cache = (key, near, C, key_pose)
         G = tangent_to_map(q.theta())
-        Pk = G @ self._smoother.marginalCovariance(key) @ G.T
-        self._head = block_of(np.array((q.x(), q.y(), q.theta())), Pk)
+        self._head = block_of(key_pose, G @ C[:3, :3] @ G.T)
         self._cov_cache = None
         return rev.rejected, len(rev.drop) - rev.merged, rev.merged
 

@@ -18,6 +18,7 @@ from agv_slam.localization import Localizer
 from agv_slam.map_file import LandmarkMap
 from agv_slam.observation_model import predict_range_bearing
 from agv_slam.slam_config import SlamConfig
+from agv_slam.smoother import SmootherSlam
 from tests.support import evaluation as ev
 
 PKG = Path(__file__).resolve().parents[1] / "agv_slam"
@@ -44,6 +45,7 @@ def _members(cls: type) -> dict[str, inspect.Signature | None]:
 
 
 BACK_ENDS = {"EkfSlam": lambda: EkfSlam(SlamConfig()),
+             "SmootherSlam": lambda: SmootherSlam(SlamConfig(estimator="smoother")),
              "CompressedEkf": lambda: CompressedEkf(SlamConfig()),
              "Localizer": lambda: Localizer(SlamConfig(), _map())}
 
