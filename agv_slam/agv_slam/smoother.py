@@ -16,7 +16,7 @@ whose sightings keep being rejected (a standing robot that drives off) is remove
 factors; landmarks are created and retired by the existence evidence of
 :mod:`agv_slam.landmark_lifecycle`. Poses older than ``smoother.lag_s`` are marginalized;
 landmarks stay. Pure Python on gtsam and numpy (no rclpy). Design notes: ``docs/design.md``
-(## The smoothing back end).
+(smoother.py: the smoothing back end).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ Pure numpy, no gtsam and no rclpy. The association itself is the one path of eve
 estimator, :func:`agv_slam.association.associate_scan` (JCBB, nearest neighbour), fed with
 the observation model of Eq. (8) (:func:`agv_slam.observation_model.predict_range_bearing`)
 at the smoothed estimate and its joint marginal covariance. Design notes: ``docs/design.md``
-(## The smoothing back end).
+(smoother.py: the smoothing back end).
 """
 
 from __future__ import annotations

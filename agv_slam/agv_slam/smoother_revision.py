@@ -4,15 +4,15 @@ numpy (:mod:`agv_slam.smoother` applies them to the graph).
 After each update, every range-bearing measurement whose pose is still in the window is
 checked against the smoothed estimate (Eq. 8 at the new poses and landmarks,
 :func:`agv_slam.smoother_association.residual_d2` against the association gate). One beyond
-the gate is taken back and re-paired with the landmark it fits now (the nearest within the
-gate not yet paired with that pose), or dropped. A landmark whose newest sightings were
+the gate is taken back and re-paired with the landmark it fits now (the only one within the gate,
+not yet paired with that pose), or dropped. A landmark whose newest sightings were
 taken back :data:`MOVING_MIN_REJECTS` times in a row, each detected farther from the point
 than the one before, no longer fits one static point (a standing robot that drove off):
 removed with its factors, as are the landmarks whose
 existence evidence failed. Two landmarks that converged closer than
 ``landmarks.min_separation_m`` are one: the one matched less often is removed and its
 window measurements re-paired with the other. Design notes: ``docs/design.md``
-(## The smoothing back end).
+(smoother.py: the smoothing back end).
 """
 
 from __future__ import annotations
@@ -103,14 +103,12 @@ def revise(meas: dict[int, Measurement], poses: dict[int, FloatArray],
             continue
         zh = predict_range_bearing(poses[m.pose], xy, test.mount)[0]
         dd = residual_d2(np.repeat(m.z.reshape(1, 2), len(ids), axis=0), zh, test.R)
-        for j in np.argsort(dd, kind="stable").tolist():
-            if dd[j] > test.gate_chi2:
-                break
-            lid = ids[j]
-            if lid != m.landmark and (m.pose, lid) not in paired:
-                paired.add((m.pose, lid))
-                out.add.append(Measurement(m.pose, lid, m.z, m.stamp_s))
-                break
+        fits = [ids[j] for j in np.flatnonzero(dd <= test.gate_chi2).tolist()
+                if ids[j] != m.landmark]
+        # re-paired only where one landmark fits (two in the gate: the scan cannot tell)
+        if len(fits) == 1 and (m.pose, fits[0]) not in paired:
+            paired.add((m.pose, fits[0]))
+            out.add.append(Measurement(m.pose, fits[0], m.z, m.stamp_s))
     out.rejected = len(bad)
     drop: set[int] = set()
     newest_kept: dict[int, float] = {}
