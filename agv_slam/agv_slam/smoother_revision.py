@@ -92,7 +92,8 @@ def revise(meas: dict[int, Measurement], poses: dict[int, FloatArray],
     else:
         bad = []
     bad_set = set(bad)
-    paired = {(o.pose, o.landmark) for f, o in meas.items() if f not in bad_set}
+    paired = ({(o.pose, o.landmark) for f, o in meas.items() if f not in bad_set}
+              if bad else set())
     for f in bad:
         m = meas.pop(f)
         out.remove.append(f)
@@ -112,8 +113,10 @@ def revise(meas: dict[int, Measurement], poses: dict[int, FloatArray],
     out.rejected = len(bad)
     drop: set[int] = set()
     newest_kept: dict[int, float] = {}
-    for o in [*meas.values(), *out.add]:
-        newest_kept[o.landmark] = max(newest_kept.get(o.landmark, -math.inf), o.stamp_s)
+    if any(rejects.values()):
+        for o in [*meas.values(), *out.add]:
+            if o.stamp_s > newest_kept.get(o.landmark, -math.inf):
+                newest_kept[o.landmark] = o.stamp_s
     for lid, q in rejects.items():
         while q and q[0][0] < stamp_s - test.lag_s:
             q.popleft()
@@ -148,6 +151,8 @@ def _merge(meas: dict[int, Measurement], xy: FloatArray, ids: list[int],
         return
     diff = xy[:, None, :] - xy[None, :, :]
     close = np.argwhere(np.triu(np.einsum("abk,abk->ab", diff, diff) < separation_m ** 2, 1))
+    if close.size:
+        paired |= {(o.pose, o.landmark) for o in [*meas.values(), *out.add]}
     for a, b in close.tolist():
         la, lb = ids[a], ids[b]
         if la in drop or lb in drop:
