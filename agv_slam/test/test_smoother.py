@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -207,3 +208,24 @@ def test_the_map_is_saved_and_loaded_in_the_map_file_format() -> None:
     # driving on from the start pose: the loaded landmarks are matched, none added
     _, reps = drive(other, 5)
     assert all(len(r.updated) == 3 and not r.initialized for r in reps)
+
+
+def test_slam_offline_with_the_smoother_replays_the_sample_bag_deterministically(
+        tmp_path: Path) -> None:
+    """``slam_offline`` twice on the first 8 s of the sample bag with ``estimator:
+    smoother``: every output message identical (the bags' own write metadata aside), and
+    the rods mapped."""
+
+    from agv_msgs_py.mcap_io import read_messages
+    from agv_slam.offline import load_configs, replay
+
+    repo = Path(__file__).resolve().parents[2]
+    slam, det = load_configs(str(repo / "bringup" / "stack.yaml"))
+    slam = dataclasses.replace(slam, estimator="smoother")
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}.mcap"
+        res = replay(str(repo / "bags" / "demo_loop.mcap"), str(out), slam, det, duration_s=8.0)
+        assert res.stats.errors == 0 and res.stats.landmarks_initialized >= 5
+        outs.append([(m.topic, m.log_time_ns, bytes(m.data)) for m in read_messages(str(out))])
+    assert len(outs[0]) > 100 and outs[0] == outs[1]
