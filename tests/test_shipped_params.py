@@ -146,5 +146,5 @@ def test_ekf_slam_has_at_most_its_budget_of_parameters() -> None:
            if not n.startswith(("robot.", "diagnostics."))]
     sections = {n.split(".")[0] for n in own if "." in n}
     assert sections == {"noise", "association", "landmarks", "map", "timing", "consistency",
-                        "outputs"}
-    assert len(own) <= 42, own
+                        "outputs", "smoother"}
+    assert len(own) <= 43, own  # 42 before estimator smoother's one (smoother.lag_s)

@@ -15,7 +15,8 @@
       frame_prefix: ''              # 'agv1/' -> agv1/odom, agv1/base_link, agv1/laser
       map_frame: map               # never prefixed (shared by the robots of one hall)
     estimator: ekf                          # ekf (the paper's) | compressed_ekf (large maps; its
-                                            # area: the sensor's range + 4.5 m)
+                                            # area: the sensor's range + 4.5 m) | smoother
+                                            # (GTSAM fixed-lag, pairings revisable over lag_s)
     mode: mapping                           # mapping | localization (map.file fixed, robot only)
     initial_x_m: 0.0                        # Initial x in map [m]
     initial_y_m: 0.0                        # Initial y in map [m]
@@ -52,6 +53,8 @@
       recover_when_lost: true               # mapping: relocalize on the own map when lost
       relocalization_prior_sigma_xy_m: 0.0  # [m] prior around initial_x/y_m (0: unknown)
       relocalization_prior_sigma_yaw_rad: 0.0   # [rad] prior around initial_yaw_rad (0: unknown)
+    smoother:               # estimator smoother only (agv_slam/smoother.py)
+      lag_s: 5.0            # [s] poses younger than this stay revisable; older marginalized
     timing:                 # see agv_slam.slam_pipeline (timing policy)
       detection_latency_s: 0.1              # [s] detections this late are applied at their stamp
       transform_tolerance_s: 0.1            # [s] map -> odom future-dated by this
