@@ -22,7 +22,6 @@ from agv_slam.observation_model import predict_range_bearing
 from agv_slam.slam_config import SlamConfig
 from agv_slam.smoother import SmootherSlam
 
-
 CFG = SlamConfig(estimator="smoother")
 STATIC = np.array([[3.0, 1.5], [5.0, -1.5], [7.0, 1.0]])
 SCAN_DT_S = 0.1
