@@ -59,3 +59,10 @@
     # cannot see and froze the map on robot 1: 2 landmarks instead of 7).
     consistency:
       min_match_share: 0.0
+      # The smoother's pose covariance is the absolute one: it does not gain the heading
+      # information an EKF's linearization invents (robot 5: sigma_theta 0.37 rad before and
+      # after re-observing its first 3 landmarks; the EKF's fell to 0.03). The map inherits
+      # the 0.3-0.4 rad heading sigma of the first 44-60 s without a landmark; at the lab's
+      # ~6 m from the start that is ~2.2 m per axis (trace ~10 m^2). The EKF's 1 m^2 declared
+      # a consistent estimate lost and froze its map (robot 5 from 110 s on).
+      lost_covariance_trace_m2: 25.0
