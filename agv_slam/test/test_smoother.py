@@ -16,7 +16,7 @@ from agv_msgs_py.config import ConfigError
 from agv_msgs_py.diff_drive import arc_terms
 from agv_slam import smoother as sm
 from agv_slam.ekf import EkfSlam
-from agv_slam.estimator import make_estimator
+from agv_slam.estimator import Estimator, make_estimator
 from agv_slam.map_maintenance import ObservationReport
 from agv_slam.observation_model import predict_range_bearing
 from agv_slam.slam_config import SlamConfig
@@ -28,7 +28,7 @@ SCAN_DT_S = 0.1
 NOISE = (0.005, 0.002)  # (range [m], bearing [rad]) standard deviations of the scenes
 
 
-def drive(est: EkfSlam | SmootherSlam, scans: int, speed_m_s: float = 0.2,
+def drive(est: Estimator, scans: int, speed_m_s: float = 0.2,
           objects: Callable[[float], np.ndarray] | None = None, seed: int = 0,
           noise: bool = True) -> tuple[np.ndarray, list[ObservationReport]]:
     """A straight drive along +x at ``speed_m_s`` (4 wheel steps per scan, exact wheels),
@@ -227,3 +227,22 @@ def test_slam_offline_with_the_smoother_replays_the_sample_bag_deterministically
         assert res.stats.errors == 0 and res.stats.landmarks_initialized >= 5
         outs.append([(m.topic, m.log_time_ns, bytes(m.data)) for m in read_messages(str(out))])
     assert len(outs[0]) > 100 and outs[0] == outs[1]
+
+
+def test_localization_mode_runs_on_a_map_the_smoother_saved(tmp_path: Path) -> None:
+    """The smoother's map, written in the map file format and read back, is the fixed map of
+    localization mode (the same ``Localizer`` as for the EKF's maps): driving the same line
+    again, the localizer follows it within 1 cm."""
+    from agv_slam.localization import Localizer
+    from agv_slam.map_file import load_map, save_map
+
+    est = SmootherSlam(CFG)
+    drive(est, 40)
+    path = tmp_path / "map.yaml"
+    save_map(est.map_snapshot(1, est.pose()), str(path))
+    loc = Localizer(dataclasses.replace(CFG, mode="localization", estimator="ekf",
+                                        map=dataclasses.replace(CFG.map, file=str(path))),
+                    load_map(str(path)))
+    truth, reps = drive(loc, 40)
+    assert all(len(r.updated) == 3 for r in reps[1:])
+    assert np.linalg.norm(loc.pose()[:2] - truth[:2]) < 0.01
