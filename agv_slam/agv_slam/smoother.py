@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.geometry import wrap_angle
-from agv_slam.association import associate_scan, predicted_visible
+from agv_slam.association import associate_scan
 from agv_slam.ekf import SlamError
 from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
@@ -49,24 +49,28 @@ from agv_slam.observation_model import (
 )
 from agv_slam.slam_config import SlamConfig
 from agv_slam.smoother_association import (
-    between_covariance,
     block_cov,
     block_of,
-    composed_cross,
     confirm_candidates,
     innovation_covariances,
-    laser_to_body,
+    key_joint_to_current,
+    match_nis,
     pair_system,
+    record_looks,
     tangent_to_map,
+)
+from agv_slam.smoother_factors import (
+    bearing_range_factor,
+    between_factor,
+    landmark_key,
+    landmark_prior,
+    pose_key,
+    pose_prior,
 )
 from agv_slam.smoother_revision import Measurement, WindowTest, revise
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Huber threshold of the range-bearing factors in whitened units: 95 % efficiency on
-#: Gaussian inliers (the textbook value), linear beyond (a wrong pairing pulls with a
-#: bounded force until the re-check takes it back).
-HUBER_K = 1.345
 #: Landmarks farther than the sensor's last range edge plus this from the robot are left
 #: out of a scan's association and its joint marginal [m] (bounds the per-scan cost by the
 #: landmarks within reach, not the map).
@@ -90,12 +94,7 @@ class SmootherError(SlamError):
     """The smoothing back end refused an operation; ``context`` holds the values involved."""
 
 
-def _x(k: int) -> int:
-    return int(gtsam.symbol("x", k))
-
-
-def _l(i: int) -> int:
-    return int(gtsam.symbol("l", i))
+_x, _l = pose_key, landmark_key
 
 
 class SmootherSlam:
@@ -204,18 +203,21 @@ class SmootherSlam:
         head, rel = self._head, self._rel
         self.reset(block_pose(head), block_covariance(head))
         self._rel = rel
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         for j in range(n):
             self._add_landmark_slot(lm[j], self._cfg.landmarks.confirm_log_odds, 0.0)
-            c2 = cov[2 * j:2 * j + 2, 2 * j:2 * j + 2]
-            self._lm_cov[-1] = c2
-            key = _l(self._ids[-1])
-            values.insert(key, gtsam.Point2(*lm[j]))
-            graph.add(gtsam.PriorFactorPoint2(key, gtsam.Point2(*lm[j]),
-                                              gtsam.noiseModel.Gaussian.Covariance(c2)))
-        if n:
-            self._smoother.update(graph, values, {_l(i): 0.0 for i in self._ids})
-            self._cov_cache = None
+            self._lm_cov[-1] = cov[2 * j:2 * j + 2, 2 * j:2 * j + 2]
+        self._seed_landmarks(0.0)
+
+    def _seed_landmarks(self, stamp_s: float) -> None:
+        """Every landmark of the map a variable with a prior of its last marginal (a loaded
+        map, a graph rebuilt after a failure)."""
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for j, i in enumerate(self._ids):
+            values.insert(_l(i), gtsam.Point2(*self._xy[j]))
+            graph.add(landmark_prior(i, self._xy[j], self._lm_cov[j]))
+        if self._ids:
+            self._smoother.update(graph, values, {_l(i): stamp_s for i in self._ids})
+        self._cov_cache = None
 
     def _add_landmark_slot(self, xy: FloatArray, log_odds: float, stamp_s: float) -> int:
         n = len(self._ids)
@@ -322,12 +324,7 @@ class SmootherSlam:
                 C = self._smoother.getISAM2().jointMarginalCovariance(
                     [self._key, *[_l(i) for i in ids]]).fullMatrix()
                 key_pose = self._estimate_pose(self._key)
-            T = np.eye(C.shape[0])
-            T[:3, :3] = composed_cross(key_pose, self.pose()) @ tangent_to_map(key_pose[2])
-            C = T @ C @ T.T
-            P[:3, 3:] = C[:3, 3:]
-            P[3:, :3] = C[3:, :3]
-            P[3:, 3:] = C[3:, 3:]
+            P = key_joint_to_current(C, key_pose, self.pose())
         elif ids:
             P[3:, 3:] = self._smoother.getISAM2().jointMarginalCovariance(
                 [_l(i) for i in ids]).fullMatrix()
@@ -373,22 +370,9 @@ class SmootherSlam:
             zz, zhat, S, lambda pairs: pair_system(zz, pairs, zhat, HR, HL, P, R),
             c.association)
         matches = [(i, near[j]) for i, j in assoc.matches]
-        nis = []
-        for i, j in assoc.matches:
-            nu = zz[i] - zhat[j]
-            nu[1] = wrap_angle(float(nu[1]))
-            nis.append(float(nu @ np.linalg.solve(S[j], nu)))
-        visible = (predicted_visible(zhat_all, c.landmarks.max_range_m, c.landmarks.half_fov_rad,
-                                     c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
-                   if n0 else np.zeros(0, dtype=bool))
+        nis = match_nis(zz, zhat, S, assoc.matches)
         updated = [j for _, j in matches]
-        established = life.established(n0)
-        est_seen = visible.copy()
-        est_seen[updated] = True
-        est_seen &= established
-        est_matched = int(np.count_nonzero(established[updated])) if updated else 0
-        missed = bool(n0) and life.record_scan(visible, updated, zhat_all[:, 0] if n0
-                                               else np.zeros(0), stamp_s)
+        est_visible, est_matched, missed = record_looks(life, c, zhat_all, updated, stamp_s)
         new_pts, ambiguous, tentative, refused = confirm_candidates(
             life, c, self._xy, zz, assoc.new, pose, stamp_s, allow_new, len(assoc.ambiguous),
             refused)
@@ -404,48 +388,29 @@ class SmootherSlam:
         self.revised_total += revised
         return ObservationReport(
             n_det, tuple(updated), tuple(initialized), tentative, ambiguous, refused,
-            tuple(nis), len(assoc.rejected), deleted, merged, assoc.method,
-            established_visible=int(np.count_nonzero(est_seen)),
+            nis, len(assoc.rejected), deleted, merged, assoc.method,
+            established_visible=est_visible,
             established_matched=est_matched, revised=revised)
 
     def _failed(self, n_det: int, refused: int, pose: FloatArray) -> ObservationReport:
         """An optimizer failure: the graph is rebuilt from the last good estimate (each
         landmark a prior of its marginal, the robot re-seated at its predicted pose)."""
         self.solver_failures += 1
-        xy = self._xy.copy()
-        # the marginals of the last good update (a failed graph is not asked again)
-        covs = self._lm_cov.copy()
-        head = self._head
         self._smoother = self._new_smoother()
         self._meas.clear()
         self._rejects.clear()
-        self._key = None
-        self._head, self._rel = head, (0.0,) * 9
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        for j, i in enumerate(self._ids):
-            values.insert(_l(i), gtsam.Point2(*xy[j]))
-            graph.add(gtsam.PriorFactorPoint2(_l(i), gtsam.Point2(*xy[j]),
-                                              gtsam.noiseModel.Gaussian.Covariance(covs[j])))
-        try:
-            if self._ids:
-                self._smoother.update(graph, values, {_l(i): max(self._key_stamp_s, 0.0)
-                                                      for i in self._ids})
+        self._key, self._rel = None, (0.0,) * 9  # the robot re-seated at its prediction
+        try:  # the marginals of the last good update (a failed graph is not asked again)
+            self._seed_landmarks(max(self._key_stamp_s, 0.0))
         except SOLVER_ERRORS:
             pass  # counted once; the next scan starts a graph again
-        self._cov_cache = None
         return ObservationReport(n_det, (), (), 0, 0, refused, (), solver_failures=1)
 
     # --- the graph --------------------------------------------------------------------------
-    def _measurement_factor(self, pose_key: int, landmark: int, z: FloatArray
+    def _measurement_factor(self, key: int, landmark: int, z: FloatArray
                             ) -> gtsam.NonlinearFactor:
-        """Eq. (8) as a robust ``BearingRangeFactor2D`` on the robot pose (mount composed)."""
-        zb, cov = laser_to_body(z.reshape(1, 2), self._cfg.robot.laser_mount_pose, self._R())
-        # gtsam's BearingRange error is (bearing, range): the covariance in that order
-        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K),
-                                               gtsam.noiseModel.Gaussian.Covariance(
-                                                   cov[0][::-1, ::-1].copy()))
-        return gtsam.BearingRangeFactor2D(pose_key, _l(landmark), gtsam.Rot2(float(zb[0, 1])),
-                                          float(zb[0, 0]), noise)
+        return bearing_range_factor(key, landmark, z, self._cfg.robot.laser_mount_pose,
+                                    self._R())
 
     def _add_scan(self, zz: FloatArray, pairs: list[tuple[int, int]], initialized: list[int],
                   stamp_s: float) -> None:
@@ -455,17 +420,8 @@ class SmootherSlam:
         key = _x(self._next_pose)
         head = self.pose()
         values.insert(key, gtsam.Pose2(*head))
-        if self._key is None:
-            G = tangent_to_map(float(head[2]))
-            cov = G.T @ block_cov(self._head) @ G
-            graph.add(gtsam.PriorFactorPose2(key, gtsam.Pose2(*head),
-                                             gtsam.noiseModel.Gaussian.Covariance(
-                                                 0.5 * (cov + cov.T) + 1e-12 * np.eye(3))))
-        else:
-            r = self._rel
-            graph.add(gtsam.BetweenFactorPose2(self._key, key, gtsam.Pose2(r[0], r[1], r[2]),
-                                               gtsam.noiseModel.Gaussian.Covariance(
-                                                   between_covariance(r))))
+        graph.add(pose_prior(key, self._head) if self._key is None
+                  else between_factor(self._key, key, self._rel))
         meta: list[Measurement | None] = [None]
         for j in initialized:
             values.insert(_l(self._ids[j]), gtsam.Point2(*self._xy[j]))
@@ -520,9 +476,8 @@ class SmootherSlam:
                 graph.add(self._measurement_factor(m.pose, m.landmark, m.z))
                 meta.append(m)
             for lid in rev.drop:
-                graph.add(gtsam.PriorFactorPoint2(
-                    _l(lid), gtsam.Point2(*self._xy[slot[lid]]),
-                    gtsam.noiseModel.Isotropic.Sigma(2, RETIRED_PRIOR_SIGMA_M)))
+                graph.add(landmark_prior(lid, self._xy[slot[lid]],
+                                         np.eye(2) * RETIRED_PRIOR_SIGMA_M ** 2))
                 meta.append(None)
             self.life.remember(drop, self._xy[drop])
             self._drop_slots(drop)

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.geometry import wrap_angles
+from agv_slam.association import predicted_visible
 from agv_slam.gaussian_update import PairSystem
 from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.motion_model import RobotBlock
@@ -213,3 +214,48 @@ def confirm_candidates(life: LandmarkLife, c: SlamConfig, xy: FloatArray, zz: Fl
     if added:
         life.tentatives.keep([t for t in range(len(life.tentatives)) if t not in added])
     return out, ambiguous, len(sighted), refused
+
+
+def key_joint_to_current(C: FloatArray, key_pose: FloatArray, pose: FloatArray) -> FloatArray:
+    """The joint marginal ``C`` of the last key (gtsam tangent space) and landmarks (map),
+    as the joint of the current ``pose`` and those landmarks in map coordinates: the key's
+    block rotated into the map (``G``), then moved by the motion since (``A_x`` of Eq. 7
+    over it). The pose block is left for the caller (the propagated robot block)."""
+    T = np.eye(C.shape[0])
+    T[:3, :3] = composed_cross(key_pose, pose) @ tangent_to_map(float(key_pose[2]))
+    P = T @ C @ T.T
+    P[:3, :3] = 0.0
+    return P
+
+
+def match_nis(z: FloatArray, zhat: FloatArray, S: FloatArray,
+              matches: tuple[tuple[int, int], ...]) -> tuple[float, ...]:
+    """``νᵀ S⁻¹ ν`` of each (detection, landmark) match (bearings wrapped): the NIS the
+    consistency monitor tests, as the EKF reports it."""
+    out = []
+    for i, j in matches:
+        nu = z[i] - zhat[j]
+        nu[1] = math.remainder(float(nu[1]), 2.0 * math.pi)
+        out.append(float(nu @ np.linalg.solve(S[j], nu)))
+    return tuple(out)
+
+
+def record_looks(life: LandmarkLife, c: SlamConfig, zhat: FloatArray, updated: list[int],
+                 stamp_s: float) -> tuple[int, int, bool]:
+    """One scan's looks at the map (predicted ``zhat`` of every landmark; ``updated`` the
+    matched ones) for the existence evidence, as the EKF's ``observe_scan``: returns the
+    established landmarks predicted visible (matched counted in) and matched, and whether
+    one predicted visible was missed."""
+    n = zhat.shape[0]
+    if not n:
+        return 0, 0, False
+    lm = c.landmarks
+    visible = predicted_visible(zhat, lm.max_range_m, lm.half_fov_rad, lm.occlusion_radius_m,
+                                lm.min_range_m)
+    established = life.established(n)
+    seen = visible.copy()
+    seen[updated] = True
+    seen &= established
+    matched = int(np.count_nonzero(established[updated])) if updated else 0
+    missed = life.record_scan(visible, updated, zhat[:, 0], stamp_s)
+    return int(np.count_nonzero(seen)), matched, missed
