@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from agv_slam import kernels
 from agv_slam.ekf import EkfSlam, SlamError
+from agv_slam.estimator_kind import MappingKind
 from agv_slam.landmark_lifecycle import Counters
 from agv_slam.map_file import LandmarkMap
 from agv_slam.map_maintenance import ObservationReport
@@ -229,7 +230,7 @@ class AreaConfig:
                             active_radius_m=self.active_radius_m)
 
 
-class CompressedEkf:
+class CompressedEkf(MappingKind):
     """EKF-SLAM as a compressed filter: every step on the active filter (an
     :class:`EkfSlam` over robot + A, its steps followed by :class:`CekfAccumulators`), the
     full map (a plain :class:`EkfSlam`) brought up to date by :meth:`global_update` — on a
@@ -290,23 +291,7 @@ class CompressedEkf:
     def n_landmarks(self) -> int:
         return self._map.n_landmarks - self._a0.size + self._active.n_landmarks
 
-    # --- the Estimator interface (agv_slam.estimator) ----------------------------------------
-    @property
-    def estimates_map(self) -> bool:
-        return True
-
-    @property
-    def localized(self) -> bool:
-        return True
-
-    @property
-    def relocalizations(self) -> int:
-        return 0
-
-    @property
-    def relocalization_time(self) -> tuple[int, float] | None:
-        return None
-
+    # --- the Estimator interface (agv_slam.estimator; its kind: MappingKind) ---------------
     def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
         """The full map (a global update if needed), as :meth:`EkfSlam.map_snapshot`."""
         return self.full().map_snapshot(stamp_ns, pose)

@@ -21,6 +21,7 @@ from agv_slam.association import (
     associate_scan,
 )
 from agv_slam.errors import AgvSlamError
+from agv_slam.estimator_kind import MappingKind
 from agv_slam.gaussian_update import PairSystem, apply_whitened, jointly_gated
 from agv_slam.landmark_lifecycle import Counters, LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
@@ -62,7 +63,7 @@ class SlamError(AgvSlamError):
         self.context = context
 
 
-class EkfSlam:
+class EkfSlam(MappingKind):
     """EKF-SLAM state, prediction (Eq. 7-8), range-bearing update and association.
 
     ``listener`` (:class:`~agv_slam.step_listener.StepListener`) is told the terms of each
@@ -102,24 +103,7 @@ class EkfSlam:
         self._cfg = config
         self.life.set_config(config)
 
-    # --- the Estimator interface (agv_slam.estimator) ----------------------------------------
-    @property
-    def estimates_map(self) -> bool:
-        return True
-
-    @property
-    def localized(self) -> bool:
-        """Always: a SLAM filter defines its map around its own pose."""
-        return True
-
-    @property
-    def relocalizations(self) -> int:
-        return 0  # a lost filter relocalizes through the pipeline's recovery, not itself
-
-    @property
-    def relocalization_time(self) -> tuple[int, float] | None:
-        return None
-
+    # --- the Estimator interface (agv_slam.estimator; its kind: MappingKind) ---------------
     def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
         """The landmarks and their joint covariance block, with this filter's parameters."""
         o = self._o

@@ -171,6 +171,27 @@ class LandmarkLife:
         return float(np.min(mem[close, 2])), float(np.min(mem[close, 3]))
 
     # --- candidates ------------------------------------------------------------------------
+    def sight_candidates(self, points: FloatArray, map_xy: FloatArray, stamp_s: float
+                         ) -> tuple[dict[int, int], int]:
+        """Feed the unpaired detections at map ``points`` (k, 2) to the candidate list: one
+        nearer than ``min_separation_m`` to a landmark of ``map_xy`` (n, 2) is ambiguous and
+        skipped; each other one sights a candidate not yet sighted in this scan (a new one
+        starts from :meth:`place_log_odds`). Returns {candidate: row of ``points``} in
+        sighting order and the ambiguous count."""
+        sighted: dict[int, int] = {}
+        ambiguous = 0
+        sep = self.config.landmarks.min_separation_m
+        for k in range(points.shape[0]):
+            if map_xy.shape[0] and float(np.min(np.hypot(*(map_xy - points[k]).T))) < sep:
+                ambiguous += 1
+                continue
+            prior, prior_c = self.place_log_odds(points[k])
+            t_idx, _count = self.tentatives.sight(points[k], stamp_s, exclude=set(sighted),
+                                                  prior_log_odds=prior,
+                                                  prior_clutter_log_odds=prior_c)
+            sighted[t_idx] = k
+        return sighted, ambiguous
+
     def look_at_tentatives(self, laser_pose: FloatArray, sighted: set[int], stamp_s: float,
                            half_fov_rad: float) -> None:
         """One look at each candidate in the field of view and the profile's ranges from

@@ -121,19 +121,10 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
         refused += len(assoc.new)
     elif assoc.new:
         cand = zz[list(assoc.new)]
-        pts = ekf.observation_to_map(cand)
-        lms = ekf.landmarks()
-        for k in range(cand.shape[0]):
-            near = lms.shape[0] and float(np.min(np.hypot(*(lms - pts[k]).T)))
-            if lms.shape[0] and near < c.landmarks.min_separation_m:
-                ambiguous += 1
-                continue
-            prior, prior_c = life.place_log_odds(pts[k])
-            t_idx, _count = life.tentatives.sight(pts[k], stamp_s, exclude=set(sighted),
-                                                  prior_log_odds=prior,
-                                                  prior_clutter_log_odds=prior_c)
-            sighted[t_idx] = k
-            tentative += 1
+        sighted, close = life.sight_candidates(ekf.observation_to_map(cand), ekf.landmarks(),
+                                               stamp_s)
+        ambiguous += close
+        tentative = len(sighted)
     if allow_new:
         sx, sy, _dsx, _dsy, yaw = laser_in_map(ekf.x[:3], c.robot.laser_mount_pose)
         life.look_at_tentatives(np.array((sx, sy, yaw)), set(sighted), stamp_s,

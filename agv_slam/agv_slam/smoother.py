@@ -32,6 +32,7 @@ import numpy.typing as npt
 from agv_msgs_py.geometry import wrap_angle
 from agv_slam.association import associate_scan
 from agv_slam.ekf import SlamError
+from agv_slam.estimator_kind import MappingKind
 from agv_slam.landmark_lifecycle import LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
 from agv_slam.map_maintenance import ObservationReport
@@ -97,7 +98,7 @@ class SmootherError(SlamError):
 _x, _l = pose_key, landmark_key
 
 
-class SmootherSlam:
+class SmootherSlam(MappingKind):
     """Fixed-lag smoothing SLAM behind the :class:`agv_slam.estimator.Estimator` interface."""
 
     def __init__(self, config: SlamConfig) -> None:
@@ -135,23 +136,6 @@ class SmootherSlam:
     def _R(self) -> FloatArray:
         n = self._cfg.noise
         return np.diag((n.range_sigma_m ** 2, n.bearing_sigma_rad ** 2))
-
-    # --- the Estimator interface: kind --------------------------------------------------------
-    @property
-    def estimates_map(self) -> bool:
-        return True
-
-    @property
-    def localized(self) -> bool:
-        return True
-
-    @property
-    def relocalizations(self) -> int:
-        return 0
-
-    @property
-    def relocalization_time(self) -> tuple[int, float] | None:
-        return None
 
     # --- state ----------------------------------------------------------------------------
     def reset(self, pose: npt.ArrayLike | None = None,

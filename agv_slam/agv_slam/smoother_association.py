@@ -184,17 +184,10 @@ def confirm_candidates(life: LandmarkLife, c: SlamConfig, xy: FloatArray, zz: Fl
         return out, ambiguous, 0, refused + len(new)
     sighted: dict[int, int] = {}
     if new:
-        pts = detections_to_map(pose, zz[list(new)], c.robot.laser_mount_pose)
-        for k, i in enumerate(new):
-            if xy.shape[0] and float(np.min(np.hypot(*(xy - pts[k]).T))) \
-                    < c.landmarks.min_separation_m:
-                ambiguous += 1
-                continue
-            prior, prior_c = life.place_log_odds(pts[k])
-            t_idx, _ = life.tentatives.sight(pts[k], stamp_s, exclude=set(sighted),
-                                             prior_log_odds=prior,
-                                             prior_clutter_log_odds=prior_c)
-            sighted[t_idx] = i
+        rows, close = life.sight_candidates(
+            detections_to_map(pose, zz[list(new)], c.robot.laser_mount_pose), xy, stamp_s)
+        sighted = {t_idx: new[k] for t_idx, k in rows.items()}
+        ambiguous += close
     if not allow_new:
         return out, ambiguous, len(sighted), refused
     sx, sy, _, _, yaw = laser_in_map(pose, c.robot.laser_mount_pose)
