@@ -56,10 +56,11 @@ build: install/.stamp
 # PYTHONDONTWRITEBYTECODE is cleared for pytest: it keeps the assertion-rewritten test modules
 # in __pycache__, which each worker otherwise rewrites at every run (7 s of CPU per worker).
 # PYTEST_WORKERS pytest-xdist workers (0: one process): the tests that run a whole stack in
-# real time go one after the other to one worker, first; every other module beside them
-# (tests/conftest.py, docs/testing.md).
+# real time go one after the other to one worker, first; every other module beside them on
+# the others (tests/conftest.py, docs/testing.md). 3 on the 2-core machine: most tests wait
+# on DDS and sim time (built checkout: 423 s with 2 workers, 293 s with 3, the CPU 20 % idle).
 PYTEST_RERUNS ?= 0
-PYTEST_WORKERS ?= 2
+PYTEST_WORKERS ?= 3
 test: build
 	$(ENV) PYTHONDONTWRITEBYTECODE= python -m pytest -rfER --durations=25 -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder \
 	  --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
