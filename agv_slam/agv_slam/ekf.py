@@ -203,10 +203,9 @@ class EkfSlam(MappingKind):
         self._n = 0
         self.life.clear()
         if pose is None:
-            pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
+            pose = c.initial_pose()
         if covariance is None:
-            covariance = np.diag([c.initial_sigma_xy_m ** 2, c.initial_sigma_xy_m ** 2,
-                                  c.initial_sigma_yaw_rad ** 2])
+            covariance = c.initial_covariance()
         self._place_robot(pose, covariance, "initial")
         if self._o == CALIBRATED_STATES:
             self._x[3:6] = 1.0

@@ -229,9 +229,7 @@ class EkfSlamNode(Node):
         c6 = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
         cov = c6[np.ix_((0, 1, 5), (0, 1, 5))]
         if not np.any(cov):  # no covariance given: the initial_sigma_* parameters
-            cfg = self._binding.config
-            cov = np.diag([cfg.initial_sigma_xy_m ** 2, cfg.initial_sigma_xy_m ** 2,
-                           cfg.initial_sigma_yaw_rad ** 2])
+            cov = self._binding.config.initial_covariance()
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))
                 and np.all(np.linalg.eigvalsh(0.5 * (cov + cov.T)) >= 0.0)):
             self._warner.warn("initial_pose_invalid", f"ignored {TOPIC_INITIAL_POSE}: pose or "

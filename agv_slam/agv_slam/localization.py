@@ -187,10 +187,9 @@ class Localizer:
             self._set_unknown()
             return
         if pose is None:
-            pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
+            pose = c.initial_pose()
         if covariance is None:
-            covariance = np.diag([c.initial_sigma_xy_m ** 2, c.initial_sigma_xy_m ** 2,
-                                  c.initial_sigma_yaw_rad ** 2])
+            covariance = c.initial_covariance()
         self.set_pose(pose, covariance)
 
     def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:

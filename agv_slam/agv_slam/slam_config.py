@@ -16,6 +16,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+import numpy.typing as npt
+
 from agv_msgs_py.config import ConfigError, param, validate_fields
 from agv_msgs_py.diagnostics import DiagnosticsConfig
 from agv_msgs_py.robot import MAX_WHEEL_SPEED_RAD_S
@@ -273,6 +276,15 @@ class SlamConfig:
     #: references; docs/design.md, "The Gaussian update")
     joseph_update: bool = False
     batch_update: bool = True
+
+    def initial_pose(self) -> tuple[float, float, float]:
+        """The ``initial_*`` pose (X [m], Y [m], θ [rad])."""
+        return (self.initial_x_m, self.initial_y_m, self.initial_yaw_rad)
+
+    def initial_covariance(self) -> npt.NDArray[np.float64]:
+        """The 3×3 diagonal covariance of the ``initial_sigma_*`` parameters."""
+        return np.diag([self.initial_sigma_xy_m ** 2, self.initial_sigma_xy_m ** 2,
+                        self.initial_sigma_yaw_rad ** 2])
 
     def __post_init__(self) -> None:
         validate_fields(self)

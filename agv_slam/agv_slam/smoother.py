@@ -160,10 +160,9 @@ class SmootherSlam(MappingKind):
         self._meas: dict[int, Measurement] = {}  # factor index → measurement in the window
         self._rejects: dict[int, deque[tuple[float, float]]] = {}  # id → rejections
         if pose is None:
-            pose = (c.initial_x_m, c.initial_y_m, c.initial_yaw_rad)
+            pose = c.initial_pose()
         if covariance is None:
-            covariance = np.diag([c.initial_sigma_xy_m ** 2, c.initial_sigma_xy_m ** 2,
-                                  c.initial_sigma_yaw_rad ** 2])
+            covariance = c.initial_covariance()
         self._place(pose, covariance)
 
     def _place(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
