@@ -356,7 +356,8 @@ def test_sim_time_recording_has_sim_log_times_and_rosbag2_metadata(
     clock_ns = [conv.stamp_to_ns(deserialize(m).clock) for m in got[cv.TOPIC_CLOCK]]
     # Sim time counts from 0 at agv_sim's start: the whole recording is within its first
     # minutes (a system-clock log time would be ~1.7e18 ns).
-    assert 0 <= recorded[0].log_time_ns <= recorded[-1].log_time_ns < 300 * 10**9
+    # Nothing is logged before the recorder's clock has its first /clock (it reads 0 then).
+    assert 0 < recorded[0].log_time_ns <= recorded[-1].log_time_ns < 300 * 10**9
     assert clock_ns[-1] < 300 * 10**9
     step_ns = int(np.median(np.diff(clock_ns)))
     for t in (cv.TOPIC_SCAN, cv.TOPIC_JOINT_STATES, cv.TOPIC_GROUND_TRUTH):

@@ -124,13 +124,14 @@ def test_tf_tree_live_lookup_matches_ground_truth_and_bag_holds_the_chain(
     static = tf_message_to_planar(probe.messages(cv.TOPIC_TF_STATIC)[0])
     assert [(t.parent, t.child) for t in static] == [(cv.FRAME_BASE_LINK, cv.FRAME_LASER)]
     assert np.allclose(static[0].pose, MOUNT, atol=1e-12)
-    # The recorder starts after /tf_static was latched: transient-local must still bring it.
+    # The recorder starts after /tf_static was latched, and on sim time subscribes only once
+    # agv_sim's /clock has started: transient-local must still bring /tf_static.
     bag = tmp_path / "tf.mcap"
     recorder = launch("agv_hw_sim", "record", params={"use_sim_time": True, "output": str(bag),
                                                        "flush_period_s": 1.0})
+    sim = launch("agv_hw_sim", "agv_sim", params=SIM_PARAMS)
     probe.wait_for(lambda: "first message on /tf_static" in recorder.log_text(),
                    START_TIMEOUT_S, "the recorder receiving the latched /tf_static")
-    sim = launch("agv_hw_sim", "agv_sim", params=SIM_PARAMS)
     probe.wait_for(lambda: "first message on /tf\n" in recorder.log_text()
                    and "first message on /scan" in recorder.log_text(),
                    START_TIMEOUT_S, "the recorder receiving /tf and /scan")

@@ -56,6 +56,10 @@ class RecordNode(Node):
         if parent:
             os.makedirs(parent, exist_ok=True)
         sim_time = bool(self.get_parameter("use_sim_time").value)
+        # On sim time nothing is subscribed before the first /clock: a message received
+        # earlier would be logged at time 0, out of time (rosbag2 record --use-sim-time
+        # waits for /clock the same way).
+        self._await_clock = sim_time
         self._writer: McapWriter | None = McapWriter(
             self.path, chunk_size=cfg.chunk_size_bytes, compression=cfg.compression,
             custom_data=log_time_custom_data(sim_time))
@@ -70,7 +74,8 @@ class RecordNode(Node):
         self._timer = self.create_timer(cfg.discovery_period_s, self._on_timer,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         what = ", ".join(self._wanted) if self._wanted else "every discovered topic"
-        self.get_logger().info(f"recording {what} to {self.path}")
+        waiting = " once /clock starts" if self._await_clock else ""
+        self.get_logger().info(f"recording {what} to {self.path}{waiting}")
 
     # --- discovery -------------------------------------------------------------
     def _on_timer(self) -> None:
@@ -78,13 +83,22 @@ class RecordNode(Node):
         self._maybe_flush()
 
     def _discover(self) -> None:
-        if self._writer is None:
+        if self._writer is None or not self._clock_started():
             return
         graph = self.get_topic_names_and_types()
         new = topics_to_record(graph, self._wanted, self.cfg.exclude_topics,
                                set(self._subs) | self._skipped)
         for topic, type_name in new:
             self._subscribe(topic, type_name)
+
+    def _clock_started(self) -> bool:
+        """False on sim time until this node's clock has received a /clock (it reads 0)."""
+        if self._await_clock:
+            if self.get_clock().now().nanoseconds == 0:
+                return False
+            self._await_clock = False
+            self.get_logger().info("first /clock received: subscribing")
+        return True
 
     def _subscribe(self, topic: str, type_name: str) -> None:
         assert self._writer is not None
