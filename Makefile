@@ -57,10 +57,10 @@ build: install/.stamp
 # in __pycache__, which each worker otherwise rewrites at every run (7 s of CPU per worker).
 # PYTEST_WORKERS pytest-xdist workers (0: one process): the tests that run a whole stack in
 # real time go one after the other to one worker, first; every other module beside them on
-# the other (tests/conftest.py, docs/testing.md). PYTEST_WORKERS=3 is faster on the 2-core
-# machine (built checkout: 423 s with 2, 293 s with 3) but not yet reliable (docs/testing.md).
+# the others (tests/conftest.py). 3 on the 2-core reference machine: the tests wait on DDS and
+# sim time more than they compute (docs/testing.md has the timings).
 PYTEST_RERUNS ?= 0
-PYTEST_WORKERS ?= 2
+PYTEST_WORKERS ?= 3
 test: build
 	$(ENV) PYTHONDONTWRITEBYTECODE= python -m pytest -rfER --durations=25 -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder \
 	  --reruns $(PYTEST_RERUNS) --reruns-delay 2 $(PYTEST_ARGS) || { rc=$$?; \
