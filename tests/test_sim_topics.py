@@ -188,10 +188,15 @@ def test_non_finite_commands_are_ignored(launch: Any, probe: Any) -> None:
     after = gt_after(probe, t_valid)
     assert all(math.isfinite(m.pose.pose.position.x) and math.isfinite(m.twist.twist.linear.x)
                for m in probe.messages(GT))
-    # Non-finite commands neither change the motion ...
-    kept = [v for t, v in after if t <= t_valid + 0.45]
-    assert kept and all(v == pytest.approx(0.3, abs=1e-6) for v in kept)
-    # ... nor refresh the timeout: the AGV brakes ~0.5 s after the last valid command.
+    # Non-finite commands neither change the motion (it stays the valid command's until the
+    # timeout brakes it: one fall to rest, no other set-point) ...
+    v_after = np.array([v for _, v in after])
+    peak = int(np.argmax(v_after))
+    assert v_after[peak] == pytest.approx(0.3, abs=1e-6), v_after[:peak + 1]
+    assert np.all(np.diff(v_after[peak:]) <= 1e-9), v_after[peak:]
+    # ... nor refresh the timeout: the AGV brakes ~0.5 s after the last valid command (earlier
+    # if the newest valid commands were still queued when the flood of bad ones replaced
+    # them: the sim's /cmd_vel queue keeps the last 10).
     assert any(abs(v) < 1e-3 for t, v in after if t <= t_valid + 0.5 + 0.6 + 0.55)
     assert proc.alive
     log = proc.log_text()
