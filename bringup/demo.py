@@ -220,7 +220,31 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     help="wall seconds for the trajectory (default 2 x duration / rate + 60)")
     ap.add_argument("--no-check", action="store_true",
                     help="exit 0 even when an accuracy target is missed")
+    ap.add_argument("--results", default=None, metavar="DIR",
+                    help="also write DIR/demo.md (the targets table, with date and machine), "
+                    "DIR/demo_metrics.json and DIR/figures/demo_figure.png "
+                    "(make demo-results: docs/results)")
     return ap.parse_args(argv)
+
+
+def write_results(results_dir: Path, output: Path, title: str) -> Path:
+    """Copy one run's metrics.json and figure.png under ``results_dir`` and write its page."""
+    import json
+    import shutil
+
+    from bench.results_page import write_page
+    from bringup.report import results_table
+
+    m = json.loads((output / "metrics.json").read_text(encoding="utf-8"))
+    (results_dir / "figures").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(output / "metrics.json", results_dir / "demo_metrics.json")
+    shutil.copyfile(output / "figure.png", results_dir / "figures" / "demo_figure.png")
+    body = (f"One run: {title}; errors after the first {m['tracking']['skip_s']:g} s of the "
+            f"trajectory, {m['sim_time_s']:.1f} s of sim time in {m['wall_time_s']:.1f} s wall. "
+            "All metrics: [demo_metrics.json](demo_metrics.json); the spread over seeds: "
+            "[sweep.md](sweep.md).\n\n" + results_table(m)
+            + "\n\n![make demo figure](figures/demo_figure.png)\n")
+    return write_page(results_dir / "demo.md", "make demo", "make demo-results", body)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -265,7 +289,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         rargs += ["--world", args.world]
     if not args.no_check:
         rargs.append("--check")
-    return report.main(rargs)
+    rc = report.main(rargs)
+    if args.results and rc in (0, report.EXIT_TARGETS_MISSED):
+        page = write_results(Path(args.results), Path(args.output), title)
+        print(f"[demo] wrote {page}", flush=True)
+    return rc
 
 
 if __name__ == "__main__":

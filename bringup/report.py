@@ -400,6 +400,30 @@ def format_summary(m: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def results_table(m: dict[str, Any]) -> str:
+    """The demo targets as a Markdown table: metric, measured, target."""
+    tr, sl, lm, tg = m["tracking"], m["slam_pose"], m["landmarks"], m["targets"]
+
+    def cm(v: Any) -> str:
+        return f"{100 * v:.2f} cm" if isinstance(v, (int, float)) and math.isfinite(v) else "n/a"
+
+    def limit(key: str) -> str:
+        return f"≤ {100 * tg[key]:g} cm"
+
+    rods = (f"{lm.get('passed_mapped', '?')} / {lm.get('passed_within_range', '?')}, "
+            f"{lm['duplicates']} duplicates, {lm['spurious']} spurious")
+    rows = [
+        ("tracking RMSE, true pose vs reference", cm(tr["rmse_m"]), limit("tracking_rmse_m")),
+        ("tracking max", cm(tr["max_m"]), limit("tracking_max_m")),
+        ("SLAM pose RMSE vs ground truth", cm(sl["rmse_m"]), limit("slam_rmse_m")),
+        ("landmark RMSE", cm(lm["rmse_m"]), limit("landmark_rmse_m")),
+        (f"rods passed within {lm['range_m']:g} m, mapped exactly once", rods, "all"),
+    ]
+    lines = ["| metric | measured | target |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(lines)
+
+
 TUM_GROUND_TRUTH = "ground_truth.tum"
 TUM_SLAM = "slam.tum"
 

@@ -88,9 +88,9 @@ def test_a_run_is_deterministic_for_its_seed() -> None:
 
 
 def test_the_metrics_have_the_schema_of_make_demo() -> None:
-    """Every key of a make-demo metrics.json (docs/demo_metrics.json) but those of the bag
+    """Every key of a make-demo metrics.json (docs/results/demo_metrics.json) but those of the bag
     and the wall clock is in the loop's metrics, with the same nesting."""
-    demo = json.loads((REPO / "docs" / "demo_metrics.json").read_text())
+    demo = json.loads((REPO / "docs" / "results" / "demo_metrics.json").read_text())
     res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides={
         "backstepping_tracker.trajectory": "line", "backstepping_tracker.length_m": 3.0,
         "backstepping_tracker.origin_y_m": -3.0}), 1))
