@@ -21,6 +21,12 @@ Per range bin of the params file's ``landmarks.range_edges_m``:
   likelier a rod gives it, and where the detector resolves a rod from clutter (near) a
   miss counts against.
 
+- the *miss memory*: over pairs of looks at the same landmark (detection sets with at
+  least one detection, as the consistency monitor counts them; ``LAGS`` looks apart),
+  P(hit | the earlier look missed) against P(hit) per gap between the looks; the look interval of the lost test
+  (``consistency.look_interval_s``) is the shortest gap at which a miss no longer
+  predicts the next look (:func:`miss_memory`: within ``MEMORY_TOLERANCE`` of P(hit)).
+
 Sources: the simulator's laser and the detector along the in-process closed loop (the
 default hall with ``bringup/stack.yaml``, the hard hall with ``--profile hard``; true poses,
 no estimate involved), and MRCLAM Dataset 1 (the five robots' camera against the Vicon
@@ -49,6 +55,50 @@ ROBOT_RADIUS_M = 0.3
 ROOT = Path(__file__).resolve().parents[1]
 #: A clutter object's share in a bin counts from this many looks at it there.
 MIN_OBJECT_LOOKS = 50
+#: Gaps between two looks at a landmark [s], the bins of the miss memory.
+GAP_EDGES_S = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, math.inf)
+#: Pairs of looks k looks apart at the same landmark (a 25 Hz laser's are 40 ms apart).
+LAGS = (1, 2, 3, 5, 8, 12, 20, 30, 50, 80, 120, 200, 300, 500, 800, 1250)
+#: A gap bin judges the memory from this many pairs of looks after a miss.
+MIN_PAIRS = 30
+#: A miss no longer predicts the next look once P(hit | miss before) is this close to P(hit).
+MEMORY_TOLERANCE = 0.1
+
+
+def miss_memory(ids: np.ndarray, times_s: np.ndarray, hits: np.ndarray,
+                gap_edges_s: Sequence[float] = GAP_EDGES_S
+                ) -> tuple[list[tuple[float, float, int, float, float]], float, float]:
+    """Rows (gap from, to [s], pairs of looks at one landmark ``LAGS`` looks apart, P(hit |
+    hit before), P(hit | miss before)), P(hit),
+    and the miss memory [s]: the lower edge of the first gap bin (of those with
+    ``MIN_PAIRS`` pairs after a miss) whose P(hit | miss before) is within
+    ``MEMORY_TOLERANCE`` of P(hit) (the last edge if none).
+
+    ``ids``, ``times_s``, ``hits``: one entry per look (landmark, time, detected)."""
+    order = np.lexsort((times_s, ids))
+    i, t, h = ids[order], times_s[order], hits[order].astype(bool)
+    parts = []
+    for k in LAGS:  # a look and the k-th later look at the same landmark
+        if k >= i.size:
+            break
+        same = i[k:] == i[:-k]
+        parts.append(((t[k:] - t[:-k])[same], h[:-k][same], h[k:][same]))
+    dt = np.concatenate([a for a, _, _ in parts]) if parts else np.zeros(0)
+    prev = np.concatenate([b for _, b, _ in parts]) if parts else np.zeros(0, bool)
+    cur = np.concatenate([c for _, _, c in parts]) if parts else np.zeros(0, bool)
+    p_hit = float(h.mean()) if h.size else math.nan
+    rows = []
+    ok = []
+    for lo, hi in zip(gap_edges_s[:-1], gap_edges_s[1:], strict=True):
+        m = (dt >= lo) & (dt < hi)
+        after_hit, after_miss = cur[m & prev], cur[m & ~prev]
+        ph = float(after_hit.mean()) if after_hit.size else math.nan
+        pm = float(after_miss.mean()) if after_miss.size else math.nan
+        rows.append((float(lo), float(hi), int(m.sum()), ph, pm))
+        if after_miss.size >= MIN_PAIRS:
+            ok.append((float(lo), abs(pm - p_hit) <= MEMORY_TOLERANCE))
+    memory = next((lo for lo, good in ok if good), float(gap_edges_s[-2]))
+    return rows, p_hit, memory
 
 
 def profile_counts(edges: np.ndarray, looks_r: np.ndarray, looks_hit: np.ndarray,
@@ -95,6 +145,10 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
     clutter_r: list[np.ndarray] = []
     clutter_hit: list[np.ndarray] = []
     clutter_id: list[np.ndarray] = []
+    look_id: list[np.ndarray] = []  # miss memory: (run, rod), time, hit per look
+    look_t: list[np.ndarray] = []
+    look_hit: list[np.ndarray] = []
+    run = [0]
     original = cl._Loop._scan_now
 
     def instrumented(self: Any, t_ns: int) -> None:
@@ -127,6 +181,11 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
             hit = np.zeros(rods.shape[0], dtype=bool)
         looks_r.append(zhat[vis, 0])
         looks_hit.append(hit[vis])
+        if pts.shape[0]:
+            seen = np.flatnonzero(vis)
+            look_id.append(run[0] * 100_000 + seen)
+            look_t.append(np.full(seen.size, t_ns * 1e-9))
+            look_hit.append(hit[vis])
         posts = np.asarray(self.setup.world.posts, dtype=float).reshape(-1, 3)
         if posts.shape[0]:
             qx, qy = posts[:, 0] - lx, posts[:, 1] - ly
@@ -144,10 +203,12 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
     cl._Loop._scan_now = instrumented  # type: ignore[method-assign]
     try:
         for seed in range(seeds):
+            run[0] = seed
             cl.run_closed_loop(cl.seeded_setup(setup, seed))
     finally:
         cl._Loop._scan_now = original  # type: ignore[method-assign]
-    return profile_counts(edges, np.concatenate(looks_r), np.concatenate(looks_hit),
+    return _with_memory(np.concatenate(look_id), np.concatenate(look_t),
+                        np.concatenate(look_hit)) | profile_counts(edges, np.concatenate(looks_r), np.concatenate(looks_hit),
                           np.concatenate(false_r) if false_r else np.zeros(0), len(looks_r),
                           slam.landmarks.half_fov_rad, slam.landmarks.tentative_radius_m,
                           np.concatenate(clutter_r) if clutter_r else np.zeros(0),
@@ -164,6 +225,7 @@ def _mrclam_profile(edges: np.ndarray, half_fov_rad: float, occlusion_radius_m: 
     _, lm_xy = load_landmarks(DEFAULT_DATASET)
     recs = {k: load_robot(DEFAULT_DATASET, k) for k in range(1, 6)}
     looks_r, looks_hit, false_r = [], [], []
+    look_id, look_t, look_hit = [], [], []
     for k, rec in recs.items():
         stamps = np.array([d.stamp_ns for d in rec.detections])
         fp = interp_pose(stamps, rec.truth_stamps_ns, rec.truth_poses)
@@ -189,8 +251,20 @@ def _mrclam_profile(edges: np.ndarray, half_fov_rad: float, occlusion_radius_m: 
                 false_r.append(np.hypot(p[lone, 0], p[lone, 1]))
             looks_r.append(zhat[vis, 0])
             looks_hit.append(hit[vis])
-    return profile_counts(edges, np.concatenate(looks_r), np.concatenate(looks_hit),
-                          np.concatenate(false_r), len(looks_r), half_fov_rad, radius_m)
+            if w.shape[0]:
+                seen = np.flatnonzero(vis)
+                look_id.append(k * 100_000 + seen)
+                look_t.append(np.full(seen.size, stamps[i] * 1e-9))
+                look_hit.append(hit[vis])
+    return _with_memory(np.concatenate(look_id), np.concatenate(look_t),
+                        np.concatenate(look_hit)) | profile_counts(
+        edges, np.concatenate(looks_r), np.concatenate(looks_hit), np.concatenate(false_r),
+        len(looks_r), half_fov_rad, radius_m)
+
+
+def _with_memory(ids: np.ndarray, times_s: np.ndarray, hits: np.ndarray) -> dict[str, Any]:
+    rows, p_hit, memory = miss_memory(ids, times_s, hits)
+    return {"memory_rows": rows, "p_hit": p_hit, "memory_s": memory}
 
 
 def _table(name: str, edges: np.ndarray, prof: dict[str, Any]) -> list[str]:
@@ -208,6 +282,19 @@ def _table(name: str, edges: np.ndarray, prof: dict[str, Any]) -> list[str]:
     lines.append("false_probability: [" + ", ".join(f"{v:.4f}" for v in prof["pf"]) + "]")
     lines.append("clutter_probability: [" + ", ".join(f"{v:.3f}" for v in prof["pc"]) + "]")
     lines.append("```")
+    lines.append("")
+    lines.append(f"Miss memory: pairs of looks at a landmark (P(hit) {prof['p_hit']:.3f} "
+                 "over all looks):")
+    lines.append("")
+    lines.append("| gap [s] | pairs | P(hit \\| hit before) | P(hit \\| miss before) |")
+    lines.append("|---|---|---|---|")
+    for lo, hi, n, ph, pm in prof["memory_rows"]:
+        if n:
+            lines.append(f"| {lo:g}–{hi:g} | {n} | {ph:.3f} | {pm:.3f} |")
+    lines.append("")
+    lines.append(f"A miss stops predicting the next look from a gap of {prof['memory_s']:g} s: "
+                 f"`consistency.look_interval_s: {max(prof['memory_s'], 0.2):g}` (at least "
+                 "the 0.2 s of the existence evidence's look).")
     lines.append("")
     return lines
 

@@ -26,8 +26,6 @@ from bench.fanout import REPO_ROOT, shutdown  # noqa: E402
 #: (variant, what it changes, overrides): the shipped profile first.
 VARIANTS: tuple[tuple[str, str, tuple[tuple[str, Any], ...]], ...] = (
     ("base", "bringup/stack_hard.yaml as shipped", ()),
-    ("mw3", "match starvation over the default 3 sets / 6 visible (shipped: 25 / 20)",
-     (("ekf_slam.consistency.match_window", 3), ("ekf_slam.consistency.match_min_visible", 6))),
     ("noclutter", "no landmark-versus-clutter evidence (landmarks.clutter_probability 0)",
      (("ekf_slam.landmarks.clutter_probability", [0.0, 0.0, 0.0, 0.0]),)),
     ("tentspan10", "tentative landmarks need sightings spanning 1.0 s (shipped: 1.5 s)",

@@ -185,7 +185,7 @@ def load_setup(params_file: str | Path = sv.DEFAULT_PARAMS_FILE, profile: str = 
                pose_source: str = "slam", timing: LoopTiming | None = None) -> StackSetup:
     """The stack of ``make demo --profile PROFILE`` as configurations.
 
-    ``overrides``: ``{"node.param": value}`` (``ekf_slam.consistency.match_window``, ``agv_sim.seed``,
+    ``overrides``: ``{"node.param": value}`` (``ekf_slam.landmarks.tentative_min_span_s``, ``agv_sim.seed``,
     ``agv_sim.laser.rate_hz``); an unknown node or parameter raises :class:`ConfigError`
     naming it. The initial poses of the simulator and the EKF are the trajectory's start,
     as ``demo.py`` sets them.

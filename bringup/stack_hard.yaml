@@ -46,10 +46,6 @@
       # A new landmark needs sightings spanning 1.5 s: the walking person's legs stand still
       # for less (docs/results/knobs.md).
       tentative_min_span_s: 1.5
-    # Match starvation (lost) judged over 25 detection sets (1 s at 25 Hz) from 20 predicted
-    # visible: at 1 deg a rod beyond ~3 m falls between two beams for many scans in a row.
-    # docs/results/knobs.md: 0 of 50 runs latch lost; with the default 3 sets / 6 visible, 7
-    # runs latch lost on a good pose and the AGV stands.
     consistency:
-      match_window: 25
-      match_min_visible: 20
+      # A rod missed at 1 deg stays likelier missed for 2 s (make detection-profile, miss memory)
+      look_interval_s: 2.0

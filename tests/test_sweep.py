@@ -126,7 +126,7 @@ def test_failures_become_rows_and_the_rest_goes_on(tmp_path: Path, ray_cluster: 
 def test_bad_options_refuse_to_start(capsys: pytest.CaptureFixture[str]) -> None:
     for argv, named in ((["--scenarios", "default,nope"], "nope"),
                         (["--param", "ekf_slam.no_such_thing=3"], "ekf_slam.no_such_thing"),
-                        (["--param", "ekf_slam.consistency.match_window"], "NODE.PARAM=VALUE"),
+                        (["--param", "ekf_slam.landmarks.tentative_min_span_s"], "NODE.PARAM=VALUE"),
                         (["--scenarios", "hard:x"], "hard:x"),
                         (["--fault", "default:1:explode"], "explode"),
                         (["--bags", "/no/such.mcap"], "/no/such.mcap")):

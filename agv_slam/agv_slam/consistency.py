@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from agv_msgs_py.conventions import DiagnosticLevel
 from agv_slam.chi2 import chi2_quantile
+from agv_slam.landmark_evidence import LandmarksConfig, OnMapEvidence
 
 
 @dataclass(frozen=True)
@@ -29,19 +30,19 @@ class ConsistencyMonitor:
     """Windowed NIS test, lost test and late-detection share (see docs/design.md)."""
 
     def __init__(self, window: int = 50, min_updates: int = 20, probability: float = 0.999,
-                 lost_trace_m2: float = 1.0, late_share: float = 0.2, match_window: int = 3,
-                 match_min_visible: int = 6, min_match_share: float = 0.1) -> None:
+                 lost_trace_m2: float = 1.0, late_share: float = 0.2,
+                 landmarks: LandmarksConfig | None = None,
+                 look_interval_s: float | None = None) -> None:
         self.window = window
         self.min_updates = min_updates
         self.probability = probability
         self.lost_trace_m2 = lost_trace_m2
         self.late_share_limit = late_share
-        self.match_min_visible = match_min_visible
-        self.min_match_share = min_match_share
         self._nis: deque[float] = deque(maxlen=window)
         self._late: deque[bool] = deque(maxlen=window)
-        # per applied detection set: (landmarks predicted visible, matched)
-        self._matches: deque[tuple[int, int]] = deque(maxlen=match_window)
+        #: the match test: log-odds that the estimate is on its map (landmark evidence)
+        self.landmarks = landmarks or LandmarksConfig()  # the detection profile
+        self.on_map = OnMapEvidence(self.landmarks, look_interval_s)
         self._starved: str | None = None  # latched match starvation (lost)
         self._trace = 0.0
         self._bounds: dict[int, float] = {}
@@ -55,32 +56,31 @@ class ConsistencyMonitor:
     def clear(self) -> None:
         self._nis.clear()
         self._late.clear()
-        self._matches.clear()
+        self.on_map.reset()
         self._starved = None
         self._trace = 0.0
         self._solver = None
 
-    def on_matches(self, predicted_visible: int, matched: int, detections: int = 1) -> None:
-        """One applied detection set: established landmarks predicted visible, and matched.
+    def on_matches(self, predicted_visible: int, matched: int, evidence: float,
+                   stamp_s: float, detections: int = 1) -> None:
+        """One applied detection set at ``stamp_s`` [s]: the established landmarks it
+        predicted visible, how many of them it matched, and their map evidence
+        (:meth:`agv_slam.landmark_evidence.EvidenceModel.map_match_evidence`).
 
-        Too few of them matched over the window latches ``lost`` until :meth:`clear` (a
-        relocalization or a reset): the landmarks a lost filter maps meanwhile would match
-        and make it look healthy again. A set of no ``detections`` at all is no evidence
-        either way and is not counted: a lost filter sees rods where its map has none, a
-        laser that a person or an unmapped box blinds sees nothing (two empty sets in a row
-        latched ``lost`` on a correct pose, 4.6 cm off, in the hard profile's walker run)."""
-        if detections <= 0:
+        The on-map log-odds (:class:`agv_slam.landmark_evidence.OnMapEvidence`) at its lost
+        threshold latches ``lost`` until :meth:`clear` (a relocalization or a reset): the
+        landmarks a lost filter maps meanwhile would match and make it look healthy again. A
+        set of no ``detections`` at all is no evidence either way and is not counted: a lost
+        filter sees rods where its map has none, a laser that a person or an unmapped box
+        blinds sees nothing."""
+        if detections <= 0 or self._starved is not None:
             return
-        self._matches.append((predicted_visible, matched))
-        visible = sum(v for v, _ in self._matches)
-        if (self._starved is None and self.min_match_share > 0.0
-                and visible >= self.match_min_visible):
-            hit = sum(m for _, m in self._matches)
-            if hit < self.min_match_share * visible:
-                self._starved = (
-                    f"{hit} of the {visible} established landmarks predicted visible in the "
-                    f"last {len(self._matches)} detection sets matched (below "
-                    f"{self.min_match_share:g}): the map is not where the filter thinks it is")
+        if self.on_map.add(evidence, stamp_s):
+            self._starved = (
+                f"on-map log-odds {self.on_map.log_odds:.1f} at or below "
+                f"{self.on_map.lost_log_odds:g} ({matched} of the {predicted_visible} "
+                "established landmarks predicted visible in the last detection set matched): "
+                "the map is not where the filter thinks it is")
 
     def on_updates(self, nis: tuple[float, ...] | list[float]) -> None:
         """NIS values of the updates of one applied detection set."""

@@ -251,6 +251,24 @@ class EvidenceModel:
             clutter_log_odds[idx] = np.clip(clutter_log_odds[idx] + delta_c, -bound, bound)
         last_look_s[idx] = stamp_s
 
+    def map_match_evidence(self, ranges_m: npt.ArrayLike, matched: npt.ArrayLike) -> float:
+        """Evidence of one full look at the map: the sum over the landmarks predicted visible
+        (``ranges_m``) of each one's evidence, matched or missed.
+
+        Read as the log-likelihood ratio of "the estimate is on its map" (each landmark is
+        detected with Pd) against "it is not" (a landmark is matched only as often as a
+        detection falls on an empty place, Pf): what :class:`OnMapEvidence` adds up. As in
+        :meth:`look`, a match just outside the profile counts in the nearest bin, a miss there
+        is no look."""
+        r = np.asarray(ranges_m, dtype=float).reshape(-1)
+        hit = np.asarray(matched, dtype=bool).reshape(-1)
+        if not r.size:
+            return 0.0
+        e = self._edges
+        ok = ((r >= e[0]) & (r <= e[-1])) | (hit & np.isfinite(r))
+        k = np.clip(np.searchsorted(e, r[ok], side="right") - 1, 0, self._hit.size - 1)
+        return float(np.where(hit[ok], self._hit[k], self._miss[k]).sum())
+
     def hit_evidence(self, range_m: float) -> float:
         """Evidence of one full look that matched at ``range_m`` (0 outside the profile)."""
         k = int(self.bins([range_m])[0])
@@ -263,3 +281,48 @@ class EvidenceModel:
         miss = float(self._miss[k]) if k >= 0 else 0.0
         c = self.config
         return math.inf if miss >= 0.0 else (c.max_log_odds - c.retire_log_odds) / -miss
+
+
+class OnMapEvidence:
+    """Log-odds that the estimate is on its map, from the map's evidence at each look.
+
+    The existence model of one landmark applied to the whole map: each applied detection set
+    adds :meth:`EvidenceModel.map_match_evidence` of the established landmarks it predicted
+    visible, weighted by ``min(1, dt / look_interval_s)`` (``dt`` since the previous set: a
+    landmark missed in one look is likely missed in the next, for longer with some sensors
+    than others: ``consistency.look_interval_s``, measured by ``make detection-profile``;
+    default the existence evidence's own), clamped to ``±max_log_odds``; at or below
+    ``retire_log_odds`` the estimate is lost. Starts at ``max_log_odds`` (a known pose or one
+    just relocalized). How many misses that takes follows from the sensor's detection profile:
+    a near rod that cannot be missed weighs several far ones that often fall between two beams
+    (docs/design.md, "Landmark evidence").
+    """
+
+    def __init__(self, config: LandmarksConfig, look_interval_s: float | None = None) -> None:
+        self.max_log_odds = float(config.max_log_odds)
+        self.lost_log_odds = float(config.retire_log_odds)
+        self.look_interval_s = float(config.look_interval_s if look_interval_s is None
+                                     else look_interval_s)
+        self.log_odds = self.max_log_odds
+        self._last_s = math.nan
+
+    def reset(self) -> None:
+        """On the map (a new pose: a reset or a relocalization)."""
+        self.log_odds = self.max_log_odds
+        self._last_s = math.nan
+
+    @property
+    def lost(self) -> bool:
+        """The log-odds is at or below ``retire_log_odds``."""
+        return self.log_odds <= self.lost_log_odds
+
+    def add(self, evidence: float, stamp_s: float) -> bool:
+        """One applied detection set's map evidence (a full look's) at ``stamp_s`` [s];
+        returns :attr:`lost`."""
+        dt = stamp_s - self._last_s
+        w = 1.0 if not math.isfinite(dt) or self.look_interval_s <= 0.0 else \
+            min(1.0, max(0.0, dt / self.look_interval_s))
+        self._last_s = stamp_s
+        bound = self.max_log_odds
+        self.log_odds = min(bound, max(-bound, self.log_odds + w * float(evidence)))
+        return self.lost

@@ -23,6 +23,7 @@ from agv_slam.association import (
 )
 from agv_slam.ekf import SlamError
 from agv_slam.gaussian_update import Whitened, apply_whitened, jointly_gated
+from agv_slam.landmark_evidence import EvidenceModel, OnMapEvidence
 from agv_slam.map_file import LandmarkMap
 from agv_slam.map_maintenance import ObservationReport
 from agv_slam.motion_model import Block, CalibratedBlock, RobotBlock, predict_robot_block
@@ -114,7 +115,9 @@ class Localizer:
         self._search: RelocalizationSearch | None = None  # a scan being matched
         self._search_odom = np.zeros(3)  # the (dead-reckoned) pose at that scan
         self._confirmed = 0
-        self._missed_scans = 0
+        self._evidence = EvidenceModel(config.landmarks)
+        #: log-odds that the pose is on the map: at its lost threshold, relocalize
+        self.on_map = OnMapEvidence(config.landmarks, config.consistency.look_interval_s)
         self._prior_mean = np.array([config.initial_x_m, config.initial_y_m,
                                      config.initial_yaw_rad])
         self.reset()
@@ -127,6 +130,8 @@ class Localizer:
     def set_config(self, config: SlamConfig) -> None:
         self._cfg = config
         self._matcher.params = relocalization_params(config)
+        self._evidence = EvidenceModel(config.landmarks)
+        self.on_map.look_interval_s = config.consistency.look_interval_s
 
     @property
     def n_landmarks(self) -> int:
@@ -180,7 +185,8 @@ class Localizer:
         """Robot at ``pose`` (default: ``initial_*`` if ``initial_pose_known``, else unknown
         until relocalized); the map is kept."""
         c = self._cfg
-        self._candidate, self._confirmed, self._missed_scans = None, 0, 0
+        self._candidate, self._confirmed = None, 0
+        self.on_map.reset()
         self._unknown_since = None
         self._prior_mean = np.array([c.initial_x_m, c.initial_y_m, c.initial_yaw_rad])
         if pose is None and not c.map.initial_pose_known:
@@ -202,7 +208,8 @@ class Localizer:
         self._x[2] = wrap_angle(float(p[2]))
         self._P = 0.5 * (cov + cov.T)
         self.localized = True
-        self._candidate, self._confirmed, self._missed_scans = None, 0, 0
+        self._candidate, self._confirmed = None, 0
+        self.on_map.reset()
         self._unknown_since = None
         self._search = None
         return True
@@ -334,18 +341,19 @@ class Localizer:
                                      method)
         visible = predicted_visible(zhat, c.landmarks.max_range_m, c.landmarks.half_fov_rad,
                                     c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
-        if updated or int(np.count_nonzero(visible)) < 2:
-            self._missed_scans = 0
-        else:
-            self._missed_scans += 1
-            if 0 < c.consistency.relocalize_after_missed_scans <= self._missed_scans:
-                self._prior_mean = self._x.copy()  # the prior: where it was lost
-                self._set_unknown()  # relocalize from the next scan on
         seen = visible.copy()  # every map landmark is established; matched ones count in
         seen[updated] = True
+        hit = np.zeros(seen.size, dtype=bool)
+        hit[updated] = True
+        evidence = self._evidence.map_match_evidence(zhat[seen, 0], hit[seen])
+        # as the monitor's: a set without detections is no evidence either way
+        if n_detections and self.on_map.add(evidence, stamp_s):
+            self._prior_mean = self._x.copy()  # the prior: where it was lost
+            self._set_unknown()  # relocalize from the next scan on
         return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
                                  refused + len(assoc.new), tuple(nis), rejected, 0, 0, method,
-                                 int(np.count_nonzero(seen)), len(updated))
+                                 int(np.count_nonzero(seen)), len(updated),
+                                 map_evidence=evidence)
 
     # --- global relocalization ------------------------------------------------------------------
     def relocalization_prior(self) -> tuple[FloatArray, FloatArray] | None:
@@ -389,7 +397,8 @@ class Localizer:
     def _take_candidate(self) -> None:
         self.localized = True
         self.relocalizations += 1
-        self._candidate, self._confirmed, self._missed_scans = None, 0, 0
+        self._candidate, self._confirmed = None, 0
+        self.on_map.reset()
 
     def _note_localized(self, stamp_s: float) -> None:
         if self.localized and self._unknown_since is not None:

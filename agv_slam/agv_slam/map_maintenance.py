@@ -46,6 +46,9 @@ class ObservationReport:
     #: starvation test (ghosts mapped after a kidnap are matched, the old map is not)
     established_visible: int = 0
     established_matched: int = 0
+    #: their evidence as one look at the map (EvidenceModel.map_match_evidence): the
+    #: monitor's on-map log-odds adds it up
+    map_evidence: float = 0.0
     #: pairings taken back after the update (``estimator: smoother``: measurements in the
     #: window whose post-fit residual left the gate, re-paired or dropped)
     revised: int = 0
@@ -103,6 +106,10 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     est_seen[updated] = True
     est_seen &= established
     est_matched = int(np.count_nonzero(established[updated])) if updated else 0
+    hit = np.zeros(n0, dtype=bool)
+    hit[updated] = True
+    map_evidence = life.evidence.map_match_evidence(zhat[est_seen, 0], hit[est_seen]) \
+        if n0 else 0.0
     missed = bool(n0) and life.record_scan(visible, updated, zhat[:, 0] if n0 else
                                            np.zeros(0), stamp_s)
     merged = deleted = 0
@@ -146,7 +153,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
                              ambiguous, refused, tuple(nis), rejected, deleted, merged,
                              assoc.method,
                              established_visible=int(np.count_nonzero(est_seen)),
-                             established_matched=est_matched)
+                             established_matched=est_matched, map_evidence=map_evidence)
 
 
 def merge_converged(ekf: EkfSlam, candidates: Iterable[int]) -> int:

@@ -181,20 +181,11 @@ class ConsistencyConfig:
     lost_covariance_trace_m2: float = param(
         1.0, "Robot position covariance trace above which the filter is lost (status ERROR) "
         "[m^2]", min=0.0)
-    match_window: int = param(3, "Detection sets in the match-starvation test", min=1,
-                              max=100000)
-    match_min_visible: int = param(
-        6, "Established landmarks predicted visible over the match window (summed) before "
-        "it is judged", min=1, max=10_000_000)
-    min_match_share: float = param(
-        0.1, "Below this share of the established landmarks predicted visible matched over "
-        "the window the filter is lost (status ERROR, latched until a reset or relocalization: "
-        "the map is not where the filter thinks it is, e.g. after a kidnap; 0: never)",
-        min=0.0, max=1.0)
-    relocalize_after_missed_scans: int = param(
-        50, "Localization: scans in a row with >= 2 landmarks predicted visible and none "
-        "matched after which the pose is lost and relocalized globally (0: never)",
-        min=0, max=1_000_000)
+    look_interval_s: float = param(
+        0.2, "Detection sets closer together than this count as a fraction of one look in the "
+        "lost test (the log-odds that the estimate is on its map, from the detection profile): "
+        "the gap between two looks at which a landmark missed in the first is detected in the "
+        "second as often as any, measured by make detection-profile [s]", min=0.0, max=1e4)
     # --- not parameters (docs/design.md, "Consistency") -------------------------------------
     #: landmark updates in the windowed NIS test, and the updates it needs to be judged
     nis_window: int = NIS_WINDOW

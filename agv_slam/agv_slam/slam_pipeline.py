@@ -208,9 +208,11 @@ class SlamPipeline:
     # --- configuration -----------------------------------------------------------------
     @staticmethod
     def _make_monitor(c: SlamConfig) -> ConsistencyMonitor:
-        return ConsistencyMonitor(c.consistency.nis_window, c.consistency.nis_min_updates, c.consistency.nis_probability,
-                                  c.consistency.lost_covariance_trace_m2, c.consistency.late_share_warn,
-                                  c.consistency.match_window, c.consistency.match_min_visible, c.consistency.min_match_share)
+        return ConsistencyMonitor(c.consistency.nis_window, c.consistency.nis_min_updates,
+                                  c.consistency.nis_probability,
+                                  c.consistency.lost_covariance_trace_m2,
+                                  c.consistency.late_share_warn, c.landmarks,
+                                  c.consistency.look_interval_s)
 
     def set_config(self, config: SlamConfig) -> None:
         """Apply changed live parameters (noise, gates, geometry); the state is kept."""
@@ -550,6 +552,7 @@ class SlamPipeline:
                        "estimate is kept, the graph rebuilt from it")
         self.stats.revised += rep.revised
         self.monitor.on_matches(rep.established_visible, rep.established_matched,
+                                rep.map_evidence, det.stamp_ns * 1e-9,
                                 detections=rep.n_detections)
         self.stats.detections_applied += 1
         self.stats.observations_updated += len(rep.updated)

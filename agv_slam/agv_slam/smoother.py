@@ -355,7 +355,8 @@ class SmootherSlam(MappingKind):
         matches = [(i, near[j]) for i, j in assoc.matches]
         nis = match_nis(zz, zhat, S, assoc.matches)
         updated = [j for _, j in matches]
-        est_visible, est_matched, missed = record_looks(life, c, zhat_all, updated, stamp_s)
+        est_visible, est_matched, evidence, missed = record_looks(life, c, zhat_all, updated,
+                                                                  stamp_s)
         new_pts, ambiguous, tentative, refused = confirm_candidates(
             life, c, self._xy, zz, assoc.new, pose, stamp_s, allow_new, len(assoc.ambiguous),
             refused)
@@ -373,7 +374,7 @@ class SmootherSlam(MappingKind):
             n_det, tuple(updated), tuple(initialized), tentative, ambiguous, refused,
             nis, len(assoc.rejected), deleted, merged, assoc.method,
             established_visible=est_visible,
-            established_matched=est_matched, revised=revised)
+            established_matched=est_matched, map_evidence=evidence, revised=revised)
 
     def _failed(self, n_det: int, refused: int, pose: FloatArray) -> ObservationReport:
         """An optimizer failure: the graph is rebuilt from the last good estimate (each

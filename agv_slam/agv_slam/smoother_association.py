@@ -234,14 +234,15 @@ def match_nis(z: FloatArray, zhat: FloatArray, S: FloatArray,
 
 
 def record_looks(life: LandmarkLife, c: SlamConfig, zhat: FloatArray, updated: list[int],
-                 stamp_s: float) -> tuple[int, int, bool]:
+                 stamp_s: float) -> tuple[int, int, float, bool]:
     """One scan's looks at the map (predicted ``zhat`` of every landmark; ``updated`` the
     matched ones) for the existence evidence, as the EKF's ``observe_scan``: returns the
-    established landmarks predicted visible (matched counted in) and matched, and whether
-    one predicted visible was missed."""
+    established landmarks predicted visible (matched counted in), how many matched, their
+    map evidence (``EvidenceModel.map_match_evidence``), and whether one predicted visible
+    was missed."""
     n = zhat.shape[0]
     if not n:
-        return 0, 0, False
+        return 0, 0, 0.0, False
     lm = c.landmarks
     visible = predicted_visible(zhat, lm.max_range_m, lm.half_fov_rad, lm.occlusion_radius_m,
                                 lm.min_range_m)
@@ -250,5 +251,8 @@ def record_looks(life: LandmarkLife, c: SlamConfig, zhat: FloatArray, updated: l
     seen[updated] = True
     seen &= established
     matched = int(np.count_nonzero(established[updated])) if updated else 0
+    hit = np.zeros(n, dtype=bool)
+    hit[updated] = True
+    evidence = life.evidence.map_match_evidence(zhat[seen, 0], hit[seen])
     missed = life.record_scan(visible, updated, zhat[:, 0], stamp_s)
-    return int(np.count_nonzero(seen)), matched, missed
+    return int(np.count_nonzero(seen)), matched, evidence, missed

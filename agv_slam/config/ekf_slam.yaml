@@ -60,10 +60,7 @@
       transform_tolerance_s: 0.1            # [s] map -> odom future-dated by this
     consistency:            # /slam/status: when the filter is lost (agv_slam.consistency)
       lost_covariance_trace_m2: 1.0         # [m^2] position covariance trace above -> lost (ERROR)
-      match_window: 3                       # detection sets in the match-starvation test
-      match_min_visible: 6                  # established landmarks predicted visible to judge
-      min_match_share: 0.1                  # fewer matched -> ERROR lost (latched: a kidnap)
-      relocalize_after_missed_scans: 50     # localization: scans without a match (2+ visible) -> lost
+      look_interval_s: 0.2                  # [s] lost test: sets closer are part of one look
     outputs:
       publish_rate_hz: 2.0                  # Rate of /slam/path and /slam/markers
       publish_tf: true                      # map -> odom, odom -> base_link on /tf (docs/tf.md)

@@ -49,8 +49,7 @@
       tentative_min_span_s: 6.0
       tentative_max_speed_m_s: 0.03
       min_separation_m: 0.25
-    # The match-starvation test needs the visibility model (landmarks.*) to be the sensor's:
-    # off until it is the camera's (with the LMS's 85 deg it predicted landmarks the camera
-    # cannot see and froze the map on robot 1: 2 landmarks instead of 7).
     consistency:
-      min_match_share: 0.0
+      # A landmark the camera missed stays likelier missed for 20 s (make detection-profile,
+      # miss memory: P(hit | missed before) 0.24-0.43 against 0.56 up to 20 s apart)
+      look_interval_s: 20.0

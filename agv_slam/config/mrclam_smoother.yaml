@@ -54,11 +54,7 @@
       tentative_min_span_s: 6.0
       tentative_max_speed_m_s: 0.03
       min_separation_m: 0.25
-    # The match-starvation test needs the visibility model (landmarks.*) to be the sensor's:
-    # off until it is the camera's (with the LMS's 85 deg it predicted landmarks the camera
-    # cannot see and froze the map on robot 1: 2 landmarks instead of 7).
     consistency:
-      min_match_share: 0.0
       # The smoother's pose covariance is the absolute one: it does not gain the heading
       # information an EKF's linearization invents (robot 5: sigma_theta 0.37 rad before and
       # after re-observing its first 3 landmarks; the EKF's fell to 0.03). The map inherits
@@ -66,3 +62,5 @@
       # ~6 m from the start that is ~2.2 m per axis (trace ~10 m^2). The EKF's 1 m^2 declared
       # a consistent estimate lost and froze its map (robot 5 from 110 s on).
       lost_covariance_trace_m2: 25.0
+      # A landmark the camera missed stays likelier missed for 20 s (make detection-profile)
+      look_interval_s: 20.0

@@ -12,6 +12,7 @@ from agv_msgs_py.geometry import wrap_angle
 from agv_slam.chi2 import chi2_quantile
 from agv_slam.consistency import ConsistencyMonitor
 from agv_slam.ekf import EkfSlam
+from agv_slam.landmark_evidence import EvidenceModel, LandmarksConfig, OnMapEvidence
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 from tests.support import evaluation as ev
@@ -79,45 +80,86 @@ def test_the_pipeline_freezes_the_map_while_its_status_is_error() -> None:
     assert pipe.ekf.n_landmarks == 0  # refused: a lost filter would map a ghost
 
 
+#: the default detection profile's near bin: Pd 1 and Pf 0, each held 1e-3 inside (0, 1)
+NEAR_HIT = math.log(0.999 / 0.001)
+NEAR_MISS = -NEAR_HIT
+SCAN_S = 0.04  # 25 Hz: a scan is 0.2 of a look (LOOK_INTERVAL_S = 0.2 s)
+
+
+def _sets(mon: ConsistencyMonitor, sets: list[tuple[list[float], list[bool]]], t0: float,
+          detections: int = 1) -> float:
+    """Feed detection sets (predicted ranges, matched) one scan apart; returns the last time."""
+    model = EvidenceModel(mon.landmarks)
+    t = t0
+    for ranges, hit in sets:
+        mon.on_matches(len(ranges), sum(hit), model.map_match_evidence(ranges, hit), t,
+                       detections=detections)
+        t += SCAN_S
+    return t - SCAN_S
+
+
+def test_the_map_evidence_of_one_look_is_the_sum_of_the_landmarks_evidence() -> None:
+    """Hand values on the default profile: near (Pd 1, Pf 0) ±log(999); far bin (6 to 7.5 m,
+    Pd 0.848) a match log(0.848 / 0.001), a miss log(0.152 / 0.999); a match just outside
+    the profile counts in the nearest bin, a miss there is no look."""
+    model = EvidenceModel(LandmarksConfig())
+    far_hit, far_miss = math.log(0.848 / 0.001), math.log(0.152 / 0.999)
+    assert model.map_match_evidence([1.0, 7.0], [True, False]) == pytest.approx(
+        NEAR_HIT + far_miss, rel=1e-12)
+    assert model.map_match_evidence([7.6, 7.6, 0.1], [True, False, False]) == pytest.approx(
+        far_hit, rel=1e-12)
+    assert model.map_match_evidence([], []) == 0.0
+
+
+def test_on_map_evidence_weighs_looks_by_time_and_clamps() -> None:
+    """A set's evidence counts min(1, dt / 0.2 s); the log-odds stays within ±12 and says lost
+    at −4.6."""
+    on = OnMapEvidence(LandmarksConfig())
+    assert on.log_odds == 12.0 and not on.lost
+    assert not on.add(-10.0, 0.0)  # the first look counts fully: 12 − 10
+    assert on.log_odds == pytest.approx(2.0)
+    assert not on.add(-10.0, 0.04)  # 0.2 of a look
+    assert on.log_odds == pytest.approx(0.0)
+    assert on.add(-10.0, 1.0)  # a full look (dt ≥ 0.2 s)
+    assert on.log_odds == pytest.approx(-10.0) and on.lost
+    on.add(-100.0, 2.0)
+    assert on.log_odds == -12.0
+    on.reset()
+    assert on.log_odds == 12.0 and not on.lost
+
+
 def test_an_empty_detection_set_is_no_evidence_of_being_lost() -> None:
     """A blinded laser (a person in front of it) sees nothing: sets of no detection are not
-    counted, so the window is the last 3 sets that saw something; a set of detections that
-    match nothing is counted (what a lost filter sees)."""
-    mon = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
-    mon.on_matches(5, 4)
-    mon.on_matches(4, 1)
-    for _ in range(10):
-        mon.on_matches(4, 0, detections=0)
-    assert mon.health().level is DiagnosticLevel.OK  # window 5 + 4 visible, 5 matched
-    mon.on_matches(4, 0, detections=2)
-    assert mon.health().level is DiagnosticLevel.OK  # 5 of 13 matched
-    mon.on_matches(4, 0, detections=1)  # detections that match nothing: 1 of 12 matched
+    counted however many landmarks they predict; a set of detections that match nothing is
+    counted (what a lost filter sees)."""
+    mon = ConsistencyMonitor()
+    near3 = [1.0, 2.0, 3.0]
+    t = _sets(mon, [(near3, [True] * 3)], 0.0)
+    _sets(mon, [(near3, [False] * 3)] * 50, t + SCAN_S, detections=0)
+    assert mon.health().level is DiagnosticLevel.OK and mon.on_map.log_odds == 12.0
+    # detections matching nothing, one full look (dt >= 0.2 s): 3 near misses, 12 − 20.7
+    _sets(mon, [(near3, [False] * 3)], t + 50 * SCAN_S, detections=1)
     h = mon.health()
-    assert h.cause == "lost" and "1 of the 12 established landmarks" in h.message
+    assert mon.on_map.log_odds == pytest.approx(12.0 + 3 * NEAR_MISS)
+    assert h.cause == "lost" and "0 of the 3 established landmarks" in h.message
 
 
 def test_match_starvation_latches_lost_until_cleared() -> None:
-    mon = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
-    for _ in range(3):
-        mon.on_matches(5, 5)
-    mon.on_matches(4, 0)
-    mon.on_matches(4, 0)
-    assert mon.health().level is DiagnosticLevel.OK  # 5 of 13 matched: 0.38
-    mon.on_matches(1, 0)  # the window is the last 3 sets: 4 + 4 + 1 = 9 visible, 0 matched
+    """One near rod in view, matched, then missed at 25 Hz: each scan takes 0.2 × log(999)
+    from the log-odds, from 12 to −4.6 in ceil(16.6 / 1.38) = 13 scans (0.52 s)."""
+    mon = ConsistencyMonitor()
+    t = _sets(mon, [([1.5], [True])] * 10, 0.0)
+    scans = 0
+    while mon.health().cause != "lost":
+        t = _sets(mon, [([1.5], [False])], t + SCAN_S)
+        scans += 1
+        assert scans < 100
+    assert scans == math.ceil((12.0 + 4.6) / (0.2 * NEAR_HIT))
+    assert mon.health().level is DiagnosticLevel.ERROR
+    t = _sets(mon, [([1.5], [True])] * 20, t + SCAN_S)  # landmarks mapped since: still lost
     assert mon.health().cause == "lost"
-    mon2 = ConsistencyMonitor(match_window=3, match_min_visible=10, min_match_share=0.1)
-    for v in (4, 4, 1):
-        mon2.on_matches(v, 0)
-    assert mon2.health().level is DiagnosticLevel.OK  # 9 < 10: too few to judge
-    mon2.on_matches(6, 0)  # window 4 + 1 + 6 = 11
-    h = mon2.health()
-    assert h.level is DiagnosticLevel.ERROR and h.cause == "lost"
-    assert "0 of the 11 established landmarks" in h.message
-    for _ in range(5):  # landmarks mapped since then match: still lost (latched)
-        mon2.on_matches(5, 5)
-    assert mon2.health().cause == "lost"
-    mon2.clear()
-    assert mon2.health().level is DiagnosticLevel.OK
+    mon.clear()
+    assert mon.health().level is DiagnosticLevel.OK
 
 
 def _run(lap: ev.LapData, cfg: SlamConfig
@@ -210,26 +252,29 @@ def test_a_kidnapped_filter_relocalizes_on_its_own_map_and_resumes(
     assert np.allclose(pipe.ekf.P, pipe.ekf.P.T) and np.linalg.eigvalsh(pipe.ekf.P).min() > -1e-12
 
 
-def test_the_hard_profile_window_rides_out_far_rods_between_beams() -> None:
+def test_the_hard_profile_rides_out_far_rods_between_beams_and_still_finds_a_kidnap() -> None:
     """The (predicted visible, matched) sets of a hard-profile run on a correct pose (2.5 cm
-    off, 4 far rods, at 1 deg resolution often between two beams for many scans): 3 sets
-    latch ``lost`` (the CI failure), the hard profile's 25 sets judged from 20 predicted
-    visible do not; a kidnap afterwards (no match at all) still latches, 18 sets (0.72 s at 25 Hz)
-    after it."""
+    off, 4 rods at about 5 m, at 1 deg resolution often between two beams for many scans:
+    Pd 0.535 there): the rule it replaced latched ``lost`` over its default 3 sets (a CI
+    failure) and needed a 25-set window. From the detection profile a match at 5 m
+    (+log(0.535 / 0.0012)) outweighs the 3 misses of a set (3 × log(0.465 / 0.9988)), and a
+    kidnap afterwards (no match at all) still latches: at the default look interval (0.2 s,
+    4 × 0.2 × 0.765 per scan) in ceil(16.6 / 0.612) = 28 scans (1.1 s); at the hard profile's
+    measured miss memory (2 s, bringup/stack_hard.yaml) ten times later."""
+    hard = LandmarksConfig(range_edges_m=(0.2, 2.6, 4.0, 6.0, 7.5),
+                           detection_probability=(0.975, 0.855, 0.535, 0.409),
+                           false_probability=(0.0004, 0.0011, 0.0012, 0.0011))
     run = [(4, 3), (4, 2), (4, 4), (4, 2), (4, 1), (4, 2), (4, 2), (4, 3), (4, 1), (4, 1),
-           (4, 0), (4, 0)]
-    short = ConsistencyMonitor(match_window=3, match_min_visible=6, min_match_share=0.1)
-    hard = ConsistencyMonitor(match_window=25, match_min_visible=20, min_match_share=0.1)
-    for v, m in run:
-        short.on_matches(v, m)
-        hard.on_matches(v, m)
-    assert short.health().cause == "lost"  # 1 of 12 over the last 3 sets
-    assert hard.health().level is DiagnosticLevel.OK  # 21 of 48
-    for v, m in [(4, 2), (4, 1), (4, 1)] * 5:  # the pose stays good
-        hard.on_matches(v, m)
-    assert hard.health().level is DiagnosticLevel.OK
-    kidnapped = 0
-    while hard.health().cause != "lost":
-        hard.on_matches(4, 0)
-        kidnapped += 1
-    assert kidnapped == 18  # 7 good sets left in the window: 9 of 100 matched < 0.1
+           (4, 0), (4, 0)] + [(4, 2), (4, 1), (4, 1)] * 5
+    miss = 4 * -math.log(0.465 / 0.9988)
+    for look_s in (0.2, 2.0):
+        mon = ConsistencyMonitor(landmarks=hard, look_interval_s=look_s)
+        t = _sets(mon, [([5.0] * v, [True] * m + [False] * (v - m)) for v, m in run], 0.0)
+        assert mon.health().level is DiagnosticLevel.OK and mon.on_map.log_odds == 12.0
+        kidnapped = 0
+        while mon.health().cause != "lost":
+            t = _sets(mon, [([5.0] * 4, [False] * 4)], t + SCAN_S)
+            kidnapped += 1
+            assert kidnapped < 1000
+        assert kidnapped == math.ceil((12.0 + 4.6) / (miss * SCAN_S / look_s))
+    assert math.ceil((12.0 + 4.6) / (miss * 0.2)) == 28
