@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -20,9 +19,15 @@ from agv_slam.association import (
     Association,
     associate_scan,
 )
-from agv_slam.errors import AgvSlamError
+from agv_slam.errors import SlamError
 from agv_slam.estimator_kind import MappingKind
-from agv_slam.gaussian_update import PairSystem, apply_whitened, jointly_gated
+from agv_slam.gaussian_update import (
+    PairSystem,
+    apply_whitened,
+    jointly_gated,
+    range_bearing_update,
+    stacked_pair_system,
+)
 from agv_slam.landmark_lifecycle import Counters, LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
 from agv_slam.map_maintenance import ObservationReport, merge_converged, observe_scan
@@ -52,15 +57,6 @@ FloatArray = npt.NDArray[np.float64]
 #: Offsets of a landmark's two state columns; the robot's columns.
 _PAIR = np.array((0, 1), dtype=np.intp)
 _ROBOT = np.array((0, 1, 2), dtype=np.intp)
-
-
-class SlamError(AgvSlamError):
-    """An EKF-SLAM operation failed; ``context`` holds the values involved."""
-
-    def __init__(self, message: str, **context: Any) -> None:
-        detail = ", ".join(f"{k}={v!r}" for k, v in context.items())
-        super().__init__(f"{message} ({detail})" if detail else message)
-        self.context = context
 
 
 class EkfSlam(MappingKind):
@@ -497,15 +493,8 @@ class EkfSlam(MappingKind):
 
     # --- update ----------------------------------------------------------------------------
     def update(self, j: int, z: npt.ArrayLike) -> float:
-        """EKF update with one (range [m], bearing [rad]) of landmark ``j``; returns the NIS.
-
-        ``H`` has five non-zero columns (robot X, Y, θ and the landmark), so ``H P`` is
-        the 2×5 ``H`` times five rows of ``P`` (O(n)). With ``S = L Lᵀ`` (2×2 Cholesky)
-        and ``Fᵀ = L⁻¹ H P``: ``K = F L⁻¹`` and the covariance downdate ``P ← P − F Fᵀ``;
-        the Joseph form (``joseph_update``) adds ``E Eᵀ`` with ``E = (K S − PHᵀ) L⁻ᵀ``,
-        which equals ``(I − KH) P (I − KH)ᵀ + K R Kᵀ`` exactly. Both are symmetric rank-2
-        products, so ``P`` stays exactly symmetric without a symmetrization pass.
-        """
+        """EKF update with one (range [m], bearing [rad]) of landmark ``j``; returns the NIS
+        (:func:`agv_slam.gaussian_update.range_bearing_update`: O(n), P exactly symmetric)."""
         return self.update_gated(j, z, math.inf)[0]
 
     def update_gated(self, j: int, z: npt.ArrayLike, gate: float) -> tuple[float, bool]:
@@ -522,125 +511,24 @@ class EkfSlam(MappingKind):
         if not (math.isfinite(z_r) and math.isfinite(z_b)):
             raise SlamError("non-finite observation", landmark=j, z=(z_r, z_b))
         c = self._cfg
-        a = self._o + 2 * j
-        X, Y, th = self._x[:3].tolist()
-        lx, ly = self._x[a:a + 2].tolist()
-        ct, st = math.cos(th), math.sin(th)
-        mx, my = c.robot.laser_mount_x_m, c.robot.laser_mount_y_m
-        dx = lx - (X + ct * mx - st * my)  # landmark − laser position, in the map
-        dy = ly - (Y + st * mx + ct * my)
-        dsx, dsy = -(st * mx + ct * my), ct * mx - st * my  # ∂(laser position)/∂θ
-        q = dx * dx + dy * dy
-        rng = math.sqrt(q)
-        if rng < MIN_RANGE_M:
-            raise SlamError("landmark coincides with the laser", landmark=j, range_m=rng)
-        h00, h01, h10, h11 = dx / rng, dy / rng, -dy / q, dx / q  # H_L
-        t0 = -(h00 * dsx + h01 * dsy)  # H_R = [−H_L | (t0, t1)]
-        t1 = -(h10 * dsx + h11 * dsy) - 1.0
-        cols = [0, 1, 2, a, a + 1]
-        H = np.array(((-h00, -h01, t0, h00, h01), (-h10, -h11, t1, h10, h11)))
-        d = self.dim
-        rows = self._P[:d]  # whole buffer rows: contiguous, zero beyond column d
-        HP = H @ rows.take(cols, axis=0)  # (2, size) = (P Hᵀ)ᵀ
-        (s00, s01), (s10, s11) = (HP.take(cols, axis=1) @ H.T).tolist()
-        s00 += c.noise.range_sigma_m ** 2
-        s11 += c.noise.bearing_sigma_rad ** 2
-        s01 = 0.5 * (s01 + s10)
-        if not (s00 > 0.0 and math.isfinite(s00)):
-            raise SlamError("innovation covariance not positive definite", landmark=j,
-                            S=[[s00, s01], [s01, s11]])
-        l11 = math.sqrt(s00)
-        l21 = s01 / l11
-        l22sq = s11 - l21 * l21
-        if not (l22sq > 0.0 and math.isfinite(l22sq)):
-            raise SlamError("innovation covariance not positive definite", landmark=j,
-                            S=[[s00, s01], [s01, s11]])
-        l22 = math.sqrt(l22sq)
-        nu_r = z_r - rng
-        nu_b = wrap_angle(z_b - (math.atan2(dy, dx) - th - c.robot.laser_mount_yaw_rad))
-        w0 = nu_r / l11  # whitened innovation w = L⁻¹ ν: NIS = wᵀw
-        w1 = (nu_b - l21 * w0) / l22
-        nis = w0 * w0 + w1 * w1
-        if not nis <= gate:
-            return nis, False
-        li = np.array(((1.0 / l11, 0.0), (-l21 / (l11 * l22), 1.0 / l22)))  # L⁻¹
-        Ft = li @ HP  # (2, size) = Fᵀ = L⁻¹ H P
-        self._x += np.array((w0, w1)) @ Ft  # K ν = F L⁻¹ ν = F w
-        self._x[2] = wrap_angle(float(self._x[2]))
-        scratch = self._scratch[:d]
-        # (contiguous (d, 2) left factor: BLAS is ~1.6x faster than on the transposed view)
-        if c.joseph_update:
-            S = np.array(((s00, s01), (s01, s11)))
-            Et = li @ (S @ (li.T @ Ft) - HP)  # Eᵀ = L⁻¹ (S Kᵀ − H P), Kᵀ = L⁻ᵀ Fᵀ
-            np.matmul(np.ascontiguousarray(Et[:, :d].T), Et, out=scratch)
-            rows += scratch
-        np.matmul(np.ascontiguousarray(Ft[:, :d].T), Ft, out=scratch)
-        rows -= scratch
-        if self._listener is not None:
-            self._listener.updated(np.array(cols, dtype=np.intp), H, HP[:, :d], li,
-                                   np.array((w0, w1)), Ft[:, :d])
-        return nis, True
+        noise_var = (c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2)
+        nis, terms = range_bearing_update(
+            self._x, self._P, self._scratch, self.dim, self._o + 2 * j, (z_r, z_b),
+            c.robot.laser_mount_pose, noise_var, gate, c.joseph_update, landmark=j)
+        if terms is not None and self._listener is not None:
+            self._listener.updated(terms.cols, terms.H, terms.HP, terms.Linv, terms.w, terms.Ft)
+        return nis, terms is not None
 
     # --- batched update -------------------------------------------------------------------
     def pair_system(self, z: FloatArray, pairs: npt.NDArray[np.intp], zhat: FloatArray,
                     HR: FloatArray, HL: FloatArray) -> PairSystem:
-        """The stacked observation model of (detection, landmark) pairs at the estimate.
-
-        ``zhat``, ``HR``, ``HL`` are :meth:`predicted_observations` of all landmarks. For
-        M pairs: ``cols`` — robot X, Y, θ then the two columns of each distinct landmark
-        of the pairs —, the stacked Jacobian ``H`` (2M × |cols|; every other column of
-        the full one is zero), ``ν`` (2M,) = z − h(x̂) with the bearings wrapped, and
-        ``S = H P_cc Hᵀ`` plus R on the diagonal 2×2 blocks: the joint innovation
-        covariance of any subset of pairs with distinct detections (what JCBB and the
-        batched update need).
-        """
-        kc = kernels.compiled()
-        if kc is not None:  # the same H, ν and columns as below; S symmetrized in place
-            noise = self._cfg.noise
-            f64 = np.float64
-            cols, H, nu_flat = kc.pair_model(
-                np.ascontiguousarray(pairs, dtype=np.intp), np.ascontiguousarray(HR, dtype=f64),
-                np.ascontiguousarray(HL, dtype=f64), np.ascontiguousarray(z, dtype=f64),
-                np.ascontiguousarray(zhat, dtype=f64), self._o)
-            HP = H @ self._P[cols, : self.dim]
-            S = HP[:, cols] @ H.T
-            kc.symmetrize_r(S, noise.range_sigma_m ** 2, noise.bearing_sigma_rad ** 2)
-            return PairSystem(pairs, cols, H, HP, nu_flat, S)
-        M = pairs.shape[0]
-        det, lm = pairs[:, 0], pairs[:, 1]
-        if len(set(lm.tolist())) == M:  # distinct landmarks (batched update, most JCBB scans)
-            uniq, t = lm, None
-        else:
-            uniq, t = np.unique(lm, return_inverse=True)
-        cols = np.concatenate((_ROBOT, (self._o + 2 * uniq[:, None] + _PAIR).reshape(-1)))
-        H = np.zeros((2 * M, cols.size))
-        H[:, :3] = HR[lm].reshape(2 * M, 3)
-        ri, ci, rdiag = self._stack_pattern(M)
-        # H[2p + r, 3 + 2 t_p + c] = HL[lm_p, r, c]
-        H[ri, ci if t is None else ci + 2 * np.repeat(t - np.arange(M), 4)] = HL[lm].reshape(-1)
-        HP = H @ self._P[cols, : self.dim]  # (2M, d): the rows of P the update needs
-        S = HP[:, cols] @ H.T
-        S = 0.5 * (S + S.T)
-        S.ravel()[:: 2 * M + 1] += rdiag
-        nu = z[det] - zhat[lm]
-        nu[:, 1] = np.remainder(nu[:, 1] + math.pi, 2.0 * math.pi) - math.pi  # [−π, π)
-        return PairSystem(pairs, cols, H, HP, nu.reshape(-1), S)
-
-    def _stack_pattern(self, M: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp],
-                                              FloatArray]:
-        """Rows and columns of the H_L entries of M stacked pairs with distinct landmarks,
-        and diag(R) stacked M times (cached per M)."""
-        c = self._cfg
-        key = (M, c.noise.range_sigma_m, c.noise.bearing_sigma_rad)
-        pat = self._patterns.get(key)
-        if pat is None:
-            p = np.repeat(np.arange(M), 4)
-            r = np.tile((0, 0, 1, 1), M)
-            col = np.tile((0, 1, 0, 1), M)
-            pat = (2 * p + r, 3 + 2 * p + col,
-                   np.tile((c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2), M))
-            self._patterns[key] = pat
-        return pat
+        """The stacked observation model of (detection, landmark) pairs at the estimate
+        (:func:`agv_slam.gaussian_update.stacked_pair_system`); ``zhat``, ``HR``, ``HL`` are
+        :meth:`predicted_observations` of all landmarks."""
+        noise = self._cfg.noise
+        return stacked_pair_system(self._P, self.dim, self._o, z, pairs, zhat, HR, HL,
+                                   (noise.range_sigma_m ** 2, noise.bearing_sigma_rad ** 2),
+                                   self._patterns)
 
     def _apply_whitened(self, HP: FloatArray, S: FloatArray, Linv: FloatArray, w: FloatArray
                         ) -> FloatArray:
