@@ -28,9 +28,9 @@ VARIANTS: tuple[tuple[str, str, tuple[tuple[str, Any], ...]], ...] = (
     ("base", "bringup/stack_hard.yaml as shipped", ()),
     ("noclutter", "no landmark-versus-clutter evidence (landmarks.clutter_probability 0)",
      (("ekf_slam.landmarks.clutter_probability", [0.0, 0.0, 0.0, 0.0]),)),
-    ("tentspan10", "tentative landmarks need sightings spanning 1.0 s (shipped: 1.5 s)",
-     (("ekf_slam.landmarks.tentative_min_span_s", 1.0),)),
-    ("tentspan05", "... 0.5 s", (("ekf_slam.landmarks.tentative_min_span_s", 0.5),)),
+    ("tentspan15", "tentative landmarks need sightings spanning 1.5 s (shipped: 0.5 s)",
+     (("ekf_slam.landmarks.tentative_min_span_s", 1.5),)),
+    ("tentspan10", "... 1.0 s", (("ekf_slam.landmarks.tentative_min_span_s", 1.0),)),
     ("tentspan0", "... no span", (("ekf_slam.landmarks.tentative_min_span_s", 0.0),)),
 )
 

@@ -43,9 +43,9 @@
       detection_probability: [0.975, 0.855, 0.535, 0.409]  # rods, hard hall, 3 laps
       false_probability: [0.0004, 0.0011, 0.0012, 0.0011]  # lone detections
       clutter_probability: [0.236, 0.602, 0.818, 0.934]    # its most rod-like post
-      # A new landmark needs sightings spanning 1.5 s: the walking person's legs stand still
-      # for less (docs/results/knobs.md).
-      tentative_min_span_s: 1.5
+      # A new landmark needs sightings spanning 0.5 s: the walking person's legs stand still
+      # for less (docs/results/knobs.md: 0.5 s against 0, 1.0 and 1.5 s over 50 seeds).
+      tentative_min_span_s: 0.5
     consistency:
       # A rod missed at 1 deg stays likelier missed for 2 s (make detection-profile, miss memory)
       look_interval_s: 2.0
