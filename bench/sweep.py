@@ -19,7 +19,7 @@ Scenarios: ``default`` (stack.yaml, the default hall), ``hard`` (the hard profil
 calibration on), ``large`` (the 1000-rod loop, open loop, 120 s, ``slam_offline``).
 A seed drives the sensor noise, the true start pose, the walkers and (hard_geometry) the
 wheel geometry. ``--param`` overrides a node parameter in every closed-loop run
-(``--param ekf_slam.landmarks.tentative_min_span_s=0.5``): an unknown name refuses to start (exit 2).
+(``--param ekf_slam.landmarks.tentative_min_span_s=1.0``): an unknown name refuses to start (exit 2).
 
 Ray: a local cluster on 127.0.0.1 is started in-process (``--workers``, default every
 core), or ``--address`` / ``RAY_ADDRESS`` joins one (``ray start --head
