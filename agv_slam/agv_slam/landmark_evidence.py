@@ -33,6 +33,7 @@ identical results).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, replace
 
@@ -178,6 +179,9 @@ class EvidenceModel:
         # is detected as often as a rod, Pd <= Pf: the look tells nothing)
         self._hit = np.maximum(np.log(pd / pf), 0.0)
         self._miss = np.minimum(np.log((1.0 - pd) / (1.0 - pf)), 0.0)
+        self._edge_list = self._edges.tolist()
+        self._hit_list = self._hit.tolist()
+        self._miss_list = self._miss.tolist()
         pc_raw = np.asarray(config.clutter_probability, dtype=float)
         pc = np.clip(pc_raw, P_FLOOR, 1.0 - P_FLOOR)
         known = pc_raw > 0.0
@@ -260,14 +264,18 @@ class EvidenceModel:
         detection falls on an empty place, Pf): what :class:`OnMapEvidence` adds up. As in
         :meth:`look`, a match just outside the profile counts in the nearest bin, a miss there
         is no look."""
-        r = np.asarray(ranges_m, dtype=float).reshape(-1)
-        hit = np.asarray(matched, dtype=bool).reshape(-1)
-        if not r.size:
-            return 0.0
-        e = self._edges
-        ok = ((r >= e[0]) & (r <= e[-1])) | (hit & np.isfinite(r))
-        k = np.clip(np.searchsorted(e, r[ok], side="right") - 1, 0, self._hit.size - 1)
-        return float(np.where(hit[ok], self._hit[k], self._miss[k]).sum())
+        # a scan predicts a handful of landmarks visible: plain floats beat numpy's per-call
+        # overhead here (this runs once per scan)
+        edges, hits, misses = self._edge_list, self._hit_list, self._miss_list
+        lo, hi, last = edges[0], edges[-1], len(hits) - 1
+        total = 0.0
+        for r, h in zip(np.asarray(ranges_m, dtype=float).reshape(-1).tolist(),
+                        np.asarray(matched, dtype=bool).reshape(-1).tolist(), strict=True):
+            if not lo <= r <= hi and not (h and math.isfinite(r)):
+                continue
+            k = min(max(bisect.bisect_right(edges, r) - 1, 0), last)
+            total += hits[k] if h else misses[k]
+        return total
 
     def hit_evidence(self, range_m: float) -> float:
         """Evidence of one full look that matched at ``range_m`` (0 outside the profile)."""
