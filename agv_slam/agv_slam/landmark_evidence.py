@@ -277,6 +277,14 @@ class EvidenceModel:
             total += hits[k] if h else misses[k]
         return total
 
+    def seen_evidence(self, ranges_m: npt.ArrayLike, seen: npt.NDArray[np.bool_],
+                      updated: list[int]) -> float:
+        """:meth:`map_match_evidence` of the landmarks ``seen`` (a mask over every landmark,
+        ``ranges_m`` their predicted ranges), those in ``updated`` matched."""
+        hit = np.zeros(seen.size, dtype=bool)
+        hit[updated] = True
+        return self.map_match_evidence(np.asarray(ranges_m)[seen], hit[seen])
+
     def hit_evidence(self, range_m: float) -> float:
         """Evidence of one full look that matched at ``range_m`` (0 outside the profile)."""
         k = int(self.bins([range_m])[0])

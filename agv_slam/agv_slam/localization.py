@@ -343,9 +343,7 @@ class Localizer:
                                     c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
         seen = visible.copy()  # every map landmark is established; matched ones count in
         seen[updated] = True
-        hit = np.zeros(seen.size, dtype=bool)
-        hit[updated] = True
-        evidence = self._evidence.map_match_evidence(zhat[seen, 0], hit[seen])
+        evidence = self._evidence.seen_evidence(zhat[:, 0], seen, updated)
         # as the monitor's: a set without detections is no evidence either way
         if n_detections and self.on_map.add(evidence, stamp_s):
             self._prior_mean = self._x.copy()  # the prior: where it was lost

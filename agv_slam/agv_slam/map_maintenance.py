@@ -106,10 +106,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     est_seen[updated] = True
     est_seen &= established
     est_matched = int(np.count_nonzero(established[updated])) if updated else 0
-    hit = np.zeros(n0, dtype=bool)
-    hit[updated] = True
-    map_evidence = life.evidence.map_match_evidence(zhat[est_seen, 0], hit[est_seen]) \
-        if n0 else 0.0
+    map_evidence = life.evidence.seen_evidence(zhat[:, 0], est_seen, updated) if n0 else 0.0
     missed = bool(n0) and life.record_scan(visible, updated, zhat[:, 0] if n0 else
                                            np.zeros(0), stamp_s)
     merged = deleted = 0

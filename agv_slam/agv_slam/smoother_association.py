@@ -251,8 +251,6 @@ def record_looks(life: LandmarkLife, c: SlamConfig, zhat: FloatArray, updated: l
     seen[updated] = True
     seen &= established
     matched = int(np.count_nonzero(established[updated])) if updated else 0
-    hit = np.zeros(n, dtype=bool)
-    hit[updated] = True
-    evidence = life.evidence.map_match_evidence(zhat[seen, 0], hit[seen])
+    evidence = life.evidence.seen_evidence(zhat[:, 0], seen, updated)
     missed = life.record_scan(visible, updated, zhat[:, 0], stamp_s)
     return int(np.count_nonzero(seen)), matched, evidence, missed
