@@ -11,6 +11,7 @@ distance, a k-d tree) is built once per map: its time is reported beside.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -33,8 +34,8 @@ def run(quick: bool = False) -> SectionResult:
     L = np.asarray(world.rod_positions, dtype=float)
     n = L.shape[0]
     the_map = LandmarkMap(L, 1e-4 * np.eye(2 * n))
-    cfg = slam_config(mode="localization", map__file="bench.yaml", map__initial_pose_known=False,
-                     map__relocalization_prior_sigma_xy_m=0.0, map__relocalization_prior_sigma_yaw_rad=0.0)
+    cfg = slam_config(mode="localization", map__file="bench.yaml", initial_sigma_xy_m=1e3,
+                     initial_sigma_yaw_rad=math.pi)  # the start unknown: searched for
     rng = np.random.default_rng(3)
     per_scan_ms: list[float] = []
     scans_to_decision: list[int] = []

@@ -298,9 +298,10 @@ def test_localization_on_a_saved_map_tracks_the_lap_within_a_centimetre(
     from agv_slam.map_file import load_map
 
     over = {"ekf_slam.mode": "localization", "ekf_slam.map.file": str(saved_map)}
-    if not known_start:
-        over["ekf_slam.map.initial_pose_known"] = False
-    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=over), 32))
+    if not known_start:  # a start σ wider than the hall: searched for, the truth at nominal
+        over.update({"ekf_slam.initial_sigma_xy_m": 1e3, "ekf_slam.initial_sigma_yaw_rad": math.pi})
+    res = cl.run_closed_loop(cl.seeded_setup(cl.load_setup(overrides=over), 32,
+                                             start_error=known_start))
     m = res.metrics
     assert res.status == "finished"
     assert m["slam_pose"]["max_m"] <= 0.01, m["slam_pose"]

@@ -5,6 +5,7 @@ the first scans), the map saved on shutdown; ~/save_map and /initialpose on a sm
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -58,11 +59,12 @@ def demo_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out / "demo_map.yaml"
 
 
-#: The pose unknown, no prior: global relocalization from the first scans, over DDS. The
+#: The pose unknown (initial σ wider than any hall), no prior: global relocalization from
+#: the first scans, over DDS. The
 #: lap from a known start pose on a saved map (and from an unknown one) is asserted in
 #: process: tests/test_closed_loop.py::test_localization_on_a_saved_map_tracks_the_lap_*.
 CASES: dict[str, dict[str, Any]] = {
-    "relocalized": {"map.initial_pose_known": False},
+    "relocalized": {"initial_sigma_xy_m": 1e3, "initial_sigma_yaw_rad": math.pi},
 }
 
 
@@ -144,7 +146,8 @@ def test_initialpose_then_save_map_over_the_service(demo_map: Path, ros_domain: 
     over = {"agv_sim": {"initial_x_m": start[0], "initial_y_m": start[1],
                         "initial_yaw_rad": start[2], "real_time_factor": 1.0},
             "ekf_slam": {"mode": "localization", "map.file": str(demo_map),
-                         "map.save_file": str(out), "map.initial_pose_known": False}}
+                         "map.save_file": str(out), "initial_sigma_xy_m": 1e3,
+                         "initial_sigma_yaw_rad": math.pi}}
     specs = [dataclasses.replace(s, params={**s.params, **over[s.name]}) for s in specs]
     probe.watch(cv.TOPIC_SLAM_ODOM, Odometry)
     probe.watch(cv.TOPIC_GROUND_TRUTH, Odometry)

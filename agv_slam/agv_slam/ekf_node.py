@@ -236,8 +236,10 @@ class EkfSlamNode(Node):
                               "covariance not finite / not positive semi-definite")
             return
         if self._pipe.set_pose(pose, cov):
-            self.get_logger().info(f"pose set from {TOPIC_INITIAL_POSE}: "
-                                   f"({pose[0]:.3f}, {pose[1]:.3f}, {pose[2]:.3f})")
+            what = ("pose set" if self._pipe.localized else
+                    "too wide to track from, relocalizing within its covariance")
+            self.get_logger().info(f"{TOPIC_INITIAL_POSE} ({pose[0]:.3f}, {pose[1]:.3f}, "
+                                   f"{pose[2]:.3f}): {what}")
         else:
             self._warner.warn("initial_pose_mapping", f"ignored {TOPIC_INITIAL_POSE}: mapping "
                               "mode anchors the map at the start pose (use mode localization)")

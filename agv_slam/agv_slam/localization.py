@@ -3,7 +3,9 @@
 Pure numpy. The same motion model as :class:`agv_slam.ekf.EkfSlam` and the interface the
 pipeline uses of it, so :class:`agv_slam.slam_pipeline.SlamPipeline` runs either. Without a
 trusted start pose it relocalizes globally (:mod:`agv_slam.relocalization`) from the first
-scans. Design notes: ``docs/maps.md``.
+scans. A start pose (``initial_*``, ``/initialpose``) is tracked from at once when its
+covariance lets the association resolve the map (:meth:`Localizer.trackable`); a wider one
+is the prior of a global relocalization. Design notes: ``docs/maps.md``.
 """
 
 from __future__ import annotations
@@ -92,6 +94,16 @@ def compose(a: FloatArray, d: FloatArray) -> FloatArray:
                      wrap_angle(float(a[2] + d[2]))])
 
 
+def smallest_spacing(landmarks: FloatArray) -> float:
+    """The smallest distance between two landmarks of an (n, 2) map [m] (inf below 2)."""
+    if landmarks.shape[0] < 2:
+        return math.inf
+    from scipy.spatial import cKDTree  # as the relocalization index: not on every import
+
+    d, _ = cKDTree(landmarks).query(landmarks, k=2)
+    return float(np.min(d[:, 1]))
+
+
 class Localizer:
     """Robot pose (x, y, θ) and its 3×3 covariance against the landmarks of a fixed map."""
 
@@ -101,6 +113,7 @@ class Localizer:
         self._L = np.array(landmark_map.landmarks)
         self._Sigma = landmark_map.marginals()
         self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(config))
+        self._spacing_m = smallest_spacing(self._L)
         self._x = np.zeros(3)
         self._P = np.zeros((3, 3))
         self._scratch = np.empty((3, 3))  # apply_whitened's buffer
@@ -120,6 +133,7 @@ class Localizer:
         self.on_map = OnMapEvidence(config.landmarks, config.consistency.look_interval_s)
         self._prior_mean = np.array([config.initial_x_m, config.initial_y_m,
                                      config.initial_yaw_rad])
+        self._prior_cov: FloatArray | None = None
         self.reset()
 
     # --- the EkfSlam interface the pipeline uses -----------------------------------------------
@@ -155,6 +169,7 @@ class Localizer:
         self._L = np.array(landmark_map.landmarks)
         self._Sigma = landmark_map.marginals()
         self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(self._cfg))
+        self._spacing_m = smallest_spacing(self._L)
 
     def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """:meth:`set_pose` (the map is fixed: nothing else to decorrelate)."""
@@ -182,28 +197,41 @@ class Localizer:
 
     def reset(self, pose: npt.ArrayLike | None = None,
               covariance: npt.ArrayLike | None = None) -> None:
-        """Robot at ``pose`` (default: ``initial_*`` if ``initial_pose_known``, else unknown
-        until relocalized); the map is kept."""
+        """Robot at ``pose`` with ``covariance`` (default: ``initial_*``, ``initial_sigma_*``),
+        as :meth:`set_pose` takes it; the map is kept."""
         c = self._cfg
-        self._candidate, self._confirmed = None, 0
-        self.on_map.reset()
         self._unknown_since = None
-        self._prior_mean = np.array([c.initial_x_m, c.initial_y_m, c.initial_yaw_rad])
-        if pose is None and not c.map.initial_pose_known:
-            self._set_unknown()
-            return
-        if pose is None:
-            pose = c.initial_pose()
-        if covariance is None:
-            covariance = c.initial_covariance()
-        self.set_pose(pose, covariance)
+        self.set_pose(c.initial_pose() if pose is None else pose,
+                      c.initial_covariance() if covariance is None else covariance)
+
+    def trackable(self, covariance: npt.ArrayLike) -> bool:
+        """Whether a pose this uncertain can be tracked from at once: a landmark at the
+        sensor's range moves by σ_xy + r_max·σ_θ (σ_xy the position covariance's largest
+        axis), and that, at the association gate (√gate_chi2 of it), stays under half the
+        map's smallest landmark spacing, so each detection's gate holds its own landmark only.
+        A wider pose is searched for (global relocalization) with it as the prior."""
+        cov = np.asarray(covariance, dtype=float).reshape(3, 3)
+        c = self._cfg
+        sigma_xy = math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (cov[:2, :2] + cov[:2, :2].T))[-1]), 0.0))
+        sigma_yaw = math.sqrt(max(float(cov[2, 2]), 0.0))
+        spread = math.sqrt(c.association.gate_chi2) * (sigma_xy + c.landmarks.max_range_m * sigma_yaw)
+        return spread < 0.5 * self._spacing_m
 
     def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:
-        """A trusted pose (``/initialpose``, the parameters): localized from here on (True)."""
+        """A start pose (``/initialpose``, the parameters), always taken (True): tracked from
+        at once if :meth:`trackable`, else the prior of a global relocalization (not
+        localized until it has found and confirmed the pose)."""
         p = np.asarray(pose, dtype=float).reshape(3)
         cov = np.asarray(covariance, dtype=float).reshape(3, 3)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
             raise SlamError("pose or covariance is not finite", pose=p.tolist())
+        if not self.trackable(cov):
+            self._prior_mean = p.copy()
+            self._prior_mean[2] = wrap_angle(float(p[2]))
+            self._prior_cov = 0.5 * (cov + cov.T)
+            self.on_map.reset()
+            self._set_unknown()
+            return True
         self._x = p.copy()
         self._x[2] = wrap_angle(float(p[2]))
         self._P = 0.5 * (cov + cov.T)
@@ -346,7 +374,11 @@ class Localizer:
         evidence = self._evidence.seen_evidence(zhat[:, 0], seen, updated)
         # as the monitor's: a set without detections is no evidence either way
         if n_detections and self.on_map.add(evidence, stamp_s):
-            self._prior_mean = self._x.copy()  # the prior: where it was lost
+            # the prior: where it was lost, as wide as the configured start's (unknown if
+            # that was a pose to track from)
+            start = self._cfg.initial_covariance()
+            self._prior_mean = self._x.copy()
+            self._prior_cov = None if self.trackable(start) else start
             self._set_unknown()  # relocalize from the next scan on
         return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
                                  refused + len(assoc.new), tuple(nis), rejected, 0, 0, method,
@@ -355,16 +387,19 @@ class Localizer:
 
     # --- global relocalization ------------------------------------------------------------------
     def relocalization_prior(self) -> tuple[FloatArray, FloatArray] | None:
-        """``initial_*`` (at start) or the pose where the filter was lost, moved by the
-        odometry since, with ``relocalization_prior_sigma_*`` (0: that part unknown)."""
-        c = self._cfg
-        sx, sy = c.map.relocalization_prior_sigma_xy_m, c.map.relocalization_prior_sigma_yaw_rad
-        if sx <= 0.0 and sy <= 0.0:
+        """The start pose that was too wide to track from (``initial_*``, ``/initialpose``),
+        or the pose where the filter was lost, moved by the odometry since, with its
+        covariance (None: anywhere)."""
+        if self._prior_cov is None:
             return None
-        big = 1e12
-        var = np.array([sx * sx if sx > 0 else big, sx * sx if sx > 0 else big,
-                        sy * sy if sy > 0 else big])
-        return self._prior_mean.copy(), np.diag(var)
+        return self._prior_mean.copy(), self._prior_cov.copy()
+
+    def relocalize(self) -> None:
+        """Forget the pose: a global relocalization, no prior, from the next scan on."""
+        self._prior_cov = None
+        self.on_map.reset()
+        self._unknown_since = None
+        self._set_unknown()
 
     def _relocalize(self, z: FloatArray) -> None:
         """Match a scan against the map, :data:`SEEDS_PER_SCAN` votes per scan: a search

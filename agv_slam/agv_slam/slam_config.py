@@ -86,19 +86,10 @@ class MapConfig:
     save_file: str = param("", "Where the map is saved when the node shuts down and by "
                            "~/save_map (slam_offline: at the end of the bag); '': not saved "
                            "on shutdown, ~/save_map writes map.file")
-    initial_pose_known: bool = param(
-        True, "Localization: start at initial_* (true) or relocalize globally from the first "
-        "scans (false; also after /initialpose is lost)", read_only=True)
     recover_when_lost: bool = param(
         True, "Mapping: a filter whose map stopped matching (lost by match starvation) "
         "relocalizes against its own map from the next scans and re-seats the robot pose; "
         "the map is kept, not updated meanwhile (false: stays lost until ~/reset)")
-    relocalization_prior_sigma_xy_m: float = param(
-        0.0, "Relocalization prior: position within this sigma of initial_x/y_m (0: unknown) "
-        "[m]", min=0.0, max=1e6)
-    relocalization_prior_sigma_yaw_rad: float = param(
-        0.0, "Relocalization prior: yaw within this sigma of initial_yaw_rad (0: unknown; a "
-        "point-symmetric rod layout needs it) [rad]", min=0.0, max=10.0)
     # --- not parameters (docs/design.md, "Maps and relocalization") ------------------------
     #: localization adds each map landmark's 2x2 covariance to its innovation covariance
     landmark_covariance: bool = True
@@ -250,10 +241,15 @@ class SlamConfig:
     initial_y_m: float = param(0.0, "Initial y in map [m]", min=-1e6, max=1e6, read_only=True)
     initial_yaw_rad: float = param(0.0, "Initial yaw in map [rad]", min=-math.pi, max=math.pi,
                                    read_only=True)
-    initial_sigma_xy_m: float = param(1e-3, "Initial position standard deviation [m]",
-                                      min=0.0, max=1e3, read_only=True)
-    initial_sigma_yaw_rad: float = param(1e-3, "Initial yaw standard deviation [rad]",
-                                         min=0.0, max=math.pi, read_only=True)
+    initial_sigma_xy_m: float = param(
+        1e-3, "Initial position standard deviation [m]. Localization: a start this well "
+        "known is tracked from at once; a wider one (beyond what the map's landmark spacing "
+        "lets the association resolve, docs/maps.md) is the prior of a global relocalization "
+        "from the first scans (1e3: anywhere)", min=0.0, max=1e6, read_only=True)
+    initial_sigma_yaw_rad: float = param(
+        1e-3, "Initial yaw standard deviation [rad] (as initial_sigma_xy_m; pi: any heading; "
+        "a point-symmetric rod layout needs a prior on it)", min=0.0, max=math.pi,
+        read_only=True)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     association: AssociationConfig = field(default_factory=AssociationConfig)
     landmarks: LandmarksConfig = field(default_factory=LandmarksConfig)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -577,12 +577,10 @@ class SlamPipeline:
         if self._recovery is None:
             if not self.monitor.starved or ekf.n_landmarks < self.config.map.relocalization_min_matches:
                 return False
-            cfg = replace(self.config, map=replace(
-                self.config.map, initial_pose_known=False, relocalization_prior_sigma_xy_m=0.0,
-                relocalization_prior_sigma_yaw_rad=0.0))
             # the map as it would be saved; the filter's landmark block is not updated
             # while recovering, so the covariance may stay a view of it
-            self._recovery = Localizer(cfg, self.current_map())
+            self._recovery = Localizer(self.config, self.current_map())
+            self._recovery.relocalize()  # anywhere on it
             self._warn("recovering", f"lost: relocalizing on the map's {ekf.n_landmarks} "
                        "landmarks (the map is not updated meanwhile)")
         rec = self._recovery

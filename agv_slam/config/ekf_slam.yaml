@@ -21,8 +21,10 @@
     initial_x_m: 0.0                        # Initial x in map [m]
     initial_y_m: 0.0                        # Initial y in map [m]
     initial_yaw_rad: 0.0                    # Initial yaw in map [rad]
-    initial_sigma_xy_m: 0.001               # Initial position standard deviation [m]
-    initial_sigma_yaw_rad: 0.001            # Initial yaw standard deviation [rad]
+    initial_sigma_xy_m: 0.001               # Initial position standard deviation [m]; localization:
+                                            # wider than the map's spacing resolves -> searched for
+                                            # (relocalization with it as the prior; 1000: anywhere)
+    initial_sigma_yaw_rad: 0.001            # Initial yaw standard deviation [rad] (3.14: any)
     noise:                  # motion (paper Eq. 7) and observation (Eq. 8) noise
       wheel_var_per_rad: 0.00025            # [rad^2/rad] wheel-increment variance per rad turned
       range_sigma_m: 0.015                  # [m]
@@ -49,10 +51,7 @@
       file: ''                              # landmark map YAML loaded at start ('' = none)
       save_file: ''                         # saved here on shutdown and by ~/save_map ('': not on
                                             # shutdown; ~/save_map writes map.file)
-      initial_pose_known: true              # localization: start at initial_* (false: relocalize)
       recover_when_lost: true               # mapping: relocalize on the own map when lost
-      relocalization_prior_sigma_xy_m: 0.0  # [m] prior around initial_x/y_m (0: unknown)
-      relocalization_prior_sigma_yaw_rad: 0.0   # [rad] prior around initial_yaw_rad (0: unknown)
     smoother:               # estimator smoother only (agv_slam/smoother.py)
       lag_s: 5.0            # [s] poses younger than this stay revisable; older marginalized
     timing:                 # see agv_slam.slam_pipeline (timing policy)

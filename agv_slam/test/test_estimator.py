@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 import inspect
+import math
 from pathlib import Path
 
 import numpy as np
@@ -89,8 +90,30 @@ def test_a_slam_filter_refuses_an_initial_pose_and_a_localizer_takes_it() -> Non
     assert ekf.set_pose([1.0, 2.0, 0.0], np.eye(3)) is False
     assert np.array_equal(ekf.pose(), [0.0, 0.0, 0.0])
     loc = Localizer(SlamConfig(), _map())
-    assert loc.set_pose([1.0, 2.0, 0.3], 0.01 * np.eye(3)) is True
+    assert loc.set_pose([1.0, 2.0, 0.3], 1e-4 * np.eye(3)) is True
     assert np.allclose(loc.pose(), [1.0, 2.0, 0.3]) and loc.localized
+
+
+def test_a_start_pose_too_wide_for_the_map_is_the_prior_of_a_search() -> None:
+    """The map's closest landmarks are 1.80 m apart ((4, −2), (2.5, −1)): a start is tracked
+    from while √gate · (σ_xy + r_max σ_θ) < 0.90 m, i.e. σ_xy + 7.5 m · σ_θ < 0.297 m at the
+    99 % gate (√9.21 = 3.035); wider, it is the prior of a global relocalization."""
+    loc = Localizer(SlamConfig(), _map())
+    half = 0.5 * math.hypot(1.5, 1.0) / math.sqrt(9.21034037197618)  # 0.2971 m
+    assert loc.trackable(np.diag([(half - 1e-3) ** 2, 0.0, 0.0]))
+    assert not loc.trackable(np.diag([(half + 1e-3) ** 2, 0.0, 0.0]))
+    assert loc.trackable(np.diag([0.0, 0.0, ((half - 1e-3) / 7.5) ** 2]))
+    assert not loc.trackable(np.diag([0.1 ** 2, 0.1 ** 2, (0.2 / 7.5) ** 2]))  # 0.1 + 0.2 m
+    cov = np.diag([0.5 ** 2, 0.5 ** 2, 0.1 ** 2])
+    assert loc.set_pose([1.0, 2.0, 0.3], cov) is True and not loc.localized
+    prior = loc.relocalization_prior()
+    assert prior is not None
+    assert np.allclose(prior[0], [1.0, 2.0, 0.3]) and np.allclose(prior[1], cov)
+    loc.relocalize()
+    assert loc.relocalization_prior() is None and not loc.localized
+    # the configured start alike: σ 1 km is anywhere (the prior still bounds nothing)
+    wide = Localizer(SlamConfig(initial_sigma_xy_m=1e3, initial_sigma_yaw_rad=math.pi), _map())
+    assert not wide.localized and wide.relocalization_prior() is not None
 
 
 def test_map_snapshots_carry_the_landmarks_their_covariance_and_the_pose() -> None:

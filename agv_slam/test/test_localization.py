@@ -84,8 +84,8 @@ def test_localization_on_a_saved_map_tracks_the_simulated_lap_within_1_cm(
 def test_without_a_start_pose_it_relocalizes_and_when_kidnapped_it_relocalizes_again(
         lap: ev.LapData) -> None:
     # the first 2 s: relocalization; the yaw prior resolves the hall's point symmetry
-    cfg = ev.lap_config(mode="localization", map__file="unused", map__initial_pose_known=False,
-                        initial_x_m=0.0, initial_y_m=0.0, map__relocalization_prior_sigma_yaw_rad=0.5)
+    cfg = ev.lap_config(mode="localization", map__file="unused", initial_sigma_xy_m=1e3,
+                        initial_x_m=0.0, initial_y_m=0.0, initial_sigma_yaw_rad=0.5)
     from agv_slam.slam_pipeline import SlamPipeline
 
     pipe = SlamPipeline(cfg, start_map=_true_map())

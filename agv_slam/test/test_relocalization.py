@@ -183,8 +183,9 @@ def _report(label: str, results: list[tuple[float | None, np.ndarray, np.ndarray
 
 
 def _config(**kw: object) -> SlamConfig:
-    return slam_config(mode="localization", map__file="in-memory", map__initial_pose_known=False,
-                      **kw)  # type: ignore[arg-type]
+    kw = {"initial_sigma_xy_m": 1e3, "initial_sigma_yaw_rad": math.pi, **kw}
+    return slam_config(mode="localization", map__file="in-memory",
+                       **kw)  # type: ignore[arg-type]
 
 
 def symmetric_hall() -> World:
@@ -231,7 +232,7 @@ def test_relocalization_from_random_starts_within_5_s(hall: str, prior_yaw_sigma
         kw: dict[str, object] = {}
         if prior_yaw_sigma:
             kw = {"initial_yaw_rad": wrap_angle(float(s[2] + rng.uniform(-0.5, 0.5))),
-                  "map__relocalization_prior_sigma_yaw_rad": prior_yaw_sigma}
+                  "initial_sigma_yaw_rad": prior_yaw_sigma}
         results.append(_relocalize(world, s, _config(**kw), 200 + i, turn))
     good, wrong = _report(f"{hall} hall, prior yaw sigma {prior_yaw_sigma}", results)
     assert good >= 9 and wrong == 0
@@ -295,8 +296,8 @@ def test_a_localizer_searching_over_several_scans_carries_the_pose_found_to_the_
 
     L = _field(400, 7)
     n = L.shape[0]
-    cfg = slam_config(mode="localization", map__file="field.yaml", map__initial_pose_known=False,
-                     map__relocalization_prior_sigma_xy_m=0.0, map__relocalization_prior_sigma_yaw_rad=0.0,
+    cfg = slam_config(mode="localization", map__file="field.yaml", initial_sigma_xy_m=1e3,
+                     initial_sigma_yaw_rad=math.pi,
                      noise__wheel_var_per_rad=1e-12, noise__wheel_floor_rad=1e-9)
     loc = Localizer(cfg, LandmarkMap(L, 1e-6 * np.eye(2 * n)))
     r, s = cfg.robot.wheel_radius_m, cfg.robot.half_separation_m
