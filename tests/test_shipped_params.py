@@ -147,4 +147,4 @@ def test_ekf_slam_has_at_most_its_budget_of_parameters() -> None:
     sections = {n.split(".")[0] for n in own if "." in n}
     assert sections == {"noise", "association", "landmarks", "map", "timing", "consistency",
                         "outputs", "smoother"}
-    assert len(own) <= 37, own
+    assert len(own) <= 35, own

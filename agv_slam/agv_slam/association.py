@@ -340,11 +340,12 @@ def ambiguous_pairings(pairs: IntArray, nu: FloatArray, S_pairs: FloatArray,
     detection and two landmarks in its gate, or a symmetric layout). Returns those
     pair indices.
     """
-    if not chosen:
+    det_of = pairs[:, 0].tolist()
+    if not chosen or len(set(det_of)) == len(det_of):  # no detection with a second landmark
         return []
     k = len(chosen)
     thr = chi2_quantile_even_dof(probability, 2 * k)
-    det_of, lm_of = pairs[:, 0].tolist(), pairs[:, 1].tolist()
+    lm_of = pairs[:, 1].tolist()
     used = {lm_of[p] for p in chosen}
     nu_flat = nu.reshape(-1)
     out: list[int] = []
@@ -419,26 +420,29 @@ NEW_LANDMARK_CHI2 = 30.0
 class AssociationConfig:
     """The ``association.*`` parameters: how a scan's detections are paired with landmarks."""
 
-    method: str = param(
-        "jcbb", "One-to-one association per scan: 'jcbb' (joint compatibility branch and "
-        "bound: the largest set of pairings whose joint NIS passes chi^2(2k) at the gate's "
-        "confidence) or 'nn' (nearest neighbour, individual gates)", choices=("jcbb", "nn"))
     gate_chi2: float = param(
         chi2_quantile_even_dof(0.99, 2),
         "Mahalanobis gate (chi^2, 2 dof) to associate a detection with a landmark",
         min=0.1, max=1e4)
-    unique: bool = param(
-        False, "JCBB leaves out a pairing the scan does not decide: another compatible "
-        "landmark could take the detection's place with the hypothesis still jointly "
-        "compatible (one detection, two landmarks in its gate); counted ambiguous")
-    #: not parameters: the new-landmark threshold and the cost bounds above (tests and
-    #: benchmarks set others)
+    #: not parameters: JCBB leaves out a pairing the scan does not decide (another compatible
+    #: landmark could take the detection's place with the hypothesis still jointly
+    #: compatible: one detection, two landmarks in its gate), counted ambiguous, since an EKF
+    #: never takes a pairing back (docs/design.md, association); the new-landmark threshold
+    #: and the cost bounds above (tests and benchmarks set others)
+    unique: bool = True
+    #: one-to-one association per scan: 'jcbb' (joint compatibility branch and bound: the
+    #: largest set of pairings whose joint NIS passes chi^2(2k) at the gate's confidence;
+    #: nearest neighbour beyond jcbb_max_pairs) or 'nn' (nearest neighbour, individual gates:
+    #: the reference the tests and bench.bench_association compare it with)
+    method: str = "jcbb"
     new_landmark_chi2: float = NEW_LANDMARK_CHI2
     jcbb_max_pairs: int = JCBB_MAX_PAIRS
     jcbb_max_nodes: int = JCBB_MAX_NODES
 
     def __post_init__(self) -> None:
         validate_fields(self)
+        if self.method not in ("jcbb", "nn"):
+            raise ConfigError("association.method", f"{self.method!r}: 'jcbb' or 'nn'")
         if self.new_landmark_chi2 <= self.gate_chi2:
             raise ConfigError("gate_chi2", f"{self.gate_chi2} must be below new_landmark_chi2 "
                               f"{self.new_landmark_chi2} (a detection beyond it is a new "

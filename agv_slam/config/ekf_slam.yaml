@@ -32,9 +32,7 @@
       calibrate_odometry: false             # (k_L, k_R, k_s) after the pose, before the landmarks
       calibration_initial_sigma: 0.01       # initial sigma of each scale factor (1 %)
     association:
-      method: jcbb                          # jcbb (joint compatibility) | nn (nearest neighbour)
       gate_chi2: 9.21034037197618           # chi^2(2 dof) 99 % association gate
-      unique: false                         # true: a pairing the scan does not decide is ambiguous
     landmarks:              # visibility, the detection profile, candidates (agv_slam.landmark_evidence)
       range_edges_m: [0.2, 2.0, 4.0, 6.0, 7.5]      # [m] bins; below the detector's max_range_m
       detection_probability: [1.0, 1.0, 0.997, 0.848]  # Pd per bin (simulator, 3 laps)

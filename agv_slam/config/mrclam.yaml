@@ -25,11 +25,8 @@
       bearing_sigma_rad: 0.03                 # inliers 0.015-0.02 rad; + up to 0.04 s stamp error
     # 99.9 % gate (chi^2 2 dof): after the 20-47 s gaps without any measurement the heading
     # error reaches 2.4 sigma of the odometry model (30 s heading NEES p95 4.4 vs 3.84).
-    # 1-2 detections per frame (unique): a detection with two landmarks in its gate is not
-    # decided by the scan; it is counted ambiguous instead of taking the nearer one.
     association:
       gate_chi2: 13.8
-      unique: true
     # Visibility as the camera sees: |bearing| <= 0.58 rad in all 33947 measurements (a
     # landmark in 0.55-0.6 rad is seen in 14 % of frames, below 0.5 rad in ~50 %); ranges
     # 0.87 m and up, a landmark nearer than 1 m seen in 7 % of frames, 4-5 m in 36 %.
