@@ -365,7 +365,7 @@ def bench_size(n: int, quick: bool) -> dict[str, object]:
     paths = bench_paths(ekf0, scans, n_core)
     # memory: state proper, the core's allocated buffers, temporaries of one scan update
     state_bytes = 8 * (dim + dim * dim)
-    alloc = sum(a.nbytes for a in (core._x, core._P, core._scratch))  # type: ignore[attr-defined]
+    alloc = sum(a.nbytes for a in (core.state.xbuf, core.state.Pbuf, core.state.scratch))  # type: ignore[attr-defined]
     tmp_core = peak_temporaries(lambda: apply_core(core, scans[-1]))
     tmp_dense = peak_temporaries(lambda: apply_dense(dense, scans[-1])) if n_dense else 0
     med_core = float(np.median(t_core)) * 1e-3

@@ -107,8 +107,8 @@ def instrument() -> None:
             keep = ~np.isin(subj, ROBOT_SUBJECTS)
             zz, subj = zz[keep], subj[keep]
         tr.cur_subj, tr.cur_z, tr.cur_t = subj, zz, stamp_s
-        P = self._P
-        tr.poses.append((stamp_s, *self._x[:3].tolist(), float(P[0, 0] + P[1, 1]),
+        P = self.state.Pbuf
+        tr.poses.append((stamp_s, *self.state.xbuf[:3].tolist(), float(P[0, 0] + P[1, 1]),
                          float(P[2, 2])))
         return orig_observe(self, zz, stamp_s, allow_new)
 

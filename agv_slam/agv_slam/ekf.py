@@ -13,12 +13,13 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.diff_drive import arc_jacobians
-from agv_msgs_py.geometry import wrap_angle, wrap_angles
+from agv_msgs_py.geometry import wrap_angles
 from agv_slam import kernels
 from agv_slam.association import (
     Association,
     associate_scan,
 )
+from agv_slam.ekf_state import EkfState, landmark_from_observation
 from agv_slam.errors import SlamError
 from agv_slam.estimator_kind import MappingKind
 from agv_slam.gaussian_update import (
@@ -43,12 +44,7 @@ from agv_slam.motion_model import (
     predict_robot_block,
     wheel_increment_variance,
 )
-from agv_slam.observation_model import (
-    MIN_RANGE_M,
-    detections_to_map,
-    laser_in_map,
-    predict_range_bearing,
-)
+from agv_slam.observation_model import MIN_RANGE_M, detections_to_map
 from agv_slam.slam_config import SlamConfig
 from agv_slam.step_listener import StepListener
 
@@ -70,19 +66,15 @@ class EkfSlam(MappingKind):
     def __init__(self, config: SlamConfig, listener: StepListener | None = None) -> None:
         self._cfg = config
         self._listener = listener
-        self._cap = min(config.landmarks.initial_capacity, config.landmarks.max_count)
-        #: first landmark column: after the pose (and the odometry scale factors)
-        self._o = CALIBRATED_STATES if config.noise.calibrate_odometry else ROBOT_STATES
-        size = self._o + 2 * self._cap
-        self._x = np.zeros(size)
-        self._P = np.zeros((size, size))
-        self._scratch = np.empty((size, size))  # reused by update(): no per-update allocation
+        #: x and P; the first landmark column after the pose (and the odometry scale factors)
+        self.state = EkfState(CALIBRATED_STATES if config.noise.calibrate_odometry
+                              else ROBOT_STATES, config.landmarks.initial_capacity,
+                              config.landmarks.max_count)
         self._stamp_ns = 0  # the stamp of the scan being observed [ns]
-        self._n = 0
         self._patterns: dict[tuple[int, float, float], tuple[
             npt.NDArray[np.intp], npt.NDArray[np.intp], FloatArray]] = {}
         #: the landmarks' visibility records, deleted places and tentatives
-        self.life = LandmarkLife(config, self._cap)
+        self.life = LandmarkLife(config, self.state.capacity)
         self.reset()
 
     # --- configuration and state access ---------------------------------------------------
@@ -102,9 +94,8 @@ class EkfSlam(MappingKind):
     # --- the Estimator interface (agv_slam.estimator; its kind: MappingKind) ---------------
     def map_snapshot(self, stamp_ns: int, pose: FloatArray | None) -> LandmarkMap:
         """The landmarks and their joint covariance block, with this filter's parameters."""
-        o = self._o
-        d = self.dim
-        return LandmarkMap(self.landmarks(), self._P[o:d, o:d].copy(), self._cfg.robot.map_frame,
+        o, d = self.state.offset, self.dim
+        return LandmarkMap(self.landmarks(), self.state.Pbuf[o:d, o:d].copy(), self._cfg.robot.map_frame,
                            stamp_ns, map_parameters(self._cfg), pose)
 
     def load_map(self, landmark_map: LandmarkMap) -> None:
@@ -117,7 +108,7 @@ class EkfSlam(MappingKind):
 
     @property
     def n_landmarks(self) -> int:
-        return self._n
+        return self.state.n
 
     @property
     def stamp_ns(self) -> int:
@@ -130,82 +121,72 @@ class EkfSlam(MappingKind):
 
     @property
     def dim(self) -> int:
-        return self._o + 2 * self._n
+        return self.state.dim
 
     @property
     def landmark_offset(self) -> int:
         """State column of the first landmark (3, or 6 with ``calibrate_odometry``)."""
-        return self._o
+        return self.state.offset
 
     def odometry_scales(self) -> FloatArray | None:
         """Estimated (k_L, k_R, k_s): true left radius, right radius, separation over the
         nominal ``robot.*`` ones; None without ``calibrate_odometry`` (a copy)."""
-        return self._x[3:6].copy() if self._o == CALIBRATED_STATES else None
+        return self.state.xbuf[3:6].copy() if self.state.offset == CALIBRATED_STATES else None
 
     def odometry_scale_sigmas(self) -> FloatArray | None:
         """Standard deviations of :meth:`odometry_scales` (None without calibration)."""
-        if self._o != CALIBRATED_STATES:
+        if self.state.offset != CALIBRATED_STATES:
             return None
-        return np.sqrt(np.diag(self._P[3:6, 3:6]))
+        return np.sqrt(np.diag(self.state.Pbuf[3:6, 3:6]))
 
     @property
     def capacity(self) -> int:
         """Landmark slots currently allocated."""
-        return self._cap
+        return self.state.capacity
 
     @property
     def x(self) -> FloatArray:
         """The state vector (a view: do not modify)."""
-        return self._x[: self.dim]
+        return self.state.x
 
     @property
     def P(self) -> FloatArray:
         """The covariance (a view: do not modify)."""
-        d = self.dim
-        return self._P[:d, :d]
+        return self.state.P
 
     def pose(self) -> FloatArray:
         """Robot pose (X [m], Y [m], θ [rad]) in the map (a copy)."""
-        return self._x[:3].copy()
+        return self.state.xbuf[:3].copy()
 
     def pose_covariance(self) -> FloatArray:
         """3×3 covariance of the robot pose (a copy)."""
-        return self._P[:3, :3].copy()
+        return self.state.Pbuf[:3, :3].copy()
 
     def landmarks(self) -> FloatArray:
         """(n, 2) landmark positions in the map (a copy)."""
-        return self._x[self._o: self.dim].reshape(-1, 2).copy()
+        return self.state.landmarks()
 
     def landmark_covariances(self) -> FloatArray:
         """(n, 2, 2) marginal covariances of the landmarks (a copy)."""
-        i = self._o + 2 * np.arange(self._n)
-        P = self._P
-        return np.stack([np.stack([P[i, i], P[i, i + 1]], -1),
-                         np.stack([P[i + 1, i], P[i + 1, i + 1]], -1)], -2)
+        return self.state.landmark_covariances()
 
     def landmark_existence(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
         """Per landmark (copies): scans matched, existence log-odds
         (:mod:`agv_slam.landmark_evidence`)."""
-        n = self._n
+        n = self.state.n
         return self.life.matched[:n].copy(), self.life.log_odds[:n].copy()
 
     def reset(self, pose: npt.ArrayLike | None = None,
               covariance: npt.ArrayLike | None = None) -> None:
         """Empty map, robot at ``pose`` (default: the initial-pose parameters)."""
-        c = self._cfg
-        d = self.dim
-        self._x[:d] = 0.0
-        self._P[:d, :d] = 0.0
-        self._n = 0
+        c, s = self._cfg, self.state
+        s.clear()
         self.life.clear()
-        if pose is None:
-            pose = c.initial_pose()
-        if covariance is None:
-            covariance = c.initial_covariance()
-        self._place_robot(pose, covariance, "initial")
-        if self._o == CALIBRATED_STATES:
-            self._x[3:6] = 1.0
-            self._P[3:6, 3:6] = c.noise.calibration_initial_sigma ** 2 * np.eye(3)
+        s.place_robot(c.initial_pose() if pose is None else pose,
+                      c.initial_covariance() if covariance is None else covariance, "initial")
+        if s.offset == CALIBRATED_STATES:
+            s.xbuf[3:6] = 1.0
+            s.Pbuf[3:6, 3:6] = c.noise.calibration_initial_sigma ** 2 * np.eye(3)
 
     def set_map(self, landmarks: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """Replace the map: (n, 2) landmarks with their (2n, 2n) joint covariance,
@@ -219,24 +200,17 @@ class EkfSlam(MappingKind):
         if n > self._cfg.landmarks.max_count:
             raise SlamError("map larger than max_landmarks", n_landmarks=n,
                             max_landmarks=self._cfg.landmarks.max_count)
-        self.marginalize_landmarks(range(self._n))
-        while self._cap < n:
-            self._grow()
-        o = self._o
-        d = o + 2 * n
-        self._x[o:d] = lm.reshape(-1)
-        self._P[o:d, :o] = 0.0
-        self._P[:o, o:d] = 0.0
-        self._P[o:d, o:d] = 0.5 * (cov + cov.T)
+        self.marginalize_landmarks(range(self.state.n))
+        self._ensure_capacity(n)
+        self.state.set_landmarks(lm, cov)
         life = self.life
         life.kept(np.zeros(0, dtype=np.intp), n)  # records from zero, the map trusted:
         life.log_odds[:n] = self._cfg.landmarks.confirm_log_odds  # as if just confirmed
-        self._n = n
 
     def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """Put the robot at ``pose`` with 3×3 ``covariance``, uncorrelated with the map and
         the odometry scales (a relocalization after a kidnap); the map is kept as it is."""
-        self._place_robot(pose, covariance, "re-seated")
+        self.state.place_robot(pose, covariance, "re-seated")
 
     # --- the state as a whole (the compressed EKF's seam) -----------------------------------
     def load_state(self, x: npt.ArrayLike, P: npt.ArrayLike, counters: Counters) -> None:
@@ -246,41 +220,27 @@ class EkfSlam(MappingKind):
         tentatives and retired places are kept; the step listener is not told. The caller
         gives a symmetric positive semi-definite ``P`` and a wrapped heading."""
         xx = np.asarray(x, dtype=float).reshape(-1)
-        o = self._o
-        n = (xx.size - o) // 2
-        if xx.size != o + 2 * n or n < 0:
-            raise SlamError("state size does not fit the layout", size=xx.size, offset=o)
+        n = (xx.size - self.state.offset) // 2
         if n > self._cfg.landmarks.max_count:
             raise SlamError("state larger than max_landmarks", n_landmarks=n,
                             max_landmarks=self._cfg.landmarks.max_count)
-        while self._cap < n:
-            self._grow()
-        d = o + 2 * n
-        self._x[:] = 0.0
-        self._P[:] = 0.0
-        self._x[:d] = xx
-        self._P[:d, :d] = P
+        self._ensure_capacity(n)
+        n = self.state.load(xx, P)
         life = self.life
         life.kept(np.zeros(0, dtype=np.intp), life.matched.size)  # all slots cleared
         life.set_counters(np.arange(n), counters)
-        self._n = n
 
     def append_landmarks(self, k: int) -> npt.NDArray[np.intp]:
         """Append ``k`` landmarks with zero state, zero covariance (rows and columns) and
         cleared existence records; their indices. The caller fills them through
         :meth:`state_arrays` and :attr:`life` (the step listener is not told)."""
-        n = self._n
+        n = self.state.n
         if k < 0 or n + k > self._cfg.landmarks.max_count:
             raise SlamError("landmark state is full", max_landmarks=self._cfg.landmarks.max_count,
                             new_landmarks=k)
-        while self._cap < n + k:
-            self._grow()
-        d, e = self.dim, self._o + 2 * (n + k)
-        self._x[d:e] = 0.0
-        self._P[d:e, :e] = 0.0
-        self._P[:e, d:e] = 0.0
+        self._ensure_capacity(n + k)
+        self.state.append(k)
         self.life.kept(np.arange(n, dtype=np.intp), n + k)  # slots n … n + k − 1 cleared
-        self._n = n + k
         return np.arange(n, n + k, dtype=np.intp)
 
     def state_arrays(self) -> tuple[FloatArray, FloatArray]:
@@ -288,38 +248,25 @@ class EkfSlam(MappingKind):
         an exact composite update computed elsewhere (the compressed EKF's global update).
         Valid until the state changes size. The caller keeps ``P`` symmetric positive
         semi-definite and the heading wrapped; the step listener is not told."""
-        d = self.dim
-        return self._x[:d], self._P[:d, :d]
+        return self.state.x, self.state.P
 
     def downdate_covariance(self, Y: FloatArray) -> None:
         """``P ← P − Yᵀ Y`` for an (r × dim) ``Y``: one symmetric product (BLAS syrk, so P
         stays exactly symmetric) in this filter's scratch buffer, without allocating a
         dim × dim temporary. The caller makes it an exact downdate (P stays positive
         semi-definite); the step listener is not told."""
-        d = self.dim
-        buf = self._scratch.reshape(-1)[: d * d].reshape(d, d)  # contiguous d × d
-        np.dot(Y.T, Y, out=buf)
-        self._P[:d, :d] -= buf
+        self.state.downdate(Y)
 
-    def _place_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike, what: str) -> None:
-        """Robot state := ``pose`` (yaw wrapped), its block := ``covariance`` (symmetrized),
-        its cross-covariances := 0."""
-        p = np.asarray(pose, dtype=float).reshape(3)
-        cov = np.asarray(covariance, dtype=float).reshape(3, 3)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
-            raise SlamError(f"{what} pose or covariance is not finite", pose=p.tolist())
-        d = self.dim
-        self._x[:3] = p
-        self._x[2] = wrap_angle(p[2])
-        self._P[:3, :d] = 0.0
-        self._P[:d, :3] = 0.0
-        self._P[:3, :3] = 0.5 * (cov + cov.T)
+    def _ensure_capacity(self, n: int) -> None:
+        """The state's buffers and the landmarks' records sized for ``n`` landmarks."""
+        if self.state.ensure_capacity(n):
+            self.life.grow(self.state.capacity, self.state.n)
 
     # --- prediction (Eq. 7-8) ---------------------------------------------------------------
     def motion_jacobians(self, d_phi_r: float, d_phi_l: float
                          ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(Δx_v, A_x, W) of Eq. (7)-(8) at the current heading (see :func:`arc_jacobians`)."""
-        return arc_jacobians(float(self._x[2]), d_phi_r, d_phi_l, self._cfg.robot.wheel_radius_m,
+        return arc_jacobians(float(self.state.xbuf[2]), d_phi_r, d_phi_l, self._cfg.robot.wheel_radius_m,
                              self._cfg.robot.half_separation_m)
 
     def wheel_noise(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
@@ -332,10 +279,10 @@ class EkfSlam(MappingKind):
     def robot_block(self) -> Block:
         """The robot pose and the upper triangle of P_RR as plain floats (see RobotBlock);
         with ``calibrate_odometry`` the pose, the scales and their 6×6 covariance."""
-        if self._o == CALIBRATED_STATES:
-            return CalibratedBlock(self._x[:6].copy(), self._P[:6, :6].copy())
-        X, Y, th = self._x[:3].tolist()
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self._P[:3, :3].tolist()
+        if self.state.offset == CALIBRATED_STATES:
+            return CalibratedBlock(self.state.xbuf[:6].copy(), self.state.Pbuf[:6, :6].copy())
+        X, Y, th = self.state.xbuf[:3].tolist()
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self.state.Pbuf[:3, :3].tolist()
         return (X, Y, th, p00, p01, p02, p11, p12, p22)
 
     def predict_block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
@@ -364,7 +311,7 @@ class EkfSlam(MappingKind):
         """Eq. (7): move the robot by wheel increments [rad]; O(n) in the landmark count."""
         if not (math.isfinite(d_phi_r) and math.isfinite(d_phi_l)):
             raise SlamError("non-finite wheel increment", d_phi_r=d_phi_r, d_phi_l=d_phi_l)
-        if self._o == CALIBRATED_STATES:
+        if self.state.offset == CALIBRATED_STATES:
             F = self._predict_with_scales(d_phi_r, d_phi_l)
             if self._listener is not None:
                 self._listener.predicted_calibrated(F)
@@ -375,13 +322,13 @@ class EkfSlam(MappingKind):
 
     def _predict_pose(self, d_phi_r: float, d_phi_l: float) -> tuple[float, float]:
         """:meth:`predict` of the plain layout; returns ``(A02, A12)`` of ``A_x``."""
-        X, Y, th = self._x[:3].tolist()
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self._P[:3, :3].tolist()
+        X, Y, th = self.state.xbuf[:3].tolist()
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self.state.Pbuf[:3, :3].tolist()
         b, a02, a12 = self._predict_plain((X, Y, th, p00, p01, p02, p11, p12, p22),
                                           d_phi_r, d_phi_l)
         X, Y, th, p00, p01, p02, p11, p12, p22 = b
-        self._x[:3] = (X, Y, th)
-        P = self._P
+        self.state.xbuf[:3] = (X, Y, th)
+        P = self.state.Pbuf
         P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
         d = self.dim
         c = kernels.compiled()
@@ -400,15 +347,15 @@ class EkfSlam(MappingKind):
         """:meth:`predict` of the calibrated layout: the 6×6 block, then ``P_vL ← F P_vL``
         (rows X, Y, θ gain ``A_x`` and ``B`` terms; the scale rows are unchanged); returns
         ``F`` (3 × 6)."""
-        b, F = self._predict_calibrated(CalibratedBlock(self._x[:6], self._P[:6, :6]),
+        b, F = self._predict_calibrated(CalibratedBlock(self.state.xbuf[:6], self.state.Pbuf[:6, :6]),
                                         d_phi_r, d_phi_l)
-        P = self._P
+        P = self.state.Pbuf
         d = self.dim
         if d > CALIBRATED_STATES:
             rows = F @ P[:6, 6:d]
             P[:3, 6:d] = rows
             P[6:d, :3] = rows.T
-        self._x[:6] = b.x
+        self.state.xbuf[:6] = b.x
         P[:6, :6] = b.P
         return F
 
@@ -425,71 +372,25 @@ class EkfSlam(MappingKind):
         return block_pose(b), block_covariance(b)
 
     # --- observation model --------------------------------------------------------------
-    def _sensor(self) -> tuple[float, float, float, float, float]:
-        """Laser position (sx, sy) in the map, ∂(sx, sy)/∂θ, laser yaw in the map."""
-        return laser_in_map(self._x[:3], self._cfg.robot.laser_mount_pose)
-
     def predicted_observations(self, indices: npt.ArrayLike | None = None
                                ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Predicted (range, bearing) and sparse Jacobians of landmarks (default: all).
+        """:meth:`EkfState.predicted_observations` of landmarks (default: all) from this
+        filter's laser: ``zhat`` (k, 2), ``H_R`` (k, 2, 3), ``H_L`` (k, 2, 2)."""
+        return self.state.predicted_observations(self._cfg.robot.laser_mount_pose, indices)
 
-        Returns ``zhat`` (k, 2), ``H_R`` (k, 2, 3) and ``H_L`` (k, 2, 2); ``H_R`` is
-        ``[−H_L | h_θ]`` with ``h_θ = −H_L ∂S/∂θ − (0, 1)``.
-        """
-        o = self._o
-        block = self._x[o: o + 2 * self._n].reshape(-1, 2)  # a view of the landmarks
-        c = kernels.compiled()
-        if c is not None and indices is None:  # the whole map: one loop, its range check
-            zhat, HR, HL, below = c.range_bearing(
-                block, *laser_in_map(self._x, self._cfg.robot.laser_mount_pose))
-            if not below:
-                return zhat, HR, HL
-        idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
-        lm = block if indices is None else block[idx]
-        zhat, HR, HL = predict_range_bearing(self._x, lm, self._cfg.robot.laser_mount_pose)
-        if np.any(zhat[:, 0] < MIN_RANGE_M):
-            k = int(np.argmin(zhat[:, 0]))
-            raise SlamError("landmark coincides with the laser", landmark=int(idx[k]),
-                            range_m=float(zhat[k, 0]))
-        return zhat, HR, HL
+    def _noise_var(self) -> tuple[float, float]:
+        """R's diagonal: (σ_r², σ_b²)."""
+        n = self._cfg.noise
+        return (n.range_sigma_m ** 2, n.bearing_sigma_rad ** 2)
 
     def measurement_covariance(self) -> FloatArray:
         """R = diag(σ_r², σ_b²)."""
-        c = self._cfg
-        return np.diag([c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2])
+        return np.diag(self._noise_var())
 
     def innovation_covariances(self, HR: FloatArray, HL: FloatArray,
                                indices: npt.ArrayLike | None = None) -> FloatArray:
-        """S_j = H_j P H_jᵀ + R for each landmark j, from the sparse blocks: O(n).
-
-        ``H_j`` has five non-zero columns (robot X, Y, θ and landmark j), so
-        ``S_j = [H_R | H_L] P_jj [H_R | H_L]ᵀ + R`` with ``P_jj`` the 5×5 block of P on
-        those columns — gathered for all j at once, then two stacked 2×5 products.
-        """
-        c = kernels.compiled()
-        ix = (np.arange(self._n, dtype=np.intp) if indices is None
-              else np.asarray(indices, dtype=np.intp).reshape(-1))
-        if c is not None and (indices is None or not ix.size
-                              or (ix.min() >= 0 and ix.max() < self._n)):
-            return c.innovation_cov(self._P, np.ascontiguousarray(ix), self._o,  # type: ignore[no-any-return]
-                                    np.ascontiguousarray(HR), np.ascontiguousarray(HL),
-                                    self._cfg.noise.range_sigma_m ** 2,
-                                    self._cfg.noise.bearing_sigma_rad ** 2)
-        idx = np.arange(self._n) if indices is None else np.asarray(indices, dtype=int)
-        k = idx.size
-        cols = np.empty((k, 5), dtype=np.intp)
-        cols[:, :3] = (0, 1, 2)
-        cols[:, 3] = self._o + 2 * idx
-        cols[:, 4] = cols[:, 3] + 1
-        Pjj = self._P[cols[:, :, None], cols[:, None, :]]  # (k, 5, 5)
-        H = np.concatenate((HR, HL), axis=2)  # (k, 2, 5)
-        S = H @ Pjj @ H.transpose(0, 2, 1)
-        s01 = 0.5 * (S[:, 0, 1] + S[:, 1, 0])  # exactly symmetric
-        S[:, 0, 1] = s01
-        S[:, 1, 0] = s01
-        S[:, 0, 0] += self._cfg.noise.range_sigma_m ** 2
-        S[:, 1, 1] += self._cfg.noise.bearing_sigma_rad ** 2
-        return S
+        """:meth:`EkfState.innovation_covariances`: S_j = H_j P H_jᵀ + R, O(n)."""
+        return self.state.innovation_covariances(HR, HL, self._noise_var(), indices)
 
     # --- update ----------------------------------------------------------------------------
     def update(self, j: int, z: npt.ArrayLike) -> float:
@@ -502,8 +403,8 @@ class EkfSlam(MappingKind):
 
         Returns the NIS and whether the update was applied.
         """
-        if not 0 <= j < self._n:
-            raise SlamError("no such landmark", landmark=j, n_landmarks=self._n)
+        if not 0 <= j < self.state.n:
+            raise SlamError("no such landmark", landmark=j, n_landmarks=self.state.n)
         if isinstance(z, np.ndarray) and z.shape == (2,):
             z_r, z_b = z.tolist()
         else:
@@ -513,7 +414,7 @@ class EkfSlam(MappingKind):
         c = self._cfg
         noise_var = (c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2)
         nis, terms = range_bearing_update(
-            self._x, self._P, self._scratch, self.dim, self._o + 2 * j, (z_r, z_b),
+            self.state.xbuf, self.state.Pbuf, self.state.scratch, self.dim, self.state.offset + 2 * j, (z_r, z_b),
             c.robot.laser_mount_pose, noise_var, gate, c.joseph_update, landmark=j)
         if terms is not None and self._listener is not None:
             self._listener.updated(terms.cols, terms.H, terms.HP, terms.Linv, terms.w, terms.Ft)
@@ -526,7 +427,7 @@ class EkfSlam(MappingKind):
         (:func:`agv_slam.gaussian_update.stacked_pair_system`); ``zhat``, ``HR``, ``HL`` are
         :meth:`predicted_observations` of all landmarks."""
         noise = self._cfg.noise
-        return stacked_pair_system(self._P, self.dim, self._o, z, pairs, zhat, HR, HL,
+        return stacked_pair_system(self.state.Pbuf, self.dim, self.state.offset, z, pairs, zhat, HR, HL,
                                    (noise.range_sigma_m ** 2, noise.bearing_sigma_rad ** 2),
                                    self._patterns)
 
@@ -534,7 +435,7 @@ class EkfSlam(MappingKind):
                         ) -> FloatArray:
         """:func:`apply_whitened` on this filter's state (``joseph_update``); returns
         ``Fᵀ = L⁻¹ H P`` (for the step listener)."""
-        return apply_whitened(self._x, self._P, self._scratch, self.dim, HP, S, Linv, w,
+        return apply_whitened(self.state.xbuf, self.state.Pbuf, self.state.scratch, self.dim, HP, S, Linv, w,
                               self._cfg.joseph_update)
 
     def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
@@ -585,8 +486,8 @@ class EkfSlam(MappingKind):
                             landmarks=js.size, observations=zz.shape[0])
         if not js.size:
             return (), ()
-        if js.min() < 0 or js.max() >= self._n:
-            raise SlamError("no such landmark", landmarks=js.tolist(), n_landmarks=self._n)
+        if js.min() < 0 or js.max() >= self.state.n:
+            raise SlamError("no such landmark", landmarks=js.tolist(), n_landmarks=self.state.n)
         if len(set(js.tolist())) != js.size:
             raise SlamError("a landmark observed twice in one update", landmarks=js.tolist())
         if not np.all(np.isfinite(zz)):
@@ -598,18 +499,6 @@ class EkfSlam(MappingKind):
                                  joint_probability)
 
     # --- landmark initialization -------------------------------------------------------------
-    def _grow(self) -> None:
-        new_cap = min(2 * self._cap, self._cfg.landmarks.max_count)
-        d = self.dim
-        size = self._o + 2 * new_cap
-        x = np.zeros(size)
-        P = np.zeros((size, size))
-        x[:d] = self._x[:d]
-        P[:d, :d] = self._P[:d, :d]
-        self._x, self._P, self._cap = x, P, new_cap
-        self._scratch = np.empty((size, size))
-        self.life.grow(new_cap, self._n)
-
     def add_landmark(self, z: npt.ArrayLike, log_odds: float | None = None) -> int:
         """Initialize a landmark from one (range, bearing) at the current estimate; its index.
 
@@ -617,32 +506,20 @@ class EkfSlam(MappingKind):
         zz = np.asarray(z, dtype=float).reshape(2)
         if not (np.all(np.isfinite(zz)) and zz[0] >= MIN_RANGE_M):
             raise SlamError("invalid observation for a new landmark", z=zz.tolist())
-        if self._n >= self._cfg.landmarks.max_count:
+        st = self.state
+        if st.n >= self._cfg.landmarks.max_count:
             raise SlamError("landmark state is full", max_landmarks=self._cfg.landmarks.max_count)
-        if self._n >= self._cap:
-            self._grow()
-        rng, brg = zz
-        sx, sy, dsx, dsy, yaw = self._sensor()
-        phi = yaw + brg
-        cp, sp = math.cos(phi), math.sin(phi)
-        G_R = np.array([[1.0, 0.0, dsx - rng * sp], [0.0, 1.0, dsy + rng * cp]])
-        G_z = np.array([[cp, -rng * sp], [sp, rng * cp]])
-        d = self.dim
-        a = d
-        P = self._P
-        p_lx = G_R @ P[:3, :d]  # (2, d): cross terms with robot and every landmark
-        pll = G_R @ P[:3, :3] @ G_R.T + G_z @ self.measurement_covariance() @ G_z.T
-        self._x[a] = sx + rng * cp
-        self._x[a + 1] = sy + rng * sp
-        P[a:a + 2, :d] = p_lx
-        P[:d, a:a + 2] = p_lx.T
-        P[a:a + 2, a:a + 2] = 0.5 * (pll + pll.T)
-        self.life.added(self._n, self._cfg.landmarks.confirm_log_odds if log_odds is None
+        self._ensure_capacity(st.n + 1)
+        d = st.dim
+        point, cross, block, G_R = landmark_from_observation(
+            st.xbuf[:3], st.Pbuf[:3, :3], st.Pbuf[:3, :d], (float(zz[0]), float(zz[1])),
+            self._cfg.robot.laser_mount_pose, self._noise_var())
+        self.life.added(st.n, self._cfg.landmarks.confirm_log_odds if log_odds is None
                         else log_odds, self._stamp_ns * 1e-9)
-        self._n += 1
+        j = st.insert_landmark(point, cross, block)
         if self._listener is not None:
             self._listener.landmark_added(G_R)
-        return self._n - 1
+        return j
 
     # --- map management ------------------------------------------------------------------
     def marginalize_landmarks(self, indices: Iterable[int]) -> None:
@@ -653,21 +530,10 @@ class EkfSlam(MappingKind):
         drop = sorted({int(j) for j in indices})
         if not drop:
             return
-        if drop[0] < 0 or drop[-1] >= self._n:
-            raise SlamError("no such landmark", landmarks=drop, n_landmarks=self._n)
-        d = self.dim
-        keep_lm = np.setdiff1d(np.arange(self._n), drop)
-        keep = np.concatenate([np.arange(self._o),
-                               (self._o + 2 * keep_lm[:, None] + (0, 1)).reshape(-1)])
-        e = keep.size
-        self._x[:e] = self._x[keep]
-        self._x[e:d] = 0.0
-        P = self._P
-        P[:e, :e] = P[np.ix_(keep, keep)]
-        P[e:d, :d] = 0.0
-        P[:e, e:d] = 0.0
-        self.life.kept(keep_lm, self._n)
-        self._n = int(keep_lm.size)
+        if drop[0] < 0 or drop[-1] >= self.state.n:
+            raise SlamError("no such landmark", landmarks=drop, n_landmarks=self.state.n)
+        n = self.state.n
+        self.life.kept(self.state.marginalize(drop), n)
         if self._listener is not None:
             self._listener.landmarks_removed(drop)
 
@@ -677,14 +543,14 @@ class EkfSlam(MappingKind):
         ``drop`` is marginalized. Returns that observation's NIS (both are one point if
         it is χ²(2) distributed). ``keep``'s visibility record absorbs ``drop``'s.
         """
-        if keep == drop or not (0 <= keep < self._n and 0 <= drop < self._n):
+        if keep == drop or not (0 <= keep < self.state.n and 0 <= drop < self.state.n):
             raise SlamError("cannot fuse these landmarks", keep=keep, drop=drop,
-                            n_landmarks=self._n)
-        a, b = self._o + 2 * keep, self._o + 2 * drop
+                            n_landmarks=self.state.n)
+        a, b = self.state.offset + 2 * keep, self.state.offset + 2 * drop
         cols = np.array((a, a + 1, b, b + 1), dtype=np.intp)
         H = np.array(((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0)))
-        nu = self._x[b:b + 2] - self._x[a:a + 2]  # 0 − (L_keep − L_drop)
-        HP = H @ self._P[cols, : self.dim]
+        nu = self.state.xbuf[b:b + 2] - self.state.xbuf[a:a + 2]  # 0 − (L_keep − L_drop)
+        HP = H @ self.state.Pbuf[cols, : self.dim]
         S = HP[:, cols] @ H.T
         S = 0.5 * (S + S.T)
         try:
@@ -707,7 +573,7 @@ class EkfSlam(MappingKind):
         if not deleted:
             return
         idx = np.asarray(deleted, dtype=np.intp)
-        self.life.remember(deleted, self._x[self._o + 2 * idx[:, None] + _PAIR])
+        self.life.remember(deleted, self.state.xbuf[self.state.offset + 2 * idx[:, None] + _PAIR])
 
     def place_memory(self) -> FloatArray:
         """(k, 3) places of retired landmarks: x, y and the existence log-odds they left
@@ -717,7 +583,7 @@ class EkfSlam(MappingKind):
     def failing_landmarks(self) -> list[int]:
         """Landmarks whose existence evidence fell to the retirement threshold
         (:meth:`LandmarkLife.failing`)."""
-        return self.life.failing(self._n)
+        return self.life.failing(self.state.n)
 
     def merge_converged(self, candidates: Iterable[int]) -> int:
         """:func:`agv_slam.map_maintenance.merge_converged` on this filter."""
@@ -725,7 +591,7 @@ class EkfSlam(MappingKind):
 
     def observation_to_map(self, z: FloatArray) -> FloatArray:
         """(k, 2) (range, bearing) → (k, 2) map points at the current estimate."""
-        return detections_to_map(self._x[:3], z, self._cfg.robot.laser_mount_pose)
+        return detections_to_map(self.state.xbuf[:3], z, self._cfg.robot.laser_mount_pose)
 
     # --- one set of detections ---------------------------------------------------------------
     def associate_with_predictions(self, z: FloatArray
@@ -739,7 +605,7 @@ class EkfSlam(MappingKind):
         used instead (method ``nn_fallback``; the batched update's joint gate still
         applies).
         """
-        if self._n == 0:
+        if self.state.n == 0:
             return associate_scan(z, np.zeros((0, 2)), np.zeros((0, 2, 2)), self._no_pairs,
                                   self._cfg.association)[0], np.zeros((0, 2)), None
         zhat, HR, HL = self.predicted_observations()

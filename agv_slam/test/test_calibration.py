@@ -193,7 +193,7 @@ def test_pipeline_publishes_with_the_calibrated_geometry() -> None:
     is the committed filter's, bit for bit."""
     cfg = ev.lap_config(noise__calibrate_odometry=True)
     pipe = SlamPipeline(cfg)
-    pipe.ekf._x[3:6] = TRUE_SCALES  # as if calibrated
+    pipe.ekf.state.xbuf[3:6] = TRUE_SCALES  # as if calibrated
     step_ns = 20_000_000
     est = None
     for k in range(30):

@@ -71,9 +71,9 @@ def test_observation_jacobians_match_finite_differences() -> None:
     for j in range(3):
         for k in range(3):
             for sign, store in ((1, "p"), (-1, "m")):
-                ekf._x[k] += sign * eps
+                ekf.state.xbuf[k] += sign * eps
                 z = ekf.predicted_observations([j])[0][0]
-                ekf._x[k] -= sign * eps
+                ekf.state.xbuf[k] -= sign * eps
                 if store == "p":
                     zp = z
                 else:
@@ -81,11 +81,11 @@ def test_observation_jacobians_match_finite_differences() -> None:
             assert np.allclose(HR[j][:, k], (zp - zm) / (2 * eps), atol=1e-6)
         for k in range(2):
             a = 3 + 2 * j + k
-            ekf._x[a] += eps
+            ekf.state.xbuf[a] += eps
             zp = ekf.predicted_observations([j])[0][0]
-            ekf._x[a] -= 2 * eps
+            ekf.state.xbuf[a] -= 2 * eps
             zm = ekf.predicted_observations([j])[0][0]
-            ekf._x[a] += eps
+            ekf.state.xbuf[a] += eps
             assert np.allclose(HL[j][:, k], (zp - zm) / (2 * eps), atol=1e-6)
         assert np.allclose(zhat[j], _obs_of(ekf, ekf.landmarks()[j]), atol=1e-12)
 

@@ -93,9 +93,9 @@ def _scene(landmarks: list[tuple[float, float]], sigma_xy: float, method: str,
     for p in landmarks:
         ekf.add_landmark(_z_of(ekf, [p])[0])
     d = ekf.dim
-    ekf._P[:d, :d] = 0.0  # hand-made covariance (block diagonal)
-    ekf._P[:3, :3] = np.diag([sigma_xy ** 2, sigma_xy ** 2, 0.002 ** 2])
-    ekf._P[3:d, 3:d] = 0.005 ** 2 * np.eye(d - 3)
+    ekf.state.Pbuf[:d, :d] = 0.0  # hand-made covariance (block diagonal)
+    ekf.state.Pbuf[:3, :3] = np.diag([sigma_xy ** 2, sigma_xy ** 2, 0.002 ** 2])
+    ekf.state.Pbuf[3:d, 3:d] = 0.005 ** 2 * np.eye(d - 3)
     return ekf
 
 

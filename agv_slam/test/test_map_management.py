@@ -63,7 +63,7 @@ def test_deletion_is_the_exact_marginal_of_the_remaining_variables() -> None:
     x_ref, P_ref = ekf.x + K @ (z - zhat[0]), ekf.P - K @ S @ K.T
     ekf.update(j, z)
     assert np.allclose(ekf.x, x_ref, atol=1e-13) and np.allclose(ekf.P, P_ref, atol=1e-15)
-    assert np.all(ekf._P[ekf.dim:] == 0.0) and np.all(ekf._P[:, ekf.dim:] == 0.0)
+    assert np.all(ekf.state.Pbuf[ekf.dim:] == 0.0) and np.all(ekf.state.Pbuf[:, ekf.dim:] == 0.0)
     with pytest.raises(SlamError, match="no such landmark"):
         ekf.marginalize_landmarks([3])
 
