@@ -14,7 +14,6 @@ import numpy.typing as npt
 
 from agv_msgs_py.diff_drive import arc_jacobians
 from agv_msgs_py.geometry import wrap_angles
-from agv_slam import kernels
 from agv_slam.association import (
     Association,
     associate_scan,
@@ -279,11 +278,7 @@ class EkfSlam(MappingKind):
     def robot_block(self) -> Block:
         """The robot pose and the upper triangle of P_RR as plain floats (see RobotBlock);
         with ``calibrate_odometry`` the pose, the scales and their 6×6 covariance."""
-        if self.state.offset == CALIBRATED_STATES:
-            return CalibratedBlock(self.state.xbuf[:6].copy(), self.state.Pbuf[:6, :6].copy())
-        X, Y, th = self.state.xbuf[:3].tolist()
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self.state.Pbuf[:3, :3].tolist()
-        return (X, Y, th, p00, p01, p02, p11, p12, p22)
+        return self.state.robot_block()
 
     def predict_block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
         """:func:`predict_robot_block` (or :func:`predict_calibrated_block`) with this
@@ -322,41 +317,16 @@ class EkfSlam(MappingKind):
 
     def _predict_pose(self, d_phi_r: float, d_phi_l: float) -> tuple[float, float]:
         """:meth:`predict` of the plain layout; returns ``(A02, A12)`` of ``A_x``."""
-        X, Y, th = self.state.xbuf[:3].tolist()
-        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self.state.Pbuf[:3, :3].tolist()
-        b, a02, a12 = self._predict_plain((X, Y, th, p00, p01, p02, p11, p12, p22),
-                                          d_phi_r, d_phi_l)
-        X, Y, th, p00, p01, p02, p11, p12, p22 = b
-        self.state.xbuf[:3] = (X, Y, th)
-        P = self.state.Pbuf
-        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
-        d = self.dim
-        c = kernels.compiled()
-        if d > 3 and c is not None:
-            c.predict_rows(P, d, a02, a12)  # the loop below, in one pass
-        elif d > 3:
-            # P_RL ← A_x P_RL: rows X and Y gain A02·P_θL and A12·P_θL; mirror to P_LR.
-            row_th = P[2, 3:d]
-            P[0, 3:d] += a02 * row_th
-            P[1, 3:d] += a12 * row_th
-            P[3:d, 0] = P[0, 3:d]
-            P[3:d, 1] = P[1, 3:d]
+        b, a02, a12 = self._predict_plain(self.state.plain_robot_block(), d_phi_r, d_phi_l)
+        self.state.move_robot(b, a02, a12)
         return a02, a12
 
     def _predict_with_scales(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
-        """:meth:`predict` of the calibrated layout: the 6×6 block, then ``P_vL ← F P_vL``
-        (rows X, Y, θ gain ``A_x`` and ``B`` terms; the scale rows are unchanged); returns
-        ``F`` (3 × 6)."""
-        b, F = self._predict_calibrated(CalibratedBlock(self.state.xbuf[:6], self.state.Pbuf[:6, :6]),
+        """:meth:`predict` of the calibrated layout; returns ``F`` (3 × 6)."""
+        st = self.state
+        b, F = self._predict_calibrated(CalibratedBlock(st.xbuf[:6], st.Pbuf[:6, :6]),
                                         d_phi_r, d_phi_l)
-        P = self.state.Pbuf
-        d = self.dim
-        if d > CALIBRATED_STATES:
-            rows = F @ P[:6, 6:d]
-            P[:3, 6:d] = rows
-            P[6:d, :3] = rows.T
-        self.state.xbuf[:6] = b.x
-        P[:6, :6] = b.P
+        st.move_calibrated_robot(b, F)
         return F
 
     def propagate_robot(self, increments: Iterable[tuple[float, float]]

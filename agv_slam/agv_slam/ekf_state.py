@@ -19,6 +19,7 @@ import numpy.typing as npt
 from agv_msgs_py.geometry import wrap_angle
 from agv_slam import kernels
 from agv_slam.errors import SlamError
+from agv_slam.motion_model import CALIBRATED_STATES, Block, CalibratedBlock, RobotBlock
 from agv_slam.observation_model import MIN_RANGE_M, laser_in_map, predict_range_bearing
 
 FloatArray = npt.NDArray[np.float64]
@@ -183,6 +184,51 @@ class EkfState:
         buf = self.scratch.reshape(-1)[: d * d].reshape(d, d)  # contiguous d × d
         np.dot(Y.T, Y, out=buf)
         self.Pbuf[:d, :d] -= buf
+
+    # --- the robot block and its motion (Eq. 7) ------------------------------------------
+    def plain_robot_block(self) -> RobotBlock:
+        """The pose and the upper triangle of P_RR as plain floats (:data:`RobotBlock`)."""
+        X, Y, th = self.xbuf[:3].tolist()
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = self.Pbuf[:3, :3].tolist()
+        return (X, Y, th, p00, p01, p02, p11, p12, p22)
+
+    def robot_block(self) -> Block:
+        """:meth:`plain_robot_block`, or with the odometry scale factors (offset 6) the pose,
+        the scales and their 6×6 covariance (copies)."""
+        if self.offset == CALIBRATED_STATES:
+            return CalibratedBlock(self.xbuf[:6].copy(), self.Pbuf[:6, :6].copy())
+        return self.plain_robot_block()
+
+    def move_robot(self, b: RobotBlock, a02: float, a12: float) -> None:
+        """The robot block := ``b`` (predicted), and ``P_RL ← A_x P_RL`` with ``A_x``'s
+        off-diagonal ``A02``, ``A12``: rows X and Y gain A02·P_θL and A12·P_θL, mirrored to
+        P_LR (the compiled kernel's one pass, or numpy's)."""
+        X, Y, th, p00, p01, p02, p11, p12, p22 = b
+        self.xbuf[:3] = (X, Y, th)
+        P = self.Pbuf
+        P[:3, :3] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
+        d = self.dim
+        c = kernels.compiled()
+        if d > 3 and c is not None:
+            c.predict_rows(P, d, a02, a12)
+        elif d > 3:
+            row_th = P[2, 3:d]
+            P[0, 3:d] += a02 * row_th
+            P[1, 3:d] += a12 * row_th
+            P[3:d, 0] = P[0, 3:d]
+            P[3:d, 1] = P[1, 3:d]
+
+    def move_calibrated_robot(self, b: CalibratedBlock, F: FloatArray) -> None:
+        """``P_vL ← F P_vL`` (rows X, Y, θ gain the ``A_x`` and ``B`` terms of ``F``, 3 × 6;
+        the scale rows are unchanged), then the 6×6 block := ``b``."""
+        P = self.Pbuf
+        d = self.dim
+        if d > CALIBRATED_STATES:
+            rows = F @ P[:6, 6:d]
+            P[:3, 6:d] = rows
+            P[6:d, :3] = rows.T
+        self.xbuf[:6] = b.x
+        P[:6, :6] = b.P
 
     # --- the observation model on the state (Eq. 8) --------------------------------------
     def predicted_observations(self, mount: Mount, indices: npt.ArrayLike | None = None
