@@ -21,18 +21,22 @@ from agv_slam.observation_model import laser_in_map, predict_range_bearing
 FloatArray = npt.NDArray[np.float64]
 
 #: Work a search does per scan while it runs (:meth:`RelocalizationSearch.advance`), in
-#: votes: a two-point vote is one k-d tree lookup of the scan's detections; scoring a new set
-#: of pairs costs :data:`PRESCORE_COST` votes, verifying one :data:`VERIFY_COST`. The bound
-#: does not depend on the map's size; a scan with more work is searched on over the next
-#: scans. Measured with ``bench/bench_relocalization.py`` (``make bench``): at 1000 landmarks
-#: 4.6 ms median CPU per scan, 44 ms the largest (the scan that ranks the sets of pairs).
-SEEDS_PER_SCAN = 48
-#: A verification's cost in votes (~2 ms against ~0.05-0.1 ms for a vote, measured with
-#: the same benchmark on the 2-core reference machine).
-VERIFY_COST = 24
+#: votes: a two-point vote's pose and k-d tree lookup, :data:`VOTE_BATCH` at a time (~3.6 us
+#: each); pairing a supported vote's detections costs :data:`ASSIGN_COST` votes (~110 us),
+#: scoring a new set of pairs :data:`PRESCORE_COST` (~90 us), verifying one
+#: :data:`VERIFY_COST` (~2 ms): the costs measured with ``bench/bench_relocalization.py``
+#: on the 2-core reference machine, so a scan's share is ~4 ms of CPU. The bound does not
+#: depend on the map's size; a scan with more work is searched on over the next scans.
+SEEDS_PER_SCAN = 600
+#: A verification's cost in votes.
+VERIFY_COST = 540
+#: Votes whose poses are computed and looked up at once (:meth:`RelocalizationSearch._support`).
+VOTE_BATCH = 256
+#: The cost in votes of pairing a supported vote's detections (:meth:`ConstellationMatcher._assign`).
+ASSIGN_COST = 30
 #: The cost in votes of scoring a new set of pairs at its vote's pose (the landmarks in view
 #: that it leaves undetected, from the k-d tree).
-PRESCORE_COST = 2
+PRESCORE_COST = 24
 
 
 @dataclass(frozen=True)
@@ -315,6 +319,7 @@ class RelocalizationSearch:
             self._prior_mean = np.asarray(prior[0], dtype=float).reshape(3)
             self._prior_inv = np.linalg.pinv(np.asarray(prior[1], dtype=float).reshape(3, 3))
         self._next = 0
+        self._best = -math.inf  # the best score of a set of pairs so far
         self._trivial = (self._z.shape[0] < p.min_inliers
                          or matcher.landmarks.shape[0] < p.min_inliers)
         if self._trivial:
@@ -325,6 +330,7 @@ class RelocalizationSearch:
         self._q = detections_in_base(self._z, p.laser_mount)
         self._sig = matcher._point_sigma(self._z)
         self._ranges, self._offsets = matcher._seed_ranges(self._q, self._sig)
+        self._range_rows = np.array(self._ranges, dtype=np.intp).reshape(-1, 4)
 
     @property
     def votes(self) -> int:
@@ -345,19 +351,41 @@ class RelocalizationSearch:
         below cannot compete with the best (it could not make the scan ambiguous).
         """
         m, p = self._m, self._m.params
-        left = math.inf if budget is None else float(budget)
+        limit = math.inf if budget is None else float(budget)
+        spent = 0.0  # work of this call so far; an operation that would pass the limit
+        # waits for the next call, unless nothing was done yet (so every call progresses)
+
+        def affords(cost: float) -> bool:
+            return spent == 0.0 or spent + cost <= limit
+
         seed_r = np.full(self._q.shape[0], p.seed_radius_m)
-        while left > 0 and self._next < self.votes:
-            v = self._next
-            self._next += 1
-            left -= 1
-            e = int(np.searchsorted(self._offsets, v, side="right")) - 1
-            seed = m._seed(self._q, self._ranges[e], v - int(self._offsets[e]))
-            key = tuple(m._assign(seed, self._q, seed_r))
-            if len(key) >= p.min_inliers and key not in self._keys:
-                left -= PRESCORE_COST
-                score = len(key) - m._missed(seed, [lb for _, lb in key])
-                self._keys[key] = (score, seed)
+        while self._next < self.votes and affords(1.0):
+            v0 = self._next
+            v1 = int(min(self.votes, v0 + min(limit - spent, VOTE_BATCH)))
+            support = self._support(v0, max(v1, v0 + 1)).tolist()
+            for v in range(v0, max(v1, v0 + 1)):
+                # a set of pairs scores at most its size, its size at most the vote's
+                # support: below the best so far less the margin it can never be verified
+                need = max(p.min_inliers, self._best - p.ambiguity_margin)
+                work = support[v - v0] >= need
+                if not affords(1.0 + (ASSIGN_COST + PRESCORE_COST if work else 0.0)):
+                    break
+                self._next = v + 1
+                spent += 1.0
+                if not work:
+                    continue
+                spent += ASSIGN_COST
+                e = int(np.searchsorted(self._offsets, v, side="right")) - 1
+                seed = m._seed(self._q, self._ranges[e], v - int(self._offsets[e]))
+                key = tuple(m._assign(seed, self._q, seed_r))
+                if len(key) >= need and key not in self._keys:
+                    spent += PRESCORE_COST
+                    score = len(key) - m._missed(seed, [lb for _, lb in key])
+                    self._keys[key] = (score, seed)
+                    self._best = max(self._best, score)
+            else:
+                continue
+            break  # the limit: on with the next call
         if self._next < self.votes:
             return False
         if self._queue is None:
@@ -366,9 +394,9 @@ class RelocalizationSearch:
             kept = [(-sc, i, k, sd) for i, (k, (sc, sd)) in enumerate(self._keys.items())
                     if sc >= floor]  # the few that compete, then sorted: best first
             self._queue = [(k, sd) for _, _, k, sd in sorted(kept, key=lambda t: t[:2])]
-        while left > 0 and self._queue:
+        while self._queue and affords(VERIFY_COST):
             _, seed = self._queue.pop(0)
-            left -= VERIFY_COST
+            spent += VERIFY_COST
             h = m._verify(seed, self._z, self._q, self._sig)
             if h is None:
                 continue
@@ -380,6 +408,41 @@ class RelocalizationSearch:
             self._hyps.append(h)
         return self.done
 
+    def _support(self, v0: int, v1: int) -> npt.NDArray[np.intp]:
+        """For each of the votes ``v0`` … ``v1 − 1``, how many detections its pose puts
+        within ``seed_radius_m`` of some landmark: every vote's pose (as
+        :meth:`ConstellationMatcher._seed`, vectorized) and one k-d tree query for all their
+        detections (the radius widened by 1 µm against rounding). The set of pairs
+        :meth:`ConstellationMatcher._assign` gives at the vote is at most that large and
+        scores at most its size, so a vote whose support is below ``min_inliers`` or the
+        best score so far less ``ambiguity_margin`` is skipped: every set that the final
+        ranking keeps (score ≥ best − margin) is still found, first at the same vote, so
+        the decision is the one of the search without the skips."""
+        m, p = self._m, self._m.params
+        v = np.arange(v0, v1, dtype=np.int64)
+        e = np.searchsorted(self._offsets, v, side="right") - 1
+        k = v - self._offsets[e]
+        ia, ib, lo = (self._range_rows[e, c] for c in range(3))
+        pair = lo + k // 2
+        flip = (k % 2) == 1
+        li = np.where(flip, m._pair_j[pair], m._pair_i[pair])
+        lj = np.where(flip, m._pair_i[pair], m._pair_j[pair])
+        q, L = self._q, m.landmarks
+        dq = q[ib] - q[ia]
+        dL = L[lj] - L[li]
+        yaw = np.arctan2(dL[:, 1], dL[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0])
+        c, s = np.cos(yaw), np.sin(yaw)
+        mid_q = 0.5 * (q[ia] + q[ib])
+        mid_l = 0.5 * (L[li] + L[lj])
+        tx = mid_l[:, 0] - (c * mid_q[:, 0] - s * mid_q[:, 1])
+        ty = mid_l[:, 1] - (s * mid_q[:, 0] + c * mid_q[:, 1])
+        px = tx[:, None] + c[:, None] * q[None, :, 0] - s[:, None] * q[None, :, 1]
+        py = ty[:, None] + s[:, None] * q[None, :, 0] + c[:, None] * q[None, :, 1]
+        assert m._tree is not None  # not trivial: the map has landmarks
+        d, _ = m._tree.query(np.column_stack((px.reshape(-1), py.reshape(-1))), k=1,
+                             distance_upper_bound=p.seed_radius_m + 1e-6)
+        return np.isfinite(d).reshape(v.size, q.shape[0]).sum(axis=1)  # type: ignore[no-any-return]
+
     def result(self) -> Relocalization:
         """The decision on this scan (the search must be done)."""
         if not self.done:
@@ -387,11 +450,15 @@ class RelocalizationSearch:
         p = self._m.params
         hyps = sorted(self._hyps, key=lambda h: (-h.score, h.nis))
         distinct: list[Hypothesis] = []
+        kept = np.empty((len(hyps), 3))  # the poses of ``distinct``
         for h in hyps:
-            if all(np.hypot(*(h.pose[:2] - o.pose[:2])) > p.distinct_xy_m
-                   or abs(wrap_angle(float(h.pose[2] - o.pose[2]))) > p.distinct_yaw_rad
-                   for o in distinct):
-                distinct.append(h)
+            k = len(distinct)
+            if k and not np.all(
+                    (np.hypot(h.pose[0] - kept[:k, 0], h.pose[1] - kept[:k, 1]) > p.distinct_xy_m)
+                    | (np.abs(wrap_angles(h.pose[2] - kept[:k, 2])) > p.distinct_yaw_rad)):
+                continue  # within distinct_xy_m and distinct_yaw_rad of a better one
+            kept[k] = h.pose
+            distinct.append(h)
         if not distinct:
             return Relocalization("none", ())
         if len(distinct) > 1 and distinct[0].score - distinct[1].score < p.ambiguity_margin:

@@ -287,6 +287,51 @@ def test_a_search_in_slices_decides_as_the_whole_search_and_keeps_to_its_budget(
     assert rl.VERIFY_COST > rl.PRESCORE_COST >= 1
 
 
+def test_the_votes_skipped_by_their_support_change_no_decision(monkeypatch: pytest.MonkeyPatch
+                                                              ) -> None:
+    """A vote's support (detections within seed_radius_m of some landmark at its pose,
+    vectorized) bounds the set of pairs it gives; skipping the votes whose support cannot
+    reach min_inliers or the best score so far less the margin decides as the search that
+    pairs every vote, on scans of a dense field, with far fewer pairings."""
+    from agv_slam import relocalization as rl
+
+    L = _field(400, 9)
+    rng = np.random.default_rng(11)
+    m = ConstellationMatcher(L, None, PARAMS)
+    for pose in ((20.3, 19.1, 0.7), (8.2, 31.0, -2.4), (33.0, 6.5, 1.9)):
+        z = _visible_scan(L, pose, rng)
+        search = m.start(z)
+        support = search._support(0, search.votes)
+        seed_r = np.full(search._q.shape[0], PARAMS.seed_radius_m)
+        for v in range(0, search.votes, 7):
+            e = int(np.searchsorted(search._offsets, v, side="right")) - 1
+            seed = m._seed(search._q, search._ranges[e], v - int(search._offsets[e]))
+            assert len(m._assign(seed, search._q, seed_r)) <= support[v]
+        calls = {"n": 0}
+        assign = rl.ConstellationMatcher._assign
+
+        def counted(self: ConstellationMatcher, *a: object) -> object:
+            calls["n"] += 1
+            return assign(self, *a)  # type: ignore[arg-type]
+
+        monkeypatch.setattr(rl.ConstellationMatcher, "_assign", counted)
+        pruned = m.match(z)
+        pruned_calls, calls["n"] = calls["n"], 0
+        monkeypatch.setattr(rl.RelocalizationSearch, "_support",
+                            lambda self, v0, v1: np.full(v1 - v0, 10 ** 6))
+        full = m.match(z)
+        monkeypatch.undo()
+        print(f"\n{search.votes} votes: {pruned_calls} pairings with the skips, {calls['n']} without")
+        assert full.status == pruned.status == "found"
+        assert full.best is not None and pruned.best is not None
+        assert np.array_equal(full.best.pose, pruned.best.pose)
+        assert [h.pose.tolist() for h in full.hypotheses] == \
+            [h.pose.tolist() for h in pruned.hypotheses]
+        assert _pose_error(pruned.best.pose, pose)[0] < 0.05
+        assert calls["n"] > search.votes // 2  # without the skips nearly every vote is paired
+        assert pruned_calls < calls["n"] // 2
+
+
 def test_a_localizer_searching_over_several_scans_carries_the_pose_found_to_the_current_scan(
         ) -> None:
     """The robot drives while the search runs over many scans: the pose found for the scan
