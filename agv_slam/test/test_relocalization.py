@@ -298,6 +298,13 @@ def test_the_votes_skipped_by_their_support_change_no_decision(monkeypatch: pyte
     L = _field(400, 9)
     rng = np.random.default_rng(11)
     m = ConstellationMatcher(L, None, PARAMS)
+    calls = {"n": 0}
+    assign = rl.ConstellationMatcher._assign
+
+    def counted(self: ConstellationMatcher, *a: object) -> object:
+        calls["n"] += 1
+        return assign(self, *a)  # type: ignore[arg-type]
+
     for pose in ((20.3, 19.1, 0.7), (8.2, 31.0, -2.4), (33.0, 6.5, 1.9)):
         z = _visible_scan(L, pose, rng)
         search = m.start(z)
@@ -307,13 +314,7 @@ def test_the_votes_skipped_by_their_support_change_no_decision(monkeypatch: pyte
             e = int(np.searchsorted(search._offsets, v, side="right")) - 1
             seed = m._seed(search._q, search._ranges[e], v - int(search._offsets[e]))
             assert len(m._assign(seed, search._q, seed_r)) <= support[v]
-        calls = {"n": 0}
-        assign = rl.ConstellationMatcher._assign
-
-        def counted(self: ConstellationMatcher, *a: object) -> object:
-            calls["n"] += 1
-            return assign(self, *a)  # type: ignore[arg-type]
-
+        calls["n"] = 0
         monkeypatch.setattr(rl.ConstellationMatcher, "_assign", counted)
         pruned = m.match(z)
         pruned_calls, calls["n"] = calls["n"], 0
