@@ -148,3 +148,5 @@ def test_ekf_slam_has_at_most_its_budget_of_parameters() -> None:
     assert sections == {"noise", "association", "landmarks", "map", "timing", "consistency",
                         "outputs", "smoother"}
     assert len(own) <= 35, own
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    assert f"`ekf_slam` has {len(own)} of its own" in readme  # the README's count is this one
