@@ -31,7 +31,9 @@ from agv_slam.map_maintenance import ObservationReport
 from agv_slam.motion_model import Block, CalibratedBlock, RobotBlock, predict_robot_block
 from agv_slam.observation_model import predict_range_bearing, valid_detections
 from agv_slam.relocalization import (
-    SEEDS_PER_SCAN,
+    FIRST_SCAN_VOTES,
+    MAX_VOTES_PER_SCAN,
+    VOTES_PER_S,
     ConstellationMatcher,
     Relocalization,
     RelocalizationParams,
@@ -126,6 +128,7 @@ class Localizer:
         self._unknown_since: tuple[int, float] | None = None  # (scans seen, first stamp)
         self._candidate: FloatArray | None = None  # found, awaiting confirmation
         self._search: RelocalizationSearch | None = None  # a scan being matched
+        self._search_stamp_s: float | None = None  # the previous scan's stamp while unknown
         self._search_odom = np.zeros(3)  # the (dead-reckoned) pose at that scan
         self._confirmed = 0
         self._evidence = EvidenceModel(config.landmarks)
@@ -245,6 +248,7 @@ class Localizer:
     def _set_unknown(self) -> None:
         self._candidate, self._confirmed = None, 0
         self._search = None
+        self._search_stamp_s = None
         self._x = self._prior_mean.copy()
         self._P = np.diag([UNKNOWN_SIGMA_XY_M ** 2, UNKNOWN_SIGMA_XY_M ** 2,
                            UNKNOWN_SIGMA_YAW_RAD ** 2])
@@ -329,7 +333,7 @@ class Localizer:
             n, t0 = self._unknown_since or (0, stamp_s)
             self._unknown_since = (n + 1, t0)
             if self._candidate is None:  # no pose at all: match the scan against the map
-                self._relocalize(zz)
+                self._relocalize(zz, stamp_s)
                 self._note_localized(stamp_s)
                 return ObservationReport(n_detections, (), (), 0, 0, refused, (), 0, 0, 0,
                                          "relocalization")
@@ -401,17 +405,22 @@ class Localizer:
         self._unknown_since = None
         self._set_unknown()
 
-    def _relocalize(self, z: FloatArray) -> None:
-        """Match a scan against the map, :data:`SEEDS_PER_SCAN` votes per scan: a search
-        started on one scan goes on over the next ones (the same decision as all at once)
-        and its pose is carried to the current scan by the odometry since. A pose found is
-        a candidate: tracked from the next scan on, taken after
-        ``relocalization_confirmations`` scans (this one counted) whose update matched at
-        least ``relocalization_min_matches`` landmarks."""
+    def _relocalize(self, z: FloatArray, stamp_s: float) -> None:
+        """Match a scan against the map, :data:`VOTES_PER_S` votes per second of stamps
+        since the previous scan (at most :data:`MAX_VOTES_PER_SCAN`): a search started on
+        one scan goes on over the next ones (the same decision as all at once) and its pose
+        is carried to the current scan by the odometry since. A pose found is a candidate:
+        tracked from the next scan on, taken after ``relocalization_confirmations`` scans
+        (this one counted) whose update matched at least ``relocalization_min_matches``
+        landmarks."""
+        last, self._search_stamp_s = self._search_stamp_s, stamp_s
         if self._search is None:
             self._search = self._matcher.start(z, self.relocalization_prior())
             self._search_odom = self._x.copy()  # where the odometry had the robot then
-        if not self._search.advance(SEEDS_PER_SCAN):
+        dt = stamp_s - last if last is not None else math.nan
+        budget = (min(MAX_VOTES_PER_SCAN, VOTES_PER_S * dt) if dt > 0.0
+                  else FIRST_SCAN_VOTES)  # NaN (no previous scan) or a stamp not later
+        if not self._search.advance(budget):
             return
         res = self._search.result()
         self._search = None

@@ -20,14 +20,19 @@ from agv_slam.observation_model import laser_in_map, predict_range_bearing
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Work a search does per scan while it runs (:meth:`RelocalizationSearch.advance`), in
-#: votes: a two-point vote's pose and k-d tree lookup, :data:`VOTE_BATCH` at a time (~3.6 us
-#: each); pairing a supported vote's detections costs :data:`ASSIGN_COST` votes (~110 us),
-#: scoring a new set of pairs :data:`PRESCORE_COST` (~90 us), verifying one
-#: :data:`VERIFY_COST` (~2 ms): the costs measured with ``bench/bench_relocalization.py``
-#: on the 2-core reference machine, so a scan's share is ~4 ms of CPU. The bound does not
-#: depend on the map's size; a scan with more work is searched on over the next scans.
-SEEDS_PER_SCAN = 600
+#: Work a search may do per second of data while it runs (:meth:`RelocalizationSearch.advance`,
+#: a scan's share the time since the previous scan), in votes: a two-point vote's pose and
+#: k-d tree lookup, :data:`VOTE_BATCH` at a time (~3.6 us each); pairing a supported vote's
+#: detections costs :data:`ASSIGN_COST` votes (~110 us), scoring a new set of pairs
+#: :data:`PRESCORE_COST` (~90 us), verifying one :data:`VERIFY_COST` (~2 ms), each measured
+#: alone with ``bench/bench_relocalization.py`` on the 2-core reference machine. In the
+#: benchmark's loop a search takes 54-65 ms of CPU per second of scans, whatever the scan
+#: rate and the map's size; a scan with more work is searched on over the next scans.
+VOTES_PER_S = 10000
+#: The most one scan may do (after a gap: ~5 ms of CPU), and a scan's share without a
+#: previous one (1/25 s of data).
+MAX_VOTES_PER_SCAN = 1200
+FIRST_SCAN_VOTES = VOTES_PER_S // 25
 #: A verification's cost in votes.
 VERIFY_COST = 540
 #: Votes whose poses are computed and looked up at once (:meth:`RelocalizationSearch._support`).
@@ -341,7 +346,7 @@ class RelocalizationSearch:
     def done(self) -> bool:
         return self._next >= self.votes and self._queue is not None and not self._queue
 
-    def advance(self, budget: int | None) -> bool:
+    def advance(self, budget: float | None) -> bool:
         """Do the next ``budget`` votes of work (None: all that is left); True when done.
 
         First every vote's pose pairs the detections within ``seed_radius_m`` of a

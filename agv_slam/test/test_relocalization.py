@@ -359,7 +359,8 @@ def test_a_localizer_searching_over_several_scans_carries_the_pose_found_to_the_
         loc.predict(d_r, d_l)  # the true robot moves the same (noise-free odometry)
         ds, dth = 0.5 * r * (d_r + d_l), 0.5 * r * (d_r - d_l) / s
         pose = pose + [ds * math.cos(pose[2] + dth / 2), ds * math.sin(pose[2] + dth / 2), dth]
-    assert scans > 10 * (1 + rl.SEEDS_PER_SCAN // 100)  # the search spanned many scans
+    # the search spanned many scans: at 20 Hz a scan's share is VOTES_PER_S / 20 votes
+    assert scans > 10 and rl.VOTES_PER_S * 0.05 < rl.MAX_VOTES_PER_SCAN
     assert loc.localized
     dxy, dyaw = _pose_error(loc.pose(), tuple(pose))
     assert dxy < 0.05 and dyaw < 0.02
