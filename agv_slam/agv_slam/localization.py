@@ -129,6 +129,7 @@ class Localizer:
         self._candidate: FloatArray | None = None  # found, awaiting confirmation
         self._search: RelocalizationSearch | None = None  # a scan being matched
         self._search_stamp_s: float | None = None  # the previous scan's stamp while unknown
+        self._search_credit = 0.0  # votes of budget carried to the next scan (< 0: a debt)
         self._search_odom = np.zeros(3)  # the (dead-reckoned) pose at that scan
         self._confirmed = 0
         self._evidence = EvidenceModel(config.landmarks)
@@ -249,6 +250,7 @@ class Localizer:
         self._candidate, self._confirmed = None, 0
         self._search = None
         self._search_stamp_s = None
+        self._search_credit = 0.0
         self._x = self._prior_mean.copy()
         self._P = np.diag([UNKNOWN_SIGMA_XY_M ** 2, UNKNOWN_SIGMA_XY_M ** 2,
                            UNKNOWN_SIGMA_YAW_RAD ** 2])
@@ -418,9 +420,14 @@ class Localizer:
             self._search = self._matcher.start(z, self.relocalization_prior())
             self._search_odom = self._x.copy()  # where the odometry had the robot then
         dt = stamp_s - last if last is not None else math.nan
-        budget = (min(MAX_VOTES_PER_SCAN, VOTES_PER_S * dt) if dt > 0.0
-                  else FIRST_SCAN_VOTES)  # NaN (no previous scan) or a stamp not later
-        if not self._search.advance(budget):
+        share = VOTES_PER_S * dt if dt > 0.0 else FIRST_SCAN_VOTES  # NaN: no previous scan
+        # what earlier scans left unspent (an operation waits for the next scan rather than
+        # pass a scan's budget) or overspent (the first one always runs) carries over
+        budget = min(MAX_VOTES_PER_SCAN, share + self._search_credit)
+        done = self._search.advance(budget)
+        self._search_credit = max(-MAX_VOTES_PER_SCAN, min(MAX_VOTES_PER_SCAN,
+                                                          budget - self._search.spent))
+        if not done:
             return
         res = self._search.result()
         self._search = None

@@ -24,7 +24,7 @@ FloatArray = npt.NDArray[np.float64]
 #: a scan's share the time since the previous scan), in votes: a two-point vote's pose and
 #: k-d tree lookup, :data:`VOTE_BATCH` at a time (~3.6 us each); pairing a supported vote's
 #: detections costs :data:`ASSIGN_COST` votes (~110 us), scoring a new set of pairs
-#: :data:`PRESCORE_COST` (~90 us), verifying one :data:`VERIFY_COST` (~2 ms), each measured
+#: :data:`PRESCORE_COST` (~90 us), verifying one :data:`VERIFY_COST` (~1.2 ms), each measured
 #: alone with ``bench/bench_relocalization.py`` on the 2-core reference machine. In the
 #: benchmark's loop a search takes 54-65 ms of CPU per second of scans, whatever the scan
 #: rate and the map's size; a scan with more work is searched on over the next scans.
@@ -34,7 +34,10 @@ VOTES_PER_S = 10000
 MAX_VOTES_PER_SCAN = 1200
 FIRST_SCAN_VOTES = VOTES_PER_S // 25
 #: A verification's cost in votes.
-VERIFY_COST = 540
+VERIFY_COST = 370
+#: The verification's Gauss-Newton stops at a step below this [m, rad]: a micrometre, far
+#: below the sensor's noise (a 1e-9 bound's extra iteration cost ~14 % of a verification).
+GN_STEP_TOLERANCE = 1e-6
 #: Votes whose poses are computed and looked up at once (:meth:`RelocalizationSearch._support`).
 VOTE_BATCH = 256
 #: The cost in votes of pairing a supported vote's detections (:meth:`ConstellationMatcher._assign`).
@@ -111,6 +114,27 @@ def _weighted_se2(src: FloatArray, dst: FloatArray, w: FloatArray) -> FloatArray
     cy, sy = math.cos(yaw), math.sin(yaw)
     t = mu_d - np.array([cy * mu_s[0] - sy * mu_s[1], sy * mu_s[0] + cy * mu_s[1]])
     return np.array([t[0], t[1], yaw])
+
+
+def _whitening_terms(x: FloatArray, L: FloatArray, sigma_l: FloatArray, z: FloatArray,
+                     noise_var: tuple[float, float], mount: tuple[float, float, float]
+                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """At pose ``x``: the (m, 2, 3) robot Jacobians of the landmarks ``L`` (Eq. 8), the
+    inverses of their 2×2 innovation covariances ``R + H_L Σ_l H_Lᵀ`` (in closed form:
+    adj(S) / det S) and the innovations ``z − ẑ`` (bearings wrapped)."""
+    zhat, HR, HL = predict_range_bearing(x, L, mount)
+    S = HL @ sigma_l @ HL.transpose(0, 2, 1)
+    a = S[:, 0, 0] + noise_var[0]
+    d = S[:, 1, 1] + noise_var[1]
+    b = 0.5 * (S[:, 0, 1] + S[:, 1, 0])
+    inv_det = 1.0 / (a * d - b * b)
+    Sinv = np.empty_like(S)
+    Sinv[:, 0, 0] = d * inv_det
+    Sinv[:, 1, 1] = a * inv_det
+    Sinv[:, 0, 1] = Sinv[:, 1, 0] = -b * inv_det
+    nu = z - zhat
+    nu[:, 1] = wrap_angles(nu[:, 1])
+    return HR, Sinv, nu
 
 
 class ConstellationMatcher:
@@ -214,13 +238,12 @@ class ConstellationMatcher:
         det = np.array([m[0] for m in matches])
         lm = np.array([m[1] for m in matches])
         L = self.landmarks[lm]
-        R = np.diag([p.range_sigma_m ** 2, p.bearing_sigma_rad ** 2])
+        sigma_l = self.marginals[lm]
+        zd = z[det]
+        noise = (p.range_sigma_m ** 2, p.bearing_sigma_rad ** 2)
         x = pose.copy()
         for _ in range(5):
-            zhat, HR, HL = predict_range_bearing(x, L, p.laser_mount)
-            Sinv = np.linalg.inv(R + HL @ self.marginals[lm] @ HL.transpose(0, 2, 1))
-            nu = z[det] - zhat
-            nu[:, 1] = wrap_angles(nu[:, 1])
+            HR, Sinv, nu = _whitening_terms(x, L, sigma_l, zd, noise, p.laser_mount)
             JtW = HR.transpose(0, 2, 1) @ Sinv  # (m, 3, 2)
             A = np.einsum("mij,mjk->ik", JtW, HR)
             g = np.einsum("mij,mj->i", JtW, nu)
@@ -230,12 +253,9 @@ class ConstellationMatcher:
                 break
             x = x + dx
             x[2] = wrap_angle(float(x[2]))
-            if float(np.max(np.abs(dx))) < 1e-9:
+            if float(np.max(np.abs(dx))) < GN_STEP_TOLERANCE:
                 break
-        zhat, HR, HL = predict_range_bearing(x, L, p.laser_mount)
-        Sinv = np.linalg.inv(R + HL @ self.marginals[lm] @ HL.transpose(0, 2, 1))
-        nu = z[det] - zhat
-        nu[:, 1] = wrap_angles(nu[:, 1])
+        HR, Sinv, nu = _whitening_terms(x, L, sigma_l, zd, noise, p.laser_mount)
         nis = float(np.einsum("mi,mij,mj->", nu, Sinv, nu))
         A = np.einsum("mji,mjk,mkl->il", HR, Sinv, HR)
         try:
@@ -324,6 +344,7 @@ class RelocalizationSearch:
             self._prior_mean = np.asarray(prior[0], dtype=float).reshape(3)
             self._prior_inv = np.linalg.pinv(np.asarray(prior[1], dtype=float).reshape(3, 3))
         self._next = 0
+        self.spent = 0.0  # the work the last advance() did, in votes
         self._best = -math.inf  # the best score of a set of pairs so far
         self._trivial = (self._z.shape[0] < p.min_inliers
                          or matcher.landmarks.shape[0] < p.min_inliers)
@@ -392,6 +413,7 @@ class RelocalizationSearch:
                 continue
             break  # the limit: on with the next call
         if self._next < self.votes:
+            self.spent = spent
             return False
         if self._queue is None:
             best = max((sc for sc, _ in self._keys.values()), default=0)
@@ -411,6 +433,7 @@ class RelocalizationSearch:
                 if float(d @ self._prior_inv @ d) > self._prior_bound:
                     continue
             self._hyps.append(h)
+        self.spent = spent
         return self.done
 
     def _support(self, v0: int, v1: int) -> npt.NDArray[np.intp]:
