@@ -19,17 +19,121 @@ sightings drift. Design notes: ``docs/design.md`` (## Association and map).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
-from agv_slam.association import TentativeLandmarks
 from agv_slam.landmark_evidence import EvidenceModel
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
 #: One landmark's records, in :attr:`LandmarkLife.COUNTERS` order.
 Counters = tuple[npt.NDArray[np.generic], ...]
+
+
+@dataclass
+class TentativeLandmarks:
+    """Candidate landmarks (map points) waiting for enough sightings to enter the state.
+
+    Each keeps its sightings' running mean, count, first and last time, and the sums of
+    a least-squares line p(t) = a + v·t through them: :meth:`span_and_speed` gives the
+    time span and the fitted speed |v| (a moving object's sightings drift).
+    """
+
+    radius_m: float
+    points: list[FloatArray] = field(default_factory=list)
+    counts: list[int] = field(default_factory=list)
+    last_seen_s: list[float] = field(default_factory=list)
+    first_seen_s: list[float] = field(default_factory=list)
+    #: per tentative: Σt, Σt², Σp (2), Σt·p (2) with t from its first sighting
+    sums: list[FloatArray] = field(default_factory=list)
+    #: per tentative: existence log-odds and the time of its last look [s]
+    #: (:mod:`agv_slam.landmark_evidence`)
+    log_odds: list[float] = field(default_factory=list)
+    clutter_log_odds: list[float] = field(default_factory=list)
+    last_look_s: list[float] = field(default_factory=list)
+
+    def _lists(self) -> tuple[list, ...]:  # type: ignore[type-arg]
+        return (self.points, self.counts, self.last_seen_s, self.first_seen_s, self.sums,
+                self.log_odds, self.clutter_log_odds, self.last_look_s)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def clear(self) -> None:
+        for lst in self._lists():
+            lst.clear()
+
+    def span_s(self, index: int) -> float:
+        """Time from the first to the last sighting of a tentative [s]."""
+        return self.last_seen_s[index] - self.first_seen_s[index]
+
+    def sight(self, point: FloatArray, stamp_s: float, exclude: set[int] | None = None,
+              prior_log_odds: float = 0.0, prior_clutter_log_odds: float = 0.0
+              ) -> tuple[int, int]:
+        """Record a sighting at map ``point``; returns (tentative index, its sighting count).
+
+        The nearest tentative within ``radius_m`` (not in ``exclude``, e.g. already sighted
+        in this scan) absorbs it (running mean); otherwise a new tentative starts, with
+        existence log-odds ``prior_log_odds`` (landmark versus clutter
+        ``prior_clutter_log_odds``) and its first look at ``stamp_s``.
+        """
+        best, best_d = -1, self.radius_m
+        for k, p in enumerate(self.points):
+            if exclude and k in exclude:
+                continue
+            dist = float(np.hypot(*(p - point)))
+            if dist <= best_d:
+                best, best_d = k, dist
+        px, py = float(point[0]), float(point[1])
+        if best < 0:
+            self.points.append(np.asarray(point, dtype=float).copy())
+            self.counts.append(1)
+            self.last_seen_s.append(stamp_s)
+            self.first_seen_s.append(stamp_s)
+            self.sums.append(np.array((0.0, 0.0, px, py, 0.0, 0.0)))
+            self.log_odds.append(prior_log_odds)
+            self.clutter_log_odds.append(prior_clutter_log_odds)
+            self.last_look_s.append(stamp_s)
+            return len(self.points) - 1, 1
+        n = self.counts[best] + 1
+        self.points[best] = self.points[best] + (point - self.points[best]) / n
+        self.counts[best] = n
+        self.last_seen_s[best] = stamp_s
+        t = stamp_s - self.first_seen_s[best]
+        self.sums[best] += (t, t * t, px, py, t * px, t * py)
+        return best, n
+
+    def span_and_speed(self, index: int) -> tuple[float, float]:
+        """Time from the first to the last sighting [s] and the speed of the least-squares
+        line through the sightings [m/s] (0 while the span is 0)."""
+        n = self.counts[index]
+        st, stt, sx, sy, stx, sty = self.sums[index].tolist()
+        span = self.last_seen_s[index] - self.first_seen_s[index]
+        var_t = stt - st * st / n
+        if n < 2 or not var_t > 1e-12:
+            return span, 0.0
+        vx = (stx - st * sx / n) / var_t
+        vy = (sty - st * sy / n) / var_t
+        return span, math.hypot(vx, vy)
+
+    def remove(self, index: int) -> None:
+        for lst in self._lists():
+            del lst[index]
+
+    def expire(self, stamp_s: float, timeout_s: float) -> int:
+        """Drop tentatives not seen for more than ``timeout_s``; returns how many."""
+        keep = [k for k, t in enumerate(self.last_seen_s) if stamp_s - t <= timeout_s]
+        dropped = len(self.points) - len(keep)
+        if dropped:
+            self.keep(keep)
+        return dropped
+
+    def keep(self, keep: list[int]) -> None:
+        """Only the tentatives ``keep`` (in that order) stay."""
+        for lst in self._lists():
+            lst[:] = [lst[k] for k in keep]
 
 
 class LandmarkLife:

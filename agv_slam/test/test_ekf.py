@@ -10,12 +10,12 @@ import pytest
 from agv_msgs_py.config import ConfigError
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.association import (
-    TentativeLandmarks,
     associate_nearest_neighbour,
     mahalanobis_table,
 )
 from agv_slam.chi2 import chi2_quantile_even_dof
 from agv_slam.ekf import EkfSlam, SlamError
+from agv_slam.landmark_lifecycle import TentativeLandmarks
 from agv_slam.slam_config import SlamConfig
 from tests.support import evaluation as ev
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from agv_slam.association import (
-    TentativeLandmarks,
     ambiguous_pairings,
     associate_joint,
     compatible_pairs,
@@ -19,6 +18,7 @@ from agv_slam.association import (
 )
 from agv_slam.chi2 import chi2_cdf_even_dof, chi2_quantile_even_dof
 from agv_slam.ekf import EkfSlam
+from agv_slam.landmark_lifecycle import TentativeLandmarks
 from agv_slam.slam_config import SlamConfig
 from tests.support import evaluation as ev
 
