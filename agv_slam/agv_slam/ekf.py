@@ -382,10 +382,9 @@ class EkfSlam(MappingKind):
         if not (math.isfinite(z_r) and math.isfinite(z_b)):
             raise SlamError("non-finite observation", landmark=j, z=(z_r, z_b))
         c = self._cfg
-        noise_var = (c.noise.range_sigma_m ** 2, c.noise.bearing_sigma_rad ** 2)
         nis, terms = range_bearing_update(
             self.state.xbuf, self.state.Pbuf, self.state.scratch, self.dim, self.state.offset + 2 * j, (z_r, z_b),
-            c.robot.laser_mount_pose, noise_var, gate, c.joseph_update, landmark=j)
+            c.robot.laser_mount_pose, self._noise_var(), gate, c.joseph_update, landmark=j)
         if terms is not None and self._listener is not None:
             self._listener.updated(terms.cols, terms.H, terms.HP, terms.Linv, terms.w, terms.Ft)
         return nis, terms is not None
@@ -396,10 +395,8 @@ class EkfSlam(MappingKind):
         """The stacked observation model of (detection, landmark) pairs at the estimate
         (:func:`agv_slam.gaussian_update.stacked_pair_system`); ``zhat``, ``HR``, ``HL`` are
         :meth:`predicted_observations` of all landmarks."""
-        noise = self._cfg.noise
         return stacked_pair_system(self.state.Pbuf, self.dim, self.state.offset, z, pairs, zhat, HR, HL,
-                                   (noise.range_sigma_m ** 2, noise.bearing_sigma_rad ** 2),
-                                   self._patterns)
+                                   self._noise_var(), self._patterns)
 
     def _apply_whitened(self, HP: FloatArray, S: FloatArray, Linv: FloatArray, w: FloatArray
                         ) -> FloatArray:

@@ -240,6 +240,21 @@ class LandmarkLife:
         """Landmarks matched in at least ``match_established_min`` scans."""
         return self.matched[:n] >= self.config.consistency.match_established_min
 
+    def established_looks(self, visible: npt.NDArray[np.bool_], updated: list[int],
+                          ranges_m: FloatArray) -> tuple[int, int, float]:
+        """What one scan says of the established landmarks (call it before
+        :meth:`record_scan` counts the scan): how many it predicted visible (``visible``, a
+        mask over every landmark; the matched ones, ``updated``, counted in), how many of
+        them matched, and their map evidence (:meth:`EvidenceModel.seen_evidence` at the
+        predicted ``ranges_m``)."""
+        established = self.established(visible.size)
+        seen = visible.copy()
+        seen[updated] = True
+        seen &= established
+        matched = int(np.count_nonzero(established[updated])) if updated else 0
+        return (int(np.count_nonzero(seen)), matched,
+                self.evidence.seen_evidence(ranges_m, seen, updated))
+
     def failing(self, n: int) -> list[int]:
         """Landmarks whose existence log-odds fell to ``landmarks.retire_log_odds`` (ghosts,
         outlier-born landmarks, objects that left) or whose landmark-versus-clutter log-odds

@@ -101,12 +101,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
                 nis.append(v)
             else:
                 rejected += 1
-    established = life.established(n0)
-    est_seen = visible.copy()
-    est_seen[updated] = True
-    est_seen &= established
-    est_matched = int(np.count_nonzero(established[updated])) if updated else 0
-    map_evidence = life.evidence.seen_evidence(zhat[:, 0], est_seen, updated) if n0 else 0.0
+    est_visible, est_matched, map_evidence = life.established_looks(visible, updated, zhat[:, 0])
     missed = bool(n0) and life.record_scan(visible, updated, zhat[:, 0] if n0 else
                                            np.zeros(0), stamp_s)
     merged = deleted = 0
@@ -149,7 +144,7 @@ def observe_scan(ekf: EkfSlam, z: npt.ArrayLike, stamp_s: float, allow_new: bool
     return ObservationReport(n_detections, tuple(updated), tuple(initialized), tentative,
                              ambiguous, refused, tuple(nis), rejected, deleted, merged,
                              assoc.method,
-                             established_visible=int(np.count_nonzero(est_seen)),
+                             established_visible=est_visible,
                              established_matched=est_matched, map_evidence=map_evidence)
 
 

@@ -246,11 +246,6 @@ def record_looks(life: LandmarkLife, c: SlamConfig, zhat: FloatArray, updated: l
     lm = c.landmarks
     visible = predicted_visible(zhat, lm.max_range_m, lm.half_fov_rad, lm.occlusion_radius_m,
                                 lm.min_range_m)
-    established = life.established(n)
-    seen = visible.copy()
-    seen[updated] = True
-    seen &= established
-    matched = int(np.count_nonzero(established[updated])) if updated else 0
-    evidence = life.evidence.seen_evidence(zhat[:, 0], seen, updated)
+    seen, matched, evidence = life.established_looks(visible, updated, zhat[:, 0])
     missed = life.record_scan(visible, updated, zhat[:, 0], stamp_s)
-    return int(np.count_nonzero(seen)), matched, evidence, missed
+    return seen, matched, evidence, missed
