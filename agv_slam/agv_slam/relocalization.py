@@ -187,22 +187,6 @@ class ConstellationMatcher:
         counts = np.array([2 * (hi - lo) for _, _, lo, hi in ranges], dtype=np.int64)
         return ranges, np.concatenate(([0], np.cumsum(counts)))
 
-    def _seed(self, q: FloatArray, rng: tuple[int, int, int, int], k: int) -> FloatArray:
-        """Vote ``k`` of a detection pair's range: map pair ``lo + k // 2``, orientation
-        ``k % 2`` — the pose that puts the two detections on the two landmarks."""
-        ia, ib, lo, _ = rng
-        m = lo + k // 2
-        li, lj = ((self._pair_i[m], self._pair_j[m]) if k % 2 == 0
-                  else (self._pair_j[m], self._pair_i[m]))
-        ang_q = math.atan2(*(q[ib] - q[ia])[::-1])
-        mid_q = 0.5 * (q[ia] + q[ib])
-        L_i, L_j = self.landmarks[li], self.landmarks[lj]
-        yaw = wrap_angle(math.atan2(*(L_j - L_i)[::-1]) - ang_q)
-        c, s = math.cos(yaw), math.sin(yaw)
-        mid_l = 0.5 * (L_i + L_j)
-        t = mid_l - np.array([c * mid_q[0] - s * mid_q[1], s * mid_q[0] + c * mid_q[1]])
-        return np.array([t[0], t[1], yaw])
-
     def _assign(self, pose: FloatArray, q: FloatArray, radius: FloatArray
                 ) -> list[tuple[int, int]]:
         """One-to-one (detection, landmark) pairs within ``radius`` at ``pose``, nearest first."""
@@ -350,13 +334,14 @@ class RelocalizationSearch:
                          or matcher.landmarks.shape[0] < p.min_inliers)
         if self._trivial:
             self._q = self._sig = np.zeros((0, 2))
-            self._ranges: list[tuple[int, int, int, int]] = []
+            #: (detection a, detection b, first and end map pair) of each voting pair
+            self._range_rows = np.zeros((0, 4), dtype=np.intp)
             self._offsets = np.zeros(1, dtype=np.int64)
             return
         self._q = detections_in_base(self._z, p.laser_mount)
         self._sig = matcher._point_sigma(self._z)
-        self._ranges, self._offsets = matcher._seed_ranges(self._q, self._sig)
-        self._range_rows = np.array(self._ranges, dtype=np.intp).reshape(-1, 4)
+        ranges, self._offsets = matcher._seed_ranges(self._q, self._sig)
+        self._range_rows = np.array(ranges, dtype=np.intp).reshape(-1, 4)
 
     @property
     def votes(self) -> int:
@@ -388,7 +373,8 @@ class RelocalizationSearch:
         while self._next < self.votes and affords(1.0):
             v0 = self._next
             v1 = int(min(self.votes, v0 + min(limit - spent, VOTE_BATCH)))
-            support = self._support(v0, max(v1, v0 + 1)).tolist()
+            poses = self._vote_poses(v0, max(v1, v0 + 1))
+            support = self._support(poses).tolist()
             for v in range(v0, max(v1, v0 + 1)):
                 # a set of pairs scores at most its size, its size at most the vote's
                 # support: below the best so far less the margin it can never be verified
@@ -401,8 +387,7 @@ class RelocalizationSearch:
                 if not work:
                     continue
                 spent += ASSIGN_COST
-                e = int(np.searchsorted(self._offsets, v, side="right")) - 1
-                seed = m._seed(self._q, self._ranges[e], v - int(self._offsets[e]))
+                seed = poses[v - v0]
                 key = tuple(m._assign(seed, self._q, seed_r))
                 if len(key) >= need and key not in self._keys:
                     spent += PRESCORE_COST
@@ -436,17 +421,12 @@ class RelocalizationSearch:
         self.spent = spent
         return self.done
 
-    def _support(self, v0: int, v1: int) -> npt.NDArray[np.intp]:
-        """For each of the votes ``v0`` … ``v1 − 1``, how many detections its pose puts
-        within ``seed_radius_m`` of some landmark: every vote's pose (as
-        :meth:`ConstellationMatcher._seed`, vectorized) and one k-d tree query for all their
-        detections (the radius widened by 1 µm against rounding). The set of pairs
-        :meth:`ConstellationMatcher._assign` gives at the vote is at most that large and
-        scores at most its size, so a vote whose support is below ``min_inliers`` or the
-        best score so far less ``ambiguity_margin`` is skipped: every set that the final
-        ranking keeps (score ≥ best − margin) is still found, first at the same vote, so
-        the decision is the one of the search without the skips."""
-        m, p = self._m, self._m.params
+    def _vote_poses(self, v0: int, v1: int) -> FloatArray:
+        """The (v1 − v0, 3) poses of the votes ``v0`` … ``v1 − 1``: vote ``k`` of a detection
+        pair's range is map pair ``lo + k // 2`` in orientation ``k % 2``, and its pose the one
+        that puts the two detections on the two landmarks (their midpoints on each other,
+        their directions aligned; yaw wrapped)."""
+        m = self._m
         v = np.arange(v0, v1, dtype=np.int64)
         e = np.searchsorted(self._offsets, v, side="right") - 1
         k = v - self._offsets[e]
@@ -458,18 +438,32 @@ class RelocalizationSearch:
         q, L = self._q, m.landmarks
         dq = q[ib] - q[ia]
         dL = L[lj] - L[li]
-        yaw = np.arctan2(dL[:, 1], dL[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0])
+        yaw = wrap_angles(np.arctan2(dL[:, 1], dL[:, 0]) - np.arctan2(dq[:, 1], dq[:, 0]))
         c, s = np.cos(yaw), np.sin(yaw)
         mid_q = 0.5 * (q[ia] + q[ib])
         mid_l = 0.5 * (L[li] + L[lj])
         tx = mid_l[:, 0] - (c * mid_q[:, 0] - s * mid_q[:, 1])
         ty = mid_l[:, 1] - (s * mid_q[:, 0] + c * mid_q[:, 1])
+        return np.column_stack((tx, ty, yaw))
+
+    def _support(self, poses: FloatArray) -> npt.NDArray[np.intp]:
+        """For each vote pose (:meth:`_vote_poses`), how many detections it puts within
+        ``seed_radius_m`` of some landmark: one k-d tree query for all of them (the radius
+        widened by 1 µm: the tree's bound is strict, :meth:`ConstellationMatcher._assign`'s
+        inclusive). The set of pairs ``_assign`` gives at the pose is at most that large and
+        scores at most its size, so a vote whose support is below ``min_inliers`` or the
+        best score so far less ``ambiguity_margin`` is skipped: every set that the final
+        ranking keeps (score ≥ best − margin) is still found, first at the same vote, so
+        the decision is the one of the search without the skips."""
+        m, p, q = self._m, self._m.params, self._q
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        tx, ty = poses[:, 0], poses[:, 1]
         px = tx[:, None] + c[:, None] * q[None, :, 0] - s[:, None] * q[None, :, 1]
         py = ty[:, None] + s[:, None] * q[None, :, 0] + c[:, None] * q[None, :, 1]
         assert m._tree is not None  # not trivial: the map has landmarks
         d, _ = m._tree.query(np.column_stack((px.reshape(-1), py.reshape(-1))), k=1,
                              distance_upper_bound=p.seed_radius_m + 1e-6)
-        return np.isfinite(d).reshape(v.size, q.shape[0]).sum(axis=1)  # type: ignore[no-any-return]
+        return np.isfinite(d).reshape(poses.shape[0], q.shape[0]).sum(axis=1)  # type: ignore[no-any-return]
 
     def result(self) -> Relocalization:
         """The decision on this scan (the search must be done)."""

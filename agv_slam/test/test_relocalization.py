@@ -308,18 +308,17 @@ def test_the_votes_skipped_by_their_support_change_no_decision(monkeypatch: pyte
     for pose in ((20.3, 19.1, 0.7), (8.2, 31.0, -2.4), (33.0, 6.5, 1.9)):
         z = _visible_scan(L, pose, rng)
         search = m.start(z)
-        support = search._support(0, search.votes)
+        poses = search._vote_poses(0, search.votes)
+        support = search._support(poses)
         seed_r = np.full(search._q.shape[0], PARAMS.seed_radius_m)
         for v in range(0, search.votes, 7):
-            e = int(np.searchsorted(search._offsets, v, side="right")) - 1
-            seed = m._seed(search._q, search._ranges[e], v - int(search._offsets[e]))
-            assert len(m._assign(seed, search._q, seed_r)) <= support[v]
+            assert len(m._assign(poses[v], search._q, seed_r)) <= support[v]
         calls["n"] = 0
         monkeypatch.setattr(rl.ConstellationMatcher, "_assign", counted)
         pruned = m.match(z)
         pruned_calls, calls["n"] = calls["n"], 0
         monkeypatch.setattr(rl.RelocalizationSearch, "_support",
-                            lambda self, v0, v1: np.full(v1 - v0, 10 ** 6))
+                            lambda self, poses: np.full(poses.shape[0], 10 ** 6))
         full = m.match(z)
         monkeypatch.undo()
         print(f"\n{search.votes} votes: {pruned_calls} pairings with the skips, {calls['n']} without")
