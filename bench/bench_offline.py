@@ -225,7 +225,8 @@ def stage_costs(bag: Path) -> dict[str, float]:
     from agv_slam.detector_node import landmarks_from_scan
     from agv_slam.ekf_node import landmarks_message, odometry_from_estimate
     from agv_slam.offline import load_configs
-    from agv_slam.slam_pipeline import SlamPipeline, detections_in_laser_frame
+    from agv_slam.pipeline_io import detections_in_laser_frame
+    from agv_slam.slam_pipeline import SlamPipeline
 
     slam_cfg, det_cfg = load_configs(str(PARAMS_FILE))
     clock = time.perf_counter

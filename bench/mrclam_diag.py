@@ -161,10 +161,10 @@ def instrument() -> None:
                         tr.counts["new_but_mapped"] += 1
         return assoc, zhat, system
 
-    def add_landmark(self, z):  # type: ignore[no-untyped-def]
+    def add_landmark(self, z, log_odds=None):  # type: ignore[no-untyped-def]
         tr = TRACE
         assert tr is not None
-        j = orig_add(self, z)
+        j = orig_add(self, z, log_odds)
         s = -1
         if tr.cur_z is not None:
             dz = np.abs(tr.cur_z - np.asarray(z).reshape(1, 2)).sum(axis=1)

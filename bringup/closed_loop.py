@@ -41,8 +41,9 @@ from agv_msgs_py.config import ConfigError, config_from_mapping
 from agv_msgs_py.geometry import covariance_ellipse, wrap_angles
 from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
 from agv_slam.map_file import LandmarkMap
+from agv_slam.pipeline_io import PoseEstimate
 from agv_slam.slam_config import SlamConfig
-from agv_slam.slam_pipeline import PoseEstimate, SlamPipeline
+from agv_slam.slam_pipeline import SlamPipeline
 from bringup import metrics as mt
 from bringup import profiles
 from bringup import supervisor as sv

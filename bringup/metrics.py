@@ -361,7 +361,7 @@ def clutter_landmarks(map_xy: npt.ArrayLike, circles: npt.ArrayLike,
 
 
 #: Scale factors of the odometry calibration, as /slam/status carries them
-#: (agv_slam.slam_pipeline.ODOMETRY_SCALE_KEYS): left radius, right radius, separation.
+#: (agv_slam.pipeline_io.ODOMETRY_SCALE_KEYS): left radius, right radius, separation.
 CALIBRATION_KEYS = ("odometry_scale_left_radius", "odometry_scale_right_radius",
                     "odometry_scale_separation")
 

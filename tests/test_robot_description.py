@@ -102,8 +102,8 @@ def test_the_urdf_laser_joint_is_the_transform_ekf_slam_publishes() -> None:
     import math
 
     from agv_msgs_py.urdf import fixed_transforms, laser_link
+    from agv_slam.pipeline_io import laser_mount_transform
     from agv_slam.slam_config import SlamConfig
-    from agv_slam.slam_pipeline import laser_mount_transform
 
     cfg = SlamConfig(robot=OTHER_PREFIXED)
     planar = laser_mount_transform(cfg)

@@ -13,7 +13,6 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.diff_drive import arc_jacobians
-from agv_msgs_py.geometry import wrap_angles
 from agv_slam.association import (
     Association,
     associate_scan,
@@ -24,9 +23,10 @@ from agv_slam.estimator_kind import MappingKind
 from agv_slam.gaussian_update import (
     PairSystem,
     apply_whitened,
-    jointly_gated,
+    batch_pairs,
     range_bearing_update,
     stacked_pair_system,
+    update_pairs,
 )
 from agv_slam.landmark_lifecycle import Counters, LandmarkLife
 from agv_slam.map_file import LandmarkMap, map_parameters
@@ -36,12 +36,9 @@ from agv_slam.motion_model import (
     ROBOT_STATES,
     Block,
     CalibratedBlock,
-    RobotBlock,
+    WheelMotion,
     block_covariance,
     block_pose,
-    predict_calibrated_block,
-    predict_robot_block,
-    wheel_increment_variance,
 )
 from agv_slam.observation_model import MIN_RANGE_M, detections_to_map
 from agv_slam.slam_config import SlamConfig
@@ -65,6 +62,7 @@ class EkfSlam(MappingKind):
     def __init__(self, config: SlamConfig, listener: StepListener | None = None) -> None:
         self._cfg = config
         self._listener = listener
+        self.motion = WheelMotion.of(config.robot, config.noise)  # Eq. (7)
         #: x and P; the first landmark column after the pose (and the odometry scale factors)
         self.state = EkfState(CALIBRATED_STATES if config.noise.calibrate_odometry
                               else ROBOT_STATES, config.landmarks.initial_capacity,
@@ -88,6 +86,7 @@ class EkfSlam(MappingKind):
             raise SlamError("calibrate_odometry changes the state layout: build a new filter",
                             calibrate_odometry=config.noise.calibrate_odometry)
         self._cfg = config
+        self.motion = WheelMotion.of(config.robot, config.noise)
         self.life.set_config(config)
 
     # --- the Estimator interface (agv_slam.estimator; its kind: MappingKind) ---------------
@@ -270,10 +269,7 @@ class EkfSlam(MappingKind):
 
     def wheel_noise(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
         """Diagonal of Q (Eq. 7) for the increments: variances of (Δφ_r, Δφ_l) [rad²]."""
-        c = self._cfg
-        return np.array([
-            wheel_increment_variance(d_phi_r, c.noise.wheel_var_per_rad, c.noise.wheel_floor_rad),
-            wheel_increment_variance(d_phi_l, c.noise.wheel_var_per_rad, c.noise.wheel_floor_rad)])
+        return self.motion.wheel_noise(d_phi_r, d_phi_l)
 
     def robot_block(self) -> Block:
         """The robot pose and the upper triangle of P_RR as plain floats (see RobotBlock);
@@ -281,26 +277,8 @@ class EkfSlam(MappingKind):
         return self.state.robot_block()
 
     def predict_block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
-        """:func:`predict_robot_block` (or :func:`predict_calibrated_block`) with this
-        filter's geometry and noise parameters: the robot block after the increments."""
-        if isinstance(b, CalibratedBlock):
-            return self._predict_calibrated(b, d_phi_r, d_phi_l)[0]
-        return self._predict_plain(b, d_phi_r, d_phi_l)[0]
-
-    def _predict_calibrated(self, b: CalibratedBlock, d_phi_r: float, d_phi_l: float
-                            ) -> tuple[CalibratedBlock, FloatArray]:
-        c = self._cfg
-        return predict_calibrated_block(b, d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                        c.robot.half_separation_m, c.noise.wheel_var_per_rad,
-                                        c.noise.wheel_floor_rad,
-                                        c.noise.calibration_random_walk_sigma ** 2)
-
-    def _predict_plain(self, b: RobotBlock, d_phi_r: float, d_phi_l: float
-                       ) -> tuple[RobotBlock, float, float]:
-        c = self._cfg
-        return predict_robot_block(b, d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                   c.robot.half_separation_m, c.noise.wheel_var_per_rad,
-                                   c.noise.wheel_floor_rad)
+        """The robot block after the increments, with this filter's :class:`WheelMotion`."""
+        return self.motion.block(b, d_phi_r, d_phi_l)
 
     def predict(self, d_phi_r: float, d_phi_l: float) -> None:
         """Eq. (7): move the robot by wheel increments [rad]; O(n) in the landmark count."""
@@ -317,15 +295,15 @@ class EkfSlam(MappingKind):
 
     def _predict_pose(self, d_phi_r: float, d_phi_l: float) -> tuple[float, float]:
         """:meth:`predict` of the plain layout; returns ``(A02, A12)`` of ``A_x``."""
-        b, a02, a12 = self._predict_plain(self.state.plain_robot_block(), d_phi_r, d_phi_l)
+        b, a02, a12 = self.motion.plain(self.state.plain_robot_block(), d_phi_r, d_phi_l)
         self.state.move_robot(b, a02, a12)
         return a02, a12
 
     def _predict_with_scales(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
         """:meth:`predict` of the calibrated layout; returns ``F`` (3 × 6)."""
         st = self.state
-        b, F = self._predict_calibrated(CalibratedBlock(st.xbuf[:6], st.Pbuf[:6, :6]),
-                                        d_phi_r, d_phi_l)
+        b, F = self.motion.calibrated(CalibratedBlock(st.xbuf[:6], st.Pbuf[:6, :6]),
+                                      d_phi_r, d_phi_l)
         st.move_calibrated_robot(b, F)
         return F
 
@@ -398,13 +376,6 @@ class EkfSlam(MappingKind):
         return stacked_pair_system(self.state.Pbuf, self.dim, self.state.offset, z, pairs, zhat, HR, HL,
                                    self._noise_var(), self._patterns)
 
-    def _apply_whitened(self, HP: FloatArray, S: FloatArray, Linv: FloatArray, w: FloatArray
-                        ) -> FloatArray:
-        """:func:`apply_whitened` on this filter's state (``joseph_update``); returns
-        ``Fᵀ = L⁻¹ H P`` (for the step listener)."""
-        return apply_whitened(self.state.xbuf, self.state.Pbuf, self.state.scratch, self.dim, HP, S, Linv, w,
-                              self._cfg.joseph_update)
-
     def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
                      joint_probability: float | None = None
                      ) -> tuple[tuple[int, ...], tuple[float, ...]]:
@@ -419,23 +390,8 @@ class EkfSlam(MappingKind):
         sum is the joint NIS; for a linear model each is the NIS the sequential update
         in this order would have).
         """
-        keep = list(range(system.pairs.shape[0])) if rows is None else list(rows)
-        try:
-            chosen = jointly_gated(system, keep, joint_probability)
-        except np.linalg.LinAlgError as exc:
-            raise SlamError("innovation covariance not positive definite",
-                            pairs=[tuple(system.pairs[q].tolist()) for q in keep]) from exc
-        if chosen is None:
-            return (), ()
-        keep, (S, HP, _nu, Linv, w) = chosen
-        Ft = self._apply_whitened(HP, S, Linv, w)
-        if self._listener is not None:  # H: the rows of the pairs kept, as HP's
-            H = system.H
-            if keep != list(range(system.pairs.shape[0])):
-                H = H[(2 * np.asarray(keep, dtype=np.intp)[:, None] + _PAIR).reshape(-1)]
-            self._listener.updated(system.cols, H, HP, Linv, w, Ft)
-        nis = (w.reshape(-1, 2) ** 2).sum(axis=1)
-        return tuple(keep), tuple(nis.tolist())
+        return update_pairs(self.state, system, rows, joint_probability,
+                            self._cfg.joseph_update, self._listener)
 
     def update_batch(self, landmarks: npt.ArrayLike, z: npt.ArrayLike,
                      joint_probability: float | None = None
@@ -446,22 +402,10 @@ class EkfSlam(MappingKind):
         estimate (see :meth:`update_pairs`, which this is on the pairs (t, landmarks[t])).
         Returns the positions (into the inputs) applied and the NIS of each.
         """
-        js = np.asarray(landmarks, dtype=np.intp).reshape(-1)
-        zz = np.asarray(z, dtype=float).reshape(-1, 2)
-        if js.size != zz.shape[0]:
-            raise SlamError("landmarks and observations differ in number",
-                            landmarks=js.size, observations=zz.shape[0])
-        if not js.size:
+        zz, pairs = batch_pairs(self.state.n, landmarks, z)
+        if not pairs.shape[0]:
             return (), ()
-        if js.min() < 0 or js.max() >= self.state.n:
-            raise SlamError("no such landmark", landmarks=js.tolist(), n_landmarks=self.state.n)
-        if len(set(js.tolist())) != js.size:
-            raise SlamError("a landmark observed twice in one update", landmarks=js.tolist())
-        if not np.all(np.isfinite(zz)):
-            raise SlamError("non-finite observation", z=zz.tolist())
-        zz[:, 1] = wrap_angles(zz[:, 1])
         zhat, HR, HL = self.predicted_observations()
-        pairs = np.column_stack([np.arange(js.size), js]).astype(np.intp)
         return self.update_pairs(self.pair_system(zz, pairs, zhat, HR, HL), None,
                                  joint_probability)
 
@@ -527,7 +471,9 @@ class EkfSlam(MappingKind):
         else:
             w = Linv @ nu
             nis = float(w @ w)
-            Ft = self._apply_whitened(HP, S, Linv, w)
+            st = self.state
+            Ft = apply_whitened(st.xbuf, st.Pbuf, st.scratch, st.dim, HP, S, Linv, w,
+                                self._cfg.joseph_update)
             if self._listener is not None:
                 self._listener.updated(cols, H, HP, Linv, w, Ft)
         self.life.absorb(keep, drop)

@@ -77,17 +77,17 @@ from agv_slam.map_file import (
     parameter_differences,
     save_map,
 )
-from agv_slam.pose_trail import PoseTrail
-from agv_slam.slam_config import SlamConfig
-from agv_slam.slam_pipeline import (
+from agv_slam.pipeline_io import (
     FrameError,
     MapPublishGate,
     PoseEstimate,
-    SlamPipeline,
     detections_in_laser_frame,
     estimate_transforms,
     laser_mount_transform,
 )
+from agv_slam.pose_trail import PoseTrail
+from agv_slam.slam_config import SlamConfig
+from agv_slam.slam_pipeline import SlamPipeline
 
 NODE_NAME = "ekf_slam"
 

@@ -11,17 +11,22 @@ symmetric products (BLAS syrk), so ``P`` stays exactly symmetric. Design notes:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-from agv_msgs_py.geometry import wrap_angle
+from agv_msgs_py.geometry import wrap_angle, wrap_angles
 from agv_slam import kernels
 from agv_slam.chi2 import chi2_quantile_even_dof
 from agv_slam.errors import SlamError
 from agv_slam.observation_model import MIN_RANGE_M
+
+if TYPE_CHECKING:
+    from agv_slam.ekf_state import EkfState
+    from agv_slam.step_listener import StepListener
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -270,3 +275,49 @@ def stacked_pair_system(P: FloatArray, d: int, offset: int, z: FloatArray, pairs
     nu = z[det] - zhat[lm]
     nu[:, 1] = np.remainder(nu[:, 1] + math.pi, 2.0 * math.pi) - math.pi  # [−π, π)
     return PairSystem(pairs, cols, H, HP, nu.reshape(-1), S)
+
+
+def update_pairs(state: EkfState, system: PairSystem, rows: Iterable[int] | None,
+                 joint_probability: float | None, joseph: bool,
+                 listener: StepListener | None = None
+                 ) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """One stacked EKF update of ``state`` with the pairs ``rows`` of ``system`` (default:
+    all), as :meth:`agv_slam.ekf.EkfSlam.update_pairs` documents; ``listener`` is told the
+    update's terms."""
+    keep = list(range(system.pairs.shape[0])) if rows is None else list(rows)
+    try:
+        chosen = jointly_gated(system, keep, joint_probability)
+    except np.linalg.LinAlgError as exc:
+        raise SlamError("innovation covariance not positive definite",
+                        pairs=[tuple(system.pairs[q].tolist()) for q in keep]) from exc
+    if chosen is None:
+        return (), ()
+    keep, (S, HP, _nu, Linv, w) = chosen
+    Ft = apply_whitened(state.xbuf, state.Pbuf, state.scratch, state.dim, HP, S, Linv, w, joseph)
+    if listener is not None:  # H: the rows of the pairs kept, as HP's
+        H = system.H
+        if keep != list(range(system.pairs.shape[0])):
+            H = H[(2 * np.asarray(keep, dtype=np.intp)[:, None] + _PAIR).reshape(-1)]
+        listener.updated(system.cols, H, HP, Linv, w, Ft)
+    nis = (w.reshape(-1, 2) ** 2).sum(axis=1)
+    return tuple(keep), tuple(nis.tolist())
+
+
+def batch_pairs(n_landmarks: int, landmarks: npt.ArrayLike, z: npt.ArrayLike
+                ) -> tuple[FloatArray, IntArray]:
+    """Checked inputs of a batched update: the observations (k, 2), bearings wrapped, and
+    the pairs (t, landmarks[t]); raises :class:`SlamError` for an unknown or repeated
+    landmark, a count mismatch or a non-finite observation."""
+    js = np.asarray(landmarks, dtype=np.intp).reshape(-1)
+    zz = np.asarray(z, dtype=float).reshape(-1, 2)
+    if js.size != zz.shape[0]:
+        raise SlamError("landmarks and observations differ in number",
+                        landmarks=js.size, observations=zz.shape[0])
+    if js.size and (js.min() < 0 or js.max() >= n_landmarks):
+        raise SlamError("no such landmark", landmarks=js.tolist(), n_landmarks=n_landmarks)
+    if len(set(js.tolist())) != js.size:
+        raise SlamError("a landmark observed twice in one update", landmarks=js.tolist())
+    if not np.all(np.isfinite(zz)):
+        raise SlamError("non-finite observation", z=zz.tolist())
+    zz[:, 1] = wrap_angles(zz[:, 1])
+    return zz, np.column_stack([np.arange(js.size), js]).astype(np.intp)

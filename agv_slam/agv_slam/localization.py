@@ -28,7 +28,7 @@ from agv_slam.gaussian_update import Whitened, apply_whitened, jointly_gated
 from agv_slam.landmark_evidence import EvidenceModel, OnMapEvidence
 from agv_slam.map_file import LandmarkMap
 from agv_slam.map_maintenance import ObservationReport
-from agv_slam.motion_model import Block, CalibratedBlock, RobotBlock, predict_robot_block
+from agv_slam.motion_model import Block, CalibratedBlock, RobotBlock, WheelMotion
 from agv_slam.observation_model import predict_range_bearing, valid_detections
 from agv_slam.relocalization import (
     FIRST_SCAN_VOTES,
@@ -111,6 +111,7 @@ class Localizer:
 
     def __init__(self, config: SlamConfig, landmark_map: LandmarkMap) -> None:
         self._cfg = config
+        self._motion = WheelMotion.of(config.robot, config.noise)  # Eq. (7)
         self.map = landmark_map
         self._L = np.array(landmark_map.landmarks)
         self._Sigma = landmark_map.marginals()
@@ -147,6 +148,7 @@ class Localizer:
 
     def set_config(self, config: SlamConfig) -> None:
         self._cfg = config
+        self._motion = WheelMotion.of(config.robot, config.noise)
         self._matcher.params = relocalization_params(config)
         self._evidence = EvidenceModel(config.landmarks)
         self.on_map.look_interval_s = config.consistency.look_interval_s
@@ -265,10 +267,7 @@ class Localizer:
         """The robot block after the increments (as :meth:`EkfSlam.predict_block`)."""
         if isinstance(b, CalibratedBlock):
             raise SlamError("localization estimates no odometry calibration states")
-        c = self._cfg
-        return predict_robot_block(b, d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                   c.robot.half_separation_m, c.noise.wheel_var_per_rad,
-                                   c.noise.wheel_floor_rad)[0]
+        return self._motion.plain(b, d_phi_r, d_phi_l)[0]
 
     def odometry_scales(self) -> None:
         """No odometry calibration in localization mode (the nominal geometry)."""

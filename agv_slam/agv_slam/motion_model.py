@@ -12,12 +12,17 @@ so the same increments give the same bits everywhere. Derivations: ``docs/design
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.diff_drive import arc_terms
 from agv_msgs_py.geometry import wrap_angle
+
+if TYPE_CHECKING:
+    from agv_msgs_py.robot_description import RobotDescription
+    from agv_slam.slam_config import NoiseConfig
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -151,3 +156,62 @@ def block_covariance(b: Block) -> FloatArray:
     if isinstance(b, CalibratedBlock):
         return b.P[:3, :3].copy()
     return np.array(((b[3], b[4], b[5]), (b[4], b[6], b[7]), (b[5], b[7], b[8])))
+
+
+def dead_reckon(pose: tuple[float, float, float], d_phi_r: float, d_phi_l: float, steps: int,
+                wheel_radius_m: float, half_separation_m: float,
+                scales: FloatArray | None = None) -> tuple[float, float, float]:
+    """The mean of Eq. (7) without corrections: ``pose`` moved by ``steps`` equal arcs of
+    (Δφ_R, Δφ_L) [rad] each (the filter's sub-steps). ``scales`` (left radius, right radius,
+    separation) give the calibrated geometry (Eq. 1 as a unit wheel)."""
+    r, s = wheel_radius_m, half_separation_m
+    if scales is not None:
+        d_phi_r, d_phi_l, s = d_phi_r * r * scales[1], d_phi_l * r * scales[0], s * scales[2]
+        r = 1.0
+    x, y, th = pose
+    for _ in range(steps):
+        dx, dy, dth = arc_terms(th, d_phi_r, d_phi_l, r, s)[:3]
+        x, y, th = x + dx, y + dy, wrap_angle(th + dth)
+    return x, y, th
+
+
+@dataclass(frozen=True)
+class WheelMotion:
+    """Eq. (7) with one filter's geometry and wheel noise: what every estimator predicts
+    with (the EKF, the compressed EKF's active filter, the localizer, the smoother's head)."""
+
+    wheel_radius_m: float
+    half_separation_m: float
+    var_per_rad: float  # wheel-angle variance per radian turned [rad²/rad]
+    floor_rad: float  # the increment noise floor [rad]
+    walk_var_per_m: float  # the scale factors' random walk (calibrate_odometry) [1/m]
+
+    @classmethod
+    def of(cls, robot: RobotDescription, noise: NoiseConfig) -> WheelMotion:
+        """The model of a configuration's ``robot`` and ``noise`` sections."""
+        return cls(robot.wheel_radius_m, robot.half_separation_m, noise.wheel_var_per_rad,
+                   noise.wheel_floor_rad, noise.calibration_random_walk_sigma ** 2)
+
+    def plain(self, b: RobotBlock, d_phi_r: float, d_phi_l: float
+              ) -> tuple[RobotBlock, float, float]:
+        """:func:`predict_robot_block` with this model."""
+        return predict_robot_block(b, d_phi_r, d_phi_l, self.wheel_radius_m,
+                                   self.half_separation_m, self.var_per_rad, self.floor_rad)
+
+    def calibrated(self, b: CalibratedBlock, d_phi_r: float, d_phi_l: float
+                   ) -> tuple[CalibratedBlock, FloatArray]:
+        """:func:`predict_calibrated_block` with this model."""
+        return predict_calibrated_block(b, d_phi_r, d_phi_l, self.wheel_radius_m,
+                                        self.half_separation_m, self.var_per_rad,
+                                        self.floor_rad, self.walk_var_per_m)
+
+    def block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
+        """The robot block of either layout after the increments [rad]."""
+        if isinstance(b, CalibratedBlock):
+            return self.calibrated(b, d_phi_r, d_phi_l)[0]
+        return self.plain(b, d_phi_r, d_phi_l)[0]
+
+    def wheel_noise(self, d_phi_r: float, d_phi_l: float) -> FloatArray:
+        """Diagonal of Q (Eq. 7) for the increments: variances of (Δφ_r, Δφ_l) [rad²]."""
+        return np.array([wheel_increment_variance(d_phi_r, self.var_per_rad, self.floor_rad),
+                         wheel_increment_variance(d_phi_l, self.var_per_rad, self.floor_rad)])

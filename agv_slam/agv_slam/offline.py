@@ -61,17 +61,17 @@ from agv_msgs_py.mcap_io import (
 )
 from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
 from agv_slam.map_file import MapFileError, save_map
-from agv_slam.slam_config import SlamConfig
-from agv_slam.slam_pipeline import (
+from agv_slam.pipeline_io import (
     FrameError,
     MapPublishGate,
     PipelineStats,
     PoseEstimate,
-    SlamPipeline,
     detections_in_laser_frame,
     estimate_transforms,
     laser_mount_transform,
 )
+from agv_slam.slam_config import SlamConfig
+from agv_slam.slam_pipeline import SlamPipeline
 
 EXIT_BAD_INPUT = 1
 EXIT_BAD_PARAMETER = 2

@@ -15,18 +15,16 @@ import numpy as np
 import numpy.typing as npt
 
 from agv_msgs_py.conventions import DiagnosticLevel
-from agv_msgs_py.diff_drive import arc_terms, wheel_rates_to_twist
-from agv_msgs_py.geometry import wrap_angle
-from agv_msgs_py.tf import StampedTransform, odometry_transforms
-from agv_msgs_py.urdf import laser_link
+from agv_msgs_py.diff_drive import wheel_rates_to_twist
 from agv_slam.consistency import ConsistencyMonitor, Health
+from agv_slam.detection_cadence import DetectionCadence
 from agv_slam.ekf import SlamError
-from agv_slam.errors import AgvSlamError
 from agv_slam.estimator import Estimator, make_estimator
 from agv_slam.localization import Localizer
 from agv_slam.map_file import LandmarkMap, load_map
-from agv_slam.motion_model import Block, block_covariance, block_pose
+from agv_slam.motion_model import Block, block_covariance, block_pose, dead_reckon
 from agv_slam.observation_model import range_bearing_from_points
+from agv_slam.pipeline_io import ODOMETRY_SCALE_KEYS, PipelineStats, PoseEstimate
 from agv_slam.slam_config import SlamConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -35,119 +33,8 @@ FloatArray = npt.NDArray[np.float64]
 _MAX_SUBSTEPS = 1000
 #: Detections buffered at most (oldest dropped beyond).
 _MAX_PENDING_DETECTIONS = 256
-#: Keys of the odometry scale factors (left radius, right radius, separation) in the
-#: /slam/status values and in metrics.json; ``<key>_sigma`` is the standard deviation.
-ODOMETRY_SCALE_KEYS = ("odometry_scale_left_radius", "odometry_scale_right_radius",
-                       "odometry_scale_separation")
 #: Angle slack added to the encoder plausibility bound (quantization, jitter) [rad].
 _ENCODER_SLACK_RAD = 0.02
-
-
-class FrameError(AgvSlamError, ValueError):
-    """Detections in a frame the pipeline cannot place (not the laser, not base_link)."""
-
-
-def detections_in_laser_frame(points: npt.ArrayLike, frame_id: str, config: SlamConfig
-                              ) -> FloatArray:
-    """(N, 2) detections in ``frame_id`` → laser frame (the frame policy of ``ekf_slam``).
-
-    The laser frame (or any frame when ``robot.laser_frame`` is '') passes through;
-    base_link points are moved by the inverse laser mount pose; anything else raises
-    FrameError.
-    """
-    pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    robot = config.robot
-    if not robot.laser_frame or frame_id == robot.laser_frame_id:
-        return pts
-    if frame_id == robot.base_frame:
-        yaw = robot.laser_mount_yaw_rad
-        c, s = math.cos(yaw), math.sin(yaw)
-        d = pts - (robot.laser_mount_x_m, robot.laser_mount_y_m)
-        return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
-    raise FrameError(f"landmarks in frame '{frame_id}', expected '{robot.laser_frame_id}' or "
-                     f"'{robot.base_frame}' (set robot.laser_frame, '' accepts any)")
-
-
-def laser_mount_transform(config: SlamConfig, stamp_ns: int = 0) -> StampedTransform:
-    """``base_link → laser`` of the ``laser_mount_*`` parameters (the /tf_static edge)."""
-    robot = config.robot
-    return StampedTransform(int(stamp_ns), robot.base_frame, laser_link(robot),
-                            robot.laser_mount_pose)
-
-
-def estimate_transforms(est: PoseEstimate, config: SlamConfig) -> list[StampedTransform]:
-    """/tf of an estimate: ``map → odom`` (future-dated by ``transform_tolerance_s``) and
-    ``odom → base_link`` (:func:`agv_msgs_py.tf.odometry_transforms`)."""
-    robot = config.robot
-    return odometry_transforms(est.stamp_ns, est.pose, est.odom_pose,
-                               round(config.timing.transform_tolerance_s * 1e9), robot.map_frame,
-                               robot.odom_frame, robot.base_frame)
-
-
-@dataclass(frozen=True)
-class PoseEstimate:
-    """Robot estimate at a wheel-state stamp."""
-
-    stamp_ns: int
-    pose: FloatArray  # (X [m], Y [m], θ [rad]) in map
-    covariance: FloatArray  # 3×3 over (X, Y, θ)
-    linear_velocity: float  # [m/s]
-    angular_velocity: float  # [rad/s]
-    #: Dead reckoning at the same stamp: base_link in odom (the pose at the first wheel
-    #: state, or after a reset, is the odom origin) [m, m, rad].
-    odom_pose: FloatArray = field(default_factory=lambda: np.zeros(3))
-
-
-@dataclass
-class PipelineStats:
-    """Counters of everything the timing policy did (reported by node and offline tool)."""
-
-    wheel_states: int = 0
-    detections: int = 0
-    detections_applied: int = 0
-    observations_updated: int = 0
-    landmarks_initialized: int = 0
-    late_detections: int = 0
-    late_wheel_states: int = 0
-    duplicate_stamps: int = 0
-    encoder_resyncs: int = 0
-    resets: int = 0
-    nonfinite: int = 0
-    gap_substeps: int = 0
-    ambiguous: int = 0
-    rejected: int = 0  # outliers near a landmark (jointly incompatible, re-checked gate)
-    landmarks_deleted: int = 0  # retired: existence evidence below the threshold
-    landmarks_merged: int = 0  # converged onto another landmark
-    errors: int = 0
-    dropped_pending: int = 0
-    estimates_held: int = 0  # wheel-state estimates that waited for an expected detection
-    held_superseded: int = 0  # ... of which the next wheel state came first (not published)
-    recoveries: int = 0  # lost mapping filters re-seated by relocalizing on their own map
-    revised: int = 0  # pairings taken back (estimator smoother: post-fit residual off the gate)
-
-
-class MapPublishGate:
-    """When to publish the landmark map: on change, at most every ``period_s`` of stamps.
-
-    A new (or reset) landmark set is published at once. Stamp-based, so the node and
-    ``slam_offline`` publish the same map messages.
-    """
-
-    def __init__(self, period_s: float) -> None:
-        self.period_ns = round(period_s * 1e9)
-        self._version = -1
-        self._n = -1
-        self._stamp = 0
-
-    def due(self, pipe: SlamPipeline) -> bool:
-        """True (and remembered as published) if ``pipe``'s map should be published now."""
-        if pipe.map_version == self._version:
-            return False
-        n, t = pipe.ekf.n_landmarks, pipe.map_stamp_ns
-        if n == self._n and self._stamp <= t < self._stamp + self.period_ns:
-            return False
-        self._version, self._n, self._stamp = pipe.map_version, n, t
-        return True
 
 
 class _Wheel(NamedTuple):
@@ -194,11 +81,7 @@ class SlamPipeline:
         self._head: Block | None = None  # robot block at the newest wheel state
         self._twist = (0.0, 0.0)
         self._wheel_dt_ns: int | None = None  # interval of the last two wheel states
-        self._det_seen_ns: int | None = None  # newest detection stamp received
-        self._det_dt_ns: int | None = None  # the shorter of the last two detection intervals
-        self._det_last_dt_ns: int | None = None  # the last detection interval
-        self._expect_ns: int | None = None  # next detection expected here (None: none)
-        self._det_in_time = True  # the newest detection came before the wheel state after it
+        self._cadence = DetectionCadence()
         self._held = False  # the newest wheel state's estimate waits for that detection
         self._superseded: PoseEstimate | None = None  # held, then the next wheel state came
         self._odom = (0.0, 0.0, 0.0)  # dead reckoning at the newest wheel state (odom frame)
@@ -315,33 +198,9 @@ class SlamPipeline:
         return est
 
     def _awaits_detection(self) -> bool:
-        """A detection is expected at or before the newest wheel state and not yet in.
-
-        Expected one detection interval after the newest detection, less a quarter of the
-        smaller of that interval and the wheel-state interval (stamp jitter) — while the
-        detections come in time (a late one arrives after the wheel state that would wait).
-        """
-        if (self._expect_ns is None or self._newest is None or self._wheel_dt_ns is None
-                or not self._det_in_time):
-            return False
-        assert self._det_dt_ns is not None
-        slack = min(self._det_dt_ns, self._wheel_dt_ns) // 4
-        return self._expect_ns - slack <= self._newest.stamp_ns
-
-    def _note_detection_stamp(self, stamp_ns: int) -> None:
-        """Learn the detection cadence from any detection newer than the newest seen: the
-        next is expected one interval on, the shorter of the last two (a lost scan doubles
-        one interval)."""
-        if self._det_seen_ns is not None:
-            if stamp_ns <= self._det_seen_ns:
-                return
-            self._det_in_time = (self._newest is None or self._wheel_dt_ns is None
-                                 or self._newest.stamp_ns - stamp_ns < self._wheel_dt_ns)
-            dt = stamp_ns - self._det_seen_ns
-            self._det_dt_ns = dt if self._det_last_dt_ns is None else min(dt, self._det_last_dt_ns)
-            self._det_last_dt_ns = dt
-            self._expect_ns = stamp_ns + self._det_dt_ns
-        self._det_seen_ns = stamp_ns
+        """A detection is expected at or before the newest wheel state and not yet in."""
+        newest = None if self._newest is None else self._newest.stamp_ns
+        return self._cadence.awaits(newest, self._wheel_dt_ns)
 
     def _estimate_or_hold(self) -> PoseEstimate | None:
         """The estimate of the wheel state just accepted, or None while it is held."""
@@ -383,7 +242,7 @@ class SlamPipeline:
         if self._held:  # the expected detection did not come before this wheel state
             self._superseded = self._estimate()
             self._held = False
-            self._expect_ns = None  # expect again from the next detection on
+            self._cadence.expect_ns = None  # expect again from the next detection on
             self.stats.held_superseded += 1
         raw = (float(right_position), float(left_position))
         if self._newest is None:
@@ -436,7 +295,8 @@ class SlamPipeline:
         Then call :meth:`released_estimate` (the estimate held for this detection).
         """
         stamp_ns = int(stamp_ns)
-        self._note_detection_stamp(stamp_ns)
+        self._cadence.note(stamp_ns, None if self._newest is None else self._newest.stamp_ns,
+                           self._wheel_dt_ns)
         pts = np.asarray(points_laser, dtype=float).reshape(-1, 2)
         finite = np.all(np.isfinite(pts), axis=1)
         if not np.all(finite):
@@ -550,17 +410,10 @@ class SlamPipeline:
             self.stats.errors += rep.solver_failures
             self._warn("solver_error", "the smoother's optimizer failed: the last good "
                        "estimate is kept, the graph rebuilt from it")
-        self.stats.revised += rep.revised
         self.monitor.on_matches(rep.established_visible, rep.established_matched,
                                 rep.map_evidence, det.stamp_ns * 1e-9,
                                 detections=rep.n_detections)
-        self.stats.detections_applied += 1
-        self.stats.observations_updated += len(rep.updated)
-        self.stats.landmarks_initialized += len(rep.initialized)
-        self.stats.ambiguous += rep.ambiguous
-        self.stats.rejected += rep.rejected
-        self.stats.landmarks_deleted += rep.deleted
-        self.stats.landmarks_merged += rep.merged
+        self.stats.count_report(rep)
         if rep.updated or rep.initialized or rep.deleted or rep.merged:
             self.map_version += 1
             self.map_stamp_ns = det.stamp_ns
@@ -634,19 +487,11 @@ class SlamPipeline:
                      ) -> tuple[float, float, float]:
         """Odometry pose moved from wheel state ``prev`` to ``w``: the filter's mean motion
         (same arcs, same sub-steps), without corrections."""
-        c = self.config
         n = self._substeps((w.stamp_ns - prev.stamp_ns) * 1e-9)
-        d_r, d_l = (w.phi_r - prev.phi_r) / n, (w.phi_l - prev.phi_l) / n
-        r, s = c.robot.wheel_radius_m, c.robot.half_separation_m
-        scales = self.ekf.odometry_scales()
-        if scales is not None:  # the calibrated geometry (Eq. 1 as a unit wheel)
-            d_r, d_l, s = d_r * r * scales[1], d_l * r * scales[0], s * scales[2]
-            r = 1.0
-        x, y, th = pose
-        for _ in range(n):
-            dx, dy, dth = arc_terms(th, d_r, d_l, r, s)[:3]
-            x, y, th = x + dx, y + dy, wrap_angle(th + dth)
-        return x, y, th
+        robot = self.config.robot
+        return dead_reckon(pose, (w.phi_r - prev.phi_r) / n, (w.phi_l - prev.phi_l) / n, n,
+                           robot.wheel_radius_m, robot.half_separation_m,
+                           self.ekf.odometry_scales())
 
     def _refresh_head(self) -> None:
         """Recompute the published robot block: committed filter + uncommitted wheel states."""

@@ -39,9 +39,9 @@ from agv_slam.map_maintenance import ObservationReport
 from agv_slam.motion_model import (
     Block,
     RobotBlock,
+    WheelMotion,
     block_covariance,
     block_pose,
-    predict_robot_block,
 )
 from agv_slam.observation_model import (
     MIN_RANGE_M,
@@ -106,6 +106,7 @@ class SmootherSlam(MappingKind):
             raise SmootherError("estimator smoother has no odometry calibration states",
                                 parameter="noise.calibrate_odometry")
         self._cfg = config
+        self._motion = WheelMotion.of(config.robot, config.noise)  # Eq. (7)
         #: counters: pairings taken back, optimizer failures, refused detections (all time)
         self.revised_total = 0
         self.solver_failures = 0
@@ -124,6 +125,7 @@ class SmootherSlam(MappingKind):
             raise SmootherError("estimator smoother has no odometry calibration states",
                                 parameter="noise.calibrate_odometry")
         self._cfg = config
+        self._motion = WheelMotion.of(config.robot, config.noise)  # Eq. (7)
         self.life.set_config(config)
 
     def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
@@ -224,11 +226,8 @@ class SmootherSlam(MappingKind):
 
     # --- prediction (Eq. 7) ---------------------------------------------------------------
     def predict_block(self, b: Block, d_phi_r: float, d_phi_l: float) -> Block:
-        """The EKF's :func:`predict_robot_block` with this configuration (no calibration)."""
-        c = self._cfg
-        return predict_robot_block(cast(RobotBlock, b), d_phi_r, d_phi_l, c.robot.wheel_radius_m,
-                                   c.robot.half_separation_m, c.noise.wheel_var_per_rad,
-                                   c.noise.wheel_floor_rad)[0]
+        """The EKF's :meth:`WheelMotion.plain` with this configuration (no calibration)."""
+        return self._motion.plain(cast(RobotBlock, b), d_phi_r, d_phi_l)[0]
 
     def predict(self, d_phi_r: float, d_phi_l: float) -> None:
         """Eq. (7): the published pose and the motion since the last key, both from the same

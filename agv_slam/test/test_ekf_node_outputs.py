@@ -14,7 +14,8 @@ from agv_slam.ekf_node import (
     odometry_bytes,
     odometry_from_estimate,
 )
-from agv_slam.slam_pipeline import SlamPipeline, estimate_transforms
+from agv_slam.pipeline_io import estimate_transforms
+from agv_slam.slam_pipeline import SlamPipeline
 from tests.support import evaluation as ev
 
 MS = 1_000_000  # ns

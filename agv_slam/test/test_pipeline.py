@@ -12,8 +12,9 @@ from agv_msgs_py.diff_drive import wheel_rates_to_twist
 from agv_msgs_py.geometry import compose
 from agv_msgs_py.robot_description import RobotDescription
 from agv_slam.ekf import EkfSlam
+from agv_slam.pipeline_io import estimate_transforms, laser_mount_transform
 from agv_slam.slam_config import SlamConfig
-from agv_slam.slam_pipeline import SlamPipeline, estimate_transforms, laser_mount_transform
+from agv_slam.slam_pipeline import SlamPipeline
 from tests.support import evaluation as ev
 
 MS = 1_000_000  # ns

@@ -70,12 +70,12 @@ def _predict(self: EkfSlam, d_phi_r: float, d_phi_l: float) -> None:
         _PREDICT(self, d_phi_r, d_phi_l)
         return
     if self.state.offset == 3:
-        _, a02, a12 = self._predict_plain(self.robot_block(), d_phi_r, d_phi_l)  # type: ignore[arg-type]
+        _, a02, a12 = self.motion.plain(self.robot_block(), d_phi_r, d_phi_l)  # type: ignore[arg-type]
         with _unheard(self):
             _PREDICT(self, d_phi_r, d_phi_l)
         listener.predicted_pose(a02, a12)
         return
-    F = self._predict_calibrated(CalibratedBlock(self.state.xbuf[:6].copy(), self.state.Pbuf[:6, :6].copy()),
+    F = self.motion.calibrated(CalibratedBlock(self.state.xbuf[:6].copy(), self.state.Pbuf[:6, :6].copy()),
                                  d_phi_r, d_phi_l)[1]
     with _unheard(self):
         _PREDICT(self, d_phi_r, d_phi_l)
