@@ -75,8 +75,11 @@ def run_section(name: str, args: argparse.Namespace) -> SectionResult:
             from bench import bench_association as m
             res = m.run(quick=args.quick)
         elif name == "relocalization":
-            from bench import bench_relocalization as m
-            res = m.run(quick=args.quick)
+            from bench import bench_lost_replay, bench_relocalization
+            res = bench_relocalization.run(quick=args.quick)
+            lost = bench_lost_replay.run(quick=args.quick)  # slam_offline while searching
+            res.rows.extend(lost.rows)
+            res.details["lost_replay"] = lost.details
         elif name == "rclpy":
             from bench import bench_rclpy as m
             res = m.run(quick=args.quick)

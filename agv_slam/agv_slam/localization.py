@@ -106,17 +106,18 @@ def smallest_spacing(landmarks: FloatArray) -> float:
     return float(np.min(d[:, 1]))
 
 
+#: Maps above this many landmarks are indexed (k-d tree) so that tracking predicts only the
+#: landmarks a scan can involve (:meth:`Localizer._near`); below, all of them (cheaper).
+NEAR_INDEX_MIN_LANDMARKS = 64
+
+
 class Localizer:
     """Robot pose (x, y, θ) and its 3×3 covariance against the landmarks of a fixed map."""
 
     def __init__(self, config: SlamConfig, landmark_map: LandmarkMap) -> None:
         self._cfg = config
         self._motion = WheelMotion.of(config.robot, config.noise)  # Eq. (7)
-        self.map = landmark_map
-        self._L = np.array(landmark_map.landmarks)
-        self._Sigma = landmark_map.marginals()
-        self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(config))
-        self._spacing_m = smallest_spacing(self._L)
+        self._index_map(landmark_map)
         self._x = np.zeros(3)
         self._P = np.zeros((3, 3))
         self._scratch = np.empty((3, 3))  # apply_whitened's buffer
@@ -171,11 +172,48 @@ class Localizer:
         """Localize on ``landmark_map`` from now on (the relocalization index rebuilt)."""
         if landmark_map is self.map:
             return
+        self._index_map(landmark_map)
+
+    def _index_map(self, landmark_map: LandmarkMap) -> None:
+        """The map, its relocalization index and the k-d tree of :meth:`_near`."""
         self.map = landmark_map
         self._L = np.array(landmark_map.landmarks)
         self._Sigma = landmark_map.marginals()
         self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(self._cfg))
         self._spacing_m = smallest_spacing(self._L)
+        # trace bounds a 2x2 marginal's largest eigenvalue
+        self._sigma_l_max = float(np.max(np.trace(self._Sigma, axis1=1, axis2=2))) \
+            if self._L.shape[0] and self._cfg.map.landmark_covariance else 0.0
+        self._tree = None
+        if self._L.shape[0] > NEAR_INDEX_MIN_LANDMARKS:
+            from scipy.spatial import cKDTree  # as smallest_spacing
+
+            self._tree = cKDTree(self._L)
+
+    def _near(self, z: FloatArray) -> npt.NDArray[np.intp] | None:
+        """The landmarks a scan's association and visibility can involve (sorted), or None
+        for all of them. A landmark paired with detection (r, b) has ``d² ≥ ν_r² / S_rr``
+        (Cauchy-Schwarz) with ``S_rr ≤ tr(P)(1 + |m|²) + max tr Σ_j + σ_r²`` (``m``: the
+        laser mount; ``|∂r/∂θ| ≤ |m|``), so within the gate (or the new-landmark threshold,
+        which decides new against ambiguous) its predicted range is at most ``max r +
+        √(T S_rr)``; the visible ones are within ``landmarks.max_range_m``; both from the
+        laser, at most ``|m|`` from the robot. The same pairs, decisions and evidence as
+        over the whole map."""
+        if self._tree is None:
+            return None
+        c = self._cfg
+        mx, my, _ = c.robot.laser_mount_pose
+        m2 = mx * mx + my * my
+        reach = c.landmarks.max_range_m
+        if z.shape[0]:
+            T = max(c.association.gate_chi2, c.association.new_landmark_chi2)
+            s_rr = (float(np.trace(self._P)) * (1.0 + m2) + self._sigma_l_max
+                    + c.noise.range_sigma_m ** 2)
+            reach = max(reach, float(z[:, 0].max()) + math.sqrt(T * s_rr))
+        idx = self._tree.query_ball_point(self._x[:2], reach + math.sqrt(m2) + 1e-6)
+        if len(idx) == self._L.shape[0]:
+            return None
+        return np.array(sorted(idx), dtype=np.intp)
 
     def reseat_robot(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
         """:meth:`set_pose` (the map is fixed: nothing else to decorrelate)."""
@@ -289,11 +327,13 @@ class Localizer:
         self._P[:] = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
 
     # --- observations -------------------------------------------------------------------------
-    def _innovation(self, zhat: FloatArray, HR: FloatArray, HL: FloatArray
-                    ) -> tuple[FloatArray, FloatArray]:
-        """Per landmark: S_j = H_R P H_Rᵀ + R (+ H_L Σ_j H_Lᵀ) and the landmark term alone."""
+    def _innovation(self, zhat: FloatArray, HR: FloatArray, HL: FloatArray,
+                    near: npt.NDArray[np.intp] | None = None) -> tuple[FloatArray, FloatArray]:
+        """Per landmark (of ``near``; None: all): S_j = H_R P H_Rᵀ + R (+ H_L Σ_j H_Lᵀ) and
+        the landmark term alone."""
         c = self._cfg
-        land = (HL @ self._Sigma @ HL.transpose(0, 2, 1) if c.map.landmark_covariance
+        Sigma = self._Sigma if near is None else self._Sigma[near]
+        land = (HL @ Sigma @ HL.transpose(0, 2, 1) if c.map.landmark_covariance
                 else np.zeros((zhat.shape[0], 2, 2)))
         S = HR @ self._P @ HR.transpose(0, 2, 1) + land
         S[:, 0, 0] += c.noise.range_sigma_m ** 2
@@ -338,8 +378,10 @@ class Localizer:
                 self._note_localized(stamp_s)
                 return ObservationReport(n_detections, (), (), 0, 0, refused, (), 0, 0, 0,
                                          "relocalization")
-        zhat, HR, HL = predict_range_bearing(self._x, self._L, c.robot.laser_mount_pose)
-        S, land = self._innovation(zhat, HR, HL)
+        near = self._near(zz)
+        L = self._L if near is None else self._L[near]
+        zhat, HR, HL = predict_range_bearing(self._x, L, c.robot.laser_mount_pose)
+        S, land = self._innovation(zhat, HR, HL, near)
         assoc, _ = associate_scan(
             zz, zhat, S, lambda pairs: self._stacked(zz, pairs, zhat, HR, land), c.association)
         matches = list(assoc.matches)
@@ -360,7 +402,7 @@ class Localizer:
                 Sk, HP, _nu, Linv, w = chosen[1]
                 apply_whitened(self._x, self._P, self._scratch, 3, HP, Sk, Linv, w, joseph=True)
                 nis = (w.reshape(-1, 2) ** 2).sum(axis=1).tolist()
-                updated = [matches[q][1] for q in kept]
+                updated = [matches[q][1] for q in kept]  # indices into L
         if not self.localized:  # a candidate pose: confirmed by scans that it explains
             if len(updated) >= c.map.relocalization_min_matches:
                 self._confirmed += 1
@@ -369,9 +411,9 @@ class Localizer:
                     self._note_localized(stamp_s)
             else:
                 self._set_unknown()
-            return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
-                                     refused + len(assoc.new), tuple(nis), rejected, 0, 0,
-                                     method)
+            return ObservationReport(n_detections, self._map_indices(updated, near), (), 0,
+                                     ambiguous, refused + len(assoc.new), tuple(nis), rejected,
+                                     0, 0, method)
         visible = predicted_visible(zhat, c.landmarks.max_range_m, c.landmarks.half_fov_rad,
                                     c.landmarks.occlusion_radius_m, c.landmarks.min_range_m)
         seen = visible.copy()  # every map landmark is established; matched ones count in
@@ -385,10 +427,15 @@ class Localizer:
             self._prior_mean = self._x.copy()
             self._prior_cov = None if self.trackable(start) else start
             self._set_unknown()  # relocalize from the next scan on
-        return ObservationReport(n_detections, tuple(updated), (), 0, ambiguous,
-                                 refused + len(assoc.new), tuple(nis), rejected, 0, 0, method,
-                                 int(np.count_nonzero(seen)), len(updated),
+        return ObservationReport(n_detections, self._map_indices(updated, near), (), 0,
+                                 ambiguous, refused + len(assoc.new), tuple(nis), rejected, 0, 0,
+                                 method, int(np.count_nonzero(seen)), len(updated),
                                  map_evidence=evidence)
+
+    @staticmethod
+    def _map_indices(rows: list[int], near: npt.NDArray[np.intp] | None) -> tuple[int, ...]:
+        """Rows of the landmarks of :meth:`_near` → map landmark indices."""
+        return tuple(rows) if near is None else tuple(near[rows].tolist())
 
     # --- global relocalization ------------------------------------------------------------------
     def relocalization_prior(self) -> tuple[FloatArray, FloatArray] | None:

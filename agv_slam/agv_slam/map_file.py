@@ -85,12 +85,15 @@ class LandmarkMap:
         if cov.size and float(np.max(np.abs(cov - cov.T))) > _SYMMETRY_RTOL * max(scale, 1e-300):
             raise MapFileError("covariance", "is not symmetric")
         cov = 0.5 * (cov + cov.T)
+        in_blocks = 0  # non-zero entries within the 2x2 diagonal blocks
         for j in range(n):
             b = cov[2 * j:2 * j + 2, 2 * j:2 * j + 2]
             if not (b[0, 0] > 0.0 and b[0, 0] * b[1, 1] - b[0, 1] ** 2 > 0.0):
                 raise MapFileError(f"landmarks[{j}].covariance_m2",
                                    f"{b.tolist()} is not positive definite")
-        if n:
+            in_blocks += int(np.count_nonzero(b))
+        # independent landmarks (a surveyed map): PSD already, every block being PD
+        if n and np.count_nonzero(cov) > in_blocks:
             ev = np.linalg.eigvalsh(cov)
             if ev[0] < -_PSD_RTOL * ev[-1]:
                 raise MapFileError("covariance", f"is not positive semi-definite (smallest "
@@ -121,6 +124,11 @@ class LandmarkMap:
         c = self.covariance.reshape(n, 2, n, 2)
         idx = np.arange(n)
         return c[idx, :, idx, :].copy()
+
+
+#: libyaml's safe loader where PyYAML has it (the same constructors: the same values; 1000
+#: landmarks in ~0.3 s instead of ~3.5 s), else the pure-Python one.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 class _Dumper(yaml.SafeDumper):
@@ -295,7 +303,7 @@ def load_map(path: str | os.PathLike[str]) -> LandmarkMap:
     except OSError as exc:
         raise MapFileError("<file>", f"cannot read: {exc.strerror or exc}", path) from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_LOADER)  # noqa: S506 - a safe loader
     except yaml.YAMLError as exc:
         raise MapFileError("<document>", f"not YAML: {str(exc).splitlines()[0]}", path) from None
     return map_from_document(doc, path)

@@ -76,11 +76,27 @@ from agv_slam.slam_pipeline import SlamPipeline
 EXIT_BAD_INPUT = 1
 EXIT_BAD_PARAMETER = 2
 PROG = "slam_offline"
+#: Bag log time per entry of :attr:`OfflineResult.windows` [s].
+WINDOW_S = 10.0
 
 FloatArray = npt.NDArray[np.float64]
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 #: ((sec, nanosec), frame_id, laser-frame detections (N, 2)) of a scan or landmark set.
 LandmarkSet = tuple[tuple[int, int], str, FloatArray]
+
+
+@dataclass(frozen=True)
+class WindowCost:
+    """CPU spent on one window of bag log time, and whether a pose search ran in it."""
+
+    start_s: float  # from the first message [s]
+    bag_s: float  # log-time span of the window [s]
+    cpu_s: float  # process CPU time spent on its messages [s]
+    searching: bool  # the pipeline was relocalizing (lost, or no start pose) in it
+
+    @property
+    def speed_x_real_time_per_cpu(self) -> float:
+        return self.bag_s / self.cpu_s if self.cpu_s > 0 else float("inf")
 
 
 @dataclass
@@ -96,6 +112,9 @@ class OfflineResult:
     scans_skipped: int
     n_landmarks: int
     cpu_s: float = 0.0  # process CPU time of the replay
+    #: the replay's cost per :data:`WINDOW_S` of bag log time, in order
+    windows: tuple[WindowCost, ...] = ()
+    startup_cpu_s: float = 0.0  # of cpu_s: the pipeline's set-up (loading a map, its index)
 
     @property
     def speed_x_real_time(self) -> float:
@@ -105,6 +124,13 @@ class OfflineResult:
     def speed_x_real_time_per_cpu(self) -> float:
         """Bag seconds per CPU second (load-independent on a shared machine)."""
         return self.bag_duration_s / self.cpu_s if self.cpu_s > 0 else float("inf")
+
+    def slowest_window(self, searching: bool | None = None) -> WindowCost | None:
+        """The full window with the fewest bag seconds per CPU second (of those with
+        ``searching`` as given; None: any); None if there is none."""
+        full = [w for w in self.windows if w.bag_s >= 0.5 * WINDOW_S
+                and (searching is None or w.searching == searching)]
+        return min(full, key=lambda w: w.speed_x_real_time_per_cpu, default=None)
 
 
 def load_configs(params_file: str | None) -> tuple[SlamConfig, DetectorConfig]:
@@ -269,6 +295,11 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
         (lambda bm: detect_in_scan(bm, det_cfg)) if landmarks == "scan" else recorded_landmarks)
     on_wheel, on_landmarks = pipe.on_wheel_state, pipe.on_landmarks
     read_wheels = WheelStateReader(left, right)
+    windows: list[WindowCost] = []
+    window_ns = round(WINDOW_S * 1e9)
+    win_cpu = time.process_time()  # the windows start after the pipeline's set-up
+    startup_cpu = win_cpu - c0  # (a map file loaded and indexed)
+    win_end_ns, searching = -1, False
     with McapWriter(out_path, custom_data=output_custom_data(path)) as out:
         for topic in (TOPIC_SLAM_ODOM, TOPIC_SLAM_LANDMARKS, TOPIC_LANDMARKS):
             out.add_topic(topic, "nav_msgs/msg/Odometry" if topic == TOPIC_SLAM_ODOM
@@ -300,6 +331,13 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
                     write(TOPIC_TF_STATIC, encode_tf_message(
                         [laser_mount_transform(slam_cfg, log_ns)]), log_ns, log_ns)
                     n_out += 1
+            if log_ns >= win_end_ns:
+                if win_end_ns >= 0:
+                    c = time.process_time()
+                    windows.append(WindowCost((win_end_ns - window_ns - first_ns) * 1e-9,
+                                              WINDOW_S, c - win_cpu, searching))
+                    win_cpu, searching = c, pipe.searching
+                win_end_ns = (first_ns + window_ns * (1 + (log_ns - first_ns) // window_ns))
             last_ns = log_ns
             if bm.topic == TOPIC_JOINT_STATES:
                 try:
@@ -329,6 +367,7 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
                     skipped += 1
                     continue
                 on_landmarks(stamp_ns, pts)
+                searching = searching or pipe.searching
                 est = pipe.released_estimate()  # as the node: the pose held for it
             if est is not None:
                 n_out += emit(est, log_ns)
@@ -341,10 +380,15 @@ def replay(in_path: str, out_path: str, slam_cfg: SlamConfig, det_cfg: DetectorC
                 n_out += 1
     if slam_cfg.map.save_file:  # as ekf_slam's save on shutdown
         save_map(pipe.current_map(), slam_cfg.map.save_file)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    c_end = time.process_time()
+    if win_end_ns >= 0:
+        windows.append(WindowCost((win_end_ns - window_ns - first_ns) * 1e-9,
+                                  (last_ns - (win_end_ns - window_ns)) * 1e-9, c_end - win_cpu,
+                                  searching))
+    wall, cpu = time.perf_counter() - t0, c_end - c0
     duration_s = (last_ns - first_ns) * 1e-9 if first_ns >= 0 else 0.0
     return OfflineResult(pipe.stats, landmarks, n_in, n_out, duration_s, wall, skipped,
-                         pipe.ekf.n_landmarks, cpu)
+                         pipe.ekf.n_landmarks, cpu, tuple(windows), startup_cpu)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -397,6 +441,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{PROG}: {res.bag_duration_s:.1f} s of bag in {res.wall_s:.2f} s = "
           f"{res.speed_x_real_time:.0f}x real time ({res.speed_x_real_time_per_cpu:.0f}x per "
           f"CPU-second) -> {args.output} ({res.messages_out} messages)")
+    slow, lost = res.slowest_window(), res.slowest_window(searching=True)
+    if slow is not None:
+        n_lost = sum(w.searching for w in res.windows)
+        print(f"{PROG}: set-up {res.startup_cpu_s:.2f} CPU-s; slowest {WINDOW_S:.0f} s window: "
+              f"{slow.speed_x_real_time_per_cpu:.0f}x per CPU-second at {slow.start_s:.0f} s"
+              + ("" if lost is None else f"; while relocalizing ({n_lost} windows): "
+                 f"{lost.speed_x_real_time_per_cpu:.0f}x at {lost.start_s:.0f} s"))
     return 0
 
 

@@ -22,19 +22,24 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Work a search may do per second of data while it runs (:meth:`RelocalizationSearch.advance`,
 #: a scan's share the time since the previous scan), in votes: a two-point vote's pose and
-#: k-d tree lookup, :data:`VOTE_BATCH` at a time (~3.6 us each); pairing a supported vote's
-#: detections costs :data:`ASSIGN_COST` votes (~110 us), scoring a new set of pairs
-#: :data:`PRESCORE_COST` (~90 us), verifying one :data:`VERIFY_COST` (~1.2 ms), each measured
-#: alone with ``bench/bench_relocalization.py`` on the 2-core reference machine. In the
-#: benchmark's loop a search takes 54-65 ms of CPU per second of scans, whatever the scan
-#: rate and the map's size; a scan with more work is searched on over the next scans.
-VOTES_PER_S = 10000
+#: k-d tree lookups, :data:`VOTE_BATCH` at a time (~4 us at 3 detections, more with more:
+#: :data:`VOTE_COST_PER_DETECTION`); pairing a supported vote's detections costs
+#: :data:`ASSIGN_COST` votes (~120 us), scoring a new set of pairs :data:`PRESCORE_COST`
+#: (~135 us), verifying one ``VERIFY_COST_BASE + VERIFY_COST_PER_DETECTION · m`` (1.1 ms at
+#: 3 detections, 1.7 ms at 12), each measured alone on the 2-core reference machine on the
+#: 1000-rod map of ``bench/bench_relocalization.py``. 7000 is ~30 ms of CPU per second of
+#: scans whatever the scan rate, the map's size and the detections per scan, so that
+#: ``slam_offline`` replays a search at >= 20x real time per CPU-second with the detector and
+#: the outputs (``bench/bench_lost_replay.py``); a scan with more work is searched on over the
+#: next scans.
+VOTES_PER_S = 7000
 #: The most one scan may do (after a gap: ~5 ms of CPU), and a scan's share without a
 #: previous one (1/25 s of data).
 MAX_VOTES_PER_SCAN = 1200
 FIRST_SCAN_VOTES = VOTES_PER_S // 25
-#: A verification's cost in votes.
-VERIFY_COST = 370
+#: A verification's cost in votes: its Gauss-Newton and pairing run over the m detections.
+VERIFY_COST_BASE = 250
+VERIFY_COST_PER_DETECTION = 20
 #: The verification's Gauss-Newton stops at a step below this [m, rad]: a micrometre, far
 #: below the sensor's noise (a 1e-9 bound's extra iteration cost ~14 % of a verification).
 GN_STEP_TOLERANCE = 1e-6
@@ -43,8 +48,13 @@ VOTE_BATCH = 256
 #: The cost in votes of pairing a supported vote's detections (:meth:`ConstellationMatcher._assign`).
 ASSIGN_COST = 30
 #: The cost in votes of scoring a new set of pairs at its vote's pose (the landmarks in view
-#: that it leaves undetected, from the k-d tree).
-PRESCORE_COST = 24
+#: that it leaves undetected, from the k-d tree; ~135 us).
+PRESCORE_COST = 34
+#: A vote's cost grows with the scan's detections (its support is one k-d lookup per
+#: detection): ``VOTE_COST_BASE + VOTE_COST_PER_DETECTION · m`` votes, 1 at m = 3
+#: (measured alone on the 1000-rod map: 2.6 + 0.46·m us for its pose, lookups and loop).
+VOTE_COST_BASE = 0.65
+VOTE_COST_PER_DETECTION = 0.115
 
 
 @dataclass(frozen=True)
@@ -329,6 +339,8 @@ class RelocalizationSearch:
             self._prior_inv = np.linalg.pinv(np.asarray(prior[1], dtype=float).reshape(3, 3))
         self._next = 0
         self.spent = 0.0  # the work the last advance() did, in votes
+        #: the votes v0 … v1 − 1 whose poses and support were computed last
+        self._batch: tuple[int, int, FloatArray, list[int]] | None = None
         self._best = -math.inf  # the best score of a set of pairs so far
         self._trivial = (self._z.shape[0] < p.min_inliers
                          or matcher.landmarks.shape[0] < p.min_inliers)
@@ -370,20 +382,18 @@ class RelocalizationSearch:
             return spent == 0.0 or spent + cost <= limit
 
         seed_r = np.full(self._q.shape[0], p.seed_radius_m)
-        while self._next < self.votes and affords(1.0):
-            v0 = self._next
-            v1 = int(min(self.votes, v0 + min(limit - spent, VOTE_BATCH)))
-            poses = self._vote_poses(v0, max(v1, v0 + 1))
-            support = self._support(poses).tolist()
-            for v in range(v0, max(v1, v0 + 1)):
+        vote = VOTE_COST_BASE + VOTE_COST_PER_DETECTION * self._q.shape[0]
+        while self._next < self.votes and affords(vote):
+            v0, v1, poses, support = self._vote_batch((limit - spent) / vote)
+            for v in range(self._next, v1):
                 # a set of pairs scores at most its size, its size at most the vote's
                 # support: below the best so far less the margin it can never be verified
                 need = max(p.min_inliers, self._best - p.ambiguity_margin)
                 work = support[v - v0] >= need
-                if not affords(1.0 + (ASSIGN_COST + PRESCORE_COST if work else 0.0)):
+                if not affords(vote + (ASSIGN_COST + PRESCORE_COST if work else 0.0)):
                     break
                 self._next = v + 1
-                spent += 1.0
+                spent += vote
                 if not work:
                     continue
                 spent += ASSIGN_COST
@@ -406,9 +416,10 @@ class RelocalizationSearch:
             kept = [(-sc, i, k, sd) for i, (k, (sc, sd)) in enumerate(self._keys.items())
                     if sc >= floor]  # the few that compete, then sorted: best first
             self._queue = [(k, sd) for _, _, k, sd in sorted(kept, key=lambda t: t[:2])]
-        while self._queue and affords(VERIFY_COST):
+        verify = VERIFY_COST_BASE + VERIFY_COST_PER_DETECTION * self._q.shape[0]
+        while self._queue and affords(verify):
             _, seed = self._queue.pop(0)
-            spent += VERIFY_COST
+            spent += verify
             h = m._verify(seed, self._z, self._q, self._sig)
             if h is None:
                 continue
@@ -420,6 +431,20 @@ class RelocalizationSearch:
             self._hyps.append(h)
         self.spent = spent
         return self.done
+
+    def _vote_batch(self, room: float) -> tuple[int, int, FloatArray, list[int]]:
+        """The votes from the next one on, with their poses and support: the batch computed
+        last (up to :data:`VOTE_BATCH` votes, at most ``room``: the votes the budget allows)
+        while it still holds the next vote (a call that stopped inside it goes on with it),
+        else a new one from the next vote."""
+        b = self._batch
+        if b is not None and b[0] <= self._next < b[1]:
+            return b
+        v0 = self._next
+        v1 = max(int(min(self.votes, v0 + min(room, VOTE_BATCH))), v0 + 1)
+        poses = self._vote_poses(v0, v1)
+        self._batch = (v0, v1, poses, self._support(poses).tolist())
+        return self._batch
 
     def _vote_poses(self, v0: int, v1: int) -> FloatArray:
         """The (v1 − v0, 3) poses of the votes ``v0`` … ``v1 − 1``: vote ``k`` of a detection

@@ -118,6 +118,11 @@ class SlamPipeline:
         """False while a localization has no pose yet (relocalization pending)."""
         return self.ekf.localized
 
+    @property
+    def searching(self) -> bool:
+        """A global relocalization runs: no pose yet (localization) or lost (mapping)."""
+        return not self.ekf.localized or self._recovery is not None
+
     def set_pose(self, pose: npt.ArrayLike, covariance: npt.ArrayLike) -> bool:
         """A start pose (``/initialpose``) for the committed filter; False in mapping mode
         (the map is anchored to the robot's estimate: moving one would tear the other)."""

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agv_msgs_py.diff_drive import arc_terms
 from agv_slam.localization import Localizer
 from agv_slam.map_file import LandmarkMap, save_map
 from agv_slam.observation_model import predict_range_bearing
@@ -116,3 +117,48 @@ def test_without_a_start_pose_it_relocalizes_and_when_kidnapped_it_relocalizes_a
     assert len(errs) > 100 and max(errs) < 0.01
     assert pipe.ekf.n_landmarks == 16
     assert pipe.health().cause == ""  # relocalized: the monitor's 'lost' cleared
+
+
+@pytest.mark.parametrize("sigma_xy_m, sigma_yaw_rad", [(0.005, 0.002), (0.05, 0.006)])
+def test_the_near_index_gives_the_whole_maps_updates_bit_for_bit(
+        monkeypatch: pytest.MonkeyPatch, sigma_xy_m: float, sigma_yaw_rad: float) -> None:
+    # a 300-rod grid (indexed: above NEAR_INDEX_MIN_LANDMARKS), a robot driving through it
+    # with noisy detections of the rods in view and two clutter points, tracked with the
+    # k-d tree's subset and with every landmark: the same reports, poses and covariances
+    from agv_slam import localization as loc_mod
+
+    gx, gy = np.meshgrid(np.arange(20) * 2.0, np.arange(15) * 2.0)
+    rods = np.column_stack([gx.ravel(), gy.ravel()]) + np.random.default_rng(1).uniform(
+        -0.3, 0.3, (300, 2))
+    m = LandmarkMap(rods, np.eye(600) * 1e-4)
+    cfg = SlamConfig(initial_x_m=3.0, initial_y_m=3.0, initial_yaw_rad=0.3,
+                     initial_sigma_xy_m=sigma_xy_m, initial_sigma_yaw_rad=sigma_yaw_rad)
+    assert rods.shape[0] > loc_mod.NEAR_INDEX_MIN_LANDMARKS
+
+    r, s = cfg.robot.wheel_radius_m, cfg.robot.half_separation_m
+
+    def run() -> list[tuple[object, ...]]:
+        rng = np.random.default_rng(2)
+        loc = Localizer(cfg, m)
+        assert (loc._tree is not None) == (loc_mod.NEAR_INDEX_MIN_LANDMARKS < 300)
+        truth = np.array([3.0, 3.0, 0.3])
+        out: list[tuple[object, ...]] = []
+        for k in range(60):
+            for _ in range(5):
+                loc.predict(0.4, 0.35)
+                truth = truth + arc_terms(float(truth[2]), 0.4, 0.35, r, s)[:3]
+            zhat = predict_range_bearing(truth, rods, cfg.robot.laser_mount_pose)[0]
+            vis = (zhat[:, 0] < cfg.landmarks.max_range_m) & (np.abs(zhat[:, 1]) < 1.4)
+            z = zhat[vis] + rng.normal(0.0, (0.01, 0.003), (int(vis.sum()), 2))
+            z = np.vstack([z, [[rng.uniform(1, 6), rng.uniform(-1, 1)] for _ in range(2)]])
+            rep = loc.observe(z, 0.04 * k)
+            out.append((rep.updated, rep.nis, rep.rejected, rep.ambiguous, rep.association,
+                        rep.established_visible, rep.map_evidence, loc.pose().tolist(),
+                        loc.pose_covariance().tolist()))
+        return out
+
+    indexed = run()
+    monkeypatch.setattr(loc_mod, "NEAR_INDEX_MIN_LANDMARKS", 10 ** 9)
+    whole = run()
+    assert indexed == whole
+    assert sum(len(r[0]) for r in whole) > 60 * 5  # it tracked: several rods a scan

@@ -284,7 +284,7 @@ def test_a_search_in_slices_decides_as_the_whole_search_and_keeps_to_its_budget(
     assert _pose_error(sliced.best.pose, pose)[0] < 0.05
     with pytest.raises(ValueError, match="not done"):
         m.start(z).result()
-    assert rl.VERIFY_COST > rl.PRESCORE_COST >= 1
+    assert rl.VERIFY_COST_BASE > rl.PRESCORE_COST >= 1
 
 
 def test_the_votes_skipped_by_their_support_change_no_decision(monkeypatch: pytest.MonkeyPatch
