@@ -84,6 +84,9 @@ class RobotResult:
     ambiguous: int
     alignment_yaw_rad: float
     alignment_translation_m: tuple[float, float]
+    #: times the mapping filter was declared lost (match starvation) and relocalized on its
+    #: own map: no robot of the dataset is kidnapped, so each one is a false "lost"
+    lost: int = 0
 
 
 def read_odometry(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
@@ -131,7 +134,7 @@ def evaluate_robot(robot: int, dataset: Path, params_file: Path, out_dir: Path,
         x_real_time_per_cpu_s=res.speed_x_real_time_per_cpu, x_real_time=res.speed_x_real_time,
         convert_cpu_s=convert_cpu, detection_sets=counts.landmark_sets,
         detections=counts.detections, observations_updated=s.observations_updated,
-        ambiguous=s.ambiguous, alignment_yaw_rad=ate.alignment.yaw_rad,
+        ambiguous=s.ambiguous, lost=s.lost_declared, alignment_yaw_rad=ate.alignment.yaw_rad,
         alignment_translation_m=(float(ate.alignment.translation[0]),
                                  float(ate.alignment.translation[1])))
 
@@ -163,6 +166,7 @@ def summary(results: Sequence[RobotResult]) -> dict[str, Any]:
         "landmarks_max": int(max(r.landmarks for r in results)),
         "landmark_rmse_max_m": float(np.max([r.landmark_rmse_m for r in results])),
         "spurious_total": int(sum(r.spurious for r in results)),
+        "lost_total": int(sum(r.lost for r in results)),
         "x_real_time_per_cpu_s_min": float(min(r.x_real_time_per_cpu_s for r in results)),
     }
     out["targets"] = {
@@ -230,6 +234,8 @@ def format_table(results: Sequence[RobotResult], summ: dict[str, Any]) -> str:
         f"{summ['spurious_total']} in all (none of them may be a robot)",
         f"replay speed min {summ['x_real_time_per_cpu_s_min']:.0f}x real time per CPU-second "
         f"(>= {t['x_real_time_per_cpu_s'][0]:.0f}x): {verdict('x_real_time_per_cpu_s')}",
+        f"declared lost {summ['lost_total']} times in all (no robot is kidnapped: each one is "
+        "false; per robot " + ", ".join(str(r.lost) for r in results) + ")",
     ]
     return "\n".join(lines)
 
@@ -245,8 +251,8 @@ def format_windows(windowed: Sequence[tuple[float, RobotResult]], duration_s: fl
              f"ATE median {np.median(ate):.3f} m, p75 {np.percentile(ate, 75):.3f} m, max "
              f"{ate.max():.3f} m; spurious median {np.median(spur):.0f}, total {spur.sum()}; map "
              f"size median {np.median(size):.0f}, max {size.max()}",
-             "start [s]  robot  ATE [m]  landmarks  spurious"]
-    lines += [f"{s:9g}  {r.robot:5d}  {r.ate_m:7.3f}  {r.landmarks:9d}  {r.spurious:8d}"
+             "start [s]  robot  ATE [m]  landmarks  spurious  lost"]
+    lines += [f"{s:9g}  {r.robot:5d}  {r.ate_m:7.3f}  {r.landmarks:9d}  {r.spurious:8d}  {r.lost:4d}"
               for s, r in sorted(windowed, key=lambda sr: (sr[0], sr[1].robot))]
     return "\n".join(lines)
 

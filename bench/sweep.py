@@ -253,6 +253,8 @@ def summarize(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
         loops = [r for r in ran if r.get("tracking_rmse_m") is not None]
         s["all_targets"] = sum(1 for r in loops if r["status"] == "ok") if loops else None
         s["slam_error_runs"] = sum(1 for r in ran if r.get("slam_errors"))
+        # no scenario kidnaps the robot: a run whose monitor said "lost" is a false lost
+        s["lost_runs"] = sum(1 for r in ran if "lost" in (r.get("slam_errors") or ()))
         out[name] = s
     return out
 
@@ -274,8 +276,8 @@ def format_summary(summ: Mapping[str, Mapping[str, Any]]) -> str:
         lines.append(f"| {name} | {s['runs']} | " + " | ".join(cells) + f" | {nees} | {cpu} |")
     lines += ["", "| scenario | " + " | ".join(t for _, t in TARGET_COLUMNS)
               + " | rods mapped once | no spurious | no clutter | all demo targets "
-              "| runs with /slam/status ERROR | failed |",
-              "|---|" + "---|" * (len(TARGET_COLUMNS) + 6)]
+              "| runs with /slam/status ERROR | of them declared lost (false) | failed |",
+              "|---|" + "---|" * (len(TARGET_COLUMNS) + 7)]
     for name, s in summ.items():
         n = s["runs"] - s["failed"]
         ran = max(n, 1)
@@ -286,7 +288,7 @@ def format_summary(summ: Mapping[str, Mapping[str, Any]]) -> str:
                      + f" | {n - s['spurious_runs']}/{n} | "
                      f"{n - s['clutter_runs']}/{n} | "
                      + ("–" if s["all_targets"] is None else f"{s['all_targets']}/{n}")
-                     + f" | {s['slam_error_runs']} | {s['failed']} |")
+                     + f" | {s['slam_error_runs']} | {s.get('lost_runs', 0)} | {s['failed']} |")
     return "\n".join(lines)
 
 

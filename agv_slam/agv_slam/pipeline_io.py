@@ -108,6 +108,7 @@ class PipelineStats:
     dropped_pending: int = 0
     estimates_held: int = 0  # wheel-state estimates that waited for an expected detection
     held_superseded: int = 0  # ... of which the next wheel state came first (not published)
+    lost_declared: int = 0  # mapping filters declared lost (starved): a relocalization began
     recoveries: int = 0  # lost mapping filters re-seated by relocalizing on their own map
     revised: int = 0  # pairings taken back (estimator smoother: post-fit residual off the gate)
 

@@ -439,6 +439,7 @@ class SlamPipeline:
             # while recovering, so the covariance may stay a view of it
             self._recovery = Localizer(self.config, self.current_map())
             self._recovery.relocalize()  # anywhere on it
+            self.stats.lost_declared += 1
             self._warn("recovering", f"lost: relocalizing on the map's {ekf.n_landmarks} "
                        "landmarks (the map is not updated meanwhile)")
         rec = self._recovery
