@@ -22,8 +22,8 @@ from agv_slam.errors import SlamError
 from agv_slam.estimator_kind import MappingKind
 from agv_slam.gaussian_update import (
     PairSystem,
-    apply_whitened,
     batch_pairs,
+    equate_points,
     range_bearing_update,
     stacked_pair_system,
     update_pairs,
@@ -379,17 +379,8 @@ class EkfSlam(MappingKind):
     def update_pairs(self, system: PairSystem, rows: Iterable[int] | None = None,
                      joint_probability: float | None = None
                      ) -> tuple[tuple[int, ...], tuple[float, ...]]:
-        """One stacked EKF update with the pairs ``rows`` of ``system`` (default: all).
-
-        The pairs must have distinct detections and distinct landmarks. ``S = L Lᵀ``,
-        ``w = L⁻¹ ν``, ``K = F L⁻¹`` with ``Fᵀ = L⁻¹ H P``: ``x += F w``, ``P ← P − F Fᵀ``
-        (Joseph: ``+ E Eᵀ``), all linearized at the estimate the system was built at.
-        With ``joint_probability`` the joint NIS ``|w|²`` must be below the χ²(2k)
-        quantile: while it is not, the pair with the largest individual NIS is dropped.
-        Returns the pairs applied and the NIS of each, ``|w|²`` split per pair (their
-        sum is the joint NIS; for a linear model each is the NIS the sequential update
-        in this order would have).
-        """
+        """One stacked EKF update with the pairs ``rows`` of ``system`` (default: all):
+        :func:`agv_slam.gaussian_update.update_pairs` on this filter's state (Eq. 8)."""
         return update_pairs(self.state, system, rows, joint_probability,
                             self._cfg.joseph_update, self._listener)
 
@@ -457,25 +448,11 @@ class EkfSlam(MappingKind):
         if keep == drop or not (0 <= keep < self.state.n and 0 <= drop < self.state.n):
             raise SlamError("cannot fuse these landmarks", keep=keep, drop=drop,
                             n_landmarks=self.state.n)
-        a, b = self.state.offset + 2 * keep, self.state.offset + 2 * drop
-        cols = np.array((a, a + 1, b, b + 1), dtype=np.intp)
-        H = np.array(((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0)))
-        nu = self.state.xbuf[b:b + 2] - self.state.xbuf[a:a + 2]  # 0 − (L_keep − L_drop)
-        HP = H @ self.state.Pbuf[cols, : self.dim]
-        S = HP[:, cols] @ H.T
-        S = 0.5 * (S + S.T)
-        try:
-            Linv = np.linalg.inv(np.linalg.cholesky(S))
-        except np.linalg.LinAlgError:
-            nis = 0.0  # already perfectly correlated and equal in distribution: just drop
-        else:
-            w = Linv @ nu
-            nis = float(w @ w)
-            st = self.state
-            Ft = apply_whitened(st.xbuf, st.Pbuf, st.scratch, st.dim, HP, S, Linv, w,
-                                self._cfg.joseph_update)
-            if self._listener is not None:
-                self._listener.updated(cols, H, HP, Linv, w, Ft)
+        st = self.state
+        nis, terms = equate_points(st.xbuf, st.Pbuf, st.scratch, st.dim, st.offset + 2 * keep,
+                                   st.offset + 2 * drop, self._cfg.joseph_update)
+        if terms is not None and self._listener is not None:
+            self._listener.updated(terms.cols, terms.H, terms.HP, terms.Linv, terms.w, terms.Ft)
         self.life.absorb(keep, drop)
         self.marginalize_landmarks([drop])
         return nis

@@ -282,8 +282,16 @@ def update_pairs(state: EkfState, system: PairSystem, rows: Iterable[int] | None
                  listener: StepListener | None = None
                  ) -> tuple[tuple[int, ...], tuple[float, ...]]:
     """One stacked EKF update of ``state`` with the pairs ``rows`` of ``system`` (default:
-    all), as :meth:`agv_slam.ekf.EkfSlam.update_pairs` documents; ``listener`` is told the
-    update's terms."""
+    all); ``listener`` is told the update's terms.
+
+    The pairs must have distinct detections and distinct landmarks. ``S = L Lᵀ``,
+    ``w = L⁻¹ ν``, ``K = F L⁻¹`` with ``Fᵀ = L⁻¹ H P``: ``x += F w``, ``P ← P − F Fᵀ``
+    (Joseph: ``+ E Eᵀ``), all linearized at the estimate the system was built at. With
+    ``joint_probability`` the joint NIS ``|w|²`` must be below the χ²(2k) quantile: while
+    it is not, the pair with the largest individual NIS is dropped. Returns the pairs
+    applied and the NIS of each, ``|w|²`` split per pair (their sum is the joint NIS; for a
+    linear model each is the NIS the sequential update in this order would have).
+    """
     keep = list(range(system.pairs.shape[0])) if rows is None else list(rows)
     try:
         chosen = jointly_gated(system, keep, joint_probability)
@@ -321,3 +329,25 @@ def batch_pairs(n_landmarks: int, landmarks: npt.ArrayLike, z: npt.ArrayLike
         raise SlamError("non-finite observation", z=zz.tolist())
     zz[:, 1] = wrap_angles(zz[:, 1])
     return zz, np.column_stack([np.arange(js.size), js]).astype(np.intp)
+
+
+def equate_points(x: FloatArray, P: FloatArray, scratch: FloatArray, d: int, a: int, b: int,
+                  joseph: bool) -> tuple[float, UpdateTerms | None]:
+    """The exact update ``x[a:a+2] − x[b:b+2] = 0`` (a noise-free linear observation,
+    ``H = [I, −I]`` on the two points at state columns ``a`` and ``b``), in place on the
+    buffers as :func:`apply_whitened`. Returns its NIS (the two are one point if it is
+    χ²(2) distributed) and the update's terms; (0, None) when the difference's covariance
+    is singular (the two already perfectly correlated and equal in distribution)."""
+    cols = np.array((a, a + 1, b, b + 1), dtype=np.intp)
+    H = np.array(((1.0, 0.0, -1.0, 0.0), (0.0, 1.0, 0.0, -1.0)))
+    nu = x[b:b + 2] - x[a:a + 2]  # 0 − (x_a − x_b)
+    HP = H @ P[cols, :d]
+    S = HP[:, cols] @ H.T
+    S = 0.5 * (S + S.T)
+    try:
+        Linv = np.linalg.inv(np.linalg.cholesky(S))
+    except np.linalg.LinAlgError:
+        return 0.0, None
+    w = Linv @ nu
+    Ft = apply_whitened(x, P, scratch, d, HP, S, Linv, w, joseph)
+    return float(w @ w), UpdateTerms(cols, H, HP, Linv, w, Ft)
