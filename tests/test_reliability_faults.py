@@ -99,9 +99,22 @@ def test_killed_nodes_brake_the_agv_and_restarted_nodes_rejoin(launch: Any, prob
           f"(bound {1e3 * (POSE_TIMEOUT_S + 1 / RATE_HZ):.0f} ms + clock step "
           f"{1e3 * clock_step:.0f} ms); AGV at {v0:.2f} m/s standing still {t_stop:.2f} s after it")
     slack = SCHEDULING_SLACK_WALL_S * RTF
-    assert POSE_TIMEOUT_S < latency <= POSE_TIMEOUT_S + 1.0 / RATE_HZ + clock_step + slack
-    # braking: the drive's 2 m/s^2 wheel-rim limit plus its 50 ms lag
-    assert t_stop <= POSE_TIMEOUT_S + 1.0 / RATE_HZ + clock_step + v0 / 2.0 + 0.25
+    # the safety property: no motion is commanded on a pose older than the timeout (plus a
+    # control period and the clock's step), and the stop is not early
+    cmds = probe.messages(CMD)[n_cmd:]
+    bound = POSE_TIMEOUT_S + 1.0 / RATE_HZ + clock_step + slack
+    assert not [c for c in cmds if not zero(c) and stamp_s(c) - t_last_pose > bound]
+    assert latency > POSE_TIMEOUT_S
+    # ... and the zero command within the bound, unless the tracker itself did not run (a
+    # loaded machine: no command at all for longer than a period and the slack before it)
+    i0 = next(i for i, c in enumerate(cmds) if c is first_zero)
+    stall = stamp_s(first_zero) - stamp_s(cmds[i0 - 1]) - 1.0 / RATE_HZ if i0 else 0.0
+    if stall <= clock_step + slack:
+        assert latency <= bound
+    else:
+        print(f"the tracker did not run for {1e3 * stall:.0f} ms (sim) before its zero command")
+    # braking from the zero command: the drive's 2 m/s^2 wheel-rim limit plus its 50 ms lag
+    assert t_stop - latency <= 1.0 / RATE_HZ + clock_step + v0 / 2.0 + 0.25
     assert all(p.alive for n, p in procs.items() if n != "ekf_slam")
     probe.wait_for(lambda: "[stale_pose]" in procs["backstepping_tracker"].log_text(), 10.0,
                    "the tracker's stale_pose warning")

@@ -5,6 +5,8 @@ Design notes: ``docs/design.md`` (tests/test_reliability_time.py).
 
 from __future__ import annotations
 
+import contextlib
+import time
 from typing import Any
 
 import numpy as np
@@ -44,8 +46,20 @@ def test_bag_loop_resets_and_a_long_pause_is_predicted_in_steps(launch: Any, pro
         probe.wait_for(lambda: bool(got()), START_TIMEOUT_S, f"/slam/odom at {t_ns}")
         return got()[-1]
 
+    # the first joint state only sets the reference; DDS matching completes on each side in
+    # its own time, so states at earlier stamps (wheels still) are sent until one is
+    # answered: from then on each is delivered and each /slam/odom reaches the probe
+    k, deadline = 0, time.monotonic() + START_TIMEOUT_S
+    while not probe.messages(cv.TOPIC_SLAM_ODOM):
+        assert time.monotonic() < deadline, "no /slam/odom for the warm-up joint states"
+        pub.publish(make_joint_state(9_000_000_000 + 20_000_000 * k, NAMES, [0.1, 0.1]))
+        k += 1
+        with contextlib.suppress(AssertionError):
+            probe.wait_for(lambda: bool(probe.messages(cv.TOPIC_SLAM_ODOM)), 0.5, "warm-up")
+    assert 9_000_000_000 + 20_000_000 * k < 10_020_000_000
+
     t, phi = 10_000_000_000, 0.0
-    for _ in range(50):  # 1 s straight at 0.5 m/s (the first message only sets the reference)
+    for _ in range(50):  # 1 s straight at 0.5 m/s (from the warm-up's angle, 0.1 rad)
         t += 20_000_000
         phi += 0.1
         last = send(t, phi)
