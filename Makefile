@@ -124,7 +124,7 @@ params-doc: build
 # Pure cores (no rclpy): type-checked strictly enough to matter.
 CORE_MODULES := agv_msgs_py/agv_msgs_py/{errors,blas,geometry,diff_drive,config,robot,robot_description,conventions,msg_definitions,type_hash,bag_metadata,tf,param_overrides,diagnostics,urdf}.py \
   agv_hw_sim/agv_hw_sim/{errors,world,lidar,encoders,drive,sim_core,play_core,record_core,live_view_core}.py \
-  agv_slam/agv_slam/{errors,chi2,consistency,detector,kernels,motion_model,observation_model,gaussian_update,estimator,estimator_kind,step_listener,ekf_state,ekf,cekf,association,landmark_evidence,landmark_lifecycle,map_maintenance,slam_config,slam_pipeline,pipeline_io,detection_cadence,map_file,localization,relocalization,smoother,smoother_association,smoother_factors,smoother_revision}.py \
+  agv_slam/agv_slam/{errors,chi2,consistency,detector,detector_base,rod_fit,scan_landmarks,kernels,motion_model,observation_model,gaussian_update,estimator,estimator_kind,step_listener,ekf_state,ekf,cekf,association,landmark_evidence,landmark_lifecycle,map_maintenance,slam_config,slam_pipeline,pipeline_io,detection_cadence,map_file,localization,relocalization,smoother,smoother_association,smoother_factors,smoother_revision}.py \
   agv_control/agv_control/{errors,paths,trajectories,waypoints,backstepping,limits,tracker_core,follow_path}.py \
   bringup/closed_loop.py bench/{fanout,sweep,replay}.py
 

@@ -36,8 +36,9 @@ def simulated_scans(n_poses: int, seed: int = 6) -> tuple[list[np.ndarray], floa
 
 
 def run(quick: bool = False) -> SectionResult:
-    from agv_slam import detector
-    from agv_slam.detector import DetectorConfig, detect_landmarks
+    from agv_slam import detector_base
+    from agv_slam.detector import detect_landmarks
+    from agv_slam.detector_base import DetectorConfig
 
     t_start = time.perf_counter()
     n_poses = 100 if quick else 400
@@ -51,17 +52,17 @@ def run(quick: bool = False) -> SectionResult:
     cpu: dict[tuple[str, str], list[int]] = {v: [] for v in variants}
     found: dict[tuple[str, str], list[int]] = {v: [] for v in variants}
     clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
-    saved = detector.IMPLEMENTATION
+    saved = detector_base.IMPLEMENTATION
     try:
         for m, impl in variants:  # warm-up (imports, numpy caches)
-            detector.IMPLEMENTATION = impl
+            detector_base.IMPLEMENTATION = impl
             for r in scans[:20]:
                 detect_landmarks(r, a_min, a_inc, cfgs[m], scan_range_min=0.05,
                                  scan_range_max=8.0)
         for p in range(passes):
             for r in scans:
                 for v in variants:
-                    m, detector.IMPLEMENTATION = v
+                    m, detector_base.IMPLEMENTATION = v
                     c0, t0 = cpu_clock(), clock()
                     pts = detect_landmarks(r, a_min, a_inc, cfgs[m], scan_range_min=0.05,
                                            scan_range_max=8.0)
@@ -70,7 +71,7 @@ def run(quick: bool = False) -> SectionResult:
                     if p == 0:
                         found[v].append(len(pts))
     finally:
-        detector.IMPLEMENTATION = saved
+        detector_base.IMPLEMENTATION = saved
     res = SectionResult("detector")
     beams = scans[0].size
     for m, impl in variants:

@@ -157,7 +157,7 @@ def _sim_profile(profile: str, seeds: int, edges: np.ndarray) -> dict[str, Any]:
         ranges = self._scan.ranges
         if ranges.size == 0:
             return
-        from agv_slam.detector import landmarks_in_scan
+        from agv_slam.scan_landmarks import landmarks_in_scan
 
         pts = landmarks_in_scan(self._scan, self.setup.detector).points
         x, y, th = sim.pose

@@ -39,9 +39,10 @@ from agv_hw_sim.sim_core import AgvSimulator, CommandGate, SimConfig
 from agv_hw_sim.world import World, default_world, load_world
 from agv_msgs_py.config import ConfigError, config_from_mapping
 from agv_msgs_py.geometry import covariance_ellipse, wrap_angles
-from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
+from agv_slam.detector_base import DetectorConfig, ScanError
 from agv_slam.map_file import LandmarkMap
 from agv_slam.pipeline_io import PoseEstimate
+from agv_slam.scan_landmarks import landmarks_in_scan
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 from bringup import metrics as mt

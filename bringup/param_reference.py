@@ -18,7 +18,7 @@ from agv_hw_sim.sim_core import SimConfig
 from agv_msgs_py.config import parameter_fields
 from agv_msgs_py.robot_description import ROBOT_FIELD, RobotDescription
 from agv_msgs_py.urdf import RobotStateConfig
-from agv_slam.detector import DetectorConfig
+from agv_slam.detector_base import DetectorConfig
 from agv_slam.slam_config import SlamConfig
 
 REPO = Path(__file__).resolve().parents[1]

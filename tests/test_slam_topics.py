@@ -20,7 +20,7 @@ from agv_msgs_py import conventions as cv
 from agv_msgs_py.conventions import FRAME_MAP
 from agv_msgs_py.conversions import make_twist, odometry_to_planar, path_to_array, stamp_to_ns
 from agv_msgs_py.mcap_io import deserialize, read_messages
-from agv_slam.detector import DetectorConfig
+from agv_slam.detector_base import DetectorConfig
 from agv_slam.offline import replay
 from agv_slam.slam_config import SlamConfig
 from tests.support.evaluation import demo_trajectory, lap_config

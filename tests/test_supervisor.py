@@ -208,7 +208,7 @@ def _node_configs() -> dict[str, type]:
     from agv_hw_sim.record_core import RecordConfig
     from agv_hw_sim.sim_core import SimConfig
     from agv_msgs_py.urdf import RobotStateConfig
-    from agv_slam.detector import DetectorConfig
+    from agv_slam.detector_base import DetectorConfig
     from agv_slam.slam_config import SlamConfig
 
     return {"record": RecordConfig, "agv_sim": SimConfig, "robot_state": RobotStateConfig,

@@ -10,137 +10,24 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
-from agv_msgs_py.config import ConfigError, param, validate_fields
-from agv_msgs_py.diagnostics import DiagnosticsConfig
-from agv_msgs_py.robot import LASER_MIN_RANGE_M, LASER_RANGE_SIGMA_M, ROD_DIAMETER_M
-from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.errors import AgvSlamError
-from agv_slam.kernels import implementation_from_env, load_extension
+from agv_slam import detector_base as base
+from agv_slam.detector_base import (
+    DetectorConfig,
+    ScanError,
+    as_f64,
+    check_increment,
+    compiled_detector,
+)
+from agv_slam.rod_fit import diameter_bounds, rod_diameters
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 RealArray = npt.NDArray[np.floating[Any]]
-
-#: Largest scan span accepted [rad] (a full turn plus rounding).
-MAX_SCAN_SPAN_RAD = 2.0 * math.pi + 1e-6
-
-#: Environment variable that picks the implementation of spike_rods, cluster_rods,
-#: fit_circles and rod_diameters when this module is imported: "compiled" runs the C
-#: extension _detector_c (built by make build), "pure" the numpy code here; both give
-#: identical results (agv_slam/test/test_detector_compiled.py).
-IMPLEMENTATION_ENV = "AGV_DETECTOR_IMPL"
-#: The implementation in use (read at each call: tests set it to compare the two).
-IMPLEMENTATION = implementation_from_env(IMPLEMENTATION_ENV)
-
-
-class ScanError(AgvSlamError, ValueError):
-    """A scan is inconsistent (angles vs ranges, bad increment ...).
-
-    ``cause`` is a short stable key (for per-cause throttled warnings).
-    """
-
-    def __init__(self, cause: str, message: str) -> None:
-        super().__init__(message)
-        self.cause = cause
-
-
-@dataclass(frozen=True)
-class DetectorConfig:
-    """Parameters of the ``landmark_detector`` node and of the offline replay."""
-
-    method: str = param("cluster", "Detector: 'cluster' (segments, shape tests) or 'spike' "
-                        "(the paper's range-spike rule)", choices=("cluster", "spike"))
-    rod_diameter_m: float = param(ROD_DIAMETER_M, "Diameter of the landmark rods [m]",
-                                  min=0.005, max=1.0)
-    min_range_m: float = param(LASER_MIN_RANGE_M, "Beams shorter than this are ignored [m]",
-                               min=0.0, max=100.0)
-    max_range_m: float = param(8.0, "Rods farther than this are not reported [m]; longer "
-                               "returns still bound the objects in front of them",
-                               min=0.1, max=100.0)
-    # The robot description (robot.* parameters); scans not in robot.laser_frame are skipped.
-    robot: RobotDescription = field(default_factory=RobotDescription)
-    diagnostics: DiagnosticsConfig = field(default_factory=DiagnosticsConfig)
-    range_sigma_m: float = param(LASER_RANGE_SIGMA_M, "Range noise sigma of the laser [m]: "
-                                 "weighs the circle fit against the angular extent in the "
-                                 "reported rod diameters", min=0.0, max=1.0)
-    diameter_tolerance_m: float = param(
-        0.005, "Both methods: an object is a rod when rod_diameter_m lies within this of the "
-        "diameter bounds its beams allow (angular extent and range: diameter_bounds); "
-        "covers what a ray model lacks (beam width, mixed edge returns, rods off size) [m]",
-        min=0.0, max=1.0)
-    spike_threshold_m: float = param(0.5, "spike: (r[i-1]-r[i]) + (r[i+1]-r[i]) above this "
-                                     "marks beam i [m]", min=0.0, max=100.0)
-    spike_one_side_threshold_m: float = param(0.3, "spike: one side alone above this marks "
-                                              "beam i [m]", min=0.0, max=100.0)
-    spike_merge_gap_m: float = param(0.1, "spike: adjacent beams closer in range than this "
-                                     "belong to the same object [m]", min=0.0, max=10.0)
-    cluster_gap_m: float = param(0.05, "cluster: range-independent part of the segmentation "
-                                 "gap (noise allowance, ~3·sqrt(2)·sigma) [m]", min=0.0, max=10.0)
-    cluster_breakpoint_angle_rad: float = param(
-        math.radians(10.0), "cluster: adaptive breakpoint angle lambda; the gap grows as "
-        "r·sin(inc)/sin(lambda-inc), so surfaces seen at more than lambda stay one segment "
-        "[rad]", min=0.02, max=1.5)
-    max_skipped_beams: int = param(1, "Unknown beams (NaN, below min range) bridged inside a "
-                                   "rod and, in cluster mode, between a segment and its "
-                                   "neighbour", min=0, max=10)
-    cluster_line_tolerance_m: float = param(0.03, "cluster: a candidate whose edge point continues "
-                                            "the line of the next two points within this is a "
-                                            "wall end, not a rod [m] (0 disables)",
-                                            min=0.0, max=1.0)
-
-    def __post_init__(self) -> None:
-        validate_fields(self)
-        if self.min_range_m >= self.max_range_m:
-            raise ConfigError("min_range_m", f"must be below max_range_m ({self.max_range_m})")
-        if self.spike_one_side_threshold_m > self.spike_threshold_m:
-            raise ConfigError("spike_one_side_threshold_m",
-                              f"must not exceed spike_threshold_m ({self.spike_threshold_m})")
-        if 2.0 * self.spike_merge_gap_m >= self.spike_threshold_m or \
-                self.spike_merge_gap_m >= self.spike_one_side_threshold_m:
-            raise ConfigError("spike_merge_gap_m", "must be below spike_one_side_threshold_m "
-                              "and half of spike_threshold_m (a rod's own beams must not spike)")
-
-    @property
-    def rod_radius_m(self) -> float:
-        """Rod radius R [m]."""
-        return 0.5 * self.rod_diameter_m
-
-
-# --- input checks ----------------------------------------------------------------------
-def validate_scan(n_ranges: int, angle_min: float, angle_max: float,
-                  angle_increment: float) -> None:
-    """Check a scan's angle fields against its number of ranges; raise :class:`ScanError`.
-
-    ROS ``LaserScan``: beam i is at ``angle_min + i·angle_increment`` and the last one at
-    ``angle_max``, so ``n = (angle_max - angle_min)/angle_increment + 1`` (±0.5 beam for
-    float32 rounding).
-    """
-    if not (math.isfinite(angle_min) and math.isfinite(angle_max)):
-        raise ScanError("bad_angles", f"non-finite angle_min/angle_max ({angle_min}, {angle_max})")
-    check_increment(angle_increment, n_ranges)
-    if n_ranges == 0:
-        raise ScanError("empty_scan", "scan has no ranges")
-    steps = (angle_max - angle_min) / angle_increment
-    if abs(steps - (n_ranges - 1)) > 0.5:
-        raise ScanError("beam_count_mismatch",
-                        f"{n_ranges} ranges but angle_min/max/increment imply "
-                        f"{round(steps) + 1} beams")
-
-
-def check_increment(angle_increment: float, n_ranges: int) -> None:
-    """Raise :class:`ScanError` unless the increment is finite, > 0 and the span ≤ 2π."""
-    if not (math.isfinite(angle_increment) and angle_increment > 0.0):
-        raise ScanError("bad_increment", f"angle_increment must be finite and > 0, "
-                        f"got {angle_increment}")
-    if (n_ranges - 1) * angle_increment > MAX_SCAN_SPAN_RAD:
-        raise ScanError("bad_increment", f"{n_ranges} beams of {angle_increment} rad span more "
-                        "than a full turn")
-
 
 #: Stand-in for +inf in range arithmetic (keeps inf - inf out of the hot path) [m].
 _FAR_M = 1e9
@@ -248,156 +135,6 @@ def _no_hits() -> tuple[FloatArray, FloatArray]:
 def _no_rods() -> Rods:
     z = np.zeros(0)
     return Rods(np.zeros((0, 2)), z, z, np.zeros(0, dtype=np.intp), z, z, _no_hits)
-
-
-#: Fewest beams on an object for a circle fit (two points carry no curvature).
-MIN_FIT_BEAMS = 3
-#: Gauss-Newton iterations of the geometric circle fit (from the algebraic one).
-_FIT_ITERATIONS = 2
-
-
-def diameter_bounds(r_mean: RealArray, extent_min_rad: RealArray, extent_max_rad: RealArray
-                    ) -> tuple[FloatArray, FloatArray]:
-    """Hard bounds (D_min, D_max) [m] on the diameter of a circle seen by a laser.
-
-    A circle of diameter D, centre at distance c, subtends α = 2·asin(D / 2c). A laser
-    sees only its front half, between ranges c - D/2 and sqrt(c² - D²/4) < c, so the
-    mean range r̄ of the beams that hit it satisfies r̄ < c <= r̄ + D/2. Those beams span
-    ``extent_min_rad`` = (last - first)·Δφ <= α and the neighbouring beams that passed
-    it bound α < ``extent_max_rad``. With D = 2c·sin(α/2):
-
-        D > 2·r̄·sin(α_min/2),     D < 2·r̄·s / (1 - s),  s = sin(α_max/2)
-
-    (the upper one from c <= r̄ + D/2; +inf for α_max >= π or an unbounded side). One
-    beam gives D_min = 0; two beams at range r and spacing Δφ give D_min ≈ r·Δφ.
-    """
-    r = np.asarray(r_mean, dtype=float)
-    lo = 2.0 * r * np.sin(0.5 * np.minimum(np.asarray(extent_min_rad, dtype=float), math.pi))
-    s_hi = np.sin(0.5 * np.minimum(np.asarray(extent_max_rad, dtype=float), math.pi))
-    hi = np.where(s_hi < 1.0, 2.0 * r * s_hi / np.maximum(1.0 - s_hi, 1e-12), math.inf)
-    return lo, hi
-
-
-def diameter_from_extent(r_mean: RealArray, extent_rad: RealArray) -> FloatArray:
-    """Diameter [m] of the circle subtending ``extent_rad`` whose hits average ``r_mean``.
-
-    Beams at lateral offsets uniform on [-R, R] meet the surface π·R/4 in front of the
-    centre on average (see :func:`_rod_centres`), so c = r̄ + π·D/8 and
-    D = 2c·sin(α/2) = 2·r̄·s / (1 - π·s/4), s = sin(α/2).
-    """
-    s_a = np.sin(0.5 * np.minimum(np.asarray(extent_rad, dtype=float), math.pi))
-    return np.asarray(2.0 * np.asarray(r_mean, dtype=float) * s_a / (1.0 - 0.25 * math.pi * s_a))
-
-
-def fit_circles(x: FloatArray, y: FloatArray, counts: IntArray
-                ) -> tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]]:
-    """Circle per group of points: centres (n, 2), radii ρ (n,) [m], var(ρ)/σ², validity.
-
-    Group j is the ``counts[j]`` (>= 1) points after those of the groups before it.
-    Algebraic fit (Kåsa: least squares of x² + y² - 2ax - 2by - c, centred on the group's
-    mean point so that c = mean(x² + y²) and (a, b) solve a 2×2 system), then
-    ``_FIT_ITERATIONS`` damped Gauss-Newton steps of the geometric fit min Σ (d_i - ρ)²,
-    d_i = |p_i - (a, b)|, with the radius eliminated (ρ = mean d_i for a given centre).
-    var(ρ)/σ² is the (ρ, ρ) entry of (JᵀJ)⁻¹ at the solution, J the Jacobian of the
-    residuals in (a, b, ρ): points with noise σ along the normal give var(ρ) ≈ σ²·that.
-    Invalid (mask False): fewer than ``MIN_FIT_BEAMS`` points, (nearly) collinear points
-    (radius over 1000 times their spread), a non-finite result.
-    """
-    if IMPLEMENTATION == "compiled":
-        compiled = _compiled_fit_circles(x, y, counts)
-        if compiled is not None:
-            return compiled
-    starts = np.cumsum(counts) - counts
-    n = counts.astype(float)
-
-    def sums(*cols: FloatArray) -> FloatArray:
-        return np.asarray(np.add.reduceat(np.stack(cols), starts, axis=1))
-
-    xm, ym = sums(x, y) / n
-    u, v = x - np.repeat(xm, counts), y - np.repeat(ym, counts)
-    z = u * u + v * v
-    suu, svv, suv, suz, svz = sums(u * u, v * v, u * v, u * z, v * z)
-    det = suu * svv - suv * suv
-    scale = (suu + svv) ** 2
-    ok = (counts >= MIN_FIT_BEAMS) & (scale > 0.0) & (det > 1e-9 * scale)
-    det = np.where(ok, det, 1.0)
-    a = 0.5 * (svv * suz - suv * svz) / det
-    b = 0.5 * (suu * svz - suv * suz) / det
-    for it in range(_FIT_ITERATIONS + 1):
-        du, dv = u - np.repeat(a, counts), v - np.repeat(b, counts)
-        d = np.maximum(np.hypot(du, dv), 1e-12)
-        cu, cv = du / d, dv / d  # -∂d/∂a, -∂d/∂b
-        s_d, s_u, s_v, s_uu, s_vv, s_uv, s_ud, s_vd = sums(d, cu, cv, cu * cu, cv * cv,
-                                                           cu * cv, cu * d, cv * d)
-        # with ρ eliminated: J = -(c - mean c), e = d - mean d, and JᵀJ δ = -Jᵀe
-        m11 = s_uu - s_u * s_u / n
-        m22 = s_vv - s_v * s_v / n
-        m12 = s_uv - s_u * s_v / n
-        det_gn = m11 * m22 - m12 * m12
-        if it == _FIT_ITERATIONS:
-            break
-        g1, g2 = s_ud - s_u * s_d / n, s_vd - s_v * s_d / n
-        m11, m22 = m11 * (1.0 + 1e-3), m22 * (1.0 + 1e-3)  # Levenberg-Marquardt damping
-        det_damped = m11 * m22 - m12 * m12
-        good = ok & (det_damped > 0.0)
-        det_damped = np.where(good, det_damped, 1.0)
-        a = a + np.where(good, (m22 * g1 - m12 * g2) / det_damped, 0.0)
-        b = b + np.where(good, (m11 * g2 - m12 * g1) / det_damped, 0.0)
-    rho = s_d / n
-    # (JᵀJ)⁻¹[ρ, ρ] = det(A) / det(JᵀJ), A its (a, b) block; det(JᵀJ) = n·det_gn (Schur)
-    ok &= det_gn > 1e-18  # dimensionless (sums of unit vectors): a measurable curvature
-    var_factor = (s_uu * s_vv - s_uv * s_uv) / (n * np.where(ok, det_gn, 1.0))
-    centre = np.column_stack([a + xm, b + ym])
-    ok &= np.isfinite(centre).all(axis=1) & np.isfinite(rho) & np.isfinite(var_factor)
-    ok &= rho < 1e3 * np.sqrt((suu + svv) / n)  # a nearly straight run: no curvature
-    return centre, rho, var_factor, ok
-
-
-def rod_diameters(x: FloatArray, y: FloatArray, counts: IntArray, r_mean: FloatArray,
-                  d_lo: FloatArray, d_hi: FloatArray, middle_extent_rad: RealArray,
-                  range_sigma_m: float) -> tuple[FloatArray, FloatArray]:
-    """Diameter estimates and their standard deviations [m] of objects within their bounds.
-
-    ``x, y`` are the hit points (scan frame) of the objects, object j's ``counts[j]``
-    after those of the objects before it; ``d_lo, d_hi`` from :func:`diameter_bounds`.
-    Two estimates, weighed by their inverse variances:
-
-    * the extent: the diameter of the middle extent (:func:`diameter_from_extent` of
-      ``middle_extent_rad``), uniform over the bounds, variance (D_max - D_min)²/12;
-    * for objects hit by at least ``MIN_FIT_BEAMS`` beams whose fitted centre lies
-      behind their points (a circle seen from the front; not a flat or concave fit): the
-      geometric circle fit (:func:`fit_circles`) clipped to the bounds, variance
-      4·σ²·var(ρ)/σ² with σ = ``range_sigma_m``.
-
-    The fit wins on wide objects and clean ranges, the extent wherever the range noise
-    is comparable to the sagitta (a 5 cm rod: the extent alone is about twice as
-    accurate at σ = 1 cm). The result stays within the bounds.
-    """
-    if IMPLEMENTATION == "compiled":
-        compiled = _compiled_rod_diameters(x, y, counts, r_mean, d_lo, d_hi,
-                                           middle_extent_rad, range_sigma_m)
-        if compiled is not None:
-            return compiled
-    est = diameter_from_extent(r_mean, middle_extent_rad)
-    var = np.square(d_hi - d_lo) / 12.0  # inf when a side is open
-    fit = counts >= MIN_FIT_BEAMS
-    if fit.any():
-        on = np.repeat(fit, counts)
-        centre, rho, factor, ok = fit_circles(x[on], y[on], counts[fit])
-        ok &= np.hypot(centre[:, 0], centre[:, 1]) > r_mean[fit]  # centre behind the points
-        d_fit = np.clip(2.0 * rho, d_lo[fit], d_hi[fit])
-        var_fit = np.where(ok, 4.0 * range_sigma_m ** 2 * factor, math.inf)
-        var_ext = var[fit]
-        w_fit = np.where(var_fit < var_ext, 1.0, 0.0)  # one of them infinite or zero
-        both = np.isfinite(var_fit) & np.isfinite(var_ext) & (var_fit > 0.0) & (var_ext > 0.0)
-        if both.any():
-            w_fit[both] = var_ext[both] / (var_ext[both] + var_fit[both])
-        est[fit] = w_fit * d_fit + (1.0 - w_fit) * est[fit]
-        # the product where both are finite and positive (elsewhere inf x 0 is not taken)
-        fused = (np.where(both, var_ext, 1.0) * np.where(both, var_fit, 1.0)
-                 / np.where(both, var_ext + var_fit, 1.0))
-        var[fit] = np.where(both, fused, np.minimum(var_fit, var_ext))
-    return np.asarray(np.clip(est, d_lo, d_hi)), np.sqrt(var)
 
 
 def _is_rod(d_lo: FloatArray, d_hi: FloatArray, cfg: DetectorConfig) -> npt.NDArray[np.bool_]:
@@ -514,7 +251,7 @@ def spike_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
     row of one-beam objects; the nearest of them, at a wall end or a box corner, stands
     in front of both neighbours, spikes and is a landmark.
     """
-    if IMPLEMENTATION == "compiled":
+    if base.IMPLEMENTATION == "compiled":
         return _compiled_spike_rods(ranges, angle_min, angle_increment, cfg, scan_range_min,
                                     scan_range_max)
     r, hit, far, far_range, report_max = _prepare(ranges, angle_min, angle_increment, cfg,
@@ -650,7 +387,7 @@ def cluster_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float
     one beam can be up to about 2·r·Δφ wide (21 cm at 6 m at 1°): only from two beams on
     (D_min ≈ r·Δφ) can a bigger object be told from a rod.
     """
-    if IMPLEMENTATION == "compiled":
+    if base.IMPLEMENTATION == "compiled":
         return _compiled_cluster_rods(ranges, angle_min, angle_increment, cfg, scan_range_min,
                                       scan_range_max)
     r, hit, far, far_range, report_max = _prepare(ranges, angle_min, angle_increment, cfg,
@@ -754,21 +491,6 @@ def _on_line(rp: FloatArray, hp: npt.NDArray[np.bool_], kp: IntArray, angle_incr
 
 
 # --- the compiled path (_detector_c.c) -------------------------------------------------
-def _c() -> Any:
-    """``agv_slam._detector_c``, built by ``make build`` (setup.py's ext_modules)."""
-    return load_extension("_detector_c", IMPLEMENTATION_ENV)
-
-
-def _c_f64(a: npt.ArrayLike) -> FloatArray:
-    """``a`` as the 1-D float64 C-contiguous array the compiled code reads."""
-    return np.ascontiguousarray(a, dtype=np.float64)
-
-
-def _c_intp(a: npt.ArrayLike) -> IntArray:
-    """``a`` as the 1-D intp C-contiguous array the compiled code reads."""
-    return np.ascontiguousarray(a, dtype=np.intp)
-
-
 def _compiled_spike_rods(ranges: npt.ArrayLike, angle_min: float, angle_increment: float,
                          cfg: DetectorConfig, scan_range_min: float | None,
                          scan_range_max: float | None) -> Rods:
@@ -776,8 +498,8 @@ def _compiled_spike_rods(ranges: npt.ArrayLike, angle_min: float, angle_incremen
     r, lo, hi = _limits(ranges, angle_min, angle_increment, cfg, scan_range_min,
                         scan_range_max)
     a_min, a_inc, tol = float(angle_min), float(angle_increment), cfg.diameter_tolerance_m
-    points, d_lo, d_hi, count, r_mean, middle, a, b, rr, hit = _c().spike(
-        _c_f64(r), lo, min(hi, _MAX_FLOAT), min(hi, _FAR_M), min(cfg.max_range_m, hi),
+    points, d_lo, d_hi, count, r_mean, middle, a, b, rr, hit = compiled_detector().spike(
+        as_f64(r), lo, min(hi, _MAX_FLOAT), min(hi, _FAR_M), min(cfg.max_range_m, hi),
         cfg.spike_one_side_threshold_m, cfg.spike_threshold_m, cfg.spike_merge_gap_m,
         cfg.max_skipped_beams, a_min, a_inc, cfg.rod_diameter_m + tol,
         cfg.rod_diameter_m - tol, cfg.rod_radius_m)
@@ -799,8 +521,8 @@ def _compiled_cluster_rods(ranges: npt.ArrayLike, angle_min: float, angle_increm
                         scan_range_max)
     ratio = breakpoint_ratio(angle_increment, cfg.cluster_breakpoint_angle_rad)
     a_min, a_inc, tol = float(angle_min), float(angle_increment), cfg.diameter_tolerance_m
-    points, d_lo, d_hi, count, r_mean, middle, s, e, rp, kp = _c().cluster(
-        _c_f64(r), lo, min(hi, _MAX_FLOAT), min(hi, _FAR_M), min(cfg.max_range_m, hi),
+    points, d_lo, d_hi, count, r_mean, middle, s, e, rp, kp = compiled_detector().cluster(
+        as_f64(r), lo, min(hi, _MAX_FLOAT), min(hi, _FAR_M), min(cfg.max_range_m, hi),
         ratio, cfg.cluster_gap_m, cfg.max_skipped_beams, cfg.cluster_line_tolerance_m,
         a_min, a_inc, cfg.rod_diameter_m + tol, cfg.rod_diameter_m - tol, cfg.rod_radius_m)
     if points.shape[0] == 0:
@@ -810,26 +532,6 @@ def _compiled_cluster_rods(ranges: npt.ArrayLike, angle_min: float, angle_increm
         return _segment_hits(s, e, rp, kp, a_min, a_inc)
 
     return Rods(points, d_lo, d_hi, count, r_mean, middle, hits, cfg.range_sigma_m)
-
-
-def _compiled_fit_circles(x: FloatArray, y: FloatArray, counts: IntArray
-                          ) -> tuple[FloatArray, FloatArray, FloatArray,
-                                     npt.NDArray[np.bool_]] | None:
-    """:func:`fit_circles` by ``_detector_c.fit_circles`` (None: a count below 1, which
-    only the numpy code takes)."""
-    out = _c().fit_circles(_c_f64(x), _c_f64(y), _c_intp(counts))
-    return out
-
-
-def _compiled_rod_diameters(x: FloatArray, y: FloatArray, counts: IntArray,
-                            r_mean: FloatArray, d_lo: FloatArray, d_hi: FloatArray,
-                            middle_extent_rad: RealArray, range_sigma_m: float
-                            ) -> tuple[FloatArray, FloatArray] | None:
-    """:func:`rod_diameters` by ``_detector_c.rod_diameters`` (None: a count below 1)."""
-    out = _c().rod_diameters(_c_f64(x), _c_f64(y), _c_intp(counts), _c_f64(r_mean),
-                             _c_f64(d_lo), _c_f64(d_hi), _c_f64(middle_extent_rad),
-                             4.0 * range_sigma_m ** 2)
-    return out
 
 
 def _hit_points(rods: Rods) -> tuple[FloatArray, FloatArray]:
@@ -862,100 +564,3 @@ def detect_landmarks(ranges: npt.ArrayLike, angle_min: float, angle_increment: f
     """Rod centres (N, 2) [m] in the scan frame with ``cfg.method`` (:func:`detect_rods`)."""
     return detect_rods(ranges, angle_min, angle_increment, cfg, scan_range_min=scan_range_min,
                        scan_range_max=scan_range_max).points
-
-
-# --- the scan entry point of landmark_detector and slam_offline -------------------------
-#: Ignored beams worth a warning: cause → what they are.
-BEAM_PROBLEMS = {
-    "nan_beams": "NaN ranges",
-    "negative_beams": "negative finite ranges",
-    "over_range_beams": "finite ranges above range_max",
-}
-
-
-def beam_problems(ranges: npt.ArrayLike, range_max: float) -> dict[str, int]:
-    """Counts of ignored beams worth a warning, by cause (:data:`BEAM_PROBLEMS`; empty if none).
-
-    ±inf are REP 117 values (no return / too close) and below-range_min returns are
-    plausible, so they are not reported; NaN, negative finite values and finite values
-    above the scan's ``range_max`` mean a driver or a bag is off.
-    """
-    r = np.asarray(ranges)
-    finite = np.isfinite(r)
-    counts = {
-        "nan_beams": int(r.size - np.count_nonzero(finite | np.isinf(r))),
-        "negative_beams": int(np.count_nonzero(finite & (r < 0.0))),
-    }
-    if math.isfinite(range_max):
-        counts["over_range_beams"] = int(np.count_nonzero(finite & (r > range_max)))
-    return {k: v for k, v in counts.items() if v}
-
-
-class ScanDetection(NamedTuple):
-    """What :func:`landmarks_in_scan` found in one usable scan."""
-
-    rods: Rods  # rod centres [m] in the scan frame, by bearing, and their diameters
-    ranges: npt.NDArray[Any]  # the scan's ranges, as given
-    range_max: float  # the scan's own range_max [m]
-
-    @property
-    def points(self) -> FloatArray:
-        """(N, 2) rod centres [m] in the scan frame."""
-        return self.rods.points
-
-    @property
-    def problems(self) -> dict[str, int]:
-        """:func:`beam_problems` of the scan (counted when asked: the node warns, the replay
-        does not)."""
-        return beam_problems(self.ranges, self.range_max)
-
-
-class _FrameOf(Protocol):
-    @property
-    def frame_id(self) -> str: ...
-
-
-class LaserScanFields(Protocol):
-    """The LaserScan fields the detector reads: a ``sensor_msgs/LaserScan`` message, or
-    ``agv_msgs_py.cdr.CdrLaserScan`` decoded from its bytes."""
-
-    @property
-    def header(self) -> _FrameOf: ...
-    @property
-    def angle_min(self) -> float: ...
-    @property
-    def angle_max(self) -> float: ...
-    @property
-    def angle_increment(self) -> float: ...
-    @property
-    def range_min(self) -> float: ...
-    @property
-    def range_max(self) -> float: ...
-    @property
-    def ranges(self) -> Any: ...  # float32 sequence (array.array or numpy: no copy)
-
-
-def landmarks_in_scan(scan: LaserScanFields, cfg: DetectorConfig) -> ScanDetection:
-    """Rod centres of one LaserScan with ``cfg.method``: the rule of ``landmark_detector``
-    and ``slam_offline``.
-
-    Raises :class:`ScanError` (``cause`` = wrong_frame, empty_scan, bad_angles,
-    bad_increment, beam_count_mismatch, bad_ranges) for a scan that cannot be used: a
-    ``header.frame_id`` other than ``cfg.robot.laser_frame`` ('' accepts any; consumers place
-    detections with the configured laser mount), angle fields that do not fit the ranges
-    (:func:`validate_scan`). The scan's ``range_min``/``range_max`` narrow the configured
-    limits when they are sane (finite, 0 <= min < max).
-    """
-    frame_id = scan.header.frame_id
-    laser_frame = cfg.robot.laser_frame_id
-    if laser_frame and frame_id != laser_frame:
-        raise ScanError("wrong_frame", f"scan frame_id '{frame_id}' is not robot.laser_frame "
-                        f"'{laser_frame}' (set robot.laser_frame, '' accepts any)")
-    r = np.asarray(scan.ranges, dtype=np.float32)
-    a_min, a_inc = float(scan.angle_min), float(scan.angle_increment)
-    validate_scan(r.size, a_min, float(scan.angle_max), a_inc)
-    lo, hi = float(scan.range_min), float(scan.range_max)
-    sane = math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi
-    rods = detect_rods(r, a_min, a_inc, cfg, scan_range_min=lo if sane else None,
-                       scan_range_max=hi if sane else None)
-    return ScanDetection(rods, r, hi)

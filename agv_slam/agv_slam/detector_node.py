@@ -44,13 +44,9 @@ from agv_msgs_py.node_runtime import ThrottledWarner, run_node
 from agv_msgs_py.parameters import ConfigBinding
 from agv_msgs_py.qos import SENSOR_QOS, qos_for_topic
 from agv_msgs_py.raw_topics import RawReader
-from agv_slam.detector import (
-    BEAM_PROBLEMS,
-    DetectorConfig,
-    Rods,
-    ScanError,
-    landmarks_in_scan,
-)
+from agv_slam.detector import Rods
+from agv_slam.detector_base import DetectorConfig, ScanError
+from agv_slam.scan_landmarks import BEAM_PROBLEMS, landmarks_in_scan
 
 NODE_NAME = "landmark_detector"
 

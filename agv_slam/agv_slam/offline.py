@@ -59,7 +59,7 @@ from agv_msgs_py.mcap_io import (
     read_bag_metadata,
     read_messages,
 )
-from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
+from agv_slam.detector_base import DetectorConfig, ScanError
 from agv_slam.map_file import MapFileError, save_map
 from agv_slam.pipeline_io import (
     FrameError,
@@ -70,6 +70,7 @@ from agv_slam.pipeline_io import (
     estimate_transforms,
     laser_mount_transform,
 )
+from agv_slam.scan_landmarks import landmarks_in_scan
 from agv_slam.slam_config import SlamConfig
 from agv_slam.slam_pipeline import SlamPipeline
 

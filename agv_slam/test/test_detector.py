@@ -20,18 +20,9 @@ from hypothesis import strategies as st
 
 from agv_msgs_py.config import ConfigError, config_from_mapping
 from agv_msgs_py.geometry import transform_points
-from agv_slam.detector import (
-    DetectorConfig,
-    ScanError,
-    detect_cluster,
-    detect_landmarks,
-    detect_rods,
-    detect_spike,
-    diameter_bounds,
-    diameter_from_extent,
-    fit_circles,
-    validate_scan,
-)
+from agv_slam.detector import detect_cluster, detect_landmarks, detect_rods, detect_spike
+from agv_slam.detector_base import DetectorConfig, ScanError, validate_scan
+from agv_slam.rod_fit import diameter_bounds, diameter_from_extent, fit_circles
 
 N_BEAMS = 361
 INC = math.pi / 360.0  # 0.5 deg

@@ -25,8 +25,10 @@ from hypothesis import strategies as st
 from agv_hw_sim.lidar import LidarConfig, simulate_scan
 from agv_hw_sim.world import builtin_world_path, load_world
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam import detector
-from agv_slam.detector import DetectorConfig, Rods, detect_rods, fit_circles, rod_diameters
+from agv_slam import detector_base
+from agv_slam.detector import Rods, detect_rods
+from agv_slam.detector_base import DetectorConfig
+from agv_slam.rod_fit import fit_circles, rod_diameters
 
 METHODS = ("spike", "cluster")
 LIDAR = LidarConfig()
@@ -36,9 +38,9 @@ _weird = [math.nan, math.inf, -math.inf, 0.0, -0.0, -1.0, 1e-30, 1e30, 30.0]
 
 @pytest.fixture
 def impl(monkeypatch: pytest.MonkeyPatch) -> Iterator[Callable[[str], None]]:
-    """Sets ``detector.IMPLEMENTATION`` for the test (restored after it)."""
+    """Sets ``detector_base.IMPLEMENTATION`` for the test (restored after it)."""
     def use(name: str) -> None:
-        monkeypatch.setattr(detector, "IMPLEMENTATION", name)
+        monkeypatch.setattr(detector_base, "IMPLEMENTATION", name)
     yield use
 
 
@@ -98,13 +100,13 @@ def test_the_compiled_path_is_the_default_and_runs_the_extension(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """Without AGV_DETECTOR_IMPL the compiled code runs (its module is built), and each
     method calls it once per scan."""
-    assert os.environ.get(detector.IMPLEMENTATION_ENV, "compiled") == detector.IMPLEMENTATION
-    module = detector._c()
+    assert os.environ.get(detector_base.IMPLEMENTATION_ENV, "compiled") == detector_base.IMPLEMENTATION
+    module = detector_base.compiled_detector()
     calls: list[str] = []
     for name in ("spike", "cluster", "rod_diameters"):
         real = getattr(module, name)
         monkeypatch.setattr(module, name, lambda *a, _f=real, _n=name: calls.append(_n) or _f(*a))
-    monkeypatch.setattr(detector, "IMPLEMENTATION", "compiled")
+    monkeypatch.setattr(detector_base, "IMPLEMENTATION", "compiled")
     r = np.full(361, 6.0)
     r[100:104] = 2.0
     for m in METHODS:
@@ -115,14 +117,14 @@ def test_the_compiled_path_is_the_default_and_runs_the_extension(
 
 
 def test_the_environment_variable_selects_the_implementation() -> None:
-    code = "import agv_slam.detector as d; print(d.IMPLEMENTATION)"
+    code = "import agv_slam.detector_base as d; print(d.IMPLEMENTATION)"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     for value in ("pure", "compiled"):
-        env[detector.IMPLEMENTATION_ENV] = value
+        env[detector_base.IMPLEMENTATION_ENV] = value
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                              text=True, timeout=60, check=True)
         assert out.stdout.strip() == value
-    env[detector.IMPLEMENTATION_ENV] = "fast"
+    env[detector_base.IMPLEMENTATION_ENV] = "fast"
     bad = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode != 0 and "AGV_DETECTOR_IMPL='fast'" in bad.stderr
@@ -241,13 +243,13 @@ def _scans(draw: st.DrawFn) -> tuple[np.ndarray, float, float, DetectorConfig, d
 def test_any_scan_gives_identical_rods(scan: tuple[np.ndarray, float, float, DetectorConfig,
                                                    dict[str, float]]) -> None:
     r, a_min, a_inc, cfg, limits = scan
-    out, saved = [], detector.IMPLEMENTATION  # (hypothesis: no function-scoped fixtures)
+    out, saved = [], detector_base.IMPLEMENTATION  # (hypothesis: no function-scoped fixtures)
     try:
         for name in ("pure", "compiled"):
-            detector.IMPLEMENTATION = name
+            detector_base.IMPLEMENTATION = name
             out.append(_fields(detect_rods(r, a_min, a_inc, cfg, **limits)))
     finally:
-        detector.IMPLEMENTATION = saved
+        detector_base.IMPLEMENTATION = saved
     _assert_identical(out[0], out[1], f"{cfg.method} {limits}")
 
 

@@ -14,8 +14,9 @@ from agv_msgs_py.conversions import (
     stamp_to_ns,
 )
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.detector import DetectorConfig, ScanError, beam_problems, landmarks_in_scan
+from agv_slam.detector_base import DetectorConfig, ScanError
 from agv_slam.detector_node import detection_bytes, landmarks_from_scan, shape_cloud
+from agv_slam.scan_landmarks import beam_problems, landmarks_in_scan
 
 # 7 beams 0.1 rad apart, beam 3 on a rod at 2 m, the others on a wall at 5 m
 RANGES = np.array([5.0, 5.0, 5.0, 2.0, 5.0, 5.0, 5.0])

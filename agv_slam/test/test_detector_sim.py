@@ -23,7 +23,8 @@ from agv_hw_sim.lidar import (
 from agv_hw_sim.world import default_world
 from agv_msgs_py.geometry import transform_points
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.detector import DetectorConfig, detect_landmarks, detect_rods
+from agv_slam.detector import detect_landmarks, detect_rods
+from agv_slam.detector_base import DetectorConfig
 
 MOUNT = RobotDescription().laser_mount_pose
 

@@ -22,7 +22,7 @@ from agv_msgs_py.conversions import (
 from agv_msgs_py.geometry import compose, quaternion_to_yaw
 from agv_msgs_py.mcap_io import McapWriter, deserialize, read_bag_metadata, read_messages
 from agv_msgs_py.tf import StampedTransform, TransformBuffer
-from agv_slam.detector import DetectorConfig
+from agv_slam.detector_base import DetectorConfig
 from agv_slam.offline import main, replay
 from tests.support import evaluation as ev
 

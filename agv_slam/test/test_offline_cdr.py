@@ -23,7 +23,7 @@ from agv_msgs_py.conversions import (
     wheel_state,
 )
 from agv_msgs_py.mcap_io import BagMessage
-from agv_slam.detector import DetectorConfig
+from agv_slam.detector_base import DetectorConfig
 from agv_slam.detector_node import landmarks_from_scan
 from agv_slam.offline import WheelStateReader, detect_in_scan, wheel_state_of
 from tests.support import evaluation as ev

@@ -15,8 +15,9 @@ from sensor_msgs.msg import LaserScan
 
 from agv_msgs_py.conversions import ConversionError, float32_array, landmark_array_to_points
 from agv_msgs_py.robot_description import RobotDescription
-from agv_slam.detector import DetectorConfig, ScanError, landmarks_in_scan
+from agv_slam.detector_base import DetectorConfig, ScanError
 from agv_slam.detector_node import landmarks_from_scan
+from agv_slam.scan_landmarks import landmarks_in_scan
 
 CAUSES = {"wrong_frame", "empty_scan", "bad_angles", "bad_increment", "beam_count_mismatch",
           "bad_ranges"}

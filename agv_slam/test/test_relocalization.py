@@ -12,7 +12,8 @@ from agv_hw_sim.lidar import beam_angles
 from agv_hw_sim.sim_core import AgvSimulator, SimConfig
 from agv_hw_sim.world import World, default_world
 from agv_msgs_py.geometry import wrap_angle
-from agv_slam.detector import DetectorConfig, detect_landmarks
+from agv_slam.detector import detect_landmarks
+from agv_slam.detector_base import DetectorConfig
 from agv_slam.map_file import LandmarkMap
 from agv_slam.observation_model import predict_range_bearing
 from agv_slam.relocalization import ConstellationMatcher, RelocalizationParams

@@ -61,7 +61,7 @@ def test_errors_keep_the_builtin_class_callers_catch() -> None:
     from agv_msgs_py.conversions import ConversionError
     from agv_msgs_py.diff_drive import DiffDriveError
     from agv_msgs_py.ros_run import ExecutableNotFound
-    from agv_slam.detector import ScanError
+    from agv_slam.detector_base import ScanError
     from agv_slam.ekf import SlamError
 
     for cls in (ControlError, LimitError, TrajectoryError, DiffDriveError, WorldError,

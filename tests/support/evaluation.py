@@ -210,7 +210,8 @@ def simulated_lap(seed: int = 0, *, keep_scans: bool = False,
     its seed replaced by ``seed``) gives the body, e.g. a true geometry and slip."""
     from agv_hw_sim.sim_core import AgvSimulator, SimConfig
     from agv_hw_sim.world import default_world
-    from agv_slam.detector import DetectorConfig, detect_landmarks
+    from agv_slam.detector import detect_landmarks
+    from agv_slam.detector_base import DetectorConfig
 
     world = default_world()
     sim_cfg = (SimConfig(seed=seed) if sim_config is None
