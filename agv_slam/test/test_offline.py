@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -281,3 +282,31 @@ def test_save_map_writes_the_final_map_and_localization_replays_on_it(
     # an unwritable target: one line, exit 2
     assert main([str(bag), str(tmp_path / "x.mcap"), "--save-map",
                  str(tmp_path / "m.mcap" / "no_dir" / "f.yaml")]) == 2
+
+
+def test_the_replay_accounts_its_cpu_per_window_of_bag_time(lap: ev.LapData, bag: Path,
+                                                            tmp_path: Path) -> None:
+    # mapping from a known start: 10 s windows that tile the bag's log time, none searching;
+    # localization on that run's map with no start pose: the first window searches
+    from agv_slam import offline
+
+    cfg = ev.lap_config()
+    map_path = tmp_path / "lap_map.yaml"
+    res = replay(str(bag), str(tmp_path / "out.mcap"), dataclasses.replace(
+        cfg, map=dataclasses.replace(cfg.map, save_file=str(map_path))), DetectorConfig())
+    w = res.windows
+    assert len(w) == math.ceil(res.bag_duration_s / offline.WINDOW_S)
+    assert [x.start_s for x in w] == pytest.approx([offline.WINDOW_S * k for k in range(len(w))])
+    assert math.isclose(sum(x.bag_s for x in w), res.bag_duration_s, abs_tol=1e-6)
+    assert all(x.cpu_s >= 0.0 for x in w) and not any(x.searching for x in w)
+    assert sum(x.cpu_s for x in w) + res.startup_cpu_s == pytest.approx(res.cpu_s, abs=1e-3)
+    slow = res.slowest_window()
+    assert slow is not None and slow.bag_s >= 0.5 * offline.WINDOW_S
+    assert res.slowest_window(searching=True) is None
+    assert map_path.exists()
+    loc = dataclasses.replace(cfg, mode="localization", initial_sigma_xy_m=1e3,
+                              initial_sigma_yaw_rad=math.pi,
+                              map=dataclasses.replace(cfg.map, file=str(map_path)))
+    lost = replay(str(bag), str(tmp_path / "loc.mcap"), loc, DetectorConfig())
+    assert lost.windows[0].searching
+    assert lost.slowest_window(searching=True) is not None
