@@ -37,10 +37,8 @@ from agv_slam.motion_model import (
     Block,
     CalibratedBlock,
     WheelMotion,
-    block_covariance,
-    block_pose,
 )
-from agv_slam.observation_model import MIN_RANGE_M, detections_to_map
+from agv_slam.observation_model import MIN_RANGE_M, detections_to_map, finite_observation
 from agv_slam.slam_config import SlamConfig
 from agv_slam.step_listener import StepListener
 
@@ -307,18 +305,6 @@ class EkfSlam(MappingKind):
         st.move_calibrated_robot(b, F)
         return F
 
-    def propagate_robot(self, increments: Iterable[tuple[float, float]]
-                        ) -> tuple[FloatArray, FloatArray]:
-        """Robot pose and 3×3 covariance after wheel increments, without changing the filter.
-
-        Exactly (bit for bit) what :meth:`predict` would give for the robot marginal
-        (prediction never involves the landmarks).
-        """
-        b = self.robot_block()
-        for d_r, d_l in increments:
-            b = self.predict_block(b, d_r, d_l)
-        return block_pose(b), block_covariance(b)
-
     # --- observation model --------------------------------------------------------------
     def predicted_observations(self, indices: npt.ArrayLike | None = None
                                ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -353,12 +339,7 @@ class EkfSlam(MappingKind):
         """
         if not 0 <= j < self.state.n:
             raise SlamError("no such landmark", landmark=j, n_landmarks=self.state.n)
-        if isinstance(z, np.ndarray) and z.shape == (2,):
-            z_r, z_b = z.tolist()
-        else:
-            z_r, z_b = np.asarray(z, dtype=float).reshape(2).tolist()
-        if not (math.isfinite(z_r) and math.isfinite(z_b)):
-            raise SlamError("non-finite observation", landmark=j, z=(z_r, z_b))
+        z_r, z_b = finite_observation(z, landmark=j)
         c = self._cfg
         nis, terms = range_bearing_update(
             self.state.xbuf, self.state.Pbuf, self.state.scratch, self.dim, self.state.offset + 2 * j, (z_r, z_b),

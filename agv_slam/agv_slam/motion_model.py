@@ -11,6 +11,7 @@ so the same increments give the same bits everywhere. Derivations: ``docs/design
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -215,3 +216,12 @@ class WheelMotion:
         """Diagonal of Q (Eq. 7) for the increments: variances of (Δφ_r, Δφ_l) [rad²]."""
         return np.array([wheel_increment_variance(d_phi_r, self.var_per_rad, self.floor_rad),
                          wheel_increment_variance(d_phi_l, self.var_per_rad, self.floor_rad)])
+
+    def propagate(self, b: Block, increments: Iterable[tuple[float, float]]
+                  ) -> tuple[FloatArray, FloatArray]:
+        """The pose and 3×3 covariance of robot block ``b`` after wheel increments [rad]:
+        bit for bit the robot marginal :meth:`agv_slam.ekf.EkfSlam.predict` would give
+        (prediction never involves the landmarks)."""
+        for d_r, d_l in increments:
+            b = self.block(b, d_r, d_l)
+        return block_pose(b), block_covariance(b)

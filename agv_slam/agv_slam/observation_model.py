@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from agv_msgs_py.geometry import wrap_angles
 from agv_slam import kernels
+from agv_slam.errors import SlamError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -103,3 +104,15 @@ def detections_to_map(pose: FloatArray | tuple[float, float, float], z: FloatArr
     sx, sy, _, _, yaw = laser_in_map(pose, mount)
     phi = yaw + z[:, 1]
     return np.column_stack([sx + z[:, 0] * np.cos(phi), sy + z[:, 0] * np.sin(phi)])
+
+
+def finite_observation(z: npt.ArrayLike, landmark: int) -> tuple[float, float]:
+    """One (range [m], bearing [rad]) as two floats; :class:`SlamError` (naming
+    ``landmark``) if either is not finite."""
+    if isinstance(z, np.ndarray) and z.shape == (2,):
+        z_r, z_b = z.tolist()
+    else:
+        z_r, z_b = np.asarray(z, dtype=float).reshape(2).tolist()
+    if not (math.isfinite(z_r) and math.isfinite(z_b)):
+        raise SlamError("non-finite observation", landmark=landmark, z=(z_r, z_b))
+    return z_r, z_b

@@ -91,7 +91,7 @@ def test_calibrated_prediction_is_the_dense_linearized_propagation() -> None:
 def test_predicted_robot_block_is_what_predict_gives_bit_for_bit() -> None:
     ekf = _filled(3)
     incs = [(0.3, 0.1), (0.2, 0.25), (-0.1, 0.05)]
-    pose, cov = ekf.propagate_robot(incs)
+    pose, cov = ekf.motion.propagate(ekf.robot_block(), incs)
     b = ekf.robot_block()
     assert isinstance(b, CalibratedBlock)
     for d_r, d_l in incs:
