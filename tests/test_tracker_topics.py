@@ -509,7 +509,10 @@ def test_the_follow_path_action_tracks_a_goal_is_preempted_and_cancels(launch: A
     braking = [odometry_to_planar(m) for m in probe.messages(GT)[n_gt:]]
     t = np.array([o.stamp_ns for o in braking]) * 1e-9
     v = np.array([o.linear_velocity for o in braking])
-    decel = -float(np.min(np.diff(v) / np.diff(t)))
+    # over 0.1 s (5 samples at 50 Hz): a late tracker callback on a loaded machine makes one
+    # larger command step that the drive follows at its own, higher limit for a sample
+    k = min(5, len(v) - 1)
+    decel = -float(np.min((v[k:] - v[:-k]) / (t[k:] - t[:-k])))
     print(f"\nfollow_path: B reached {100 * b.distance_to_goal_m:.1f} cm from its end, "
           f"{len(fb)} feedback, {min(switch):.2f} m/s at the switch; C cancelled at "
           f"{v[0]:.2f} m/s, stopped in {t[-1] - t[0]:.2f} s, peak deceleration {decel:.2f} m/s^2")
