@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -96,13 +97,12 @@ def compose(a: FloatArray, d: FloatArray) -> FloatArray:
                      wrap_angle(float(a[2] + d[2]))])
 
 
-def smallest_spacing(landmarks: FloatArray) -> float:
-    """The smallest distance between two landmarks of an (n, 2) map [m] (inf below 2)."""
+def smallest_spacing(landmarks: FloatArray, tree: Any) -> float:
+    """The smallest distance between two landmarks of an (n, 2) map [m] (inf below 2);
+    ``tree``: their k-d tree (scipy's cKDTree)."""
     if landmarks.shape[0] < 2:
         return math.inf
-    from scipy.spatial import cKDTree  # as the relocalization index: not on every import
-
-    d, _ = cKDTree(landmarks).query(landmarks, k=2)
+    d, _ = tree.query(landmarks, k=2)
     return float(np.min(d[:, 1]))
 
 
@@ -180,15 +180,13 @@ class Localizer:
         self._L = np.array(landmark_map.landmarks)
         self._Sigma = landmark_map.marginals()
         self._matcher = ConstellationMatcher(self._L, self._Sigma, relocalization_params(self._cfg))
-        self._spacing_m = smallest_spacing(self._L)
+        # the relocalization index's k-d tree serves the spacing and the near landmarks too
+        self._spacing_m = smallest_spacing(self._L, self._matcher.tree)
         # trace bounds a 2x2 marginal's largest eigenvalue
         self._sigma_l_max = float(np.max(np.trace(self._Sigma, axis1=1, axis2=2))) \
             if self._L.shape[0] and self._cfg.map.landmark_covariance else 0.0
-        self._tree = None
-        if self._L.shape[0] > NEAR_INDEX_MIN_LANDMARKS:
-            from scipy.spatial import cKDTree  # as smallest_spacing
-
-            self._tree = cKDTree(self._L)
+        self._tree = (self._matcher.tree if self._L.shape[0] > NEAR_INDEX_MIN_LANDMARKS
+                      else None)
 
     def _near(self, z: FloatArray) -> npt.NDArray[np.intp] | None:
         """The landmarks a scan's association and visibility can involve (sorted), or None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -168,6 +169,11 @@ class ConstellationMatcher:
         from scipy.spatial import cKDTree
 
         self._tree = cKDTree(self.landmarks) if n else None
+
+    @property
+    def tree(self) -> Any:
+        """The k-d tree of the map's landmarks (None for an empty map), for its other users."""
+        return self._tree
 
     # --- hypothesis generation ---------------------------------------------------------------
     def _point_sigma(self, z: FloatArray) -> FloatArray:
